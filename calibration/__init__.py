@@ -1,0 +1,1 @@
+"""Commissioning tool: stereo ground truth, decoder fine-tuning, verification and install."""

@@ -1,0 +1,5 @@
+"""Allows ``python -m shapesense``."""
+
+from shapesense.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,61 @@
+"""The ``shapesense`` console command: one entry point, one subcommand per task.
+
+Each subcommand lives in its own module, which exposes ``configure(parser)`` and
+``run(args) -> int``. Modules keep their heavy imports (torch, OpenCV) inside ``run``
+so that ``shapesense --help`` and the daemon stay light.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from shapesense import __version__
+
+# name -> (module implementing it, one-line help). Order is the order shown in --help.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "protocol": ("shapesense.host.protocol_cli", "decode a captured byte stream or regenerate protocol files"),
+    "firmware": ("shapesense.sim.firmware_cli", "run the real firmware in the simavr AVR simulator"),
+    "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Builds the argument parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="shapesense", description="ShapeSense: the 3-D shape of a strain-gauge patch, live."
+    )
+    parser.add_argument("--version", action="version", version=f"shapesense {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        command_parser = sub.add_parser(name, help=help_text, description=help_text)
+        module.configure(command_parser)
+        command_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the command line; returns the process exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,84 @@
+# Builds the ShapeSense firmware with avr-g++ against Debian's Arduino core (no PlatformIO needed),
+# the native codec tests, and the simavr harness.
+#   make            firmware .elf and .hex        make size    flash/RAM use, fails above budget
+#   make test       native codec tests            make harness the simavr test harness
+#   make flash PORT=/dev/ttyACM0                  upload through the Uno's bootloader (avrdude)
+
+ARDUINO_DIR ?= /usr/share/arduino/hardware/arduino/avr
+CORE_DIR    := $(ARDUINO_DIR)/cores/arduino
+VARIANT_DIR := $(ARDUINO_DIR)/variants/standard
+MCU         := atmega328p
+F_CPU       := 16000000L
+BUILD       := build
+PORT        ?= /dev/ttyACM0
+FLASH_BUDGET := 16384
+RAM_BUDGET   := 1024
+
+SOURCES  := $(wildcard src/*.cpp src/protocol/*.cpp)
+HEADERS  := $(wildcard src/*.h src/protocol/*.h)
+BUILD_ID := 0x$(shell cat $(SOURCES) $(HEADERS) | sha256sum | cut -c1-8)
+CORE_C   := $(addprefix $(CORE_DIR)/,wiring.c wiring_digital.c hooks.c)
+CORE_CPP := $(addprefix $(CORE_DIR)/,HardwareSerial.cpp HardwareSerial0.cpp Print.cpp main.cpp abi.cpp)
+
+CC  := avr-gcc
+CXX := avr-g++
+COMMON := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DARDUINO=10807 -DARDUINO_AVR_UNO -DARDUINO_ARCH_AVR \
+          -DDECIMAL_DIG=__DECIMAL_DIG__ -DSERIAL_TX_BUFFER_SIZE=128 -DSERIAL_RX_BUFFER_SIZE=64 \
+          -Os -g -flto -ffunction-sections -fdata-sections -Wall -Wextra \
+          -I$(CORE_DIR) -I$(VARIANT_DIR) -Isrc
+CFLAGS   := $(COMMON) -std=gnu11
+CXXFLAGS := $(COMMON) -std=gnu++11 -fno-exceptions -fno-threadsafe-statics -fpermissive -Wno-error=narrowing
+LDFLAGS  := -mmcu=$(MCU) -Os -flto -Wl,--gc-sections
+
+APP_OBJ  := $(patsubst src/%.cpp,$(BUILD)/app/%.o,$(SOURCES))
+CORE_OBJ := $(patsubst $(CORE_DIR)/%,$(BUILD)/core/%.o,$(CORE_C) $(CORE_CPP))
+ELF := $(BUILD)/shapesense.elf
+HEX := $(BUILD)/shapesense.hex
+
+.PHONY: all size test harness flash clean
+
+all: $(ELF) $(HEX)
+
+$(BUILD)/app/%.o: src/%.cpp $(HEADERS)
+	@mkdir -p $(dir $@)
+	$(CXX) $(CXXFLAGS) -DBUILD_ID=$(BUILD_ID)UL -c $< -o $@
+
+$(BUILD)/core/%.c.o: $(CORE_DIR)/%.c
+	@mkdir -p $(dir $@)
+	@$(CC) $(CFLAGS) -w -c $< -o $@
+
+$(BUILD)/core/%.cpp.o: $(CORE_DIR)/%.cpp
+	@mkdir -p $(dir $@)
+	@$(CXX) $(CXXFLAGS) -w -c $< -o $@
+
+$(BUILD)/core.a: $(CORE_OBJ)
+	@rm -f $@
+	avr-gcc-ar rcs $@ $^
+
+$(ELF): $(APP_OBJ) $(BUILD)/core.a
+	$(CXX) $(LDFLAGS) -o $@ $(APP_OBJ) $(BUILD)/core.a -lm
+
+$(HEX): $(ELF)
+	avr-objcopy -O ihex -R .eeprom $< $@
+
+size: $(ELF)
+	@python3 ../tools/firmware_size.py $(ELF) $(FLASH_BUDGET) $(RAM_BUDGET)
+
+$(BUILD)/test_codec: test/test_codec.cpp src/protocol/codec.cpp $(HEADERS)
+	@mkdir -p $(BUILD)
+	g++ -std=c++17 -Wall -Wextra -Werror -O1 -fsanitize=address,undefined -o $@ test/test_codec.cpp src/protocol/codec.cpp
+
+test: $(BUILD)/test_codec
+	$(BUILD)/test_codec protocol_vectors.json
+
+harness: $(BUILD)/simavr_harness
+
+$(BUILD)/simavr_harness: sim/simavr_harness.c sim/hx711_model.c sim/hx711_model.h
+	@mkdir -p $(BUILD)
+	gcc -std=gnu11 -O2 -Wall -Wextra -I/usr/include/simavr -o $@ sim/simavr_harness.c sim/hx711_model.c -lsimavr -lelf -lutil -lm
+
+flash: $(HEX)
+	avrdude -p $(MCU) -c arduino -P $(PORT) -b 115200 -D -U flash:w:$(HEX):i
+
+clean:
+	rm -rf $(BUILD)

@@ -1,0 +1,262 @@
+// ShapeSense patch firmware: samples six bridges and streams framed readings (firmware/PROTOCOL.md).
+// No heap, fixed buffers, watchdog on, and loop() never waits: it polls and returns.
+#include <Arduino.h>
+#include <avr/wdt.h>
+#include <string.h>
+
+#include "analog_bank.h"
+#include "hx711_bank.h"
+#include "protocol/codec.h"
+#include "settings.h"
+
+#ifndef BUILD_ID
+#define BUILD_ID 0
+#endif
+
+using namespace protocol;
+
+static const uint8_t FIRMWARE_VERSION[3] = {0, 1, 0};
+static const uint32_t RATE_WINDOW_US = 1000000UL;      // sample rate measured over at least this long
+static const uint32_t DEFAULT_HX711_PERIOD_US = 100000;  // the slower RATE (10/s) until measured
+
+// MCUSR at reset, saved before anything clears it (the watchdog must be disabled early after a WDT reset).
+static uint8_t reset_cause __attribute__((section(".noinit")));
+extern "C" void save_reset_cause() __attribute__((naked, used, section(".init3")));
+extern "C" void save_reset_cause() {
+    reset_cause = MCUSR;
+    MCUSR = 0;
+    wdt_disable();
+}
+
+static settings::Settings config;
+static FrameReceiver receiver;
+static bool streaming = false;
+static uint16_t sequence = 0;
+static int32_t readings[CHANNELS];
+static uint32_t last_fresh_us[CHANNELS];
+static uint8_t timeout_mask = 0;
+static uint32_t first_ready_us = 0;  // when a partial set of chips became ready (0: none waiting)
+static uint32_t last_emit_us = 0;
+static uint8_t pending_store_ack = 0;  // command to acknowledge once the EEPROM write is done
+
+// Measured frame rate: frames latched over a window of at least RATE_WINDOW_US.
+static uint32_t window_start_us = 0, window_last_us = 0;
+static uint16_t window_frames = 0;
+static uint16_t rate_centihz = 0;
+static uint32_t period_us = DEFAULT_HX711_PERIOD_US;
+
+// One reply waits here when the UART is busy; replies take priority over samples.
+static uint8_t reply[MAX_ENCODED_BYTES];
+static uint8_t reply_length = 0;
+
+static void queue_reply(const uint8_t* frame, uint8_t n) {
+    memcpy(reply, frame, n);  // a newer reply replaces an unsent one: commands come one at a time
+    reply_length = n;
+}
+
+static void flush_reply() {
+    if (reply_length && Serial.availableForWrite() >= reply_length) {
+        Serial.write(reply, reply_length);
+        reply_length = 0;
+    }
+}
+
+static void send_hello() {
+    HelloFields h{};
+    memcpy(h.firmware_version, FIRMWARE_VERSION, 3);
+    h.build_id = BUILD_ID;
+    h.backend = config.backend;
+    h.sample_rate_centihz = rate_centihz;
+    h.streaming = streaming;
+    h.reset_cause = reset_cause;
+    memcpy(h.patch_id, config.patch_id, PATCH_ID_BYTES);
+    uint8_t frame[MAX_ENCODED_BYTES];
+    queue_reply(frame, encode_hello(h, frame));
+}
+
+static void send_ack(uint8_t command) {
+    uint8_t frame[MAX_ENCODED_BYTES];
+    queue_reply(frame, encode_ack(command, frame));
+}
+
+static void send_error(uint8_t code, uint8_t command) {
+    uint8_t frame[MAX_ENCODED_BYTES];
+    queue_reply(frame, encode_error(code, command, frame));
+}
+
+static void reset_rate_meter() {
+    window_frames = 0;
+    rate_centihz = 0;
+    period_us = config.backend == BACKEND_HX711 ? DEFAULT_HX711_PERIOD_US : 1000000UL / config.analog_rate_hz;
+}
+
+static void select_backend() {
+    if (config.backend == BACKEND_ANALOG) {
+        analog::begin(config.analog_oversampling);
+    } else {
+        analog::end();
+    }
+    timeout_mask = 0;
+    uint32_t now = micros();
+    for (uint8_t c = 0; c < CHANNELS; ++c) last_fresh_us[c] = now;
+    last_emit_us = now;
+    reset_rate_meter();
+}
+
+static void handle_command(const Command& command) {
+    uint8_t error = validate_command(command);
+    if (error) {
+        send_error(error, command.type);
+        return;
+    }
+    switch (command.type) {
+        case CMD_HELLO:
+            send_hello();
+            break;
+        case CMD_START:
+            streaming = true;
+            send_ack(command.type);
+            break;
+        case CMD_STOP:
+            streaming = false;
+            send_ack(command.type);
+            break;
+        case CMD_SET_PATCH_ID:
+            memset(config.patch_id, 0, PATCH_ID_BYTES);
+            memcpy(config.patch_id, command.payload, command.length);
+            settings::store(config);
+            pending_store_ack = command.type;
+            break;
+        case CMD_SET_ANALOG_RATE:
+            config.analog_rate_hz = static_cast<uint16_t>(command.payload[0] | (command.payload[1] << 8));
+            config.analog_oversampling = command.payload[2];
+            if (config.backend == BACKEND_ANALOG) select_backend();
+            settings::store(config);
+            pending_store_ack = command.type;
+            break;
+        case CMD_SET_BACKEND:
+            config.backend = command.payload[0];
+            select_backend();
+            settings::store(config);
+            pending_store_ack = command.type;
+            break;
+        case CMD_PING: {
+            uint8_t frame[MAX_ENCODED_BYTES];
+            queue_reply(frame, encode_pong(command.payload, micros(), frame));
+            break;
+        }
+    }
+}
+
+static void poll_serial() {
+    // Bounded: at most one buffer's worth per loop, so a flood of input cannot starve sampling.
+    for (uint8_t i = 0; i < 32 && Serial.available() > 0; ++i) {
+        Received r = receiver.push(static_cast<uint8_t>(Serial.read()));
+        if (r == Received::Frame) handle_command(receiver.frame());
+        if (r == Received::Error) send_error(receiver.error(), 0xFF);
+    }
+}
+
+static void measure_rate(uint32_t now) {
+    if (window_frames == 0) window_start_us = now;
+    window_last_us = now;
+    if (window_frames < 0xFFFF) ++window_frames;
+    uint32_t span = window_last_us - window_start_us;
+    if (span >= RATE_WINDOW_US && window_frames > 1) {
+        uint32_t intervals = window_frames - 1;
+        period_us = span / intervals;
+        rate_centihz = static_cast<uint16_t>((intervals * 100000000ULL) / span);
+        window_frames = 1;
+        window_start_us = now;
+    }
+}
+
+static void emit_sample(uint32_t latched_us, uint8_t fresh, uint8_t saturated) {
+    measure_rate(latched_us);
+    if (!streaming) return;
+    SampleFields s;
+    s.sequence = sequence++;
+    s.mcu_time_us = latched_us;
+    memcpy(s.readings, readings, sizeof readings);
+    s.fresh_mask = fresh;
+    s.timeout_mask = timeout_mask;
+    s.saturated_mask = saturated;
+    uint8_t frame[MAX_ENCODED_BYTES];
+    uint8_t n = encode_sample(s, frame);
+    // Never wait for the UART: a sample that does not fit is dropped, and the host sees the gap.
+    if (!reply_length && Serial.availableForWrite() >= n) Serial.write(frame, n);
+}
+
+static void update_timeouts(uint32_t now) {
+    uint32_t limit = period_us * CHANNEL_TIMEOUT_PERIODS;
+    for (uint8_t c = 0; c < CHANNELS; ++c) {
+        if (now - last_fresh_us[c] > limit) timeout_mask |= static_cast<uint8_t>(1 << c);
+    }
+}
+
+static void poll_hx711() {
+    uint32_t now = micros();
+    update_timeouts(now);
+    uint8_t ready = hx711::ready_mask();
+    uint8_t alive = static_cast<uint8_t>(~timeout_mask & 0x3F);
+    bool all_alive_ready = alive && (ready & alive) == alive;
+    if (ready && !all_alive_ready) {
+        // Some chips are ready: wait for the rest, but not past half a period (a chip may have died).
+        if (!first_ready_us) first_ready_us = now | 1;
+        if (now - first_ready_us < period_us / 2) return;
+    } else if (!ready) {
+        // No chip answers at all: still report, once per period, so the host sees timeouts, not a hang.
+        if (alive == 0 && now - last_emit_us >= period_us) {
+            last_emit_us = now;
+            emit_sample(now, 0, 0);
+        }
+        return;
+    }
+    first_ready_us = 0;
+    hx711::read(ready, readings);
+    now = micros();
+    uint8_t saturated = 0;
+    for (uint8_t c = 0; c < CHANNELS; ++c) {
+        if (!(ready & (1 << c))) continue;
+        last_fresh_us[c] = now;
+        if (readings[c] == 0x7FFFFFL || readings[c] == -0x800000L) saturated |= static_cast<uint8_t>(1 << c);
+    }
+    timeout_mask &= static_cast<uint8_t>(~ready);
+    last_emit_us = now;
+    emit_sample(now, ready, saturated);
+}
+
+static void poll_analog() {
+    uint32_t now = micros();
+    uint32_t period = 1000000UL / config.analog_rate_hz;
+    if (now - last_emit_us < period) return;
+    // Keep the exact cadence; after a stall longer than a period, restart it from now.
+    last_emit_us = (now - last_emit_us < 2 * period) ? last_emit_us + period : now;
+    uint8_t saturated = 0;
+    uint8_t fresh = analog::collect(readings, saturated);
+    emit_sample(now, fresh, saturated);
+}
+
+void setup() {
+    wdt_enable(WDTO_250MS);
+    settings::load(config);
+    hx711::begin();
+    Serial.begin(BAUD_RATE);
+    select_backend();
+    send_hello();
+}
+
+void loop() {
+    wdt_reset();
+    flush_reply();
+    poll_serial();
+    if (settings::poll() && pending_store_ack) {
+        send_ack(pending_store_ack);
+        pending_store_ack = 0;
+    }
+    if (config.backend == BACKEND_HX711) {
+        poll_hx711();
+    } else {
+        poll_analog();
+    }
+}
