@@ -35,7 +35,8 @@ static uint16_t sequence = 0;
 static int32_t readings[CHANNELS];
 static uint32_t last_fresh_us[CHANNELS];
 static uint8_t timeout_mask = 0;
-static uint32_t first_ready_us = 0;  // when a partial set of chips became ready (0: none waiting)
+static uint32_t first_ready_us = 0;  // when a partial set of chips became ready
+static bool waiting_for_chips = false;
 static uint32_t last_emit_us = 0;
 static uint8_t pending_store_ack = 0;  // command to acknowledge once the EEPROM write is done
 
@@ -202,7 +203,10 @@ static void poll_hx711() {
     bool all_alive_ready = alive && (ready & alive) == alive;
     if (ready && !all_alive_ready) {
         // Some chips are ready: wait for the rest, but not past half a period (a chip may have died).
-        if (!first_ready_us) first_ready_us = now | 1;
+        if (!waiting_for_chips) {
+            waiting_for_chips = true;
+            first_ready_us = now;
+        }
         if (now - first_ready_us < period_us / 2) return;
     } else if (!ready) {
         // No chip answers at all: still report, once per period, so the host sees timeouts, not a hang.
@@ -212,7 +216,7 @@ static void poll_hx711() {
         }
         return;
     }
-    first_ready_us = 0;
+    waiting_for_chips = false;
     hx711::read(ready, readings);
     now = micros();
     uint8_t saturated = 0;

@@ -1,0 +1,400 @@
+// simavr harness: runs the real firmware ELF on a simulated ATmega328P with six emulated HX711s and
+// analog inputs, captures every UART byte exactly and injects host bytes.
+//
+// Two modes:
+//   file: --seconds S --out FILE     run S simulated seconds, write the device's byte stream to FILE
+//   pty:  --pty LINK                 bridge the UART to a pseudo-terminal (LINK: a symlink to it),
+//                                    paced to real time, until SIGINT/SIGTERM or --seconds
+// Options:
+//   --rate HZ            HX711 output rate (10 or 80; default 80)
+//   --values FILE        lines of six integers, one line per conversion (cycled); default: a hash
+//   --readout-log FILE   every value the chips shifted out: "time_us chip value"
+//   --eeprom FILE        EEPROM image, loaded if present and saved at exit (power-off persistence)
+//   --inject T:HEX       send bytes to the firmware at simulated time T s (repeatable)
+//   --reset-at T         external reset at T s (EEPROM survives, as on the chip)
+//   --dead C:T           chip C stops answering at T s (repeatable)
+//   --adc MV,MV,..       millivolts on A0..A5 (default 2500 each)
+//   --stats FILE         JSON: PD_SCK high time, pulses, power-downs, per-chip counters
+//   --control            read commands from stdin: "V v0 .. v5" chip values, "A mv0 .. mv5" analog
+//                        inputs, "DEAD c", "ALIVE c", "RESET"
+#include <errno.h>
+#include <fcntl.h>
+#include <getopt.h>
+#include <pty.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
+
+#include <avr_adc.h>
+#include <avr_eeprom.h>
+#include <avr_uart.h>
+#include <sim_avr.h>
+#include <sim_elf.h>
+#include <sim_time.h>
+
+#include "hx711_model.h"
+
+#define MAX_EVENTS 64
+#define EEPROM_BYTES 1024
+
+typedef enum { EV_INJECT, EV_RESET, EV_DEAD } event_kind_t;
+typedef struct {
+    double at_s;
+    event_kind_t kind;
+    int chip;
+    uint8_t bytes[128];
+    int length;
+    int done;
+} event_t;
+
+static avr_t* avr;
+static hx711_bank_t bank;
+static FILE* out_file;
+static int pty_master = -1;
+static volatile sig_atomic_t stop_requested;
+static event_t events[MAX_EVENTS];
+static int event_count;
+static uint8_t rx_queue[1 << 16];
+static size_t rx_head, rx_tail;  // bytes waiting to enter the AVR's UART
+static int uart_xon = 1;
+static uint64_t uart_bytes;
+static int32_t (*value_table)[HX711_CHIPS];
+static size_t value_rows;
+static int32_t control_values[HX711_CHIPS];
+static int control_mode;
+static avr_cycle_count_t cycle_base;  // simulated cycles before the last reset
+
+static double sim_seconds(void) { return (double)(cycle_base + avr->cycle) / avr->frequency; }
+
+static void on_signal(int sig) {
+    (void)sig;
+    stop_requested = 1;
+}
+
+static int32_t chip_value(int chip, uint64_t conversion, void* param) {
+    (void)param;
+    if (control_mode) return control_values[chip];
+    if (value_rows) return value_table[conversion % value_rows][chip];
+    uint64_t h = (conversion + 1) * 0x9E3779B97F4A7C15ULL ^ (uint64_t)(chip + 1) * 0xC2B2AE3D27D4EB4FULL;
+    h ^= h >> 29;
+    h *= 0xBF58476D1CE4E5B9ULL;
+    h ^= h >> 32;
+    int32_t v = (int32_t)(h & 0xFFFFFF);
+    return (v & 0x800000) ? v - 0x1000000 : v;
+}
+
+static void uart_output(avr_irq_t* irq, uint32_t value, void* param) {
+    (void)irq;
+    (void)param;
+    uint8_t byte = (uint8_t)value;
+    uart_bytes++;
+    if (out_file) fputc(byte, out_file);
+    if (pty_master >= 0) {
+        ssize_t n = write(pty_master, &byte, 1);
+        (void)n;  // nobody has the port open: the byte is lost, as on a real line
+    }
+}
+
+static void uart_xon_hook(avr_irq_t* irq, uint32_t value, void* param) {
+    (void)irq, (void)value, (void)param;
+    uart_xon = 1;
+}
+
+static void uart_xoff_hook(avr_irq_t* irq, uint32_t value, void* param) {
+    (void)irq, (void)value, (void)param;
+    uart_xon = 0;
+}
+
+static void queue_input(const uint8_t* bytes, size_t n) {
+    for (size_t i = 0; i < n; ++i) {
+        rx_queue[rx_tail] = bytes[i];
+        rx_tail = (rx_tail + 1) % sizeof rx_queue;
+    }
+}
+
+static avr_cycle_count_t next_input_at;
+
+static void feed_uart(void) {
+    // One byte per character time (10 bits at 250000 baud), as a real line delivers them.
+    if (rx_head == rx_tail || !uart_xon || avr->cycle < next_input_at) return;
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), rx_queue[rx_head]);
+    rx_head = (rx_head + 1) % sizeof rx_queue;
+    next_input_at = avr->cycle + avr_usec_to_cycles(avr, 40);
+}
+
+static void set_adc(const int* mv) {
+    for (int i = 0; i < 6; ++i) avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + i), mv[i]);
+}
+
+static uint8_t eeprom[EEPROM_BYTES];
+
+static void eeprom_io(int set) {
+    avr_eeprom_desc_t desc = {.ee = eeprom, .offset = 0, .size = EEPROM_BYTES};
+    avr_ioctl(avr, set ? AVR_IOCTL_EEPROM_SET : AVR_IOCTL_EEPROM_GET, &desc);
+    if (!set) memcpy(eeprom, desc.ee, EEPROM_BYTES);
+}
+
+static int adc_mv[6] = {2500, 2500, 2500, 2500, 2500, 2500};
+
+static void do_reset(void) {
+    eeprom_io(0);  // an external reset keeps the EEPROM: carry it across simavr's reset
+    avr_cycle_count_t before = avr->cycle;
+    avr_reset(avr);
+    if (avr->cycle < before) cycle_base += before - avr->cycle;
+    eeprom_io(1);
+    hx711_restart(&bank);
+    set_adc(adc_mv);
+    uart_xon = 1;
+}
+
+static void run_events(void) {
+    double now = sim_seconds();
+    for (int i = 0; i < event_count; ++i) {
+        event_t* e = &events[i];
+        if (e->done || now < e->at_s) continue;
+        e->done = 1;
+        if (e->kind == EV_INJECT) queue_input(e->bytes, e->length);
+        if (e->kind == EV_RESET) do_reset();
+        if (e->kind == EV_DEAD) hx711_set_dead(&bank, e->chip, 1);
+    }
+}
+
+static void control_line(char* line) {
+    int c;
+    if (line[0] == 'V') {
+        sscanf(line + 1, "%d %d %d %d %d %d", &control_values[0], &control_values[1], &control_values[2],
+               &control_values[3], &control_values[4], &control_values[5]);
+    } else if (line[0] == 'A') {
+        sscanf(line + 1, "%d %d %d %d %d %d", &adc_mv[0], &adc_mv[1], &adc_mv[2], &adc_mv[3], &adc_mv[4], &adc_mv[5]);
+        set_adc(adc_mv);
+    } else if (sscanf(line, "DEAD %d", &c) == 1 && c >= 0 && c < HX711_CHIPS) {
+        hx711_set_dead(&bank, c, 1);
+    } else if (sscanf(line, "ALIVE %d", &c) == 1 && c >= 0 && c < HX711_CHIPS) {
+        hx711_set_dead(&bank, c, 0);
+    } else if (strncmp(line, "RESET", 5) == 0) {
+        do_reset();
+    }
+}
+
+static void poll_io(void) {
+    uint8_t buf[256];
+    if (pty_master >= 0) {
+        ssize_t n = read(pty_master, buf, sizeof buf);
+        if (n > 0) queue_input(buf, (size_t)n);
+    }
+    if (control_mode) {
+        static char line[256];
+        static size_t used;
+        ssize_t n = read(STDIN_FILENO, buf, sizeof buf);
+        for (ssize_t i = 0; i < n; ++i) {
+            if (buf[i] == '\n' || used == sizeof line - 1) {
+                line[used] = 0;
+                control_line(line);
+                used = 0;
+            } else {
+                line[used++] = (char)buf[i];
+            }
+        }
+    }
+}
+
+static void load_values(const char* path) {
+    FILE* f = fopen(path, "r");
+    if (!f) {
+        perror(path);
+        exit(2);
+    }
+    size_t cap = 1024;
+    value_table = malloc(cap * sizeof *value_table);
+    int32_t v[HX711_CHIPS];
+    while (fscanf(f, "%d %d %d %d %d %d", &v[0], &v[1], &v[2], &v[3], &v[4], &v[5]) == 6) {
+        if (value_rows == cap) value_table = realloc(value_table, (cap *= 2) * sizeof *value_table);
+        memcpy(value_table[value_rows++], v, sizeof v);
+    }
+    fclose(f);
+}
+
+static int open_pty(const char* link) {
+    int master, slave;
+    if (openpty(&master, &slave, NULL, NULL, NULL) < 0) {
+        perror("openpty");
+        exit(2);
+    }
+    struct termios t;
+    tcgetattr(slave, &t);
+    cfmakeraw(&t);
+    tcsetattr(slave, TCSANOW, &t);
+    const char* name = ttyname(slave);
+    unlink(link);
+    if (symlink(name, link) < 0) {
+        perror(link);
+        exit(2);
+    }
+    fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
+    printf("pty %s -> %s\n", link, name);
+    fflush(stdout);
+    return master;  // the slave stays open so that the master never reports a hang-up
+}
+
+static void write_stats(const char* path) {
+    FILE* f = fopen(path, "w");
+    if (!f) return;
+    fprintf(f, "{\"sim_seconds\": %.6f, \"uart_bytes\": %llu, \"max_sck_high_us\": %.3f, \"pulses\": %llu, "
+               "\"powerdowns\": %llu, \"rate_hz\": %.3f, \"chips\": [",
+            sim_seconds(), (unsigned long long)uart_bytes, hx711_max_high_us(&bank),
+            (unsigned long long)bank.pulses, (unsigned long long)bank.powerdowns, bank.rate_hz);
+    for (int c = 0; c < HX711_CHIPS; ++c) {
+        fprintf(f, "%s{\"conversions\": %llu, \"readouts\": %llu, \"overwritten\": %llu, \"skipped\": %llu}",
+                c ? ", " : "", (unsigned long long)bank.chip[c].conversions,
+                (unsigned long long)bank.chip[c].readouts, (unsigned long long)bank.chip[c].overwritten,
+                (unsigned long long)bank.chip[c].skipped);
+    }
+    fprintf(f, "]}\n");
+    fclose(f);
+}
+
+static int parse_hex(const char* hex, uint8_t* out, int max) {
+    int n = 0;
+    while (hex[0] && hex[1] && n < max) {
+        unsigned v;
+        if (sscanf(hex, "%2x", &v) != 1) break;
+        out[n++] = (uint8_t)v;
+        hex += 2;
+    }
+    return n;
+}
+
+int main(int argc, char** argv) {
+    const char *elf_path = NULL, *out_path = NULL, *pty_link = NULL, *eeprom_path = NULL, *stats_path = NULL;
+    const char* readout_path = NULL;
+    double seconds = 0, rate = 80;
+    static struct option options[] = {
+        {"elf", 1, 0, 'e'},    {"seconds", 1, 0, 's'}, {"out", 1, 0, 'o'},         {"pty", 1, 0, 'p'},
+        {"rate", 1, 0, 'r'},   {"values", 1, 0, 'v'},  {"readout-log", 1, 0, 'l'}, {"eeprom", 1, 0, 'E'},
+        {"inject", 1, 0, 'i'}, {"reset-at", 1, 0, 'R'}, {"dead", 1, 0, 'd'},       {"adc", 1, 0, 'a'},
+        {"stats", 1, 0, 'S'},  {"control", 0, 0, 'c'}, {0, 0, 0, 0}};
+    int opt;
+    while ((opt = getopt_long(argc, argv, "", options, NULL)) != -1) {
+        event_t* e = &events[event_count];
+        char* colon = optarg ? strchr(optarg, ':') : NULL;
+        switch (opt) {
+            case 'e': elf_path = optarg; break;
+            case 's': seconds = atof(optarg); break;
+            case 'o': out_path = optarg; break;
+            case 'p': pty_link = optarg; break;
+            case 'r': rate = atof(optarg); break;
+            case 'v': load_values(optarg); break;
+            case 'l': readout_path = optarg; break;
+            case 'E': eeprom_path = optarg; break;
+            case 'S': stats_path = optarg; break;
+            case 'c': control_mode = 1; break;
+            case 'a':
+                sscanf(optarg, "%d,%d,%d,%d,%d,%d", &adc_mv[0], &adc_mv[1], &adc_mv[2], &adc_mv[3], &adc_mv[4], &adc_mv[5]);
+                break;
+            case 'i':
+                if (!colon || event_count == MAX_EVENTS) goto usage;
+                e->at_s = atof(optarg), e->kind = EV_INJECT, e->length = parse_hex(colon + 1, e->bytes, 128);
+                event_count++;
+                break;
+            case 'R':
+                if (event_count == MAX_EVENTS) goto usage;
+                e->at_s = atof(optarg), e->kind = EV_RESET, event_count++;
+                break;
+            case 'd':
+                if (!colon || event_count == MAX_EVENTS) goto usage;
+                e->chip = atoi(optarg), e->at_s = atof(colon + 1), e->kind = EV_DEAD, event_count++;
+                break;
+            default: goto usage;
+        }
+    }
+    if (!elf_path || (!out_path && !pty_link) || (!pty_link && seconds <= 0)) goto usage;
+
+    elf_firmware_t firmware;
+    memset(&firmware, 0, sizeof firmware);
+    if (elf_read_firmware(elf_path, &firmware) != 0) {
+        fprintf(stderr, "cannot read firmware %s\n", elf_path);
+        return 2;
+    }
+    avr = avr_make_mcu_by_name("atmega328p");
+    if (!avr) return 2;
+    avr_init(avr);
+    avr->frequency = 16000000;
+    avr->vcc = avr->avcc = avr->aref = 5000;
+    avr->log = LOG_ERROR;
+    avr_load_firmware(avr, &firmware);
+
+    uint32_t flags = 0;
+    avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
+    flags &= ~AVR_UART_FLAG_STDIO;
+    avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_output, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_hook, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_hook, NULL);
+
+    if (eeprom_path) {
+        FILE* f = fopen(eeprom_path, "rb");
+        memset(eeprom, 0xFF, sizeof eeprom);  // erased EEPROM reads 0xFF
+        if (f) {
+            size_t n = fread(eeprom, 1, sizeof eeprom, f);
+            (void)n;
+            fclose(f);
+        }
+        eeprom_io(1);
+    }
+    FILE* readout = readout_path ? fopen(readout_path, "w") : NULL;
+    hx711_init(&bank, avr, rate, chip_value, NULL);
+    bank.readout_log = readout;
+    set_adc(adc_mv);
+    if (out_path) out_file = fopen(out_path, "wb");
+    if (pty_link) pty_master = open_pty(pty_link);
+    if (control_mode) fcntl(STDIN_FILENO, F_SETFL, fcntl(STDIN_FILENO, F_GETFL) | O_NONBLOCK);
+    signal(SIGINT, on_signal);
+    signal(SIGTERM, on_signal);
+
+    struct timespec start;
+    clock_gettime(CLOCK_MONOTONIC, &start);
+    avr_cycle_count_t next_poll = 0, poll_step = avr_usec_to_cycles(avr, 500);
+    int state = cpu_Running;
+    while (!stop_requested && (seconds <= 0 || sim_seconds() < seconds)) {
+        state = avr_run(avr);
+        if (state == cpu_Done || state == cpu_Crashed) break;
+        feed_uart();
+        if (avr->cycle >= next_poll || avr->cycle + poll_step < next_poll) {
+            next_poll = avr->cycle + poll_step;
+            run_events();
+            poll_io();
+            if (pty_master >= 0) {  // pace to real time so that the host sees a live device
+                struct timespec now;
+                clock_gettime(CLOCK_MONOTONIC, &now);
+                double wall = (now.tv_sec - start.tv_sec) + (now.tv_nsec - start.tv_nsec) / 1e9;
+                double ahead = sim_seconds() - wall;
+                if (ahead > 0.002) usleep((useconds_t)(ahead * 1e6));
+            }
+        }
+    }
+    if (out_file) fclose(out_file);
+    if (readout) fclose(readout);
+    if (eeprom_path) {
+        eeprom_io(0);
+        FILE* f = fopen(eeprom_path, "wb");
+        if (f) {
+            fwrite(eeprom, 1, sizeof eeprom, f);
+            fclose(f);
+        }
+    }
+    if (stats_path) write_stats(stats_path);
+    if (pty_link) unlink(pty_link);
+    if (state == cpu_Crashed) {
+        fprintf(stderr, "firmware crashed at %.6f s\n", sim_seconds());
+        return 3;
+    }
+    return 0;
+usage:
+    fprintf(stderr, "usage: %s --elf FW.elf (--seconds S --out FILE | --pty LINK) [options]; see the source header\n",
+            argv[0]);
+    return 2;
+}
