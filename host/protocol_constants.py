@@ -2,7 +2,7 @@
 
 # link
 PROTOCOL_VERSION = 1  # bumped on any incompatible change; the host refuses another version
-BAUD_RATE = 250000  # UART speed, bits/s (exact at 16 MHz: UBRR 3, U2X)
+BAUD_RATE = 250000  # UART speed, bits/s (exact at 16 MHz: UBRR 7 with U2X)
 FRAME_DELIMITER = 0  # byte that ends every frame
 MAX_FRAME_BYTES = 64  # largest decoded frame: type + payload + CRC
 MAX_PAYLOAD_BYTES = 61  # largest payload

@@ -39,6 +39,7 @@ static uint32_t first_ready_us = 0;  // when a partial set of chips became ready
 static bool waiting_for_chips = false;
 static uint32_t last_emit_us = 0;
 static uint8_t pending_store_ack = 0;  // command to acknowledge once the EEPROM write is done
+static bool store_done = false;
 
 // Measured frame rate: frames latched over a window of at least RATE_WINDOW_US.
 static uint32_t window_start_us = 0, window_last_us = 0;
@@ -51,7 +52,7 @@ static uint8_t reply[MAX_ENCODED_BYTES];
 static uint8_t reply_length = 0;
 
 static void queue_reply(const uint8_t* frame, uint8_t n) {
-    memcpy(reply, frame, n);  // a newer reply replaces an unsent one: commands come one at a time
+    memcpy(reply, frame, n);  // poll_serial() reads no command while a reply is waiting
     reply_length = n;
 }
 
@@ -150,8 +151,9 @@ static void handle_command(const Command& command) {
 }
 
 static void poll_serial() {
-    // Bounded: at most one buffer's worth per loop, so a flood of input cannot starve sampling.
-    for (uint8_t i = 0; i < 32 && Serial.available() > 0; ++i) {
+    // Bounded, so that a flood of input cannot starve sampling; and one command at a time: while a
+    // reply waits for the UART, further input stays in the receive buffer.
+    for (uint8_t i = 0; i < 32 && !reply_length && !pending_store_ack && Serial.available() > 0; ++i) {
         Received r = receiver.push(static_cast<uint8_t>(Serial.read()));
         if (r == Received::Frame) handle_command(receiver.frame());
         if (r == Received::Error) send_error(receiver.error(), 0xFF);
@@ -254,9 +256,11 @@ void loop() {
     wdt_reset();
     flush_reply();
     poll_serial();
-    if (settings::poll() && pending_store_ack) {
+    if (settings::poll()) store_done = true;
+    if (store_done && pending_store_ack && !reply_length) {  // acknowledged once stored
         send_ack(pending_store_ack);
         pending_store_ack = 0;
+        store_done = false;
     }
     if (config.backend == BACKEND_HX711) {
         poll_hx711();

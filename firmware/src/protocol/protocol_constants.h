@@ -6,7 +6,7 @@ namespace protocol {
 
 // link
 constexpr uint8_t PROTOCOL_VERSION = 1;  // bumped on any incompatible change; the host refuses another version
-constexpr uint32_t BAUD_RATE = 250000;  // UART speed, bits/s (exact at 16 MHz: UBRR 3, U2X)
+constexpr uint32_t BAUD_RATE = 250000;  // UART speed, bits/s (exact at 16 MHz: UBRR 7 with U2X)
 constexpr uint8_t FRAME_DELIMITER = 0;  // byte that ends every frame
 constexpr uint8_t MAX_FRAME_BYTES = 64;  // largest decoded frame: type + payload + CRC
 constexpr uint8_t MAX_PAYLOAD_BYTES = 61;  // largest payload

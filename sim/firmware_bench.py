@@ -1,0 +1,87 @@
+"""Firmware benchmark: flash/RAM use, worst PD_SCK high time, highest gap-free frame rate per backend."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+
+from shapesense.host import protocol as p
+from shapesense.host import protocol_constants as pc
+from shapesense.sim.firmware_sim import FIRMWARE_DIR, Injection, build, run_for
+
+ANALOG_RATES_HZ = [500, 600, 650, 700, 725, 750, 800, 900, 1000]
+
+
+def _gaps(samples: list[p.Sample]) -> int:
+    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:]))
+
+
+def _rate(samples: list[p.Sample]) -> float:
+    return (len(samples) - 1) / ((samples[-1].mcu_time_us - samples[0].mcu_time_us) / 1e6)
+
+
+def size() -> dict:
+    """Flash and static RAM use, from ``make -C firmware size``."""
+    out = subprocess.run(["make", "-s", "-C", str(FIRMWARE_DIR), "size"], check=True, capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def hx711(rate_hz: float, seconds: float) -> dict:
+    """Streams the HX711 backend and measures rate, gaps and the PD_SCK high time."""
+    start = time.perf_counter()
+    run = run_for(seconds + 0.3, rate_hz=rate_hz, injections=[Injection.command(0.2, p.start_command())])
+    wall = time.perf_counter() - start
+    samples = run.samples()
+    return {
+        "strap_hz": rate_hz,
+        "frames": len(samples),
+        "measured_hz": round(_rate(samples), 3),
+        "gaps": _gaps(samples),
+        "max_sck_high_us": run.stats["max_sck_high_us"],
+        "powerdowns": run.stats["powerdowns"],
+        "sim_speed_x_realtime": round((seconds + 0.3) / wall, 2),
+    }
+
+
+def analog(rate_hz: int, seconds: float) -> dict:
+    """Streams the analog backend at ``rate_hz`` and measures the delivered rate and gaps."""
+    injections = [
+        Injection.command(0.05, p.set_backend_command(pc.BACKEND_ANALOG)),
+        Injection.command(0.1, p.set_analog_rate_command(rate_hz, 0)),
+        Injection.command(0.2, p.start_command()),
+    ]
+    samples = [s for s in run_for(seconds + 0.3, injections=injections).samples() if s.mcu_time_us > 0.3e6]
+    return {"set_hz": rate_hz, "frames": len(samples), "measured_hz": round(_rate(samples), 2), "gaps": _gaps(samples)}
+
+
+def run_benchmark(quick: bool = False) -> dict:
+    """Runs every firmware measurement; returns the figures."""
+    build()
+    seconds = 3.0 if quick else 10.0
+    sweep = [analog(rate, 1.0 if quick else 3.0) for rate in ANALOG_RATES_HZ]
+    gap_free = [r for r in sweep if r["gaps"] == 0]
+    sample_frame = p.encode_frame(p.Sample(0, 0, (0,) * 6))
+    return {
+        "size": size(),
+        "hx711_80": hx711(80, seconds),
+        "hx711_10": hx711(10, seconds),
+        "analog_sweep": sweep,
+        "analog_max_gap_free_hz": max((r["measured_hz"] for r in gap_free), default=0),
+        "sample_frame_bytes": len(sample_frame),
+        "line_limit_frames_per_s_simavr": round(250000 / 11 / len(sample_frame), 1),
+        "line_limit_frames_per_s_8n1": round(250000 / 10 / len(sample_frame), 1),
+    }
+
+
+def summary(result: dict) -> str:
+    """Human-readable lines for the terminal."""
+    s, h80, h10 = result["size"], result["hx711_80"], result["hx711_10"]
+    return "\n".join([
+        f"flash {s['flash_bytes']} / {s['flash_budget']} B, static RAM {s['ram_bytes']} / {s['ram_budget']} B",
+        f"HX711 80/s: {h80['measured_hz']} frames/s, {h80['gaps']} gaps, max PD_SCK high {h80['max_sck_high_us']} us",
+        f"HX711 10/s: {h10['measured_hz']} frames/s, {h10['gaps']} gaps",
+        f"analog: highest gap-free {result['analog_max_gap_free_hz']} frames/s "
+        f"(line limit {result['line_limit_frames_per_s_simavr']}/s in simavr)",
+        f"sample frame {result['sample_frame_bytes']} bytes on the wire",
+    ])  # fmt: skip

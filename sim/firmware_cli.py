@@ -1,0 +1,54 @@
+"""``shapesense firmware``: run the real firmware in simavr, for a fixed time or on a pseudo-terminal."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Adds the subcommand's arguments."""
+    sub = parser.add_subparsers(dest="action", required=True)
+    run_p = sub.add_parser("run", help="simulate a fixed time and summarise the stream")
+    run_p.add_argument("--seconds", type=float, default=5.0)
+    run_p.add_argument("--rate", type=float, default=80, help="HX711 RATE strap: 10 or 80 samples/s")
+    run_p.add_argument("--analog", type=int, metavar="HZ", help="use the analog backend at this rate")
+    run_p.add_argument("--out", type=Path, help="write the raw UART bytes here")
+    pty_p = sub.add_parser("pty", help="bridge the simulated UART to a pty until Ctrl-C")
+    pty_p.add_argument("--link", type=Path, required=True, help="symlink to create for the port")
+    pty_p.add_argument("--rate", type=float, default=80)
+    pty_p.add_argument("--eeprom", type=Path, help="EEPROM image kept across runs")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs the chosen action."""
+    from shapesense.host import protocol as p
+    from shapesense.host import protocol_constants as pc
+    from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for
+
+    if args.action == "pty":
+        with SimulatedBoard(args.link, rate_hz=args.rate, eeprom=args.eeprom):
+            print(f"simulated board on {args.link} (Ctrl-C to stop)", flush=True)
+            signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+            while True:
+                time.sleep(1)
+    injections = []
+    if args.analog:
+        injections += [
+            Injection.command(0.05, p.set_backend_command(pc.BACKEND_ANALOG)),
+            Injection.command(0.1, p.set_analog_rate_command(args.analog, 0)),
+        ]
+    injections.append(Injection.command(0.15, p.start_command()))
+    run_result = run_for(args.seconds, rate_hz=args.rate, injections=injections)
+    if args.out:
+        args.out.write_bytes(run_result.wire)
+    samples = run_result.samples()
+    print(f"{len(run_result.wire)} bytes, {len(samples)} sample frames, decoder: {run_result.decoder.stats}")
+    if len(samples) > 1:
+        span = (samples[-1].mcu_time_us - samples[0].mcu_time_us) / 1e6
+        print(f"frame rate {(len(samples) - 1) / span:.2f}/s, last: {samples[-1]}")
+    print(f"max PD_SCK high {run_result.stats['max_sck_high_us']:.2f} us")
+    return 0

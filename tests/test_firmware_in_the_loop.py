@@ -1,0 +1,172 @@
+"""The real firmware ELF in simavr, against emulated HX711 chips and ADC inputs (firmware/sim)."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import serial
+
+from shapesense.host import protocol as p
+from shapesense.host import protocol_constants as pc
+from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for
+
+pytestmark = pytest.mark.firmware
+START = Injection.command(0.2, p.start_command())
+
+
+def sequence_gaps(samples: list[p.Sample]) -> int:
+    """Frames missing between consecutive sample sequence numbers (16-bit wrap)."""
+    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:]))
+
+
+@pytest.fixture(scope="module")
+def long_run():
+    """60 simulated seconds at 80 samples/s, with a HELLO request at the end."""
+    return run_for(61.0, injections=[START, Injection.command(60.5, p.hello_command())])
+
+
+def test_values_come_back_bit_exact(long_run):
+    samples = long_run.samples()
+    for chip in range(6):
+        shifted_out = [v for _, c, v in long_run.readouts if c == chip]
+        streamed = [s.readings[chip] for s in samples if s.fresh_mask & (1 << chip)]
+        assert len(streamed) > 4000
+        start = shifted_out.index(streamed[0])
+        assert streamed == shifted_out[start : start + len(streamed)], f"chip {chip}"
+
+
+def test_no_sequence_gaps_over_sixty_seconds(long_run):
+    samples = long_run.samples()
+    assert samples[-1].mcu_time_us - samples[0].mcu_time_us >= 60e6
+    assert sequence_gaps(samples) == 0
+    assert long_run.decoder.stats.bad_frames == 0
+    assert all(s.fresh_mask == 0x3F and s.timeout_mask == 0 for s in samples)
+
+
+def test_measured_rate_within_two_percent(long_run):
+    samples = long_run.samples()
+    span_s = (samples[-1].mcu_time_us - samples[0].mcu_time_us) / 1e6
+    assert (len(samples) - 1) / span_s == pytest.approx(80.0, rel=0.02)
+    hello = long_run.of_type(p.Hello)[-1]
+    assert hello.sample_rate_hz == pytest.approx(80.0, rel=0.02)
+    assert hello.streaming
+
+
+def test_pd_sck_never_high_long_enough_to_power_down(long_run):
+    assert 0 < long_run.stats["max_sck_high_us"] < 50
+    assert long_run.stats["powerdowns"] == 0
+    assert all(chip["overwritten"] == 0 and chip["skipped"] == 0 for chip in long_run.stats["chips"])
+
+
+def test_ten_samples_per_second_strap():
+    run = run_for(4.0, rate_hz=10, injections=[START, Injection.command(3.5, p.hello_command())])
+    samples = run.samples()
+    assert sequence_gaps(samples) == 0
+    assert run.of_type(p.Hello)[-1].sample_rate_hz == pytest.approx(10.0, rel=0.02)
+    assert all(s.timeout_mask == 0 for s in samples)
+
+
+def test_hello_fields_and_patch_id_survive_reset_and_power_off(tmp_path):
+    eeprom = tmp_path / "eeprom.bin"
+    run = run_for(
+        1.5,
+        injections=[Injection.command(0.2, p.set_patch_id_command("SS-0042")), Injection.command(1.2, p.hello_command())],
+        reset_at=[0.6],
+        eeprom=eeprom,
+    )
+    hellos = run.of_type(p.Hello)
+    assert len(hellos) == 3  # boot, boot after the reset, and the answer to CMD_HELLO
+    assert hellos[0].patch_id == ""
+    assert hellos[1].patch_id == "SS-0042" and hellos[2].patch_id == "SS-0042"
+    assert p.Ack(pc.CMD_SET_PATCH_ID) in run.messages
+    first = hellos[2]
+    assert (first.protocol_version, first.channels, first.backend) == (pc.PROTOCOL_VERSION, 6, pc.BACKEND_HX711)
+    assert first.firmware_version == (0, 1, 0) and first.build_id != 0
+    # Power off: a new simulation with the same EEPROM image.
+    again = run_for(0.3, eeprom=eeprom)
+    assert again.of_type(p.Hello)[0].patch_id == "SS-0042"
+
+
+def test_malformed_commands_get_errors_while_streaming_continues():
+    body = bytes([pc.CMD_PING]) + (7).to_bytes(8, "little")
+    bad_crc = p.cobs_encode(body + (p.crc16_ccitt_false(body) ^ 0x8000).to_bytes(2, "little")) + b"\0"
+    injections = [
+        START,
+        Injection(1.0, p.raw_frame(0x7E, b"")),
+        Injection(1.2, bytes(bad_crc)),
+        Injection(1.4, p.raw_frame(pc.CMD_SET_BACKEND, b"\x09")),
+        Injection(1.6, p.raw_frame(pc.CMD_START, b"\x01\x02")),
+        Injection(1.8, b"\x13\x37" * 50 + b"\x00"),
+        Injection.command(2.0, p.ping_command(0x1122334455667788)),
+    ]
+    run = run_for(2.5, injections=injections)
+    errors = run.of_type(p.ErrorReply)
+    assert errors == [
+        p.ErrorReply(pc.ERR_UNKNOWN_COMMAND, 0x7E),
+        p.ErrorReply(pc.ERR_BAD_CRC, 0xFF),
+        p.ErrorReply(pc.ERR_BAD_VALUE, pc.CMD_SET_BACKEND),
+        p.ErrorReply(pc.ERR_BAD_LENGTH, pc.CMD_START),
+        p.ErrorReply(pc.ERR_BAD_FRAME, 0xFF),
+    ]
+    (pong,) = run.of_type(p.Pong)
+    assert pong.host_time == 0x1122334455667788 and 1.9e6 < pong.mcu_time_us < 2.1e6
+    samples = run.samples()
+    assert sequence_gaps(samples) == 0
+    assert samples[-1].mcu_time_us > 2.4e6
+
+
+def test_a_silent_chip_is_reported_timed_out_not_a_hang():
+    run = run_for(3.0, injections=[START], dead={3: 1.0})
+    samples = run.samples()
+    after = [s for s in samples if s.mcu_time_us > 1.2e6]
+    assert after and all(s.timeout_mask == 1 << 3 and s.fresh_mask == 0x3F & ~(1 << 3) for s in after)
+    assert sequence_gaps(samples) == 0
+    span_s = (after[-1].mcu_time_us - after[0].mcu_time_us) / 1e6
+    assert (len(after) - 1) / span_s == pytest.approx(80.0, rel=0.02)
+    assert len(run.of_type(p.Hello)) == 1  # no watchdog reset
+
+
+def test_all_chips_silent_still_streams_timeouts():
+    run = run_for(2.0, injections=[START], dead={c: 0.5 for c in range(6)})
+    late = [s for s in run.samples() if s.mcu_time_us > 1.0e6]
+    assert len(late) >= 5 and all(s.timeout_mask == 0x3F and s.fresh_mask == 0 for s in late)
+    assert len(run.of_type(p.Hello)) == 1
+
+
+def test_analog_backend_rate_and_values():
+    mv = [0, 1000, 2500, 2600, 4000, 5000]
+    injections = [
+        Injection.command(0.1, p.set_backend_command(pc.BACKEND_ANALOG)),
+        Injection.command(0.15, p.set_analog_rate_command(500, 4)),
+        START,
+    ]
+    run = run_for(2.2, injections=injections, adc_mv=mv)
+    samples = [s for s in run.samples() if s.mcu_time_us > 0.3e6]
+    span_s = (samples[-1].mcu_time_us - samples[0].mcu_time_us) / 1e6
+    assert (len(samples) - 1) / span_s == pytest.approx(500.0, rel=0.02)
+    assert sequence_gaps(samples) == 0
+    expected = [int(v * 1024 / 5000) * 64 - 32768 for v in mv]
+    expected = [min(e, 1023 * 64 - 32768) for e in expected]
+    last = samples[-1]
+    assert list(last.readings) == pytest.approx(expected, abs=64)
+    assert last.saturated_mask == 0b100001 and last.fresh_mask == 0x3F
+
+
+@pytest.mark.slow
+def test_pyserial_talks_to_the_simulated_board_on_a_pty(tmp_path):
+    link = tmp_path / "ttyPATCH"
+    with SimulatedBoard(link) as board:
+        board.set_values([1000, -2000, 3000, -4000, 5000, -6000])
+        with serial.Serial(str(link), baudrate=pc.BAUD_RATE, timeout=0.2) as port:
+            decoder = p.FrameDecoder()
+            port.write(p.encode_frame(p.hello_command()) + p.encode_frame(p.start_command()))
+            got: list = []
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and len([m for m in got if isinstance(m, p.Sample)]) < 20:
+                got += decoder.feed(port.read(256))
+        hello = next(m for m in got if isinstance(m, p.Hello))
+        assert hello.protocol_version == pc.PROTOCOL_VERSION
+        samples = [m for m in got if isinstance(m, p.Sample)]
+        assert samples[-1].readings == (1000, -2000, 3000, -4000, 5000, -6000)
+    assert not link.exists()
