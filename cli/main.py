@@ -16,8 +16,12 @@ from shapesense import __version__
 
 # name -> (module implementing it, one-line help). Order is the order shown in --help.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "protocol": ("shapesense.host.protocol_cli", "decode a captured byte stream or regenerate protocol files"),
+    "protocol": (
+        "shapesense.host.protocol_cli",
+        "decode a captured byte stream or regenerate protocol files",
+    ),
     "firmware": ("shapesense.sim.firmware_cli", "run the real firmware in the simavr AVR simulator"),
+    "demo": ("shapesense.demo", "the firmware in simavr, read live over a pty"),
     "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),
 }
 

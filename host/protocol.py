@@ -203,9 +203,18 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
         patch_id = message.patch_id.encode("ascii").ljust(pc.PATCH_ID_BYTES, b"\0")
         rate = round(message.sample_rate_hz * 100)
         return message.TYPE, _HELLO.pack(
-            message.protocol_version, major, minor, patch, message.build_id, message.backend,
-            message.channels, rate, int(message.streaming), message.reset_cause, patch_id,
-        )  # fmt: skip
+            message.protocol_version,
+            major,
+            minor,
+            patch,
+            message.build_id,
+            message.backend,
+            message.channels,
+            rate,
+            int(message.streaming),
+            message.reset_cause,
+            patch_id,
+        )
     if isinstance(message, Sample):
         readings = b"".join(int(r).to_bytes(3, "little", signed=True) for r in message.readings)
         status = bytes([message.fresh_mask, message.timeout_mask, message.saturated_mask])

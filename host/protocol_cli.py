@@ -30,7 +30,9 @@ def run(args: argparse.Namespace) -> int:
             continue
         shown += 1
         if args.json:
-            body = {"error": str(item)} if isinstance(item, FrameError) else {"class": type(item).__name__, **asdict(item)}
+            body = (
+                {"error": str(item)} if isinstance(item, FrameError) else {"class": type(item).__name__, **asdict(item)}
+            )
             print(json.dumps(body, default=lambda b: b.hex()))
         else:
             print(item)

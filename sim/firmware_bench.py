@@ -14,7 +14,7 @@ ANALOG_RATES_HZ = [500, 600, 650, 700, 725, 750, 800, 900, 1000]
 
 
 def _gaps(samples: list[p.Sample]) -> int:
-    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:]))
+    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:], strict=False))
 
 
 def _rate(samples: list[p.Sample]) -> float:
@@ -52,7 +52,12 @@ def analog(rate_hz: int, seconds: float) -> dict:
         Injection.command(0.2, p.start_command()),
     ]
     samples = [s for s in run_for(seconds + 0.3, injections=injections).samples() if s.mcu_time_us > 0.3e6]
-    return {"set_hz": rate_hz, "frames": len(samples), "measured_hz": round(_rate(samples), 2), "gaps": _gaps(samples)}
+    return {
+        "set_hz": rate_hz,
+        "frames": len(samples),
+        "measured_hz": round(_rate(samples), 2),
+        "gaps": _gaps(samples),
+    }
 
 
 def run_benchmark(quick: bool = False) -> dict:
@@ -77,11 +82,14 @@ def run_benchmark(quick: bool = False) -> dict:
 def summary(result: dict) -> str:
     """Human-readable lines for the terminal."""
     s, h80, h10 = result["size"], result["hx711_80"], result["hx711_10"]
-    return "\n".join([
-        f"flash {s['flash_bytes']} / {s['flash_budget']} B, static RAM {s['ram_bytes']} / {s['ram_budget']} B",
-        f"HX711 80/s: {h80['measured_hz']} frames/s, {h80['gaps']} gaps, max PD_SCK high {h80['max_sck_high_us']} us",
-        f"HX711 10/s: {h10['measured_hz']} frames/s, {h10['gaps']} gaps",
-        f"analog: highest gap-free {result['analog_max_gap_free_hz']} frames/s "
-        f"(line limit {result['line_limit_frames_per_s_simavr']}/s in simavr)",
-        f"sample frame {result['sample_frame_bytes']} bytes on the wire",
-    ])  # fmt: skip
+    return "\n".join(
+        [
+            f"flash {s['flash_bytes']} / {s['flash_budget']} B, static RAM {s['ram_bytes']} / {s['ram_budget']} B",
+            f"HX711 80/s: {h80['measured_hz']} frames/s, {h80['gaps']} gaps, "
+            f"max PD_SCK high {h80['max_sck_high_us']} us",
+            f"HX711 10/s: {h10['measured_hz']} frames/s, {h10['gaps']} gaps",
+            f"analog: highest gap-free {result['analog_max_gap_free_hz']} frames/s "
+            f"(line limit {result['line_limit_frames_per_s_simavr']}/s in simavr)",
+            f"sample frame {result['sample_frame_bytes']} bytes on the wire",
+        ]
+    )

@@ -105,7 +105,15 @@ def run_for(
         if values:
             values_file = tmp_path / "values.txt"
             values_file.write_text("".join(" ".join(str(int(v)) for v in row) + "\n" for row in values))
-        args = [str(HARNESS), "--elf", str(ELF), "--seconds", str(seconds), "--out", str(tmp_path / "uart.bin")]
+        args = [
+            str(HARNESS),
+            "--elf",
+            str(ELF),
+            "--seconds",
+            str(seconds),
+            "--out",
+            str(tmp_path / "uart.bin"),
+        ]
         args += ["--stats", str(tmp_path / "stats.json"), "--readout-log", str(tmp_path / "readouts.txt")]
         args += _options(rate_hz, list(injections), list(reset_at), dead or {}, adc_mv, values_file, eeprom)
         result = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)

@@ -23,6 +23,9 @@ def test_no_subcommand_prints_help_and_fails(capsys):
 
 
 def test_help_does_not_import_torch_or_opencv():
-    probe = "import sys; from shapesense.main import build_parser; build_parser(); print('torch' in sys.modules, 'cv2' in sys.modules)"
+    probe = (
+        "import sys; from shapesense.main import build_parser; build_parser(); "
+        "print('torch' in sys.modules, 'cv2' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True).stdout
     assert out.split() == ["False", "False"]

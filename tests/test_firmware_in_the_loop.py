@@ -6,7 +6,6 @@ import time
 
 import pytest
 import serial
-
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for
@@ -17,7 +16,7 @@ START = Injection.command(0.2, p.start_command())
 
 def sequence_gaps(samples: list[p.Sample]) -> int:
     """Frames missing between consecutive sample sequence numbers (16-bit wrap)."""
-    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:]))
+    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:], strict=False))
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +70,10 @@ def test_hello_fields_and_patch_id_survive_reset_and_power_off(tmp_path):
     eeprom = tmp_path / "eeprom.bin"
     run = run_for(
         1.5,
-        injections=[Injection.command(0.2, p.set_patch_id_command("SS-0042")), Injection.command(1.2, p.hello_command())],
+        injections=[
+            Injection.command(0.2, p.set_patch_id_command("SS-0042")),
+            Injection.command(1.2, p.hello_command()),
+        ],
         reset_at=[0.6],
         eeprom=eeprom,
     )
@@ -81,7 +83,11 @@ def test_hello_fields_and_patch_id_survive_reset_and_power_off(tmp_path):
     assert hellos[1].patch_id == "SS-0042" and hellos[2].patch_id == "SS-0042"
     assert p.Ack(pc.CMD_SET_PATCH_ID) in run.messages
     first = hellos[2]
-    assert (first.protocol_version, first.channels, first.backend) == (pc.PROTOCOL_VERSION, 6, pc.BACKEND_HX711)
+    assert (first.protocol_version, first.channels, first.backend) == (
+        pc.PROTOCOL_VERSION,
+        6,
+        pc.BACKEND_HX711,
+    )
     assert first.firmware_version == (0, 1, 0) and first.build_id != 0
     # Power off: a new simulation with the same EEPROM image.
     again = run_for(0.3, eeprom=eeprom)

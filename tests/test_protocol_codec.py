@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 

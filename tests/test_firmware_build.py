@@ -1,0 +1,40 @@
+"""The firmware builds within budget, and the PlatformIO file is valid for users with the internet."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+FIRMWARE = Path(__file__).resolve().parents[1] / "firmware"
+
+
+def test_size_within_budget():
+    out = subprocess.run(["make", "-s", "-C", FIRMWARE, "size"], check=True, capture_output=True, text=True).stdout
+    report = json.loads(out.strip().splitlines()[-1])
+    assert 0 < report["flash_bytes"] < 16384
+    assert 0 < report["ram_bytes"] < 1024
+    assert (FIRMWARE / "build" / "shapesense.hex").stat().st_size > 0
+
+
+def test_firmware_uses_no_heap():
+    symbols = subprocess.run(
+        ["avr-nm", FIRMWARE / "build" / "shapesense.elf"], check=True, capture_output=True, text=True
+    ).stdout
+    assert " malloc" not in symbols and " free" not in symbols
+
+
+def test_platformio_config_has_uno_and_nano():
+    pio = Path(sys.executable).parent / "pio"
+    if not pio.exists():
+        pio = shutil.which("pio")
+    if not pio:
+        pytest.skip("platformio is not installed (make setup installs it)")
+    result = subprocess.run([pio, "project", "config", "--json-output"], cwd=FIRMWARE, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    envs = [section for section, _ in json.loads(result.stdout)]
+    assert "env:uno" in envs and "env:nano" in envs
