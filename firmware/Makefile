@@ -61,7 +61,7 @@ $(ELF): $(APP_OBJ) $(BUILD)/core.a
 $(HEX): $(ELF)
 	avr-objcopy -O ihex -R .eeprom $< $@
 
-size: $(ELF)
+size: $(ELF) $(HEX)
 	@python3 ../tools/firmware_size.py $(ELF) $(FLASH_BUDGET) $(RAM_BUDGET)
 
 $(BUILD)/test_codec: test/test_codec.cpp src/protocol/codec.cpp $(HEADERS)
