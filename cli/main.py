@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "decode a captured byte stream or regenerate protocol files",
     ),
     "firmware": ("shapesense.sim.firmware_cli", "run the real firmware in the simavr AVR simulator"),
+    "sim": ("shapesense.sim.sim_cli", "the digital twin: simulated datasets and sensor arrays"),
     "demo": ("shapesense.demo", "the firmware in simavr, read live over a pty"),
     "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),
 }

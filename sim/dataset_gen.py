@@ -1,0 +1,33 @@
+"""Simulated datasets: random deformations of the twin's plate read through one sensor array."""
+
+from __future__ import annotations
+
+import numpy as np
+from shapesense.models.dataset import Dataset
+from shapesense.sim import plate
+from shapesense.sim.sensor_array import ArrayParams, Electronics, gauge_strains
+
+SAMPLE_PERIOD_S = 1 / 80  # HX711 at 80 samples/s
+
+
+def generate(params: ArrayParams, samples: int, seed: int, flat_fraction: float = 0.03) -> Dataset:
+    """`samples` labelled samples of array `params`; the same seed gives the same dataset."""
+    rng = np.random.default_rng(seed)
+    electronics = Electronics(params, np.random.default_rng(seed + 1_000_003))
+    families = list(plate.FAMILIES)
+    strains = np.zeros((samples, 6))
+    points = np.zeros((samples, 20, 3))
+    family = np.zeros(samples, np.int8)
+    level = np.zeros(samples, np.int8)
+    for i in range(samples):
+        if rng.random() < flat_fraction:
+            deformation = plate.FLAT
+            family[i], level[i] = -1, 0
+        else:
+            deformation = plate.random_deformation(rng)
+            family[i], level[i] = families.index(deformation.family), deformation.level
+        strains[i] = gauge_strains(deformation, params)
+        points[i] = plate.feature_points(deformation)
+    counts = electronics.counts(strains, SAMPLE_PERIOD_S)
+    metadata = {"source": "twin", "seed": seed, "families": families, "array": params.to_json()}
+    return Dataset(counts, points, np.arange(samples) * SAMPLE_PERIOD_S, params.array_id, family, level, metadata)

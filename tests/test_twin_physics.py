@@ -1,0 +1,120 @@
+"""Physics sanity of the digital twin's plate, gauges and electronics, and the dataset format."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapesense.models.dataset import Dataset, DatasetError
+from shapesense.sim import dataset_gen, plate
+from shapesense.sim.sensor_array import ArrayParams, Electronics, builtin_array, gauge_layout, gauge_strains
+
+REFERENCE = ArrayParams()  # the ideal layout, no variations
+
+
+def bend(kappa: float, phi: float = 0.0) -> plate.Deformation:
+    return plate.Deformation("bend_long", 1, (("bend", kappa, (phi,)),))
+
+
+def test_numbering_puts_point_11_next_to_the_centre():
+    st = plate.feature_points_flat()
+    assert st.shape == (20, 2)
+    assert np.allclose(st[10], [0.0, 6.0])  # point 11: centre column, 6 mm off centre
+    assert np.allclose(st[:4, 0], -24.0) and np.allclose(st[:4, 1], [-18, -6, 6, 18])  # column 1 first
+    assert np.allclose(plate.feature_points(plate.FLAT)[10], 0.0)
+
+
+def test_flat_patch_gives_zero_strain():
+    assert np.allclose(gauge_strains(plate.FLAT, REFERENCE), 0.0)
+
+
+def test_bending_along_one_axis_flips_sign_across_it():
+    up, down = gauge_strains(bend(1 / 60), REFERENCE), gauge_strains(bend(-1 / 60), REFERENCE)
+    assert np.all(up[[0, 3]] > 0) and np.allclose(up, -down)
+    # Radial gauges at 0° and 180° lie along the bend: ε = (t/2)κ exactly for a pure bend.
+    assert up[0] == pytest.approx(0.3 / 60, rel=1e-6)
+
+
+def test_strain_is_linear_in_curvature_for_small_bends():
+    base = gauge_strains(bend(1e-4, 0.3), REFERENCE)
+    for k in (2, 5, 10):
+        assert np.allclose(gauge_strains(bend(k * 1e-4, 0.3), REFERENCE), k * base, rtol=1e-9, atol=1e-15)
+
+
+def test_twist_is_seen_by_the_sixty_degree_gauges_only():
+    strains = gauge_strains(plate.Deformation("twist", 1, (("twist", 1e-3, ()),)), REFERENCE)
+    assert abs(strains[0]) < 1e-12 and abs(strains[3]) < 1e-12
+    assert strains[1] == pytest.approx(-strains[2]) and abs(strains[1]) > 1e-5
+
+
+@pytest.mark.parametrize("family", plate.FAMILIES)
+def test_inextensibility_keeps_neighbour_distances_within_one_percent(family):
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        points = plate.feature_points(plate.random_deformation(rng, family, level=5))
+        grid = points.reshape(plate.GRID_COLUMNS, plate.GRID_ROWS, 3)
+        along_s = np.linalg.norm(np.diff(grid, axis=0), axis=-1)
+        along_t = np.linalg.norm(np.diff(grid, axis=1), axis=-1)
+        assert np.allclose(along_s, plate.GRID_SPACING_MM, rtol=0.01)
+        assert np.allclose(along_t, plate.GRID_SPACING_MM, rtol=0.01)
+
+
+def test_bending_moves_points_in_plane_too():
+    points = plate.feature_points(bend(1 / 50))
+    flat = plate.feature_points(plate.FLAT)
+    assert abs(points[0, 0]) < abs(flat[0, 0]) - 0.1  # the ends pull in
+    assert points[0, 2] > 5.0
+
+
+def test_gauge_layout_is_sixty_degrees_around_the_centre():
+    centres, axis = gauge_layout(REFERENCE)
+    assert np.allclose(np.linalg.norm(centres, axis=1), 14.0)
+    assert np.allclose(np.diff(np.rad2deg(axis)), 60.0)
+
+
+def test_electronics_counts_scale_and_saturate():
+    electronics = Electronics(ArrayParams(noise_counts=0.0, drift_counts_per_s=0.0), np.random.default_rng(0))
+    counts = electronics.counts(np.array([[1e-3, -1e-3, 0, 0.02, -0.02, 0]]))[0]
+    assert counts[0] == pytest.approx(1e-3 * 2 / 4 / (0.5 / 128) * 2**23, abs=1)
+    assert counts[1] == -counts[0] and counts[2] == 0
+    assert counts[3] == 2**23 - 1 and counts[4] == -(2**23)
+
+
+def test_arrays_differ_and_round_trip_through_json(tmp_path):
+    a, c = builtin_array("a"), builtin_array("c")
+    assert a.gain != c.gain and a.position_error_mm != c.position_error_mm
+    path = tmp_path / "c.json"
+    path.write_text(c.to_json())
+    assert ArrayParams.load(path) == c
+    with pytest.raises(ValueError):
+        builtin_array("z")
+
+
+def test_datasets_are_reproducible_from_the_seed_and_round_trip(tmp_path):
+    params = builtin_array("b")
+    one, two = dataset_gen.generate(params, 200, seed=3), dataset_gen.generate(params, 200, seed=3)
+    assert np.array_equal(one.strain_counts, two.strain_counts) and np.array_equal(one.points_mm, two.points_mm)
+    assert not np.array_equal(one.strain_counts, dataset_gen.generate(params, 200, seed=4).strain_counts)
+    path = tmp_path / "b.npz"
+    one.save(path)
+    back = Dataset.load(path)
+    assert back.content_hash() == one.content_hash() and back.array_id == "b"
+    assert np.allclose(back.points_mm[:, 10], 0.0)
+    assert set(np.unique(back.family)) <= set(range(-1, len(plate.FAMILIES)))
+
+
+def test_a_corrupt_dataset_file_gives_a_clear_error(tmp_path):
+    path = tmp_path / "broken.npz"
+    path.write_bytes(b"not a zip file")
+    with pytest.raises(DatasetError, match="cannot read dataset"):
+        Dataset.load(path)
+
+
+def test_sim_dataset_command_writes_a_custom_array(tmp_path, capsys):
+    from shapesense.main import main
+
+    params = tmp_path / "mine.json"
+    assert main(["sim", "array", "d", "--out", str(params)]) == 0
+    out = tmp_path / "mine.npz"
+    assert main(["sim", "dataset", "--array-params", str(params), "--samples", "50", "--out", str(out)]) == 0
+    assert len(Dataset.load(out)) == 50 and Dataset.load(out).array_id == "d"
+    assert main(["sim", "dataset", "--array", "nope", "--out", str(out)]) == 2
