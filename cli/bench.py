@@ -12,6 +12,7 @@ from pathlib import Path
 # name -> module with run_benchmark(quick) -> dict and summary(dict) -> str
 BENCHMARKS = {
     "firmware": "shapesense.sim.firmware_bench",
+    "twin": "shapesense.sim.twin_bench",
 }
 
 

@@ -29,3 +29,22 @@ def test_help_does_not_import_torch_or_opencv():
     )
     out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_bench_writes_its_figures_as_json(tmp_path):
+    import json
+
+    assert main(["bench", "--only", "twin", "--quick", "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "twin.json").read_text())
+    assert result["a"]["samples"] == 1285 and result["a"]["seconds"] > 0
+    assert result["_meta"]["benchmark"] == "twin"
+
+
+def test_protocol_command_decodes_a_capture(tmp_path, capsys):
+    from shapesense.host import protocol as p
+
+    capture = tmp_path / "capture.bin"
+    capture.write_bytes(p.encode_frame(p.Sample(5, 6, (1, 2, 3, 4, 5, 6))) + b"\x01\x02\x00")
+    assert main(["protocol", str(capture), "--json"]) == 1  # one bad frame
+    out = capsys.readouterr()
+    assert '"class": "Sample"' in out.out and '"framing_errors": 1' in out.err
