@@ -275,8 +275,8 @@ def encode_frame(message: Message) -> bytes:
     return cobs_encode(body) + b"\0"
 
 
-def decode_frame(encoded: bytes) -> Message:
-    """Decodes one frame without its delimiter; raises FrameError on any fault."""
+def decode_raw_frame(encoded: bytes) -> tuple[int, bytes]:
+    """Checks framing and CRC of one frame without its delimiter; returns (type, payload) or raises FrameError."""
     if not encoded:
         raise FrameError("framing_errors", "empty frame")
     if len(encoded) > pc.MAX_ENCODED_BYTES - 1:
@@ -290,7 +290,12 @@ def decode_frame(encoded: bytes) -> Message:
     (crc,) = struct.unpack_from("<H", body, len(body) - 2)
     if crc16_ccitt_false(body[:-2]) != crc:
         raise FrameError("crc_errors", "CRC mismatch", encoded)
-    return decode_payload(body[0], body[1:-2])
+    return body[0], body[1:-2]
+
+
+def decode_frame(encoded: bytes) -> Message:
+    """Decodes one frame without its delimiter; raises FrameError on any fault."""
+    return decode_payload(*decode_raw_frame(encoded))
 
 
 # Encoded length (without delimiter) of each fixed-size device → host frame: type + payload + CRC + 1.

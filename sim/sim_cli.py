@@ -18,6 +18,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     ds.add_argument("--samples", type=int, default=6400)
     ds.add_argument("--seed", type=int, default=1)
     ds.add_argument("--out", type=Path, required=True)
+    dev = sub.add_parser("device", help="a virtual patch on a pty, streaming until stopped")
+    dev.add_argument("--link", type=Path, required=True, help="symlink to create for the port")
+    dev.add_argument("--array", default="a", help="built-in array a, b, c or d")
+    dev.add_argument("--array-params", type=Path, help="JSON parameter file of a custom array")
+    dev.add_argument("--rate", type=float, default=80.0, help="frames per second (10, 80 or faster)")
+    dev.add_argument("--seed", type=int, default=0)
+    dev.add_argument("--patch-id", default="", help="the patch id it reports (default: unset)")
+    dev.add_argument("--corrupt-rate", type=float, default=0.0, help="probability per byte of a flipped bit")
+    dev.add_argument("--drop-rate", type=float, default=0.0, help="probability per byte of dropping it")
+    dev.add_argument("--garbage-every", type=float, default=0.0, help="seconds between garbage bursts")
+    dev.add_argument("--freeze-channel", type=int, help="this channel repeats its first reading")
+    dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
     ap = sub.add_parser("array", help="write a built-in array's parameters as JSON, to edit into a custom one")
     ap.add_argument("array_id", help="a, b, c or d")
     ap.add_argument("--out", type=Path, help="file to write (default: stdout)")
@@ -40,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, TypeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if args.action == "device":
+        return _run_device(args, params)
     if args.samples < 1:
         print("error: --samples must be at least 1", file=sys.stderr)
         return 2
@@ -47,4 +61,27 @@ def run(args: argparse.Namespace) -> int:
     dataset = dataset_gen.generate(params, args.samples, args.seed)
     dataset.save(args.out)
     print(f"{args.out}: {len(dataset)} samples of array {params.array_id} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _run_device(args: argparse.Namespace, params) -> int:
+    """Serves the virtual patch until SIGINT/SIGTERM."""
+    import signal
+
+    from shapesense.sim.virtual_device import Faults, VirtualPatch
+
+    faults = Faults(
+        args.corrupt_rate, args.drop_rate, args.garbage_every, 40, args.freeze_channel, args.saturate_channel
+    )
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    with VirtualPatch(
+        args.link, array=params, rate_hz=args.rate, seed=args.seed, patch_id=args.patch_id, faults=faults
+    ):
+        print(f"virtual patch (array {params.array_id}) on {args.link} -> {args.link.resolve()}", flush=True)
+        try:
+            while not stop:
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            pass
     return 0

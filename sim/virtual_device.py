@@ -1,0 +1,280 @@
+"""A virtual patch on a pseudo-terminal: speaks the wire protocol exactly as the firmware does.
+
+The strain comes from the twin (plate → gauges → bridges → HX711 counts) driven by a smooth random
+sequence of deformations. Faults can be injected for tests: corrupted, dropped and garbage bytes, a
+frozen or saturated channel, and unplugging (the pty disappears and comes back, as a USB unplug does).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import pty
+import select
+import struct
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from shapesense.host import protocol as p
+from shapesense.host import protocol_constants as pc
+from shapesense.sim import plate
+from shapesense.sim.sensor_array import ArrayParams, Electronics, builtin_array, gauge_strains
+
+FIRMWARE_VERSION = (0, 1, 0)
+BUILD_ID = 0x7717_0001  # marks the Python twin (the real firmware reports its source hash)
+
+
+@dataclass
+class Faults:
+    """What to do to the byte stream and the channels; all off by default."""
+
+    corrupt_rate: float = 0.0  # probability per byte of flipping one bit
+    drop_rate: float = 0.0  # probability per byte of dropping it
+    garbage_every_s: float = 0.0  # a burst of random bytes this often (0: never)
+    garbage_bytes: int = 40
+    frozen_channel: int | None = None  # this channel repeats its first reading
+    saturated_channel: int | None = None  # this channel reads the ADC's positive limit
+
+
+class DeformationSequence:
+    """A smooth random sequence: blends from one random deformation to the next over `hold_s` seconds."""
+
+    def __init__(self, rng: np.random.Generator, hold_s: float = 1.5):
+        self.rng = rng
+        self.hold_s = hold_s
+        self._from, self._to = plate.FLAT, plate.random_deformation(rng)
+        self._start = 0.0
+
+    def at(self, t_s: float) -> plate.Deformation:
+        """The deformation at time t_s (calls must not go back in time)."""
+        while t_s - self._start >= self.hold_s:
+            self._from, self._to = self._to, plate.random_deformation(self.rng)
+            self._start += self.hold_s
+        a = 0.5 - 0.5 * np.cos(np.pi * (t_s - self._start) / self.hold_s)  # eased blend
+        terms = tuple((k, (1 - a) * amp, q) for k, amp, q in self._from.terms)
+        terms += tuple((k, a * amp, q) for k, amp, q in self._to.terms)
+        return plate.Deformation(self._to.family, self._to.level, terms)
+
+
+@dataclass(frozen=True)
+class SentSample:
+    """Ground truth of one sample frame the device produced."""
+
+    sequence: int
+    counts: tuple[int, ...]
+    points_mm: np.ndarray  # (20, 3), relative to point 11
+
+
+class VirtualPatch:
+    """The virtual device; `start()` serves it on a pty, `link` is a stable symlink to the port."""
+
+    def __init__(
+        self,
+        link: Path,
+        *,
+        array: ArrayParams | None = None,
+        rate_hz: float = 80.0,
+        seed: int = 0,
+        patch_id: str = "",
+        faults: Faults | None = None,
+        history: int = 4096,
+    ):
+        self.link = Path(link)
+        self.array = array or builtin_array("a")
+        self.rate_hz = rate_hz
+        self.patch_id = patch_id
+        self.faults = faults or Faults()
+        self.sent: collections.deque[SentSample] = collections.deque(maxlen=history)
+        self.streaming = False
+        self.sequence = 0
+        self._rng = np.random.default_rng(seed)
+        self._electronics = Electronics(self.array, np.random.default_rng(seed + 1))
+        self._motion = DeformationSequence(np.random.default_rng(seed + 2))
+        self._rx = b""
+        self._master = self._slave = -1
+        self._plugged = threading.Event()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._t0 = time.monotonic()
+        self._frozen: int | None = None
+
+    # ------------------------------------------------------------ lifecycle
+
+    def start(self) -> VirtualPatch:
+        """Creates the pty and the link, sends HELLO (as at boot), and serves in a thread."""
+        self.plug()
+        self._thread = threading.Thread(target=self._serve, name="virtual-patch", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stops serving and removes the port."""
+        self._stop.set()
+        if self._thread:
+            self._thread.join(timeout=5)
+        self.unplug()
+
+    def plug(self) -> None:
+        """Connects: a new pty appears behind the link; the device boots (HELLO, not streaming)."""
+        with self._lock:
+            if self._plugged.is_set():
+                return
+            self._master, self._slave = pty.openpty()
+            tty.setraw(self._slave)
+            os.set_blocking(self._master, False)
+            tmp = self.link.with_name(self.link.name + ".tmp")
+            tmp.unlink(missing_ok=True)
+            tmp.symlink_to(os.ttyname(self._slave))
+            tmp.replace(self.link)
+            self.streaming = False
+            self._rx = b""
+            self._plugged.set()
+        self._send(p.encode_frame(self._hello()))
+
+    def unplug(self) -> None:
+        """Disconnects as a USB unplug does: the port disappears and open handles fail."""
+        with self._lock:
+            if not self._plugged.is_set():
+                return
+            self._plugged.clear()
+            self.link.unlink(missing_ok=True)
+            for fd in (self._master, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            self._master = self._slave = -1
+
+    def __enter__(self) -> VirtualPatch:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------ protocol
+
+    def _hello(self) -> p.Hello:
+        return p.Hello(
+            pc.PROTOCOL_VERSION,
+            FIRMWARE_VERSION,
+            BUILD_ID,
+            pc.BACKEND_HX711,
+            pc.CHANNELS,
+            self.rate_hz,
+            self.streaming,
+            1,
+            self.patch_id,
+        )
+
+    def _handle(self, command: p.Command) -> bytes:
+        error = p.command_error(command)
+        if error:
+            return p.encode_frame(p.ErrorReply(error, command.type))
+        if command.type == pc.CMD_HELLO:
+            return p.encode_frame(self._hello())
+        if command.type == pc.CMD_PING:
+            (host_time,) = struct.unpack("<Q", command.payload)
+            return p.encode_frame(p.Pong(host_time, self._mcu_us()))
+        if command.type == pc.CMD_START:
+            self.streaming = True
+        elif command.type == pc.CMD_STOP:
+            self.streaming = False
+        elif command.type == pc.CMD_SET_PATCH_ID:
+            self.patch_id = command.payload.decode("ascii")
+        return p.encode_frame(p.Ack(command.type))
+
+    def _receive(self, data: bytes) -> None:
+        """Splits host bytes into frames and answers each as the firmware does (validate_command)."""
+        self._rx += data
+        *frames, self._rx = self._rx.split(b"\0")
+        if len(self._rx) > pc.MAX_ENCODED_BYTES:
+            self._rx = b""
+            frames.append(b"\xff" * (pc.MAX_ENCODED_BYTES + 1))  # overlong: answered as a bad frame
+        for chunk in frames:
+            if not chunk:
+                continue
+            try:
+                msg_type, payload = p.decode_raw_frame(chunk)
+            except p.FrameError as error:
+                code = pc.ERR_BAD_CRC if error.kind == "crc_errors" else pc.ERR_BAD_FRAME
+                self._send(p.encode_frame(p.ErrorReply(code, 0xFF)))
+                continue
+            self._send(self._handle(p.Command(msg_type, payload)))
+
+    def _mcu_us(self) -> int:
+        return int((time.monotonic() - self._t0) * 1e6) & 0xFFFFFFFF
+
+    def _sample(self, t_s: float) -> bytes:
+        deformation = self._motion.at(t_s)
+        counts = self._electronics.counts(gauge_strains(deformation, self.array)[None, :], 1 / self.rate_hz)[0]
+        saturated = 0
+        if self.faults.frozen_channel is not None:
+            c = self.faults.frozen_channel
+            self._frozen = int(counts[c]) if self._frozen is None else self._frozen
+            counts[c] = self._frozen
+        if self.faults.saturated_channel is not None:
+            counts[self.faults.saturated_channel] = 0x7FFFFF
+        for c in range(pc.CHANNELS):
+            if counts[c] in (0x7FFFFF, -0x800000):
+                saturated |= 1 << c
+        sample = p.Sample(self.sequence & 0xFFFF, self._mcu_us(), tuple(int(v) for v in counts), 0x3F, 0, saturated)
+        self.sent.append(SentSample(sample.sequence, sample.readings, plate.feature_points(deformation)))
+        self.sequence += 1
+        return p.encode_frame(sample)
+
+    # ------------------------------------------------------------ I/O
+
+    def _damage(self, data: bytes) -> bytes:
+        f = self.faults
+        if not (f.corrupt_rate or f.drop_rate):
+            return data
+        out = bytearray()
+        for byte in data:
+            if f.drop_rate and self._rng.random() < f.drop_rate:
+                continue
+            if f.corrupt_rate and self._rng.random() < f.corrupt_rate:
+                byte ^= 1 << int(self._rng.integers(8))
+            out.append(byte)
+        return bytes(out)
+
+    def _send(self, data: bytes) -> None:
+        with self._lock:
+            if self._master < 0:
+                return
+            try:
+                os.write(self._master, self._damage(data))
+            except OSError:
+                pass  # nobody reading, or the buffer is full: the bytes are lost, as on a real line
+
+    def _serve(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_sample = time.monotonic()
+        next_garbage = time.monotonic() + (self.faults.garbage_every_s or 1e12)
+        while not self._stop.is_set():
+            if not self._plugged.wait(timeout=0.05):
+                next_sample = time.monotonic()
+                continue
+            now = time.monotonic()
+            timeout = max(0.0, min(next_sample, next_garbage) - now)
+            master = self._master
+            if master < 0:
+                continue
+            try:
+                readable, _, _ = select.select([master], [], [], timeout)
+                data = os.read(master, 512) if readable else b""
+            except (OSError, ValueError):
+                continue
+            self._receive(data)
+            now = time.monotonic()
+            if now >= next_garbage:
+                next_garbage = now + self.faults.garbage_every_s
+                self._send(bytes(self._rng.integers(1, 256, self.faults.garbage_bytes, dtype=np.uint8)))
+            if now >= next_sample:
+                next_sample = max(next_sample + period, now - period)  # keep the rate; no bursts after a stall
+                if self.streaming:
+                    self._send(self._sample(now - self._t0))
