@@ -1,13 +1,13 @@
 """``shapesense demo``: the patch firmware running in simavr on a pty, read live over pyserial.
 
-The six emulated bridges are driven with a slow bending sweep; the demo identifies the board
-(HELLO), starts streaming and shows the readings, the frame rate and the link counters as text.
+The six emulated HX711s are fed by the digital twin (a smooth random sequence of deformations read
+through array a's gauges and bridges); the demo identifies the board (HELLO), starts streaming and
+shows the readings, the frame rate and the link counters as text.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 import tempfile
 import time
 from pathlib import Path
@@ -19,11 +19,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=80, help="HX711 RATE strap: 10 or 80 samples/s")
 
 
-def _sweep(t: float) -> list[int]:
-    """Bridge counts for a bend rolling around the patch: gauge c at 60° steps sees cos(angle - c·60°)."""
-    amplitude = 400_000 * math.sin(2 * math.pi * 0.2 * t)
-    angle = 2 * math.pi * 0.05 * t
-    return [round(amplitude * math.cos(angle - c * math.pi / 3)) for c in range(6)]
+class _TwinFeed:
+    """HX711 counts from the twin: plate deformation -> gauge strain -> bridge -> counts."""
+
+    def __init__(self, seed: int = 0):
+        import numpy as np
+        from shapesense.sim.sensor_array import Electronics, builtin_array, gauge_strains
+        from shapesense.sim.virtual_device import DeformationSequence
+
+        self._array = builtin_array("a")
+        self._electronics = Electronics(self._array, np.random.default_rng(seed))
+        self._motion = DeformationSequence(np.random.default_rng(seed + 1))
+        self._strains = gauge_strains
+
+    def counts(self, t_s: float) -> list[int]:
+        """The six counts at time t_s."""
+        strain = self._strains(self._motion.at(t_s), self._array)[None, :]
+        return [int(c) for c in self._electronics.counts(strain)[0]]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,12 +53,13 @@ def run(args: argparse.Namespace) -> int:
             serial.Serial(str(link), pc.BAUD_RATE, timeout=0.05) as port,
         ):
             decoder = p.FrameDecoder()
+            feed = _TwinFeed()
             port.write(p.encode_frame(p.hello_command()) + p.encode_frame(p.start_command()))
             start = last_print = time.monotonic()
             frames, first_seq, last = 0, None, None
             try:
                 while not args.seconds or time.monotonic() - start < args.seconds:
-                    board.set_values(_sweep(time.monotonic() - start))
+                    board.set_values(feed.counts(time.monotonic() - start))
                     for message in decoder.feed(port.read(512)):
                         if isinstance(message, p.Hello):
                             print(

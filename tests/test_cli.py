@@ -48,3 +48,11 @@ def test_protocol_command_decodes_a_capture(tmp_path, capsys):
     assert main(["protocol", str(capture), "--json"]) == 1  # one bad frame
     out = capsys.readouterr()
     assert '"class": "Sample"' in out.out and '"framing_errors": 1' in out.err
+
+
+def test_demo_runs_the_firmware_fed_by_the_twin_and_stops(capsys):
+    assert main(["demo", "--seconds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "patch: protocol v1" in out
+    frames = int(out.strip().splitlines()[-1].split()[1])
+    assert frames > 80 and out.strip().endswith("0 bad frames")
