@@ -194,6 +194,11 @@ FIXED_PAYLOAD_BYTES = {
 }
 
 
+def frames_lost(samples: list[Sample]) -> int:
+    """Frames missing between consecutive sample sequence numbers (16-bit wrap)."""
+    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:], strict=False))
+
+
 def encode_payload(message: Message) -> tuple[int, bytes]:
     """Returns (type, payload bytes) for a message."""
     if isinstance(message, Command):

@@ -13,10 +13,6 @@ from shapesense.sim.firmware_sim import FIRMWARE_DIR, Injection, build, run_for
 ANALOG_RATES_HZ = [500, 600, 650, 700, 725, 750, 800, 900, 1000]
 
 
-def _gaps(samples: list[p.Sample]) -> int:
-    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:], strict=False))
-
-
 def _rate(samples: list[p.Sample]) -> float:
     return (len(samples) - 1) / ((samples[-1].mcu_time_us - samples[0].mcu_time_us) / 1e6)
 
@@ -37,7 +33,7 @@ def hx711(rate_hz: float, seconds: float) -> dict:
         "strap_hz": rate_hz,
         "frames": len(samples),
         "measured_hz": round(_rate(samples), 3),
-        "gaps": _gaps(samples),
+        "gaps": p.frames_lost(samples),
         "max_sck_high_us": run.stats["max_sck_high_us"],
         "powerdowns": run.stats["powerdowns"],
         "sim_speed_x_realtime": round((seconds + 0.3) / wall, 2),
@@ -56,7 +52,7 @@ def analog(rate_hz: int, seconds: float) -> dict:
         "set_hz": rate_hz,
         "frames": len(samples),
         "measured_hz": round(_rate(samples), 2),
-        "gaps": _gaps(samples),
+        "gaps": p.frames_lost(samples),
     }
 
 

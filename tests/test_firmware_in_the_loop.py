@@ -14,11 +14,6 @@ pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
 
 
-def sequence_gaps(samples: list[p.Sample]) -> int:
-    """Frames missing between consecutive sample sequence numbers (16-bit wrap)."""
-    return sum((b.sequence - a.sequence - 1) % 65536 for a, b in zip(samples, samples[1:], strict=False))
-
-
 @pytest.fixture(scope="module")
 def long_run():
     """60 simulated seconds at 80 samples/s, with a HELLO request at the end."""
@@ -38,7 +33,7 @@ def test_values_come_back_bit_exact(long_run):
 def test_no_sequence_gaps_over_sixty_seconds(long_run):
     samples = long_run.samples()
     assert samples[-1].mcu_time_us - samples[0].mcu_time_us >= 60e6
-    assert sequence_gaps(samples) == 0
+    assert p.frames_lost(samples) == 0
     assert long_run.decoder.stats.bad_frames == 0
     assert all(s.fresh_mask == 0x3F and s.timeout_mask == 0 for s in samples)
 
@@ -61,7 +56,7 @@ def test_pd_sck_never_high_long_enough_to_power_down(long_run):
 def test_ten_samples_per_second_strap():
     run = run_for(4.0, rate_hz=10, injections=[START, Injection.command(3.5, p.hello_command())])
     samples = run.samples()
-    assert sequence_gaps(samples) == 0
+    assert p.frames_lost(samples) == 0
     assert run.of_type(p.Hello)[-1].sample_rate_hz == pytest.approx(10.0, rel=0.02)
     assert all(s.timeout_mask == 0 for s in samples)
 
@@ -118,7 +113,7 @@ def test_malformed_commands_get_errors_while_streaming_continues():
     (pong,) = run.of_type(p.Pong)
     assert pong.host_time == 0x1122334455667788 and 1.9e6 < pong.mcu_time_us < 2.1e6
     samples = run.samples()
-    assert sequence_gaps(samples) == 0
+    assert p.frames_lost(samples) == 0
     assert samples[-1].mcu_time_us > 2.4e6
 
 
@@ -127,7 +122,7 @@ def test_a_silent_chip_is_reported_timed_out_not_a_hang():
     samples = run.samples()
     after = [s for s in samples if s.mcu_time_us > 1.2e6]
     assert after and all(s.timeout_mask == 1 << 3 and s.fresh_mask == 0x3F & ~(1 << 3) for s in after)
-    assert sequence_gaps(samples) == 0
+    assert p.frames_lost(samples) == 0
     span_s = (after[-1].mcu_time_us - after[0].mcu_time_us) / 1e6
     assert (len(after) - 1) / span_s == pytest.approx(80.0, rel=0.02)
     assert len(run.of_type(p.Hello)) == 1  # no watchdog reset
@@ -151,7 +146,7 @@ def test_analog_backend_rate_and_values():
     samples = [s for s in run.samples() if s.mcu_time_us > 0.3e6]
     span_s = (samples[-1].mcu_time_us - samples[0].mcu_time_us) / 1e6
     assert (len(samples) - 1) / span_s == pytest.approx(500.0, rel=0.02)
-    assert sequence_gaps(samples) == 0
+    assert p.frames_lost(samples) == 0
     expected = [int(v * 1024 / 5000) * 64 - 32768 for v in mv]
     expected = [min(e, 1023 * 64 - 32768) for e in expected]
     last = samples[-1]

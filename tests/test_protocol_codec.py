@@ -114,3 +114,8 @@ def test_patch_id_command_rejects_bad_ids():
     with pytest.raises(ValueError):
         p.set_patch_id_command("x" * 17)
     assert p.set_patch_id_command("SS-0042").payload == b"SS-0042"
+
+
+def test_frames_lost_counts_gaps_across_the_wrap():
+    seqs = [65533, 65534, 0, 1, 4]
+    assert p.frames_lost([p.Sample(s, 0, (0,) * 6) for s in seqs]) == 1 + 2
