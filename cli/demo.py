@@ -19,47 +19,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=80, help="HX711 RATE strap: 10 or 80 samples/s")
 
 
-class _TwinFeed:
-    """HX711 counts from the twin: plate deformation -> gauge strain -> bridge -> counts."""
-
-    def __init__(self, seed: int = 0):
-        import numpy as np
-        from shapesense.sim.sensor_array import Electronics, builtin_array, gauge_strains
-        from shapesense.sim.virtual_device import DeformationSequence
-
-        self._array = builtin_array("a")
-        self._electronics = Electronics(self._array, np.random.default_rng(seed))
-        self._motion = DeformationSequence(np.random.default_rng(seed + 1))
-        self._strains = gauge_strains
-
-    def counts(self, t_s: float) -> list[int]:
-        """The six counts at time t_s."""
-        strain = self._strains(self._motion.at(t_s), self._array)[None, :]
-        return [int(c) for c in self._electronics.counts(strain)[0]]
-
-
 def run(args: argparse.Namespace) -> int:
     """Runs the demo until Ctrl-C or --seconds."""
     import serial
     from shapesense.host import protocol as p
     from shapesense.host import protocol_constants as pc
-    from shapesense.sim.firmware_sim import SimulatedBoard
+    from shapesense.sim.firmware_patch import FirmwarePatch
 
     with tempfile.TemporaryDirectory(prefix="shapesense-demo-") as tmp:
         link = Path(tmp) / "ttyPATCH"
         print("building and starting the firmware in simavr ...", flush=True)
         with (
-            SimulatedBoard(link, rate_hz=args.rate) as board,
+            FirmwarePatch(link, rate_hz=args.rate),
             serial.Serial(str(link), pc.BAUD_RATE, timeout=0.05) as port,
         ):
             decoder = p.FrameDecoder()
-            feed = _TwinFeed()
             port.write(p.encode_frame(p.hello_command()) + p.encode_frame(p.start_command()))
             start = last_print = time.monotonic()
             frames, first_seq, last = 0, None, None
             try:
                 while not args.seconds or time.monotonic() - start < args.seconds:
-                    board.set_values(feed.counts(time.monotonic() - start))
                     for message in decoder.feed(port.read(512)):
                         if isinstance(message, p.Hello):
                             print(

@@ -128,6 +128,32 @@ def surface_points(deformation: Deformation, st: np.ndarray, samples: int = 64) 
     return np.stack([x, y, z], axis=1)
 
 
+def surface_grid(deformation: Deformation, s_axis: np.ndarray, t_axis: np.ndarray) -> np.ndarray:
+    """surface_points on a grid, integrated cumulatively along its lines: (len(t_axis), len(s_axis), 3).
+
+    Both axes must be evenly spaced and contain 0 (the integrals start there).
+    """
+    ss, tt = np.meshgrid(s_axis, t_axis)
+    w, ws, wt, _, _, _ = deformation.deflection(ss, tt)
+    i0, j0 = int(np.argmin(np.abs(s_axis))), int(np.argmin(np.abs(t_axis)))
+    if abs(s_axis[i0]) > 1e-9 or abs(t_axis[j0]) > 1e-9:
+        raise ValueError("grid axes must contain 0")
+    fx = np.sqrt(np.clip(1 - ws**2, 0.0, 1.0))
+    fy = np.sqrt(np.clip(1 - wt**2, 0.0, 1.0))
+    x = _cumulative_from(fx, s_axis, i0, axis=1)
+    y = _cumulative_from(fy, t_axis, j0, axis=0)
+    return np.stack([x, y, w], axis=-1)
+
+
+def _cumulative_from(f: np.ndarray, axis_values: np.ndarray, origin: int, axis: int) -> np.ndarray:
+    """Trapezoid integral of f along an axis, from the grid index `origin` (signed)."""
+    step = axis_values[1] - axis_values[0]
+    f = np.moveaxis(f, axis, 0)
+    inc = 0.5 * (f[1:] + f[:-1]) * step
+    total = np.concatenate([np.zeros_like(f[:1]), np.cumsum(inc, axis=0)], axis=0)
+    return np.moveaxis(total - total[origin], 0, axis)
+
+
 def feature_points(deformation: Deformation) -> np.ndarray:
     """The 20 feature points relative to point 11, in mm: (20, 3)."""
     points = surface_points(deformation, feature_points_flat())

@@ -30,6 +30,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     dev.add_argument("--garbage-every", type=float, default=0.0, help="seconds between garbage bursts")
     dev.add_argument("--freeze-channel", type=int, help="this channel repeats its first reading")
     dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
+    views = sub.add_parser("views", help="render stereo pairs with ground truth (PNG + truth.json)")
+    views.add_argument("--board", choices=("patch", "calibration"), default="patch")
+    views.add_argument("--pairs", type=int, default=13)
+    views.add_argument("--seed", type=int, default=0)
+    views.add_argument("--out", type=Path, required=True, help="folder to write")
+    video = sub.add_parser("video", help="render a side-by-side stereo video of a deformation sequence")
+    video.add_argument("--seconds", type=float, default=5.0)
+    video.add_argument("--fps", type=float, default=30.0)
+    video.add_argument("--motion-seed", type=int, default=2, help="DeformationSequence seed (device seed + 2)")
+    video.add_argument("--codec", choices=("mjpg", "ffv1"), default="mjpg")
+    video.add_argument("--out", type=Path, required=True, help="video file (suffix set by the codec)")
     ap = sub.add_parser("array", help="write a built-in array's parameters as JSON, to edit into a custom one")
     ap.add_argument("array_id", help="a, b, c or d")
     ap.add_argument("--out", type=Path, help="file to write (default: stdout)")
@@ -37,6 +48,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen action."""
+    if args.action in ("views", "video"):
+        return _run_render(args)
     from shapesense.sim import dataset_gen
     from shapesense.sim.sensor_array import ArrayParams, builtin_array
 
@@ -61,6 +74,25 @@ def run(args: argparse.Namespace) -> int:
     dataset = dataset_gen.generate(params, args.samples, args.seed)
     dataset.save(args.out)
     print(f"{args.out}: {len(dataset)} samples of array {params.array_id} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _run_render(args: argparse.Namespace) -> int:
+    """Renders stereo views or a video with the twin's rig."""
+    from shapesense.sim import stereo_capture
+
+    start = time.perf_counter()
+    try:
+        if args.action == "video":
+            truth = stereo_capture.write_video(args.out, args.seconds, args.fps, args.motion_seed, args.codec)
+        elif args.board == "calibration":
+            truth = stereo_capture.write_calibration_views(args.out, args.pairs, args.seed)
+        else:
+            truth = stereo_capture.write_patch_views(args.out, args.pairs, args.seed)
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {truth} and its images in {time.perf_counter() - start:.1f} s")
     return 0
 
 

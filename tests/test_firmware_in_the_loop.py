@@ -171,3 +171,24 @@ def test_pyserial_talks_to_the_simulated_board_on_a_pty(tmp_path):
         samples = [m for m in got if isinstance(m, p.Sample)]
         assert samples[-1].readings == (1000, -2000, 3000, -4000, 5000, -6000)
     assert not link.exists()
+
+
+def test_firmware_patch_streams_the_twins_counts(tmp_path):
+    from shapesense.sim.firmware_patch import FirmwarePatch
+
+    link = tmp_path / "ttyFW"
+    with FirmwarePatch(link, seed=3) as patch, serial.Serial(str(link), pc.BAUD_RATE, timeout=0.05) as port:
+        decoder = p.FrameDecoder()
+        port.write(p.encode_frame(p.start_command()))
+        samples = []
+        deadline = time.monotonic() + 20
+        while len(samples) < 40 and time.monotonic() < deadline:
+            samples += [m for m in decoder.feed(port.read(256)) if isinstance(m, p.Sample)]
+        fed = {value.counts for value in patch.fed}
+    assert len(samples) >= 40
+    full = [s for s in samples if s.fresh_mask == 0x3F]
+    assert len(full) >= 30
+    # every complete reading is one set of counts the twin fed (the HX711 models convert them bit-exact)
+    matched = sum(tuple(s.readings) in fed for s in full)
+    assert matched >= 0.8 * len(full)
+    assert len({tuple(s.readings) for s in full}) > 10  # the shape moves

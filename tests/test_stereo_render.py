@@ -1,0 +1,153 @@
+"""The twin's stereo renderer: OpenCV finds the boards, and the ground truth is geometrically exact."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+from shapesense.sim import plate, renderer, stereo_capture
+from shapesense.sim.stereo_rig import calibration_pose, default_rig, patch_pose
+from shapesense.sim.virtual_device import DeformationSequence
+
+RIG = default_rig()
+SB_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+
+
+def matched_error(found: np.ndarray, truth: np.ndarray, pattern: tuple[int, int]) -> float:
+    """Mean pixel error of detected corners against the truth, under the board's symmetric numberings."""
+    grid = found.reshape(pattern[1], pattern[0], 2)
+    orders = (grid, grid[::-1], grid[:, ::-1], grid[::-1, ::-1])
+    return min(float(np.linalg.norm(o.reshape(-1, 2) - truth, axis=1).mean()) for o in orders)
+
+
+def test_surface_grid_matches_pointwise_surface():
+    rng = np.random.default_rng(4)
+    s, t = np.arange(-70, 71) * 0.5, np.arange(-58, 59) * 0.5
+    ss, tt = np.meshgrid(s, t)
+    for _ in range(4):
+        d = plate.random_deformation(rng, "combined", 5)
+        exact = plate.surface_points(d, np.stack([ss.ravel(), tt.ravel()], 1)).reshape(len(t), len(s), 3)
+        assert np.abs(plate.surface_grid(d, s, t) - exact).max() < 1e-3
+    with pytest.raises(ValueError):
+        plate.surface_grid(plate.FLAT, s + 0.25, t)
+
+
+def test_patch_corners_are_found_in_both_views_and_match_the_truth():
+    rng = np.random.default_rng(21)
+    found, errors = 0, []
+    pairs = 20
+    for _ in range(pairs):
+        deformation = plate.random_deformation(rng)
+        look = renderer.Look.random(rng)
+        shot = renderer.render_pair(
+            RIG, renderer.PATCH_BOARD, renderer.patch_surface(deformation), patch_pose(rng), look, rng
+        )
+        assert shot.left.shape == (720, 1280) and shot.left.dtype == np.uint8
+        both = True
+        for image, truth in ((shot.left, shot.corners_left_px), (shot.right, shot.corners_right_px)):
+            ok, corners = cv2.findChessboardCornersSB(image, (5, 4), flags=SB_FLAGS)
+            both &= bool(ok)
+            if ok:
+                errors.append(matched_error(corners.reshape(-1, 2), truth, (5, 4)))
+        found += both
+    assert found >= 0.95 * pairs
+    assert np.median(errors) < 0.1  # px: the rendered board sits where the ground truth says
+    assert max(errors) < 0.5
+
+
+def test_ground_truth_triangulates_back_to_the_3d_corners():
+    rng = np.random.default_rng(2)
+    shot = renderer.render_pair(
+        RIG, renderer.CALIBRATION_BOARD, renderer.flat_surface, calibration_pose(rng), renderer.Look(), rng
+    )
+    left = cv2.undistortPoints(shot.corners_left_px.reshape(-1, 1, 2), RIG.left.K, RIG.left.dist).reshape(-1, 2)
+    right = cv2.undistortPoints(shot.corners_right_px.reshape(-1, 1, 2), RIG.right.K, RIG.right.dist).reshape(-1, 2)
+    p_left = np.hstack([np.eye(3), np.zeros((3, 1))])
+    p_right = np.hstack([RIG.right.R, RIG.right.T[:, None]])
+    homogeneous = cv2.triangulatePoints(p_left, p_right, left.T, right.T)
+    points = (homogeneous[:3] / homogeneous[3]).T
+    assert np.abs(points - shot.corners_rig_mm).max() < 1e-3
+
+
+def test_calibrating_on_rendered_boards_recovers_the_lens():
+    rng = np.random.default_rng(8)
+    object_points = np.hstack([renderer.CALIBRATION_BOARD.corner_positions(), np.zeros((54, 1))]).astype(np.float32)
+    obj, img = [], []
+    for _ in range(10):
+        shot = renderer.render_pair(
+            RIG,
+            renderer.CALIBRATION_BOARD,
+            renderer.flat_surface,
+            calibration_pose(rng),
+            renderer.Look.random(rng),
+            rng,
+        )
+        ok, corners = cv2.findChessboardCorners(shot.left, (9, 6), flags=cv2.CALIB_CB_ADAPTIVE_THRESH)
+        if ok:
+            corners = cv2.cornerSubPix(
+                shot.left, corners, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
+            )
+            obj.append(object_points)
+            img.append(corners)
+    assert len(obj) >= 9
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, RIG.left.size, None, None)
+    assert rms < 0.15
+    assert abs(K[0, 0] / RIG.left.K[0, 0] - 1) < 0.01
+    assert np.abs(K[:2, 2] - RIG.left.K[:2, 2]).max() < 5.0
+    assert abs(dist[0, 0] - RIG.left.dist[0]) < 0.03
+
+
+def test_side_by_side_video_has_timestamps_and_truth(tmp_path):
+    truth_path = stereo_capture.write_video(tmp_path / "session", seconds=0.3, fps=30, motion_seed=5)
+    doc = json.loads(truth_path.read_text())
+    video = tmp_path / doc["video"]
+    capture = cv2.VideoCapture(str(video))
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(frame)
+    assert len(frames) == len(doc["records"]) == 9
+    assert frames[0].shape[:2] == (720, 2560)
+    motion = DeformationSequence(np.random.default_rng(5))
+    for record in doc["records"]:
+        assert record["time_s"] == pytest.approx(record["frame"] / 30, abs=1e-6)
+        expected = plate.feature_points(motion.at(record["time_s"]))
+        assert np.allclose(record["points_mm"], expected, atol=1e-4)
+    ok, corners = cv2.findChessboardCornersSB(
+        cv2.cvtColor(frames[4][:, 1280:], cv2.COLOR_BGR2GRAY), (5, 4), flags=SB_FLAGS
+    )
+    assert ok  # the right half is the right camera's view of the patch
+    assert matched_error(corners.reshape(-1, 2), np.array(doc["records"][4]["corners_right_px"]), (5, 4)) < 0.3
+
+
+def test_views_command_writes_pairs_and_truth(tmp_path):
+    out = tmp_path / "calib"
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "shapesense",
+            "sim",
+            "views",
+            "--board",
+            "calibration",
+            "--pairs",
+            "2",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    doc = json.loads((out / "truth.json").read_text())
+    assert doc["board"]["corners"] == [9, 6] and len(doc["records"]) == 2
+    assert cv2.imread(str(out / doc["records"][1]["right"]), cv2.IMREAD_GRAYSCALE).shape == (720, 1280)
+    assert set(doc["rig"]) >= {"K1", "D1", "K2", "D2", "R", "T"}
