@@ -24,7 +24,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("shapesense.sim.sim_cli", "the digital twin: simulated datasets and sensor arrays"),
     "demo": ("shapesense.demo", "the firmware in simavr, read live over a pty"),
     "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),
-}
+    "train": ("shapesense.models.model_cli:train", "train a base model on a dataset"),
+    "adapt": ("shapesense.models.model_cli:adapt", "adapt a base model's decoder to a new patch"),
+    "evaluate": ("shapesense.models.model_cli:evaluate", "evaluate a model on a dataset"),
+}  # "module" has configure/run; "module:name" has configure_name/run_name
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,10 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
+        module_path, _, entry = module_name.partition(":")
+        module = importlib.import_module(module_path)
+        suffix = f"_{entry}" if entry else ""
         command_parser = sub.add_parser(name, help=help_text, description=help_text)
-        module.configure(command_parser)
-        command_parser.set_defaults(_run=module.run)
+        getattr(module, f"configure{suffix}")(command_parser)
+        command_parser.set_defaults(_run=getattr(module, f"run{suffix}"))
     return parser
 
 

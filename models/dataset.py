@@ -67,6 +67,7 @@ class Dataset:
     def save(self, path: Path) -> None:
         """Writes the dataset as .npz, atomically (a temporary file renamed into place)."""
         path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as f:
             np.savez_compressed(

@@ -20,7 +20,7 @@ GRID_ROWS = 4  # along t
 GRID_SPACING_MM = 12.0
 ORIGIN_POINT = 11  # 1-based number of the point all coordinates are relative to
 
-FAMILIES = ("bend_long", "bend_short", "corner", "multi_corner", "diagonal", "twist", "combined")
+FAMILIES = ("bend_long", "bend_short", "corner", "multi_corner", "diagonal", "twist", "fold", "combined")
 LEVELS = 5  # graded bending levels, as on the paper's bending platform
 MIN_RADIUS_MM = 45.0  # the tightest bend (level 5): strain 0.67 % on the bottom face
 
@@ -50,14 +50,20 @@ class Deformation:
         return tuple(out)
 
 
+_HALF_LENGTH = 32.5  # mm: the curvature gradient g of a bend is relative to this distance
+
+
 def _term(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
     """One deflection term and its derivatives; `a` is a curvature in 1/mm."""
     z = np.zeros(np.broadcast(s, t).shape)
-    if kind == "bend":  # cylindrical bend about an axis at angle phi: w = a/2 (n.p)^2
-        (phi,) = params
+    if kind == "bend":  # bend about an axis at angle phi, curvature a (1 + g u / L): w = a (u²/2 + g u³ / 6L)
+        phi, g = params if len(params) == 2 else (params[0], 0.0)
         c, d = np.cos(phi), np.sin(phi)
         u = c * s + d * t
-        return (0.5 * a * u**2, a * u * c, a * u * d, z + a * c * c, z + a * c * d, z + a * d * d)
+        w = a * (0.5 * u**2 + g * u**3 / (6 * _HALF_LENGTH))
+        wu = a * (u + g * u**2 / (2 * _HALF_LENGTH))
+        wuu = a * (1 + g * u / _HALF_LENGTH)
+        return (w, wu * c, wu * d, wuu * c * c, wuu * c * d, wuu * d * d)
     if kind == "lift":  # a corner lifted beyond a fold line: w = a/2 softplus(n.p - d0)^2, smooth fold
         phi, d0, width = params
         c, d = np.cos(phi), np.sin(phi)
@@ -83,12 +89,16 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
     jitter = rng.uniform(0.75, 1.0)
     k = sign * kappa_max * jitter
     half_s, half_t = PLATE_LENGTH_MM / 2, PLATE_WIDTH_MM / 2
+    g = rng.uniform(-0.6, 0.6)  # hand bends are not uniform: curvature changes along the bend
+    kb = k / (1 + abs(g))  # keeps the tightest radius at MIN_RADIUS_MM
     if family == "bend_long":
-        terms = [("bend", k, (rng.normal(0, 0.08),))]
+        terms = [("bend", kb, (rng.normal(0, 0.08), g))]
     elif family == "bend_short":
-        terms = [("bend", k, (np.pi / 2 + rng.normal(0, 0.08),))]
+        terms = [("bend", kb, (np.pi / 2 + rng.normal(0, 0.08), g))]
     elif family == "diagonal":
-        terms = [("bend", k, (rng.choice([np.pi / 4, -np.pi / 4]) + rng.normal(0, 0.1),))]
+        terms = [("bend", kb, (rng.choice([np.pi / 4, -np.pi / 4]) + rng.normal(0, 0.1), g))]
+    elif family == "fold":  # a crease band anywhere across the plate, one side lifted
+        terms = [("lift", k * rng.uniform(0.7, 1.0), (rng.uniform(0, 2 * np.pi), rng.uniform(-15, 15), rng.uniform(2, 8)))]
     elif family == "twist":
         terms = [("twist", 0.6 * k, ())]
     elif family in ("corner", "multi_corner"):
@@ -100,7 +110,7 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
             phi = np.arctan2(ct * half_t, cs * half_s) + rng.normal(0, 0.15)
             reach = np.hypot(half_s, half_t)
             d0 = reach * rng.uniform(0.35, 0.6)
-            terms.append(("lift", 2.0 * k * rng.uniform(0.7, 1.0), (phi, d0, 3.0)))
+            terms.append(("lift", 2.0 * k * rng.uniform(0.7, 1.0), (phi, d0, rng.uniform(2, 8))))
     elif family == "combined":
         parts = [random_deformation(rng, f, level) for f in rng.choice(FAMILIES[:-1], size=2, replace=False)]
         terms = [(kind, 0.6 * a, p) for part in parts for kind, a, p in part.terms]

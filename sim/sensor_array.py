@@ -55,8 +55,11 @@ class ArrayParams:
         return cls.from_json(Path(path).read_text())
 
 
-def make_array(array_id: str, seed: int, severity: float) -> ArrayParams:
-    """Draws an array whose variations scale with `severity` (0: the reference design)."""
+def make_array(array_id: str, seed: int, severity: float, offset_rms_counts: float | None = None) -> ArrayParams:
+    """Draws an array whose variations scale with `severity` (0: the reference design).
+
+    Bridge offsets have rms `offset_rms_counts` (default 40 000 · severity, a trimmed bench build).
+    """
     rng = np.random.default_rng(seed)
     gf = 1 + rng.uniform(-0.01, 0.01, CHANNELS)
     gain = gf * np.exp(rng.normal(0, 0.18 * severity, CHANNELS))
@@ -64,7 +67,7 @@ def make_array(array_id: str, seed: int, severity: float) -> ArrayParams:
     return ArrayParams(
         array_id=array_id,
         gain=gain.round(4).tolist(),
-        offset_counts=rng.normal(0, 40_000 * severity, CHANNELS).round(0).tolist(),
+        offset_counts=rng.normal(0, offset_rms_counts or 40_000 * severity, CHANNELS).round(0).tolist(),
         position_error_mm=rng.normal(0, 1.2 * severity, (CHANNELS, 2)).round(3).tolist(),
         angle_error_deg=rng.normal(0, 6.0 * severity, CHANNELS).round(2).tolist(),
         crosstalk=mix.round(4).tolist(),
@@ -73,15 +76,19 @@ def make_array(array_id: str, seed: int, severity: float) -> ArrayParams:
 
 
 # The built-in arrays: a is the reference; b differs mildly; c and d strongly (see sim/README.md).
-BUILTIN_SEVERITY = {"a": (11, 0.15), "b": (22, 0.6), "c": (33, 1.6), "d": (44, 1.8)}
+# (seed, severity, bridge offset rms in counts): a was trimmed on the bench; b carries the paper's 0.4 Ω
+# resistance spread of 350 Ω gauges (0.4 / 350 / 4 of the bridge excitation: about 0.6 M counts); c and d
+# add bonding pre-strain of about 0.2 % (2–3 M counts).
+OHM_SPREAD_COUNTS = 0.4 / 350 * COUNTS_PER_STRAIN / GAUGE_FACTOR
+BUILTIN_SEVERITY = {"a": (11, 0.15, None), "b": (22, 0.6, OHM_SPREAD_COUNTS), "c": (33, 1.6, 2.5e6), "d": (44, 1.8, 3.0e6)}
 
 
 def builtin_array(array_id: str) -> ArrayParams:
     """One of the built-in arrays a, b, c, d."""
     if array_id not in BUILTIN_SEVERITY:
         raise ValueError(f"unknown array {array_id!r}: built-in arrays are {', '.join(BUILTIN_SEVERITY)}")
-    seed, severity = BUILTIN_SEVERITY[array_id]
-    return make_array(array_id, seed, severity)
+    seed, severity, offset_rms = BUILTIN_SEVERITY[array_id]
+    return make_array(array_id, seed, severity, offset_rms)
 
 
 def gauge_layout(params: ArrayParams) -> tuple[np.ndarray, np.ndarray]:

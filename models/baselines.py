@@ -1,0 +1,84 @@
+"""The baselines a user would try first on a new patch's few samples (for the benchmark table).
+
+- affine recalibration: per-channel gain and offset on the inputs, fitted through the frozen base model;
+- ridge regression from scratch on quadratic features of the normalised strains;
+- a small MLP from scratch.
+Each takes normalised inputs x (B, 6) and points y (B, 20, 3) mm and returns a predictor.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from shapesense.models.network import ShapeNet, shape_loss
+
+Predictor = Callable[[np.ndarray], np.ndarray]  # normalised strains (B, 6) -> points (B, 20, 3)
+
+
+def affine_recalibration(base: ShapeNet, x: np.ndarray, y: np.ndarray, steps: int = 300, lr: float = 0.02) -> Predictor:
+    """Fits x' = gain · x + offset per channel so that the frozen base model matches y."""
+    gain = torch.ones(x.shape[1], requires_grad=True)
+    offset = torch.zeros(x.shape[1], requires_grad=True)
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    for p in base.parameters():
+        p.requires_grad_(False)
+    optimiser = torch.optim.Adam([gain, offset], lr=lr)
+    for _ in range(steps):
+        optimiser.zero_grad()
+        loss = shape_loss(base(xt * gain + offset), yt)
+        loss.backward()
+        optimiser.step()
+    for p in base.parameters():
+        p.requires_grad_(True)
+    g, o = gain.detach(), offset.detach()
+
+    def predict(xn: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return base(torch.from_numpy(xn) * g + o).numpy()
+
+    return predict
+
+
+def _quadratic(x: np.ndarray) -> np.ndarray:
+    """[1, x, x_i x_j (i <= j)] features: (B, 28)."""
+    i, j = np.triu_indices(x.shape[1])
+    return np.hstack([np.ones((len(x), 1)), x, x[:, i] * x[:, j]])
+
+
+def ridge(x: np.ndarray, y: np.ndarray, alpha: float = 1e-2) -> Predictor:
+    """Ridge regression on quadratic features, fitted in closed form."""
+    f = _quadratic(x.astype(np.float64))
+    target = y.reshape(len(y), -1).astype(np.float64)
+    penalty = alpha * len(f) * np.eye(f.shape[1])
+    penalty[0, 0] = 0.0  # no penalty on the intercept
+    weights = np.linalg.solve(f.T @ f + penalty, f.T @ target)
+    return lambda xn: (_quadratic(xn.astype(np.float64)) @ weights).reshape(len(xn), -1, 3).astype(np.float32)
+
+
+def small_mlp(x: np.ndarray, y: np.ndarray, steps: int = 600, lr: float = 3e-3, seed: int = 0) -> Predictor:
+    """A 6-64-64-60 MLP trained from scratch, full batch."""
+    torch.manual_seed(seed)
+    mean = torch.from_numpy(y.mean(axis=0))
+    scale = float(max((y - y.mean(axis=0)).std(), 1e-3))
+    net = nn.Sequential(nn.Linear(x.shape[1], 64), nn.GELU(), nn.Linear(64, 64), nn.GELU(), nn.Linear(64, y.shape[1] * 3))
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    optimiser = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=1e-4)
+
+    def forward(inputs: torch.Tensor) -> torch.Tensor:
+        return net(inputs).view(len(inputs), -1, 3) * scale + mean
+
+    for _ in range(steps):
+        optimiser.zero_grad()
+        loss = shape_loss(forward(xt), yt)
+        loss.backward()
+        optimiser.step()
+
+    def predict(xn: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return forward(torch.from_numpy(xn)).numpy()
+
+    return predict

@@ -1,0 +1,124 @@
+"""A model directory: weights (model.pt), ONNX (model.onnx) and the model card (card.json), written atomically.
+
+The card (models/MODEL.md) is the one description of a model that the daemon, the calibration tool and the
+evaluation read; it is also embedded in the ONNX file's metadata (key ``shapesense_card``) so a bare .onnx
+file still carries its normalisation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from shapesense.models.network import ModelConfig, ShapeNet
+from shapesense.models.normalise import Normalisation
+
+CARD_FORMAT = "shapesense-model-card"
+CARD_VERSION = 1
+INPUT_NAME, OUTPUT_NAME = "strain", "points"
+
+
+@dataclass
+class Bundle:
+    """A loaded model: the network, its normalisation, and its card."""
+
+    model: ShapeNet
+    norm: Normalisation
+    card: dict
+
+
+def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Writes a file by temporary file + rename, so readers never see half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def make_card(model: ShapeNet, norm: Normalisation, *, kind: str, data_hash: str, base_hash: str | None,
+              metrics: dict, extra: dict | None = None) -> dict:
+    """The card's fields (models/MODEL.md); model_id and onnx_sha256 are filled in by save()."""
+    from shapesense.host.protocol_constants import PROTOCOL_VERSION
+
+    return {
+        "format": CARD_FORMAT,
+        "version": CARD_VERSION,
+        "kind": kind,  # "base" or "adapted"
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "input": {"name": INPUT_NAME, "shape": ["batch", model.cfg.sensors], "dtype": "float32",
+                  "meaning": "normalised strain: (counts - input_offset_counts) / input_scale_counts"},
+        "output": {"name": OUTPUT_NAME, "shape": ["batch", model.cfg.nodes, 3], "dtype": "float32",
+                   "units": "mm", "meaning": "feature points 1..20, x y z, relative to point 11"},
+        "normalisation": norm.to_dict(),
+        "protocol_version": PROTOCOL_VERSION,
+        "config": model.cfg.to_dict(),
+        "training_data_sha256": data_hash,
+        "base_model_sha256": base_hash,
+        "metrics": metrics,
+        **(extra or {}),
+    }
+
+
+def save(out: Path, model: ShapeNet, norm: Normalisation, card: dict) -> dict:
+    """Writes model.pt, model.onnx and card.json into out/; returns the final card."""
+    from shapesense.models.export import export_onnx
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    weights = {"state_dict": model.state_dict(), "config": model.cfg.to_dict(), "normalisation": norm.to_dict()}
+    tmp_pt = out / ".model.pt.tmp"
+    torch.save(weights, tmp_pt)
+    onnx_bytes = export_onnx(model)
+    card = dict(card)
+    card["weights_sha256"] = hashlib.sha256(tmp_pt.read_bytes()).hexdigest()
+    card["onnx_sha256"] = hashlib.sha256(onnx_bytes).hexdigest()  # of the graph without the card
+    card["model_id"] = f"{card['kind']}-{card['onnx_sha256'][:12]}"
+    onnx_bytes = _with_card(onnx_bytes, card)
+    os.replace(tmp_pt, out / "model.pt")
+    atomic_write(out / "model.onnx", onnx_bytes)
+    atomic_write(out / "card.json", (json.dumps(card, indent=2) + "\n").encode())
+    return card
+
+
+def _with_card(onnx_bytes: bytes, card: dict) -> bytes:
+    """The ONNX model with the card in its metadata_props."""
+    import onnx
+
+    proto = onnx.load_from_string(onnx_bytes)
+    entry = proto.metadata_props.add()
+    entry.key, entry.value = "shapesense_card", json.dumps(card)
+    return proto.SerializeToString()
+
+
+def load(directory: Path) -> Bundle:
+    """Loads a model directory's weights and card (ValueError with the reason if broken)."""
+    directory = Path(directory)
+    try:
+        weights = torch.load(directory / "model.pt", map_location="cpu", weights_only=True)
+        card = json.loads((directory / "card.json").read_text())
+        model = ShapeNet(ModelConfig.from_dict(weights["config"]))
+        model.load_state_dict(weights["state_dict"])
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+        raise ValueError(f"{directory}: not a loadable model ({exc})") from exc
+    model.eval()
+    return Bundle(model, Normalisation.from_dict(weights["normalisation"]), card)

@@ -1,0 +1,121 @@
+"""``shapesense train``, ``shapesense adapt``, ``shapesense evaluate``: the model's command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def configure_train(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``shapesense train``."""
+    parser.add_argument("--data", type=Path, required=True, help="training dataset (.npz)")
+    parser.add_argument("--out", type=Path, required=True, help="model directory to write")
+    parser.add_argument("--preset", choices=("paper", "quick", "ci"), default="paper")
+    parser.add_argument("--epochs", type=int, help="override the preset's epochs")
+    parser.add_argument("--no-meta", action="store_true", help="train without meta-learning (the ablation)")
+    parser.add_argument("--meta-inner", choices=("decoder", "full"), default="decoder")
+    parser.add_argument("--no-transformer", action="store_true", help="ablation: MLP encoder")
+    parser.add_argument("--no-gnn", action="store_true", help="ablation: no graph attention")
+    parser.add_argument("--no-curvature", action="store_true", help="ablation: λ = 0")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--resume", action="store_true", help="continue from out/checkpoint.pt")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Trains a base model."""
+    from shapesense.models.dataset import Dataset, DatasetError
+    from shapesense.models.network import ModelConfig
+    from shapesense.models.train import preset, train
+
+    try:
+        data = Dataset.load(args.data)
+    except (DatasetError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    cfg = preset(args.preset, meta=not args.no_meta)
+    cfg.seed = args.seed
+    if args.epochs:
+        cfg.epochs = args.epochs
+    if cfg.meta:
+        cfg.meta.inner = args.meta_inner
+    if args.no_curvature:
+        cfg.curvature_weight = 0.0
+    model_cfg = ModelConfig(use_transformer=not args.no_transformer, use_gnn=not args.no_gnn)
+    start = time.perf_counter()
+    try:
+        card = train(data, args.out, cfg, model_cfg, resume=args.resume, progress=not args.quiet)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if card:
+        test = card["metrics"]["test"]
+        print(f"{args.out}: {card['model_id']}, test mean distance {test['mean_distance_mm']:.3f} mm, "
+              f"trained in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
+def configure_adapt(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``shapesense adapt``."""
+    parser.add_argument("--base", type=Path, required=True, help="base model directory")
+    parser.add_argument("--data", type=Path, required=True, help="the new patch's dataset (.npz)")
+    parser.add_argument("--out", type=Path, required=True, help="adapted model directory to write")
+    amount = parser.add_mutually_exclusive_group()
+    amount.add_argument("--ratio", type=float, default=0.1, help="fraction of the data's training split to use")
+    amount.add_argument("--samples", type=int, help="use this many samples of the training split")
+    parser.add_argument("--all", action="store_true", help="adapt on every sample given (no held-out split)")
+    parser.add_argument("--unfreeze", type=float, default=0.3, help="fraction of decoder tensors trained")
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--lr", type=float, default=0.003)
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def run_adapt(args: argparse.Namespace) -> int:
+    """Adapts a base model to a new patch."""
+    from shapesense.models.adapt import AdaptConfig, adapt_and_save
+    from shapesense.models.dataset import Dataset, DatasetError
+
+    try:
+        data = Dataset.load(args.data)
+    except (DatasetError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    cfg = AdaptConfig(args.steps, args.lr, args.unfreeze, args.ratio, args.samples, args.seed, args.all)
+    try:
+        report = adapt_and_save(args.base, data, args.out, cfg)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    before, after = report["before"]["mean_distance_mm"], report["after"]["mean_distance_mm"]
+    print(f"{args.out}: adapted on {report['samples']} samples; held-out mean distance {before:.2f} -> "
+          f"{after:.2f} mm; fine-tuning {report['finetune_s'] * 1e3:.0f} ms, total {report['total_s']:.2f} s")
+    return 0
+
+
+def configure_evaluate(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``shapesense evaluate``."""
+    parser.add_argument("--model", type=Path, required=True, help="model directory or .onnx file")
+    parser.add_argument("--data", type=Path, required=True, help="dataset (.npz)")
+    parser.add_argument("--json", type=Path, help="write the metrics here")
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Evaluates a model on a dataset with onnxruntime."""
+    from shapesense.models.dataset import Dataset, DatasetError
+    from shapesense.models.evaluate import evaluate
+
+    try:
+        result = evaluate(args.model, Dataset.load(args.data))
+    except (DatasetError, OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    mae = result["mae_mm"]
+    print(f"mean distance {result['mean_distance_mm']:.3f} mm (x {mae['x']:.2f}, y {mae['y']:.2f}, z {mae['z']:.2f});"
+          f" samples under 5 mm {100 * result['samples_under_5mm']:.1f} %, points {100 * result['points_under_5mm']:.1f} %"
+          f" over {result['samples']} samples")
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
