@@ -4,10 +4,10 @@ BIN    := $(VENV)/bin
 PY     := $(BIN)/python
 PORT   ?= /dev/ttyACM0
 
-.PHONY: setup test test-python test-firmware lint format firmware flash demo bench clean help
+.PHONY: setup test test-python test-firmware lint format firmware flash demo bench base-model clean help
 
 help:
-	@echo "make setup | test | lint | firmware | flash PORT=... | demo | bench | clean"
+	@echo "make setup | test | lint | firmware | flash PORT=... | demo | bench | base-model | clean"
 
 setup:
 	@bash tools/setup.sh
@@ -36,6 +36,12 @@ demo: setup
 
 bench: setup
 	$(BIN)/shapesense bench --out bench/results
+
+## base-model: regenerates the shipped models/base from twin array a (the paper's setting; about 25 min on 2 cores).
+base-model: setup
+	$(BIN)/shapesense sim dataset --array a --samples 12850 --seed 1 --out build/data/a.npz
+	$(BIN)/shapesense train --data build/data/a.npz --out build/base --preset paper
+	rm -f build/base/checkpoint.pt && rm -rf models/base && cp -r build/base models/base
 
 clean:
 	$(MAKE) -C firmware clean

@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from shapesense.models import bundle
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
@@ -88,11 +87,24 @@ def adapt_and_save(base_dir: Path, data: Dataset, out: Path, cfg: AdaptConfig) -
     model = finetune(base.model, x, y, cfg)
     finetune_s = time.perf_counter() - t1
     after = metrics_of(predict(model, base.norm, test.strain_counts), test.points_mm) if len(test) else None
-    report = {"samples": len(train), "held_out": len(test), "before": before, "after": after,
-              "finetune_s": finetune_s, "config": asdict(cfg), "array_id": data.array_id}
-    card = bundle.make_card(model, base.norm, kind="adapted", data_hash=data.content_hash(),
-                            base_hash=base.card.get("onnx_sha256"), metrics={"adaptation": report},
-                            extra={"array_id": data.array_id, "base_model_id": base.card.get("model_id")})
+    report = {
+        "samples": len(train),
+        "held_out": len(test),
+        "before": before,
+        "after": after,
+        "finetune_s": finetune_s,
+        "config": asdict(cfg),
+        "array_id": data.array_id,
+    }
+    card = bundle.make_card(
+        model,
+        base.norm,
+        kind="adapted",
+        data_hash=data.content_hash(),
+        base_hash=base.card.get("onnx_sha256"),
+        metrics={"adaptation": report},
+        extra={"array_id": data.array_id, "base_model_id": base.card.get("model_id")},
+    )
     bundle.save(out, model, base.norm, card)
     report["total_s"] = time.perf_counter() - t0
     return report

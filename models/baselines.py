@@ -12,9 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-from torch import nn
-
 from shapesense.models.network import ShapeNet, shape_loss
+from torch import nn
 
 Predictor = Callable[[np.ndarray], np.ndarray]  # normalised strains (B, 6) -> points (B, 20, 3)
 
@@ -64,7 +63,9 @@ def small_mlp(x: np.ndarray, y: np.ndarray, steps: int = 600, lr: float = 3e-3, 
     torch.manual_seed(seed)
     mean = torch.from_numpy(y.mean(axis=0))
     scale = float(max((y - y.mean(axis=0)).std(), 1e-3))
-    net = nn.Sequential(nn.Linear(x.shape[1], 64), nn.GELU(), nn.Linear(64, 64), nn.GELU(), nn.Linear(64, y.shape[1] * 3))
+    net = nn.Sequential(
+        nn.Linear(x.shape[1], 64), nn.GELU(), nn.Linear(64, 64), nn.GELU(), nn.Linear(64, y.shape[1] * 3)
+    )
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
     optimiser = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=1e-4)
 

@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-
 from shapesense.models.network import ModelConfig, ShapeNet
 from shapesense.models.normalise import Normalisation
 
@@ -55,8 +54,16 @@ def atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
-def make_card(model: ShapeNet, norm: Normalisation, *, kind: str, data_hash: str, base_hash: str | None,
-              metrics: dict, extra: dict | None = None) -> dict:
+def make_card(
+    model: ShapeNet,
+    norm: Normalisation,
+    *,
+    kind: str,
+    data_hash: str,
+    base_hash: str | None,
+    metrics: dict,
+    extra: dict | None = None,
+) -> dict:
     """The card's fields (models/MODEL.md); model_id and onnx_sha256 are filled in by save()."""
     from shapesense.host.protocol_constants import PROTOCOL_VERSION
 
@@ -65,10 +72,19 @@ def make_card(model: ShapeNet, norm: Normalisation, *, kind: str, data_hash: str
         "version": CARD_VERSION,
         "kind": kind,  # "base" or "adapted"
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "input": {"name": INPUT_NAME, "shape": ["batch", model.cfg.sensors], "dtype": "float32",
-                  "meaning": "normalised strain: (counts - input_offset_counts) / input_scale_counts"},
-        "output": {"name": OUTPUT_NAME, "shape": ["batch", model.cfg.nodes, 3], "dtype": "float32",
-                   "units": "mm", "meaning": "feature points 1..20, x y z, relative to point 11"},
+        "input": {
+            "name": INPUT_NAME,
+            "shape": ["batch", model.cfg.sensors],
+            "dtype": "float32",
+            "meaning": "normalised strain: (counts - input_offset_counts) / input_scale_counts",
+        },
+        "output": {
+            "name": OUTPUT_NAME,
+            "shape": ["batch", model.cfg.nodes, 3],
+            "dtype": "float32",
+            "units": "mm",
+            "meaning": "feature points 1..20, x y z, relative to point 11",
+        },
         "normalisation": norm.to_dict(),
         "protocol_version": PROTOCOL_VERSION,
         "config": model.cfg.to_dict(),
@@ -112,13 +128,15 @@ def _with_card(onnx_bytes: bytes, card: dict) -> bytes:
 
 def load(directory: Path) -> Bundle:
     """Loads a model directory's weights and card (ValueError with the reason if broken)."""
+    import pickle
+
     directory = Path(directory)
     try:
         weights = torch.load(directory / "model.pt", map_location="cpu", weights_only=True)
         card = json.loads((directory / "card.json").read_text())
         model = ShapeNet(ModelConfig.from_dict(weights["config"]))
         model.load_state_dict(weights["state_dict"])
-    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
-        raise ValueError(f"{directory}: not a loadable model ({exc})") from exc
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError, EOFError, pickle.UnpicklingError) as exc:
+        raise ValueError(f"{directory}: not a loadable model ({str(exc).splitlines()[0]})") from exc
     model.eval()
     return Bundle(model, Normalisation.from_dict(weights["normalisation"]), card)

@@ -9,7 +9,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-
 from shapesense.models.dataset import Dataset
 
 ROWS, COLUMNS = 4, 5
@@ -35,8 +34,11 @@ def metrics_of(pred: np.ndarray, truth: np.ndarray) -> dict:
         "mae_mm": dict(zip("xyz", np.abs(pred - truth).mean(axis=(0, 1)).round(6).tolist(), strict=True)),
         "samples_under_5mm": float((per_sample < 5.0).mean()),
         "points_under_5mm": float((distance < 5.0).mean()),
-        "c_metric_mm": {"predicted_mean": float(c_pred.mean()), "true_mean": float(c_true.mean()),
-                        "mean_abs_difference": float(np.abs(c_pred - c_true).mean())},
+        "c_metric_mm": {
+            "predicted_mean": float(c_pred.mean()),
+            "true_mean": float(c_true.mean()),
+            "mean_abs_difference": float(np.abs(c_pred - c_true).mean()),
+        },
         "samples": int(len(pred)),
     }
 

@@ -11,7 +11,6 @@ import io
 import warnings
 
 import torch
-
 from shapesense.models.network import ShapeNet
 
 INPUT_NAME, OUTPUT_NAME = "strain", "points"

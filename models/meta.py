@@ -16,9 +16,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
-from torch.func import functional_call, grad, vmap
-
 from shapesense.models.network import ShapeNet, shape_loss
+from torch.func import functional_call, grad, vmap
 
 
 @dataclass

@@ -53,8 +53,10 @@ def run_train(args: argparse.Namespace) -> int:
         return 2
     if card:
         test = card["metrics"]["test"]
-        print(f"{args.out}: {card['model_id']}, test mean distance {test['mean_distance_mm']:.3f} mm, "
-              f"trained in {time.perf_counter() - start:.0f} s")
+        print(
+            f"{args.out}: {card['model_id']}, test mean distance {test['mean_distance_mm']:.3f} mm, "
+            f"trained in {time.perf_counter() - start:.0f} s"
+        )
     return 0
 
 
@@ -90,8 +92,10 @@ def run_adapt(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     before, after = report["before"]["mean_distance_mm"], report["after"]["mean_distance_mm"]
-    print(f"{args.out}: adapted on {report['samples']} samples; held-out mean distance {before:.2f} -> "
-          f"{after:.2f} mm; fine-tuning {report['finetune_s'] * 1e3:.0f} ms, total {report['total_s']:.2f} s")
+    print(
+        f"{args.out}: adapted on {report['samples']} samples; held-out mean distance {before:.2f} -> "
+        f"{after:.2f} mm; fine-tuning {report['finetune_s'] * 1e3:.0f} ms, total {report['total_s']:.2f} s"
+    )
     return 0
 
 
@@ -113,9 +117,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     mae = result["mae_mm"]
-    print(f"mean distance {result['mean_distance_mm']:.3f} mm (x {mae['x']:.2f}, y {mae['y']:.2f}, z {mae['z']:.2f});"
-          f" samples under 5 mm {100 * result['samples_under_5mm']:.1f} %, points {100 * result['points_under_5mm']:.1f} %"
-          f" over {result['samples']} samples")
+    print(
+        f"mean distance {result['mean_distance_mm']:.3f} mm (x {mae['x']:.2f}, y {mae['y']:.2f}, z {mae['z']:.2f});"
+        f" samples under 5 mm {100 * result['samples_under_5mm']:.1f} %, points {100 * result['points_under_5mm']:.1f} %"
+        f" over {result['samples']} samples"
+    )
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0

@@ -116,7 +116,10 @@ class Encoder(nn.Module):
             self.blocks = nn.TransformerEncoder(layer, cfg.encoder_layers, enable_nested_tensor=False)
         else:
             self.blocks = nn.Sequential(
-                nn.Linear(cfg.d_model, cfg.ff_dim), nn.GELU(), nn.Linear(cfg.ff_dim, cfg.d_model), nn.LayerNorm(cfg.d_model)
+                nn.Linear(cfg.d_model, cfg.ff_dim),
+                nn.GELU(),
+                nn.Linear(cfg.ff_dim, cfg.d_model),
+                nn.LayerNorm(cfg.d_model),
             )
         self.norm = nn.LayerNorm(cfg.d_model)
 
@@ -228,7 +231,9 @@ class ShapeNet(nn.Module):
         owner, _, leaf = name.removeprefix("decoder.").rpartition(".")
         owner = owner or leaf
         for index, (stage, names) in enumerate(self.decoder.stage_parameters().items()):
-            module = {"nodes": "", "gat1": "gat1", "gat1_bias": "gat1", "gat2": "gat2", "gat2_bias": "gat2"}.get(stage, "head")
+            module = {"nodes": "", "gat1": "gat1", "gat1_bias": "gat1", "gat2": "gat2", "gat2_bias": "gat2"}.get(
+                stage, "head"
+            )
             if (owner == module or (module == "" and name == "decoder.node_embed")) and leaf in names:
                 return index
         raise KeyError(name)

@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from shapesense.models.dataset import Dataset
 
 
@@ -21,6 +20,7 @@ class Normalisation:
     scale: np.ndarray  # (6,)
     out_mean: np.ndarray  # (20, 3)
     out_scale: float
+    rest: np.ndarray | None = None  # (6,) counts of the flat patch in the training data (what a tare maps to)
 
     @staticmethod
     def fit(data: Dataset) -> Normalisation:
@@ -30,7 +30,9 @@ class Normalisation:
         scale = np.where(scale < 1.0, 1.0, scale)
         points = data.points_mm.astype(np.float64)
         mean = points.mean(axis=0)
-        return Normalisation(counts.mean(axis=0), scale, mean, float(max((points - mean).std(), 1e-3)))
+        flat = data.level == 0
+        rest = counts[flat].mean(axis=0) if flat.any() else counts.mean(axis=0)
+        return Normalisation(counts.mean(axis=0), scale, mean, float(max((points - mean).std(), 1e-3)), rest)
 
     def inputs(self, counts: np.ndarray) -> np.ndarray:
         """Counts (B, 6) -> normalised strains (B, 6) float32."""
@@ -43,6 +45,7 @@ class Normalisation:
             "input_scale_counts": self.scale.tolist(),
             "output_mean_mm": self.out_mean.tolist(),
             "output_scale_mm": self.out_scale,
+            "input_rest_counts": (self.rest if self.rest is not None else self.offset).tolist(),
         }
 
     @staticmethod
@@ -53,6 +56,7 @@ class Normalisation:
             np.asarray(d["input_scale_counts"], np.float64),
             np.asarray(d["output_mean_mm"], np.float64),
             float(d["output_scale_mm"]),
+            np.asarray(d.get("input_rest_counts", d["input_offset_counts"]), np.float64),
         )
 
 

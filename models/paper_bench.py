@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune
 from shapesense.models.dataset import Dataset
@@ -30,8 +29,15 @@ CACHE = Path("bench/cache")
 SHIPPED = Path(__file__).resolve().parent / "base"
 DATA = {"a": (12850, 1), "b": (6400, 2), "c": (2125, 3), "d": (3063, 4)}  # samples, seed
 QUICK_DATA = {"a": (1500, 1), "b": (800, 2), "c": (500, 3), "d": (500, 4)}
-PAPER = {"base_a": 2.21, "b": (6.25, 3.30), "c": (23.0, 4.05), "d": (23.0, 4.10), "c_no_meta": 4.34,
-         "d_no_meta": 4.67, "under_5mm": (0.05, 0.71)}
+PAPER = {
+    "base_a": 2.21,
+    "b": (6.25, 3.30),
+    "c": (23.0, 4.05),
+    "d": (23.0, 4.10),
+    "c_no_meta": 4.34,
+    "d_no_meta": 4.67,
+    "under_5mm": (0.05, 0.71),
+}
 
 
 def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
@@ -110,16 +116,22 @@ def run_benchmark(quick: bool = False) -> dict:
         model_nm, _, _, _, _ = _adapted(no_meta, data[k], default)
         before, after = metrics_of(_predict(meta.model, xt), yt), metrics_of(_predict(model, xt), yt)
         row = {
-            "samples": len(x_ad), "held_out": len(xt),
-            "before": round(before["mean_distance_mm"], 4), "after": round(after["mean_distance_mm"], 4),
+            "samples": len(x_ad),
+            "held_out": len(xt),
+            "before": round(before["mean_distance_mm"], 4),
+            "after": round(after["mean_distance_mm"], 4),
             "after_no_meta": _err(_predict(model_nm, xt), yt),
             "before_no_meta": _err(_predict(no_meta.model, xt), yt),
             "under_5mm": (before["samples_under_5mm"], after["samples_under_5mm"]),
-            "under_1mm": (round(float((np.linalg.norm(_predict(meta.model, xt) - yt, axis=-1).mean(1) < 1).mean()), 4),
-                          round(float((np.linalg.norm(_predict(model, xt) - yt, axis=-1).mean(1) < 1).mean()), 4)),
+            "under_1mm": (
+                round(float((np.linalg.norm(_predict(meta.model, xt) - yt, axis=-1).mean(1) < 1).mean()), 4),
+                round(float((np.linalg.norm(_predict(model, xt) - yt, axis=-1).mean(1) < 1).mean()), 4),
+            ),
             "mae_after_mm": after["mae_mm"],
             "baselines": {
-                "affine_recalibration": _err(baselines.affine_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt),
+                "affine_recalibration": _err(
+                    baselines.affine_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt
+                ),
                 "ridge_from_scratch": _err(baselines.ridge(x_ad, y_ad)(xt), yt),
                 "mlp_from_scratch": _err(baselines.small_mlp(x_ad, y_ad)(xt), yt),
             },
@@ -162,10 +174,15 @@ def _timing(base: bundle.Bundle, data: Dataset, quick: bool) -> dict:
             t = time.perf_counter()
             report = adapt_and_save(source, data, Path(tmp) / f"out{i}", cfg)
             total.append(time.perf_counter() - t)
-    return {"samples": len(x), "finetune_median_s": round(statistics.median(tune), 4),
-            "finetune_all_s": [round(v, 4) for v in tune], "end_to_end_median_s": round(statistics.median(total), 4),
-            "end_to_end_all_s": [round(v, 4) for v in total], "last_report_finetune_s": round(report["finetune_s"], 4),
-            "threads": torch.get_num_threads()}
+    return {
+        "samples": len(x),
+        "finetune_median_s": round(statistics.median(tune), 4),
+        "finetune_all_s": [round(v, 4) for v in tune],
+        "end_to_end_median_s": round(statistics.median(total), 4),
+        "end_to_end_all_s": [round(v, 4) for v in total],
+        "last_report_finetune_s": round(report["finetune_s"], 4),
+        "threads": torch.get_num_threads(),
+    }
 
 
 def _card_id(directory: Path) -> str | None:
@@ -178,7 +195,9 @@ def _card_id(directory: Path) -> str | None:
 def _ablations(data: dict, train_preset: str, no_meta: bundle.Bundle, quick: bool) -> dict:
     """Networks trained without meta-learning: full, no Transformer, no GNN, no curvature term."""
     variants = {"full (no meta)": no_meta}
-    variants["no transformer"] = _model("no-transformer", data["a"], train_preset, False, ModelConfig(use_transformer=False))
+    variants["no transformer"] = _model(
+        "no-transformer", data["a"], train_preset, False, ModelConfig(use_transformer=False)
+    )
     variants["no gnn"] = _model("no-gnn", data["a"], train_preset, False, ModelConfig(use_gnn=False))
     variants["no curvature term"] = _model("no-curvature", data["a"], train_preset, False, ModelConfig(), lam=0.0)
     _, _, test_a = split(len(data["a"]))
@@ -202,8 +221,10 @@ def _noise(meta: bundle.Bundle, no_meta: bundle.Bundle, data: Dataset, quick: bo
         magnitude = np.abs(xt).mean(axis=0)
         rows = {}
         for level in (0.0, 0.1, 0.2, 0.3):
-            errs = [_err(_predict(model, (xt + level * magnitude * rng.normal(0, 1, xt.shape)).astype(np.float32)), yt)
-                    for _ in range(3 if quick else 20)]
+            errs = [
+                _err(_predict(model, (xt + level * magnitude * rng.normal(0, 1, xt.shape)).astype(np.float32)), yt)
+                for _ in range(3 if quick else 20)
+            ]
             rows[f"{level:.1f}"] = {"mean": round(float(np.mean(errs)), 4), "std": round(float(np.std(errs)), 4)}
         out[name] = rows
     return out
@@ -255,14 +276,20 @@ def table_markdown(r: dict) -> str:
         f"| decoder adaptation (meta-learned base) | {a['b']['after']:.3f} | {a['c']['after']:.3f} | {a['d']['after']:.3f} |",
     ]
     for name in ("affine_recalibration", "ridge_from_scratch", "mlp_from_scratch"):
-        lines.append(f"| {name.replace('_', ' ')} | " + " | ".join(f"{a[k]['baselines'][name]:.3f}" for k in "bcd") + " |")
+        lines.append(
+            f"| {name.replace('_', ' ')} | " + " | ".join(f"{a[k]['baselines'][name]:.3f}" for k in "bcd") + " |"
+        )
     lines += ["", "| ablation (no meta-learning) | base a | b after | c after | d after |", "|---|---|---|---|---|"]
     for name, row in r["ablations"].items():
-        lines.append(f"| {name} | {row['base_a']:.3f} | {row['b_after']:.3f} | {row['c_after']:.3f} | {row['d_after']:.3f} |")
+        lines.append(
+            f"| {name} | {row['base_a']:.3f} | {row['b_after']:.3f} | {row['c_after']:.3f} | {row['d_after']:.3f} |"
+        )
     lines += ["", "| input noise (b, adapted) | meta | no meta |", "|---|---|---|"]
     for level in r["noise"]["meta"]:
         m, n = r["noise"]["meta"][level], r["noise"]["no_meta"][level]
-        lines.append(f"| {float(level) * 100:.0f} % | {m['mean']:.3f} ± {m['std']:.3f} | {n['mean']:.3f} ± {n['std']:.3f} |")
+        lines.append(
+            f"| {float(level) * 100:.0f} % | {m['mean']:.3f} ± {m['std']:.3f} | {n['mean']:.3f} ± {n['std']:.3f} |"
+        )
     lines += ["", "| adaptation data ratio (b) | samples | meta | no meta |", "|---|---|---|---|"]
     for ratio, row in r["sweeps"]["data_ratio_b"].items():
         lines.append(f"| {ratio} | {row['samples']} | {row['meta']:.3f} | {row['no_meta']:.3f} |")

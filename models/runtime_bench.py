@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from shapesense.models.evaluate import OnnxModel
 
 SHIPPED = Path(__file__).resolve().parent / "base"
@@ -15,7 +14,6 @@ SHIPPED = Path(__file__).resolve().parent / "base"
 def run_benchmark(quick: bool = False) -> dict:
     """Single-sample onnxruntime latency (1 thread), batched throughput, export time, torch parity."""
     import torch
-
     from shapesense.models import bundle
     from shapesense.models.export import export_onnx
 
@@ -51,7 +49,10 @@ def run_benchmark(quick: bool = False) -> dict:
     parity = float(np.abs(session.run(None, {"strain": x})[0] - reference).max())
     single_ms = np.array(single) * 1e3
     return {
-        "single_sample_ms": {"median": round(float(np.median(single_ms)), 4), "p99": round(float(np.percentile(single_ms, 99)), 4)},
+        "single_sample_ms": {
+            "median": round(float(np.median(single_ms)), 4),
+            "p99": round(float(np.percentile(single_ms, 99)), 4),
+        },
         "batch64_ms_median": round(float(np.median(batched)) * 1e3, 4),
         "batch64_per_sample_us": round(float(np.median(batched)) * 1e6 / 64, 2),
         "export_s_median": round(float(np.median(exports)), 3),
@@ -64,7 +65,9 @@ def run_benchmark(quick: bool = False) -> dict:
 def summary(result: dict) -> str:
     """Human-readable lines for the terminal."""
     s = result["single_sample_ms"]
-    return (f"onnxruntime 1 thread: single sample median {s['median']:.3f} ms, p99 {s['p99']:.3f} ms; batch of 64 "
-            f"{result['batch64_ms_median']:.2f} ms ({result['batch64_per_sample_us']:.1f} µs/sample)\n"
-            f"export {result['export_s_median']:.2f} s; max |torch - onnxruntime| {result['parity_max_abs_mm_1000']:.2e} mm; "
-            f"ONNX {result['onnx_bytes'] / 1e6:.2f} MB, weights {result['weights_bytes'] / 1e6:.2f} MB")
+    return (
+        f"onnxruntime 1 thread: single sample median {s['median']:.3f} ms, p99 {s['p99']:.3f} ms; batch of 64 "
+        f"{result['batch64_ms_median']:.2f} ms ({result['batch64_per_sample_us']:.1f} µs/sample)\n"
+        f"export {result['export_s_median']:.2f} s; max |torch - onnxruntime| {result['parity_max_abs_mm_1000']:.2e} mm; "
+        f"ONNX {result['onnx_bytes'] / 1e6:.2f} MB, weights {result['weights_bytes'] / 1e6:.2f} MB"
+    )

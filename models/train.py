@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-
 from shapesense.models import bundle
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
@@ -71,8 +70,13 @@ class _Progress:
         filled = int(30 * self.done / self.total)
         val_text = f" val {val:.3f}" if val is not None else ""
         end = "\n" if self.done == self.total or not sys.stderr.isatty() else "\r"
-        print(f"epoch {epoch:3d} [{'#' * filled}{'.' * (30 - filled)}] loss {loss:.3f}{val_text} "
-              f"ETA {int(eta // 60):d}:{int(eta % 60):02d}", end=end, file=sys.stderr, flush=True)
+        print(
+            f"epoch {epoch:3d} [{'#' * filled}{'.' * (30 - filled)}] loss {loss:.3f}{val_text} "
+            f"ETA {int(eta // 60):d}:{int(eta % 60):02d}",
+            end=end,
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _distributed() -> tuple[int, int]:
@@ -92,8 +96,14 @@ def _average_gradients(model: ShapeNet, world: int) -> None:
                 p.grad /= world
 
 
-def train(data: Dataset, out: Path, cfg: TrainConfig, model_cfg: ModelConfig | None = None,
-          resume: bool = False, progress: bool = True) -> dict:
+def train(
+    data: Dataset,
+    out: Path,
+    cfg: TrainConfig,
+    model_cfg: ModelConfig | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
     """Trains a base model on `data`, writes out/ (model.pt, model.onnx, card.json, checkpoint.pt); returns the card."""
     torch.backends.mha.set_fastpath_enabled(False)  # TorchScript export and torch.func need the plain path
     rank, world = _distributed()
@@ -137,8 +147,11 @@ def train(data: Dataset, out: Path, cfg: TrainConfig, model_cfg: ModelConfig | N
             optimiser.step()
             losses.append(loss.item())
             if cfg.meta and (b // world) % cfg.meta.every == cfg.meta.every - 1:
-                grads, _ = meta_gradients(model, x.cpu(), y.cpu(), cfg.meta, gen) if device.type == "cpu" else \
-                    meta_gradients(model, x, y, cfg.meta, gen)
+                grads, _ = (
+                    meta_gradients(model, x.cpu(), y.cpu(), cfg.meta, gen)
+                    if device.type == "cpu"
+                    else meta_gradients(model, x, y, cfg.meta, gen)
+                )
                 optimiser.zero_grad(set_to_none=True)
                 for name, p in model.named_parameters():
                     p.grad = grads[name].to(device)
@@ -155,10 +168,21 @@ def train(data: Dataset, out: Path, cfg: TrainConfig, model_cfg: ModelConfig | N
         test = data.subset(test_idx)
         with torch.no_grad():
             pred = model(torch.from_numpy(norm.inputs(test.strain_counts))).numpy()
-        metrics = {"test": metrics_of(pred, test.points_mm), "history": history, "split_seed": cfg.seed,
-                   "samples": {"train": len(train_idx), "validation": len(val_idx), "test": len(test_idx)}}
-        card = bundle.make_card(model, norm, kind="base", data_hash=data.content_hash(), base_hash=None,
-                                metrics=metrics, extra={"training": cfg.to_dict(), "array_id": data.array_id})
+        metrics = {
+            "test": metrics_of(pred, test.points_mm),
+            "history": history,
+            "split_seed": cfg.seed,
+            "samples": {"train": len(train_idx), "validation": len(val_idx), "test": len(test_idx)},
+        }
+        card = bundle.make_card(
+            model,
+            norm,
+            kind="base",
+            data_hash=data.content_hash(),
+            base_hash=None,
+            metrics=metrics,
+            extra={"training": cfg.to_dict(), "array_id": data.array_id},
+        )
         card = bundle.save(out, model, norm, card)
     if world > 1:
         checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().item()
@@ -180,8 +204,18 @@ def _save_checkpoint(path: Path, model, optimiser, gen, epoch, history, data, cf
     """Everything needed to resume, written atomically."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
-    torch.save({"model": model.state_dict(), "optimiser": optimiser.state_dict(), "generator": gen.get_state(),
-                "epoch": epoch, "history": history, "data_sha256": data.content_hash(),
-                "train_config": cfg.to_dict(), "model_config": model.cfg.to_dict(),
-                "normalisation": norm.to_dict()}, tmp)
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "optimiser": optimiser.state_dict(),
+            "generator": gen.get_state(),
+            "epoch": epoch,
+            "history": history,
+            "data_sha256": data.content_hash(),
+            "train_config": cfg.to_dict(),
+            "model_config": model.cfg.to_dict(),
+            "normalisation": norm.to_dict(),
+        },
+        tmp,
+    )
     os.replace(tmp, path)

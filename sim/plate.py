@@ -98,7 +98,9 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
     elif family == "diagonal":
         terms = [("bend", kb, (rng.choice([np.pi / 4, -np.pi / 4]) + rng.normal(0, 0.1), g))]
     elif family == "fold":  # a crease band anywhere across the plate, one side lifted
-        terms = [("lift", k * rng.uniform(0.7, 1.0), (rng.uniform(0, 2 * np.pi), rng.uniform(-15, 15), rng.uniform(2, 8)))]
+        terms = [
+            ("lift", k * rng.uniform(0.7, 1.0), (rng.uniform(0, 2 * np.pi), rng.uniform(-15, 15), rng.uniform(2, 8)))
+        ]
     elif family == "twist":
         terms = [("twist", 0.6 * k, ())]
     elif family in ("corner", "multi_corner"):

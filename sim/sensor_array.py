@@ -80,7 +80,12 @@ def make_array(array_id: str, seed: int, severity: float, offset_rms_counts: flo
 # resistance spread of 350 Ω gauges (0.4 / 350 / 4 of the bridge excitation: about 0.6 M counts); c and d
 # add bonding pre-strain of about 0.2 % (2–3 M counts).
 OHM_SPREAD_COUNTS = 0.4 / 350 * COUNTS_PER_STRAIN / GAUGE_FACTOR
-BUILTIN_SEVERITY = {"a": (11, 0.15, None), "b": (22, 0.6, OHM_SPREAD_COUNTS), "c": (33, 1.6, 2.5e6), "d": (44, 1.8, 3.0e6)}
+BUILTIN_SEVERITY = {
+    "a": (11, 0.15, None),
+    "b": (22, 0.6, OHM_SPREAD_COUNTS),
+    "c": (33, 1.6, 2.5e6),
+    "d": (44, 1.8, 3.0e6),
+}
 
 
 def builtin_array(array_id: str) -> ArrayParams:

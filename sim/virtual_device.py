@@ -8,6 +8,7 @@ frozen or saturated channel, and unplugging (the pty disappears and comes back, 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import os
 import pty
 import select
@@ -67,6 +68,8 @@ class SentSample:
     sequence: int
     counts: tuple[int, ...]
     points_mm: np.ndarray  # (20, 3), relative to point 11
+    sent_monotonic: float = 0.0  # time.monotonic() just after the frame's last byte was written
+    intact: bool = True  # False when fault injection damaged or dropped any of its bytes
 
 
 class VirtualPatch:
@@ -242,14 +245,16 @@ class VirtualPatch:
             out.append(byte)
         return bytes(out)
 
-    def _send(self, data: bytes) -> None:
+    def _send(self, data: bytes) -> bool:
+        """Writes bytes (after fault injection); True when they all went out unchanged."""
         with self._lock:
             if self._master < 0:
-                return
+                return False
+            damaged = self._damage(data)
             try:
-                os.write(self._master, self._damage(data))
+                return os.write(self._master, damaged) == len(data) and damaged == data
             except OSError:
-                pass  # nobody reading, or the buffer is full: the bytes are lost, as on a real line
+                return False  # nobody reading, or the buffer is full: the bytes are lost, as on a real line
 
     def _serve(self) -> None:
         period = 1.0 / self.rate_hz
@@ -277,4 +282,8 @@ class VirtualPatch:
             if now >= next_sample:
                 next_sample = max(next_sample + period, now - period)  # keep the rate; no bursts after a stall
                 if self.streaming:
-                    self._send(self._sample(now - self._t0))
+                    intact = self._send(self._sample(now - self._t0))
+                    if self.sent:
+                        self.sent[-1] = dataclasses.replace(
+                            self.sent[-1], sent_monotonic=time.monotonic(), intact=intact
+                        )

@@ -1,0 +1,309 @@
+"""The daemon: patch link thread → model → shapes on the socket (``shapesense run``).
+
+Threads: the serial link (reading, decoding, inference, JSON encoding) runs in one worker thread; the
+asyncio loop in the main thread serves the clients. A batch of samples (one read's worth) is run through
+the model in one onnxruntime call and each shape is handed to the loop with call_soon_threadsafe. Model
+reloads happen in the worker thread between reads, so frames wait in the OS buffer rather than being lost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import json
+import logging
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from shapesense.host import protocol as p
+from shapesense.host import protocol_constants as pc
+from shapesense.host.registry import ModelRegistry
+from shapesense.host.serial_link import PatchLink
+from shapesense.host.socket_server import API_VERSION, Client, ShapeServer, encode, error
+
+log = logging.getLogger("shapesense.daemon")
+TARE_FRAMES = 40
+MODEL_POLL_S = 0.5
+
+
+@dataclass
+class DaemonConfig:
+    """Where to read, serve and find models."""
+
+    port: str | None
+    socket_path: Path | None
+    base_model: Path
+    registry_dir: Path | None = None
+    state_dir: Path | None = None
+    tcp_port: int | None = None
+    tcp_host: str = "127.0.0.1"
+
+
+def _status(sample: p.Sample) -> str:
+    """Per-frame status word: ok, or the first problem."""
+    if sample.timeout_mask:
+        return "timeout"
+    if sample.saturated_mask:
+        return "saturated"
+    if sample.fresh_mask != (1 << pc.CHANNELS) - 1:
+        return "stale"
+    return "ok"
+
+
+class Daemon:
+    """One patch, one model registry, one socket server."""
+
+    def __init__(self, cfg: DaemonConfig):
+        from shapesense import __version__
+
+        self.cfg = cfg
+        self.registry = ModelRegistry(cfg.registry_dir, cfg.base_model)
+        self.server = ShapeServer(
+            self._command,
+            {"class": "VERSION", "release": __version__, "api": API_VERSION, "protocol": pc.PROTOCOL_VERSION},
+        )
+        self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event)
+        self.stop_event = threading.Event()
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.latencies_ms: collections.deque[float] = collections.deque(maxlen=2000)
+        self.shapes_published = 0
+        self.tare: np.ndarray | None = None
+        self._tare_frames: list[np.ndarray] | None = None
+        self._tare_waiters: list[Client] = []
+        self._lock = threading.Lock()
+        self._next_poll = 0.0
+        self.started = time.time()
+
+    # ------------------------------------------------------------ lifecycle
+
+    async def serve(self) -> None:
+        """Runs until stop() or SIGTERM/SIGINT; removes the socket on the way out."""
+        self.loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self.loop.add_signal_handler(sig, self.stop)
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass  # not the main thread (tests run the daemon in a thread)
+        for event in self.registry.poll(force=True):
+            log.info("model: %s", event.message)
+        await self.server.start(self.cfg.socket_path, self.cfg.tcp_port, self.cfg.tcp_host)
+        log.info(
+            "serving on %s%s",
+            self.cfg.socket_path,
+            f" and tcp {self.cfg.tcp_host}:{self.server.tcp_port()}" if self.cfg.tcp_port is not None else "",
+        )
+        worker = threading.Thread(target=self._link_thread, name="patch-link", daemon=True)
+        worker.start()
+        while not self.stop_event.is_set():
+            await asyncio.sleep(0.05)
+        await asyncio.get_running_loop().run_in_executor(None, worker.join, 3.0)
+        await self.server.close()
+        log.info("stopped")
+
+    def stop(self) -> None:
+        """Asks the daemon to shut down cleanly."""
+        self.stop_event.set()
+
+    def _link_thread(self) -> None:
+        """The worker: keeps the patch connected and feeds the pipeline."""
+        try:
+            self.link.run(self.stop_event.is_set, self._idle)
+        except Exception:
+            log.exception("patch link failed")
+            self.stop_event.set()
+
+    def _idle(self) -> None:
+        """Between reads: picks up installed or replaced models."""
+        now = time.monotonic()
+        if now >= self._next_poll:
+            self._next_poll = now + MODEL_POLL_S
+            self._model_events(self.registry.poll())
+
+    # ------------------------------------------------------------ pipeline (worker thread)
+
+    def _on_link_event(self, kind: str, details: dict) -> None:
+        """Device events from the link: tell clients, switch models on connect."""
+        self._to_clients({"class": "DEVICE", "event": kind, **details})
+        if kind == "connected":
+            log.info(
+                "patch %r connected on %s (firmware %s)", details["patch_id"], details["port"], details["firmware"]
+            )
+            self.tare = self._load_tare(details["patch_id"])
+            self._model_events(self.registry.select(details["patch_id"]))
+        elif kind == "disconnected":
+            log.warning("patch disconnected from %s", details["port"])
+        else:
+            log.error("%s", details.get("message"))
+
+    def _model_events(self, events) -> None:
+        for event in events:
+            self._to_clients(
+                {"class": "MODEL", "event": event.kind, "model_id": event.model_id, "message": event.message}
+            )
+
+    def _on_samples(self, samples: list[p.Sample], arrival_wall: float, arrival_mono: float) -> None:
+        """Counts -> model -> SHAPE lines, for one batch of samples."""
+        model = self.registry.model
+        if model is None:
+            return
+        counts = np.array([s.readings for s in samples], np.float64)  # (B, 6)
+        self._collect_tare(counts)
+        started = time.perf_counter()
+        inputs = model.normalise(counts, self.tare)
+        points = model.predict(inputs)  # (B, 20, 3) mm
+        self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
+        patch_id = self.link.hello.patch_id if self.link.hello else ""
+        lines = []
+        for sample, pts, x in zip(samples, points, inputs, strict=True):
+            lines.append(
+                encode(
+                    {
+                        "class": "SHAPE",
+                        "seq": sample.sequence,
+                        "mcu_time_us": sample.mcu_time_us,
+                        "host_time": round(arrival_wall, 6),
+                        "points": np.round(pts, 4).tolist(),
+                        "strain_raw": list(sample.readings),
+                        "strain": np.round(x, 5).tolist(),
+                        "patch_id": patch_id,
+                        "model_id": model.model_id,
+                        "status": _status(sample),
+                        "flags": {
+                            "fresh": sample.fresh_mask,
+                            "timeout": sample.timeout_mask,
+                            "saturated": sample.saturated_mask,
+                        },
+                    }
+                )
+            )
+        self.shapes_published += len(lines)
+        if self.loop is not None:
+            self.loop.call_soon_threadsafe(self._publish_lines, lines)
+
+    def _publish_lines(self, lines: list[bytes]) -> None:
+        for line in lines:
+            self.server.publish_shape(line)
+
+    def _to_clients(self, obj: dict) -> None:
+        if self.loop is not None:
+            self.loop.call_soon_threadsafe(self.server.publish_event, obj)
+
+    # ------------------------------------------------------------ tare
+
+    def _collect_tare(self, counts: np.ndarray) -> None:
+        with self._lock:
+            if self._tare_frames is None:
+                return
+            self._tare_frames.extend(counts)
+            if len(self._tare_frames) < TARE_FRAMES:
+                return
+            tare = np.mean(self._tare_frames, axis=0)
+            self._tare_frames, waiters, self._tare_waiters = None, self._tare_waiters, []
+        self.tare = tare
+        patch_id = self.link.hello.patch_id if self.link.hello else ""
+        self._save_tare(patch_id, tare)
+        reply = {"class": "TARE", "status": "done", "patch_id": patch_id, "tare_counts": np.round(tare, 1).tolist()}
+        if self.loop is not None:
+            self.loop.call_soon_threadsafe(lambda: [c.offer(encode(reply)) for c in waiters])
+
+    def _tare_path(self, patch_id: str) -> Path | None:
+        if self.cfg.state_dir is None:
+            return None
+        return self.cfg.state_dir / f"tare-{patch_id or 'unnamed'}.json"
+
+    def _save_tare(self, patch_id: str, tare: np.ndarray) -> None:
+        path = self._tare_path(patch_id)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps({"patch_id": patch_id, "tare_counts": tare.tolist(), "time": time.time()}))
+            tmp.replace(path)
+
+    def _load_tare(self, patch_id: str) -> np.ndarray | None:
+        path = self._tare_path(patch_id)
+        try:
+            values = np.asarray(json.loads(path.read_text())["tare_counts"], np.float64) if path else None
+        except (OSError, ValueError, KeyError):
+            return None
+        return values if values is not None and values.shape == (6,) else None
+
+    # ------------------------------------------------------------ commands (event-loop thread)
+
+    def _command(self, client: Client, request: dict) -> dict | None:
+        """WATCH, INFO, TARE, STATS; None for an unknown class."""
+        kind = request["class"]
+        if kind == "WATCH":
+            enable = request.get("enable", True)
+            rate = request.get("rate")
+            if not isinstance(enable, bool) or (rate is not None and (not isinstance(rate, (int, float)) or rate <= 0)):
+                return error('WATCH takes "enable": true/false and an optional "rate" > 0 (shapes per second)')
+            client.watching = enable
+            client.min_interval = 1.0 / rate if rate else 0.0
+            return {"class": "WATCH", "enable": enable, "rate": rate}
+        if kind == "INFO":
+            return self._info()
+        if kind == "STATS":
+            return self._stats()
+        if kind == "TARE":
+            if not self.link.connected:
+                return error("no patch connected; cannot tare")
+            with self._lock:
+                if self._tare_frames is None:
+                    self._tare_frames = []
+                self._tare_waiters.append(client)
+            return {"class": "TARE", "status": "started", "frames": TARE_FRAMES}
+        return None
+
+    def _info(self) -> dict:
+        hello = self.link.hello
+        model = self.registry.model
+        _, own = self.registry.wanted_path()
+        return {
+            "class": "INFO",
+            "connected": self.link.connected,
+            "patch": None
+            if hello is None
+            else {
+                "patch_id": hello.patch_id,
+                "firmware": ".".join(map(str, hello.firmware_version)),
+                "protocol": hello.protocol_version,
+                "build_id": f"{hello.build_id:08x}",
+                "rate_hz": hello.sample_rate_hz,
+            },
+            "model": None
+            if model is None
+            else {
+                "model_id": model.model_id,
+                "path": str(model.path),
+                "kind": model.card.get("kind"),
+                "fallback": not own,
+            },
+            "tare_counts": None if self.tare is None else np.round(self.tare, 1).tolist(),
+        }
+
+    def _stats(self) -> dict:
+        lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        d = self.link.stats.decoder
+        return {
+            "class": "STATS",
+            "frames": self.link.stats.frames,
+            "shapes": self.shapes_published,
+            "drops": self.link.stats.sequence_gaps,
+            "crc_errors": d.crc_errors,
+            "bad_frames": d.bad_frames,
+            "resyncs": d.framing_errors + d.overflows,
+            "recovered": d.recovered,
+            "connects": self.link.stats.connects,
+            "disconnects": self.link.stats.disconnects,
+            "inference_ms": {
+                "p50": round(float(np.percentile(lat, 50)), 4),
+                "p99": round(float(np.percentile(lat, 99)), 4),
+            },
+            "clients": len(self.server.clients),
+            "client_drops": sum(c.dropped for c in self.server.clients),
+            "uptime_s": round(time.time() - self.started, 1),
+        }

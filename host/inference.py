@@ -1,0 +1,93 @@
+"""The daemon's model runtime: an exported ONNX model and its card, run with onnxruntime (no torch).
+
+One thread, no spinning (the daemon shares a small machine with the wearable app). Counts become the
+model's input with the card's normalisation; a tare replaces the card's rest reading with this patch's:
+normalised = (counts − tare + rest − offset) / scale, so the patch at rest looks like the training data's
+flat patch.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+CARD_KEY = "shapesense_card"
+
+
+class ModelError(ValueError):
+    """A model file that cannot be used, with the reason."""
+
+
+@dataclass
+class LoadedModel:
+    """A ready onnxruntime session and the card that describes it."""
+
+    session: object
+    card: dict
+    path: Path
+    stamp: tuple[int, int]  # (inode, mtime_ns) of the file when loaded
+    offset: np.ndarray
+    scale: np.ndarray
+    rest: np.ndarray
+
+    @property
+    def model_id(self) -> str:
+        """The card's model id."""
+        return str(self.card.get("model_id", self.path.name))
+
+    def normalise(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
+        """Counts (B, 6) -> model input (B, 6) float32, tared when a tare reading is given."""
+        counts = np.asarray(counts, np.float64)
+        if tare is not None:
+            counts = counts - tare + self.rest
+        return ((counts - self.offset) / self.scale).astype(np.float32)
+
+    def predict(self, inputs: np.ndarray) -> np.ndarray:
+        """Normalised inputs (B, 6) -> points (B, 20, 3) mm."""
+        return self.session.run(None, {"strain": np.ascontiguousarray(inputs, np.float32)})[0]
+
+
+def file_stamp(path: Path) -> tuple[int, int]:
+    """(inode, mtime_ns): changes when a file is replaced (atomically or not)."""
+    st = os.stat(path)
+    return st.st_ino, st.st_mtime_ns
+
+
+def load_model(path: Path) -> LoadedModel:
+    """Loads model.onnx (a file, or a model directory) and checks it end to end; ModelError if unusable."""
+    import onnxruntime as ort
+
+    path = Path(path)
+    onnx_path = path / "model.onnx" if path.is_dir() else path
+    try:
+        stamp = file_stamp(onnx_path)
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        options.inter_op_num_threads = 1
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.log_severity_level = 3
+        session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+        meta = session.get_modelmeta().custom_metadata_map
+        if CARD_KEY in meta:
+            card = json.loads(meta[CARD_KEY])
+        else:
+            card = json.loads((onnx_path.parent / "card.json").read_text())
+        norm = card["normalisation"]
+        offset = np.asarray(norm["input_offset_counts"], np.float64)
+        scale = np.asarray(norm["input_scale_counts"], np.float64)
+        rest = np.asarray(norm.get("input_rest_counts", norm["input_offset_counts"]), np.float64)
+        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest)
+        probe = model.predict(np.zeros((2, 6), np.float32))
+    except ModelError:
+        raise
+    except Exception as exc:  # onnxruntime, json and numpy raise many types; all mean "unusable"
+        raise ModelError(
+            f"{onnx_path}: not a usable model ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+        ) from exc
+    if offset.shape != (6,) or scale.shape != (6,) or probe.shape != (2, 20, 3) or not np.isfinite(probe).all():
+        raise ModelError(f"{onnx_path}: the model does not map (batch, 6) strains to (batch, 20, 3) points")
+    return model

@@ -1,0 +1,88 @@
+"""``shapesense run``: the daemon's command line, and structured logging."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+BASE_MODEL = Path(__file__).resolve().parent.parent / "models" / "base"  # the shipped base model
+
+
+def default_socket() -> Path:
+    """$XDG_RUNTIME_DIR/shapesense/shapesense.sock, else /run/shapesense/shapesense.sock."""
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    return Path(runtime) / "shapesense" / "shapesense.sock" if runtime else Path("/run/shapesense/shapesense.sock")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Adds the subcommand's arguments."""
+    parser.add_argument("--port", help="serial port of the patch (default: auto-detect)")
+    parser.add_argument("--socket", type=Path, default=None, help=f"Unix socket (default: {default_socket()})")
+    parser.add_argument("--tcp", type=int, metavar="PORT", help="also serve TCP on 127.0.0.1:PORT")
+    parser.add_argument("--tcp-host", default="127.0.0.1", help="TCP address (anything else needs --allow-remote)")
+    parser.add_argument("--allow-remote", action="store_true", help="allow a TCP address other than loopback")
+    parser.add_argument("--base-model", type=Path, default=BASE_MODEL, help="fallback model directory or .onnx")
+    parser.add_argument("--registry", type=Path, help="model registry: one directory per patch id")
+    parser.add_argument("--state-dir", type=Path, help="where tares are stored (default: next to the socket)")
+    parser.add_argument("--log-json", action="store_true", help="one JSON object per log line")
+    parser.add_argument("--verbose", "-v", action="store_true")
+
+
+class JsonFormatter(logging.Formatter):
+    """Structured log lines: time, level, component, message."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return json.dumps(
+            {
+                "ts": round(record.created, 3),
+                "level": record.levelname.lower(),
+                "component": record.name,
+                "message": record.getMessage(),
+            }
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Runs the daemon until SIGTERM/SIGINT."""
+    from shapesense.host.daemon import Daemon, DaemonConfig
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(
+        JsonFormatter() if args.log_json else logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    )
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(logging.DEBUG if args.verbose else logging.INFO)
+    if args.tcp is not None and args.tcp_host not in ("127.0.0.1", "::1", "localhost") and not args.allow_remote:
+        print(
+            f"error: --tcp-host {args.tcp_host} exposes the patch beyond this machine; add --allow-remote",
+            file=sys.stderr,
+        )
+        return 2
+    socket_path = args.socket or default_socket()
+    cfg = DaemonConfig(
+        args.port,
+        socket_path,
+        args.base_model,
+        args.registry,
+        args.state_dir or socket_path.parent,
+        args.tcp,
+        args.tcp_host,
+    )
+    daemon = Daemon(cfg)
+    started = time.time()
+    try:
+        asyncio.run(daemon.serve())
+    except OSError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        pass
+    logging.getLogger("shapesense.daemon").info("ran %.1f s", time.time() - started)
+    return 0

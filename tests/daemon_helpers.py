@@ -1,0 +1,81 @@
+"""Shared helpers for the daemon tests: a daemon in a thread, a tiny trained model, socket clients."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+import time
+from pathlib import Path
+
+from shapesense.host.daemon import Daemon, DaemonConfig
+from shapesense.models.train import preset, train
+from shapesense.sim import dataset_gen
+from shapesense.sim.sensor_array import builtin_array
+
+
+def train_tiny_model(out: Path, seed: int = 0) -> Path:
+    """A quickly trained base model (ci preset, 640 twin samples)."""
+    data = dataset_gen.generate(builtin_array("a"), 640, seed=seed + 5)
+    cfg = preset("ci", meta=False)
+    cfg.seed = seed
+    train(data, out, cfg, progress=False)
+    return out
+
+
+class DaemonThread:
+    """Runs Daemon.serve() on its own event loop in a thread."""
+
+    def __init__(self, cfg: DaemonConfig):
+        self.daemon = Daemon(cfg)
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.daemon.serve()), daemon=True)
+
+    def __enter__(self) -> Daemon:
+        self.thread.start()
+        deadline = time.monotonic() + 10
+        while not (self.daemon.cfg.socket_path and self.daemon.cfg.socket_path.exists()):
+            assert time.monotonic() < deadline, "the daemon did not open its socket"
+            time.sleep(0.02)
+        return self.daemon
+
+    def __exit__(self, *exc) -> None:
+        self.daemon.stop()
+        self.thread.join(timeout=10)
+
+
+class LineClient:
+    """A raw socket client reading newline-delimited JSON."""
+
+    def __init__(self, path: Path, timeout: float = 5.0):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(timeout)
+        self.sock.connect(str(path))
+        self.buffer = b""
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendall(data)
+
+    def send(self, obj: dict) -> None:
+        self.send_raw((json.dumps(obj) + "\n").encode())
+
+    def receive(self) -> dict:
+        while b"\n" not in self.buffer:
+            chunk = self.sock.recv(65536)
+            if not chunk:
+                raise ConnectionError("closed")
+            self.buffer += chunk
+        line, self.buffer = self.buffer.split(b"\n", 1)
+        return json.loads(line)
+
+    def until(self, predicate, timeout: float = 5.0) -> dict:
+        """The first message satisfying predicate."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            message = self.receive()
+            if predicate(message):
+                return message
+        raise TimeoutError("no matching message")
+
+    def close(self) -> None:
+        self.sock.close()

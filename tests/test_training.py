@@ -1,0 +1,165 @@
+"""Training, resuming, DDP, adaptation and evaluation, end to end on small twin datasets."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from shapesense.main import main
+from shapesense.models import bundle
+from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune
+from shapesense.models.dataset import Dataset
+from shapesense.models.train import preset, train
+from shapesense.sim import dataset_gen
+from shapesense.sim.sensor_array import builtin_array
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("data")
+    paths = {}
+    for array_id, n in (("a", 640), ("c", 400)):
+        paths[array_id] = root / f"{array_id}.npz"
+        dataset_gen.generate(builtin_array(array_id), n, seed=5).save(paths[array_id])
+    return paths
+
+
+@pytest.fixture(scope="module")
+def base(data, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("base")
+    assert main(["train", "--data", str(data["a"]), "--out", str(out), "--preset", "ci", "--quiet"]) == 0
+    return out
+
+
+def test_train_writes_weights_onnx_card_and_checkpoint(base, data):
+    card = json.loads((base / "card.json").read_text())
+    assert {"model.pt", "model.onnx", "card.json", "checkpoint.pt"} <= {p.name for p in base.iterdir()}
+    assert card["training_data_sha256"] == Dataset.load(data["a"]).content_hash()
+    assert card["training"]["meta"]["tasks"] == 3 and len(card["metrics"]["history"]) == 2
+    assert card["input"]["name"] == "strain" and card["output"]["name"] == "points"
+    assert len(card["normalisation"]["input_offset_counts"]) == 6
+    checkpoint = torch.load(base / "checkpoint.pt", weights_only=False)
+    assert checkpoint["epoch"] == 2 and checkpoint["data_sha256"] == card["training_data_sha256"]
+
+
+def test_resume_continues_from_the_checkpoint(base, data, tmp_path):
+    run = tmp_path / "run"
+    dataset = Dataset.load(data["a"])
+    cfg = preset("ci", meta=False)
+    cfg.epochs = 1
+    train(dataset, run, cfg, progress=False)
+    cfg.epochs = 3
+    card = train(dataset, run, cfg, resume=True, progress=False)
+    assert [h["epoch"] for h in card["metrics"]["history"]] == [1, 2, 3]
+    other = dataset.subset(np.arange(100))
+    with pytest.raises(ValueError, match="other data"):
+        train(other, run, cfg, resume=True, progress=False)
+
+
+def test_training_lowers_the_error_below_the_mean_shape(base, data):
+    dataset = Dataset.load(data["a"])
+    mean_shape = np.linalg.norm(dataset.points_mm - dataset.points_mm.mean(0), axis=-1).mean()
+    card = json.loads((base / "card.json").read_text())
+    assert card["metrics"]["test"]["mean_distance_mm"] < mean_shape
+
+
+def test_ddp_with_two_gloo_processes_keeps_ranks_in_step(data, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            "29533",
+            "-m",
+            "shapesense",
+            "train",
+            "--data",
+            str(data["a"]),
+            "--out",
+            str(out),
+            "--preset",
+            "ci",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    ranks = [json.loads((out / f"rank{r}.json").read_text()) for r in (0, 1)]
+    assert ranks[0]["world"] == 2 and ranks[0]["checksum"] == pytest.approx(ranks[1]["checksum"], abs=1e-9)
+    assert (out / "model.onnx").exists()
+
+
+def test_adapt_command_writes_an_adapted_model_with_before_and_after(base, data, tmp_path):
+    out = tmp_path / "adapted"
+    assert main(["adapt", "--base", str(base), "--data", str(data["c"]), "--out", str(out), "--samples", "200"]) == 0
+    card = json.loads((out / "card.json").read_text())
+    report = card["metrics"]["adaptation"]
+    assert (
+        card["kind"] == "adapted"
+        and card["base_model_sha256"] == json.loads((base / "card.json").read_text())["onnx_sha256"]
+    )
+    assert report["samples"] == 200 and report["held_out"] == 40
+    assert report["after"]["mean_distance_mm"] < report["before"]["mean_distance_mm"]
+    result = tmp_path / "eval.json"
+    assert main(["evaluate", "--model", str(out / "model.onnx"), "--data", str(data["c"]), "--json", str(result)]) == 0
+    assert json.loads(result.read_text())["mean_distance_mm"] > 0
+
+
+def test_adaptation_runs_the_encoder_once_and_trains_only_the_chosen_tensors(base, data):
+    loaded = bundle.load(base)
+    dataset = Dataset.load(data["c"])
+    idx, _ = choose_samples(dataset, AdaptConfig(samples=64))
+    x = torch.from_numpy(loaded.norm.inputs(dataset.strain_counts[idx]))
+    y = torch.from_numpy(dataset.points_mm[idx])
+    calls = []
+    loaded.model.encoder.register_forward_hook(lambda *_: calls.append(1))
+    before = {n: p.detach().clone() for n, p in loaded.model.named_parameters()}
+    finetune(loaded.model, x, y, AdaptConfig(steps=20))
+    assert len(calls) == 1
+    changed = {n for n, p in loaded.model.named_parameters() if not torch.equal(p, before[n])}
+    assert changed == {"decoder.gat2.bias", "decoder.head.weight", "decoder.head.bias"}
+
+
+def test_broken_inputs_are_clear_errors(base, data, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "model.pt").write_bytes(b"not a model")
+    (broken / "card.json").write_text("{}")
+    with pytest.raises(ValueError, match="not a loadable model"):
+        bundle.load(broken)
+    assert main(["adapt", "--base", str(broken), "--data", str(data["c"]), "--out", str(tmp_path / "x")]) == 2
+    (tmp_path / "bad.onnx").write_bytes(b"\x00garbage")
+    assert main(["evaluate", "--model", str(tmp_path / "bad.onnx"), "--data", str(data["c"])]) == 2
+    assert (
+        main(
+            [
+                "adapt",
+                "--base",
+                str(base),
+                "--data",
+                str(data["c"]),
+                "--out",
+                str(tmp_path / "y"),
+                "--samples",
+                "100000",
+            ]
+        )
+        == 2
+    )
+    assert "cannot adapt on 100000 samples" in capsys.readouterr().err
+    report = adapt_and_save(base, Dataset.load(data["c"]), tmp_path / "all", AdaptConfig(use_all=True))
+    assert report["held_out"] == 0 and report["samples"] == 400
