@@ -13,6 +13,7 @@ from pathlib import Path
 BENCHMARKS = {
     "firmware": "shapesense.sim.firmware_bench",
     "twin": "shapesense.sim.twin_bench",
+    "daemon": "shapesense.sim.daemon_bench",
     "model_runtime": "shapesense.models.runtime_bench",
     "paper_table": "shapesense.models.paper_bench",
 }

@@ -1,13 +1,17 @@
-"""``shapesense demo``: the patch firmware running in simavr on a pty, read live over pyserial.
+"""``shapesense demo``: a virtual patch, the daemon with the shipped base model, and a live text view.
 
-The six emulated HX711s are fed by the digital twin (a smooth random sequence of deformations read
-through array a's gauges and bridges); the demo identifies the board (HELLO), starts streaming and
-shows the readings, the frame rate and the link counters as text.
+Source: the twin's virtual patch (default) or the real firmware in simavr fed by the twin (`--source
+firmware`). The daemon runs as a real `shapesense run` process on a pty and a Unix socket in a temporary
+folder; this process is the client. `--png FILE` also draws the latest surface as an image.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -16,52 +20,148 @@ from pathlib import Path
 def configure(parser: argparse.ArgumentParser) -> None:
     """Adds the subcommand's arguments."""
     parser.add_argument("--seconds", type=float, default=0, help="stop after this long (default: until Ctrl-C)")
-    parser.add_argument("--rate", type=float, default=80, help="HX711 RATE strap: 10 or 80 samples/s")
+    parser.add_argument(
+        "--source",
+        choices=("twin", "firmware"),
+        default="twin",
+        help="the twin's virtual patch, or the real firmware in simavr fed by the twin",
+    )
+    parser.add_argument("--array", default="a", help="the twin's sensor array: a, b, c or d")
+    parser.add_argument("--png", type=Path, help="also draw the live surface into this PNG (every 0.5 s)")
+    parser.add_argument("--model", type=Path, help="model directory (default: the shipped base model)")
+
+
+def text_view(shape: dict) -> str:
+    """The 4 × 5 grid of z values (mm), as the patch lies: columns left to right, rows top to bottom."""
+    z = [p[2] for p in shape["points"]]
+    rows = []
+    for row in range(4):
+        rows.append("  ".join(f"{z[col * 4 + row]:+6.2f}" for col in range(5)))
+    return "\n".join(rows)
+
+
+def draw_png(shape: dict, path: Path) -> None:
+    """An oblique wireframe of the 20 points, coloured by height (OpenCV; no matplotlib needed)."""
+    import cv2
+    import numpy as np
+
+    pts = np.array(shape["points"])  # (20, 3) mm
+    image = np.full((480, 640, 3), 255, np.uint8)
+    scale = 7.0
+
+    def project(p: np.ndarray) -> tuple[int, int]:
+        return int(320 + scale * (p[0] + 0.45 * p[1])), int(260 - scale * (0.45 * p[1] + 2.0 * p[2]))
+
+    for col in range(5):
+        for row in range(4):
+            k = col * 4 + row
+            for other in ([k + 4] if col < 4 else []) + ([k + 1] if row < 3 else []):
+                cv2.line(image, project(pts[k]), project(pts[other]), (90, 90, 90), 2, cv2.LINE_AA)
+    span = max(1.0, float(np.abs(pts[:, 2]).max()))
+    for k, p in enumerate(pts):
+        t = 0.5 + 0.5 * p[2] / span
+        cv2.circle(image, project(p), 7, (int(255 * (1 - t)), 60, int(255 * t)), -1, cv2.LINE_AA)
+        cv2.putText(
+            image, str(k + 1), (project(p)[0] + 8, project(p)[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1
+        )
+    cv2.putText(
+        image,
+        f"seq {shape['seq']}  max |z| {np.abs(pts[:, 2]).max():.2f} mm  model {shape['model_id']}",
+        (12, 24),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.55,
+        (0, 0, 0),
+        1,
+        cv2.LINE_AA,
+    )
+    tmp = path.with_name(path.name + ".tmp.png")
+    cv2.imwrite(str(tmp), image)
+    os.replace(tmp, path)
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs the demo until Ctrl-C or --seconds."""
-    import serial
-    from shapesense.host import protocol as p
-    from shapesense.host import protocol_constants as pc
-    from shapesense.sim.firmware_patch import FirmwarePatch
+    from shapesense.host.client import ShapeClient
+    from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.sim.sensor_array import builtin_array
 
+    model = args.model or BASE_MODEL
+    if not (Path(model) / "model.onnx").exists() and not str(model).endswith(".onnx"):
+        print(f"error: no model at {model} (make base-model builds the shipped one)", file=sys.stderr)
+        return 2
     with tempfile.TemporaryDirectory(prefix="shapesense-demo-") as tmp:
-        link = Path(tmp) / "ttyPATCH"
-        print("building and starting the firmware in simavr ...", flush=True)
-        with (
-            FirmwarePatch(link, rate_hz=args.rate),
-            serial.Serial(str(link), pc.BAUD_RATE, timeout=0.05) as port,
-        ):
-            decoder = p.FrameDecoder()
-            port.write(p.encode_frame(p.hello_command()) + p.encode_frame(p.start_command()))
-            start = last_print = time.monotonic()
-            frames, first_seq, last = 0, None, None
-            try:
-                while not args.seconds or time.monotonic() - start < args.seconds:
-                    for message in decoder.feed(port.read(512)):
-                        if isinstance(message, p.Hello):
-                            print(
-                                f"patch: protocol v{message.protocol_version}, firmware "
-                                f"{'.'.join(map(str, message.firmware_version))}, build {message.build_id:08x}, "
-                                f"backend {message.backend}, id {message.patch_id or '(unset)'}"
-                            )
-                        elif isinstance(message, p.Sample):
-                            frames += 1
-                            first_seq = message.sequence if first_seq is None else first_seq
-                            last = message
+        link, sock = Path(tmp) / "ttyPATCH", Path(tmp) / "shapesense.sock"
+        if args.source == "firmware":
+            from shapesense.sim.firmware_patch import FirmwarePatch
+
+            print("building and starting the firmware in simavr ...", flush=True)
+            patch = FirmwarePatch(link, array=builtin_array(args.array))
+        else:
+            from shapesense.sim.virtual_device import VirtualPatch
+
+            patch = VirtualPatch(link, array=builtin_array(args.array), patch_id=f"demo-{args.array}")
+        patch.start()
+        daemon = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "shapesense",
+                "run",
+                "--port",
+                str(link),
+                "--socket",
+                str(sock),
+                "--base-model",
+                str(model),
+                "--state-dir",
+                tmp,
+            ],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        shapes = 0
+        try:
+            deadline = time.monotonic() + 20
+            while not sock.exists():
+                if daemon.poll() is not None or time.monotonic() > deadline:
+                    print(f"error: the daemon did not start:\n{daemon.stderr.read()}", file=sys.stderr)
+                    return 2
+                time.sleep(0.05)
+            start = last_view = time.monotonic()
+            with ShapeClient(sock, reconnect=False, timeout=5) as client:
+                for message in client.watch():
                     now = time.monotonic()
-                    if last and now - last_print >= 0.5:
-                        last_print = now
-                        lost = (last.sequence - first_seq + 1) - frames
-                        cells = " ".join(f"{r:+9d}" for r in last.readings)
+                    if args.seconds and now - start >= args.seconds:
+                        break
+                    if message["class"] in ("DEVICE", "MODEL"):
                         print(
-                            f"t={now - start:5.1f}s seq={last.sequence:5d} [{cells}] "
-                            f"{frames / (now - start):5.1f} frames/s lost={lost} bad={decoder.stats.bad_frames}",
+                            f"[{message['class'].lower()} {message['event']}] "
+                            f"{message.get('message') or message.get('patch_id', '')}",
                             flush=True,
                         )
-            except KeyboardInterrupt:
-                pass
-            port.write(p.encode_frame(p.stop_command()))
-    print(f"stopped: {frames} frames, {decoder.stats.bad_frames} bad frames")
+                    if message["class"] != "SHAPE":
+                        continue
+                    shapes += 1
+                    if now - last_view >= 0.5:
+                        last_view = now
+                        print(
+                            f"\nt={now - start:5.1f}s seq {message['seq']} {message['status']} "
+                            f"({shapes / (now - start):.0f} shapes/s), z in mm:\n{text_view(message)}",
+                            flush=True,
+                        )
+                        if args.png:
+                            draw_png(message, args.png)
+        except KeyboardInterrupt:
+            pass
+        except (ConnectionError, OSError) as exc:
+            print(f"error: lost the daemon: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            daemon.send_signal(signal.SIGTERM)
+            try:
+                daemon.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                daemon.kill()
+            patch.stop()
+    print(f"stopped: {shapes} shapes")
     return 0

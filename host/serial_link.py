@@ -31,7 +31,7 @@ HELLO_TIMEOUT_S = 3.0  # the bootloader holds the board for up to ~2 s after the
 SILENCE_S = 1.0  # streaming but no byte for this long: the link is re-established
 
 
-class ProtocolMismatch(RuntimeError):
+class ProtocolMismatchError(RuntimeError):
     """The device speaks another protocol version."""
 
 
@@ -104,7 +104,7 @@ class PatchLink:
                 self._connect(port)
                 backoff = 0.05
                 self._stream(should_stop, idle)
-            except ProtocolMismatch as exc:
+            except ProtocolMismatchError as exc:
                 self.on_event("error", {"message": str(exc), "port": port})
                 backoff = 5.0
             except (serial.SerialException, OSError, TimeoutError) as exc:
@@ -120,7 +120,7 @@ class PatchLink:
 
     def _connect(self, port: str) -> None:
         """Opens the port, waits for HELLO (asking for it), checks the version, starts streaming."""
-        self._serial = serial.Serial(port, self.baud, timeout=0.005, exclusive=True)
+        self._serial = serial.Serial(port, self.baud, timeout=0.01, exclusive=True)
         decoder = p.FrameDecoder(self.stats.decoder)
         deadline = time.monotonic() + HELLO_TIMEOUT_S
         next_ask = 0.0
@@ -136,7 +136,7 @@ class PatchLink:
                 if isinstance(message, p.Hello):
                     hello = message
         if hello.protocol_version != pc.PROTOCOL_VERSION:
-            raise ProtocolMismatch(
+            raise ProtocolMismatchError(
                 f"device on {port} speaks protocol v{hello.protocol_version}; this daemon speaks "
                 f"v{pc.PROTOCOL_VERSION}: update the firmware or the host"
             )
@@ -158,13 +158,18 @@ class PatchLink:
         )
 
     def _stream(self, should_stop: Callable[[], bool], idle: Callable[[], None]) -> None:
-        """Reads until the link fails or goes silent."""
+        """Reads until the link fails or goes silent: blocks for the first byte (≤ 50 ms), then takes the rest."""
         assert self._serial is not None
-        last_byte = time.monotonic()
+        self._serial.timeout = 0.05
+        last_byte = next_check = time.monotonic()
         while not should_stop():
             while self._pending:
                 self._serial.write(self._pending.pop(0))
-            chunk = self._serial.read(max(1, self._serial.in_waiting or 1))
+            chunk = self._serial.read(1)
+            if chunk:
+                waiting = self._serial.in_waiting
+                if waiting:
+                    chunk += self._serial.read(waiting)
             arrival_wall, arrival_mono = time.time(), time.monotonic()
             if chunk:
                 last_byte = arrival_mono
@@ -180,9 +185,11 @@ class PatchLink:
                     self.on_samples(samples, arrival_wall, arrival_mono)
             elif arrival_mono - last_byte > SILENCE_S:
                 raise TimeoutError("the patch went silent")
-            if not os.path.exists(self._serial.port):
-                raise OSError("the port disappeared")
-            idle()
+            if not chunk or arrival_mono >= next_check:
+                next_check = arrival_mono + 0.25
+                if not os.path.exists(self._serial.port):
+                    raise OSError("the port disappeared")
+                idle()
 
     def _count(self, samples: list[p.Sample]) -> None:
         """Frame and sequence-gap counters."""

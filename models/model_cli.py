@@ -119,7 +119,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     mae = result["mae_mm"]
     print(
         f"mean distance {result['mean_distance_mm']:.3f} mm (x {mae['x']:.2f}, y {mae['y']:.2f}, z {mae['z']:.2f});"
-        f" samples under 5 mm {100 * result['samples_under_5mm']:.1f} %, points {100 * result['points_under_5mm']:.1f} %"
+        f" samples under 5 mm {100 * result['samples_under_5mm']:.1f} %,"
+        f" points {100 * result['points_under_5mm']:.1f} %"
         f" over {result['samples']} samples"
     )
     if args.json:

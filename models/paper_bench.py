@@ -249,9 +249,15 @@ def _sweeps(meta: bundle.Bundle, no_meta: bundle.Bundle, data: dict, quick: bool
     return out
 
 
+def _pct(pair: tuple[float, float], other: tuple[float, float]) -> str:
+    """'c / d % → c / d %' for two (before, after) fractions."""
+    return f"{100 * pair[0]:.0f} / {100 * other[0]:.0f} % → {100 * pair[1]:.0f} / {100 * other[1]:.0f} %"
+
+
 def table_markdown(r: dict) -> str:
     """The table like the paper's, with the twin's figures next to the paper's."""
     a, p = r["arrays"], r["paper"]
+    c50, d50 = a["c"]["after_50_samples"], a["d"]["after_50_samples"]
     lines = [
         "| measurement | paper | twin (this run) |",
         "|---|---|---|",
@@ -263,17 +269,15 @@ def table_markdown(r: dict) -> str:
         f"{a['d']['after']:.3f} mm |",
         f"| c, d after, without meta-learning | 4.34 / 4.67 mm | {a['c']['after_no_meta']:.3f} / "
         f"{a['d']['after_no_meta']:.3f} mm |",
-        f"| c, d samples under 5 mm, before → after | 5 % → 71 % | {100 * a['c']['under_5mm'][0]:.0f} / "
-        f"{100 * a['d']['under_5mm'][0]:.0f} % → {100 * a['c']['under_5mm'][1]:.0f} / {100 * a['d']['under_5mm'][1]:.0f} % |",
-        f"| c, d samples under 1 mm, before → after | – | {100 * a['c']['under_1mm'][0]:.0f} / "
-        f"{100 * a['d']['under_1mm'][0]:.0f} % → {100 * a['c']['under_1mm'][1]:.0f} / {100 * a['d']['under_1mm'][1]:.0f} % |",
-        f"| c, d after adapting on 50 samples | – | {a['c']['after_50_samples']:.3f} / {a['d']['after_50_samples']:.3f} mm |",
+        f"| c, d samples under 5 mm, before → after | 5 % → 71 % | {_pct(a['c']['under_5mm'], a['d']['under_5mm'])} |",
+        f"| c, d samples under 1 mm, before → after | – | {_pct(a['c']['under_1mm'], a['d']['under_1mm'])} |",
+        f"| c, d after adapting on 50 samples | – | {c50:.3f} / {d50:.3f} mm |",
         f"| adaptation time ({r['timing']['samples']} samples): fine-tuning / end to end (median) | < 1 s (A100) | "
         f"{1e3 * r['timing']['finetune_median_s']:.0f} ms / {r['timing']['end_to_end_median_s']:.2f} s |",
         "",
         "| baseline, same samples (mm) | b | c | d |",
         "|---|---|---|---|",
-        f"| decoder adaptation (meta-learned base) | {a['b']['after']:.3f} | {a['c']['after']:.3f} | {a['d']['after']:.3f} |",
+        "| decoder adaptation (meta-learned base) | " + " | ".join(f"{a[k]['after']:.3f}" for k in "bcd") + " |",
     ]
     for name in ("affine_recalibration", "ridge_from_scratch", "mlp_from_scratch"):
         lines.append(

@@ -68,6 +68,7 @@ def summary(result: dict) -> str:
     return (
         f"onnxruntime 1 thread: single sample median {s['median']:.3f} ms, p99 {s['p99']:.3f} ms; batch of 64 "
         f"{result['batch64_ms_median']:.2f} ms ({result['batch64_per_sample_us']:.1f} µs/sample)\n"
-        f"export {result['export_s_median']:.2f} s; max |torch - onnxruntime| {result['parity_max_abs_mm_1000']:.2e} mm; "
+        f"export {result['export_s_median']:.2f} s; "
+        f"max |torch - onnxruntime| {result['parity_max_abs_mm_1000']:.2e} mm; "
         f"ONNX {result['onnx_bytes'] / 1e6:.2f} MB, weights {result['weights_bytes'] / 1e6:.2f} MB"
     )

@@ -168,7 +168,7 @@ class VirtualPatch:
             BUILD_ID,
             pc.BACKEND_HX711,
             pc.CHANNELS,
-            self.rate_hz,
+            min(self.rate_hz, 655.35),  # the HELLO field is u16 centi-Hz
             self.streaming,
             1,
             self.patch_id,

@@ -1,0 +1,199 @@
+"""Daemon benchmark on the twin (``make bench``): latency, highest drop-free rate, CPU and memory.
+
+The daemon runs as a real `shapesense run` process with the shipped base model; the virtual patch and
+the clients run in this process. Latency is from the frame's last byte leaving the virtual device
+(time.monotonic, system-wide) to the SHAPE line arriving at a client.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from shapesense.sim.virtual_device import VirtualPatch
+
+BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", Path(__file__).resolve().parent.parent / "models" / "base"))
+SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
+
+
+class _Clients:
+    """N watching socket clients read by one selector; records (seq, arrival) per client."""
+
+    def __init__(self, path: Path, count: int):
+        self.selector = selectors.DefaultSelector()
+        self.buffers: dict[socket.socket, bytes] = {}
+        self.arrivals: dict[socket.socket, list[tuple[int, float]]] = {}
+        for _ in range(count):
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            s.connect(str(path))
+            s.sendall(b'{"class":"WATCH","enable":true}\n')
+            s.setblocking(False)
+            self.selector.register(s, selectors.EVENT_READ)
+            self.buffers[s], self.arrivals[s] = b"", []
+
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            for key, _ in self.selector.select(timeout=min(left, 0.05)):
+                s = key.fileobj
+                try:
+                    chunk = s.recv(1 << 16)
+                except BlockingIOError:
+                    continue
+                now = time.monotonic()
+                data = self.buffers[s] + chunk
+                *lines, self.buffers[s] = data.split(b"\n")
+                for line in lines:
+                    if line.startswith(b'{"class":"SHAPE"'):
+                        self.arrivals[s].append((json.loads(line)["seq"], now))
+
+    def close(self) -> None:
+        for s in self.buffers:
+            s.close()
+
+
+def _request(path: Path, request: dict) -> dict:
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(5)
+        s.connect(str(path))
+        s.sendall((json.dumps(request) + "\n").encode())
+        buffer = b""
+        while True:
+            buffer += s.recv(1 << 16)
+            for line in buffer.split(b"\n")[:-1]:
+                message = json.loads(line)
+                if message.get("class") == request["class"]:
+                    return message
+
+
+def _proc_cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
+    """One daemon run at a frame rate with N clients; latency, drops, CPU, memory."""
+    link, sock = tmp / f"tty{rate:.0f}-{clients}", tmp / f"s{rate:.0f}-{clients}.sock"
+    with VirtualPatch(link, rate_hz=rate, history=int(rate * (seconds + 10))) as patch:
+        daemon = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "shapesense",
+                "run",
+                "--port",
+                str(link),
+                "--socket",
+                str(sock),
+                "--base-model",
+                str(BASE_MODEL),
+                "--state-dir",
+                str(tmp),
+            ],
+            stderr=subprocess.DEVNULL,
+            env={**os.environ, "OMP_NUM_THREADS": "1"},
+        )
+        try:
+            deadline = time.monotonic() + 20
+            while not sock.exists():
+                if daemon.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError("the daemon did not start")
+                time.sleep(0.05)
+            readers = _Clients(sock, clients)
+            readers.pump(1.5)  # connect, identify, settle
+            for arrivals in readers.arrivals.values():
+                arrivals.clear()
+            first_seq = patch.sequence
+            cpu0, t0 = _proc_cpu_s(daemon.pid), time.monotonic()
+            readers.pump(seconds)
+            cpu1, t1 = _proc_cpu_s(daemon.pid), time.monotonic()
+            last_seq = patch.sequence
+            readers.pump(0.5)
+            stats = _request(sock, {"class": "STATS"})
+            maps = Path(f"/proc/{daemon.pid}/maps").read_text()
+            rss = _rss_mb(daemon.pid)
+            sent = {s.sequence: s.sent_monotonic for s in patch.sent}
+            latencies, missing = [], 0
+            for arrivals in readers.arrivals.values():
+                got = {seq: t for seq, t in arrivals}
+                for seq in range(first_seq, last_seq):
+                    if (seq & 0xFFFF) in got and (seq & 0xFFFF) in sent:
+                        latencies.append(got[seq & 0xFFFF] - sent[seq & 0xFFFF])
+                    else:
+                        missing += 1
+            readers.close()
+        finally:
+            daemon.send_signal(signal.SIGTERM)
+            daemon.wait(timeout=10)
+    lat = np.array(latencies) * 1e3 if latencies else np.array([np.nan])
+    return {
+        "rate_hz": rate,
+        "clients": clients,
+        "frames": last_seq - first_seq,
+        "latency_ms": {"p50": round(float(np.median(lat)), 3), "p99": round(float(np.percentile(lat, 99)), 3)},
+        "missing_at_clients": missing,
+        "line_drops": stats["drops"],
+        "client_drops": stats["client_drops"],
+        "cpu_percent_of_a_core": round(100 * (cpu1 - cpu0) / (t1 - t0), 1),
+        "rss_mb": round(rss, 1),
+        "torch_loaded": "libtorch" in maps,
+        "opencv_loaded": "cv2" in maps,
+    }
+
+
+def run_benchmark(quick: bool = False) -> dict:
+    """80 Hz with 1 and 50 clients; a rate sweep for the highest rate without drops."""
+    seconds = 3.0 if quick else 10.0
+    with tempfile.TemporaryDirectory(prefix="shapesense-bench-") as tmp:
+        tmp_path = Path(tmp)
+        result = {
+            "at_80hz_1_client": _session(tmp_path, 80, 1, seconds),
+            "at_80hz_50_clients": _session(tmp_path, 80, 5 if quick else 50, seconds),
+        }
+        sweep = {}
+        for rate in (400, 800) if quick else (200, 400, 600, 800, 1000, 1500):
+            run = _session(tmp_path, rate, 1, 2.0 if quick else 5.0)
+            sweep[str(rate)] = run
+        result["rate_sweep"] = sweep
+    clean = [float(r) for r, v in sweep.items() if v["missing_at_clients"] == 0 and v["line_drops"] == 0]
+    result["highest_rate_without_drops_hz"] = max(clean) if clean else None
+    result["serial_line_limit_fps"] = round(SERIAL_LIMIT_FPS, 1)
+    return result
+
+
+def summary(result: dict) -> str:
+    """Human-readable lines for the terminal."""
+    lines = []
+    for key in ("at_80hz_1_client", "at_80hz_50_clients"):
+        r = result[key]
+        lines.append(
+            f"{r['clients']:2d} client(s) at 80 Hz: latency p50 {r['latency_ms']['p50']:.2f} ms, p99 "
+            f"{r['latency_ms']['p99']:.2f} ms; CPU {r['cpu_percent_of_a_core']} % of a core, RSS {r['rss_mb']} MB, "
+            f"missing {r['missing_at_clients']}, torch loaded: {r['torch_loaded']}"
+        )
+    for rate, r in result["rate_sweep"].items():
+        lines.append(
+            f"{rate:>5} frames/s: missing {r['missing_at_clients']}, line drops {r['line_drops']}, "
+            f"p99 {r['latency_ms']['p99']:.2f} ms, CPU {r['cpu_percent_of_a_core']} %"
+        )
+    lines.append(
+        f"highest rate without drops: {result['highest_rate_without_drops_hz']} frames/s "
+        f"(serial line at 250000 baud: {result['serial_line_limit_fps']} frames/s)"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,132 @@
+"""The client library (sync and asyncio, reconnect), `shapesense watch`, and the field-install files."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from daemon_helpers import DaemonThread, train_tiny_model
+from shapesense.host.client import AsyncShapeClient, ShapeClient
+from shapesense.host.daemon import DaemonConfig
+from shapesense.sim.virtual_device import VirtualPatch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    return train_tiny_model(tmp_path_factory.mktemp("m") / "base")
+
+
+def test_sync_client_watches_and_reconnects_after_a_daemon_restart(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+    with VirtualPatch(tmp_path / "tty", patch_id="C1"):
+        with DaemonThread(cfg):
+            client = ShapeClient(tmp_path / "s.sock", reconnect=True, timeout=5)
+            assert client.connect()["class"] == "VERSION"
+            info = client.request({"class": "INFO"})
+            assert info["class"] == "INFO"
+            stream = client.watch()
+            first = next(m for m in stream if m["class"] == "SHAPE")
+            assert first["patch_id"] == "C1"
+        second = DaemonThread(cfg)
+        restarted = threading.Timer(0.5, second.__enter__)
+        restarted.start()
+        try:
+            again = next(m for m in stream if m["class"] == "SHAPE")  # reconnected to the new daemon
+            assert again["seq"] != first["seq"]
+        finally:
+            client.close()
+            restarted.join()
+            second.__exit__()
+
+
+def test_async_client_receives_shapes(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+
+    async def watch_three() -> list[dict]:
+        client = AsyncShapeClient(tmp_path / "s.sock")
+        got = []
+        async for message in client.watch(rate=20):
+            if message["class"] == "SHAPE":
+                got.append((time.monotonic(), message))
+                if len(got) == 6:
+                    break
+        await client.close()
+        return got
+
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
+        got = asyncio.run(asyncio.wait_for(watch_three(), 10))
+    assert len(got) == 6
+    span = got[-1][0] - got[0][0]
+    assert span > 5 / 20 * 0.8  # the 20/s rate limit spaced them (the patch sends 80/s)
+
+
+def test_watch_command_prints_shapes_and_json(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
+        text = subprocess.run(
+            [sys.executable, "-m", "shapesense", "watch", "--socket", str(tmp_path / "s.sock"), "--count", "3"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        raw = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "shapesense",
+                "watch",
+                "--socket",
+                str(tmp_path / "s.sock"),
+                "--count",
+                "2",
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert text.returncode == 0 and text.stdout.count("seq ") == 3
+    objects = [json.loads(line) for line in raw.stdout.splitlines()]
+    assert objects[0]["class"] == "VERSION" and sum(o["class"] == "SHAPE" for o in objects) == 2
+    assert all(len(o["points"]) == 20 for o in objects if o["class"] == "SHAPE")
+    missing = subprocess.run(
+        [sys.executable, "-m", "shapesense", "watch", "--socket", str(tmp_path / "none.sock"), "--no-reconnect"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert missing.returncode == 2 and "cannot read from the daemon" in missing.stderr
+
+
+def test_example_app_runs_against_the_daemon(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
+        run = subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "host" / "examples" / "bend_meter.py"),
+                str(tmp_path / "s.sock"),
+                "--count",
+                "5",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.count("bend") == 5
+
+
+def test_field_install_files_name_the_daemon_and_the_patch():
+    unit = (ROOT / "host" / "packaging" / "shapesense.service").read_text()
+    rule = (ROOT / "host" / "packaging" / "99-shapesense.rules").read_text()
+    assert "ExecStart=" in unit and "shapesense run" in unit and "--socket /run/shapesense/shapesense.sock" in unit
+    assert 'SYMLINK+="shapesense"' in rule and 'ENV{ID_MM_DEVICE_IGNORE}="1"' in rule and 'MODE="0660"' in rule
