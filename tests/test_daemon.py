@@ -130,9 +130,14 @@ def test_malformed_and_oversize_input_get_errors_and_the_daemon_carries_on(tmp_p
             client.send_raw(bad)
             reply = client.until(lambda m: m["class"] in ("ERROR", "WATCH"))
             assert reply["class"] == "ERROR", bad[:40]
-        client.send({"class": "INFO"})
-        info = client.until(lambda m: m["class"] == "INFO")
-        assert info["connected"] and info["model"]["fallback"] is True
+        deadline = time.monotonic() + 5
+        while True:  # the daemon is still up and answering; wait for the patch to connect
+            client.send({"class": "INFO"})
+            info = client.until(lambda m: m["class"] == "INFO")
+            if info["connected"] or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        assert info["connected"] and info["model"]["fallback"] is True, info
 
 
 def test_models_are_picked_per_patch_reloaded_and_a_broken_file_keeps_the_old_one(tmp_path, models):
