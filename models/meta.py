@@ -74,7 +74,11 @@ def virtual_tasks(x: torch.Tensor, y: torch.Tensor, cfg: MetaConfig, gen: torch.
 
 
 def adam_steps(loss_fn, params: dict[str, torch.Tensor], steps: int, lr: float) -> dict[str, torch.Tensor]:
-    """Functional Adam (β 0.9/0.999): differentiable, usable inside vmap and grad."""
+    """Functional Adam (β 0.9/0.999), usable inside vmap and grad.
+
+    The second-moment denominator is held constant for the meta-gradient (detached): differentiating
+    g / sqrt(v) near g = 0 gives huge, useless second-order terms that made training diverge.
+    """
     m = {k: torch.zeros_like(v) for k, v in params.items()}
     v2 = {k: torch.zeros_like(v) for k, v in params.items()}
     for step in range(1, steps + 1):
@@ -82,7 +86,7 @@ def adam_steps(loss_fn, params: dict[str, torch.Tensor], steps: int, lr: float) 
         m = {k: 0.9 * m[k] + 0.1 * g[k] for k in params}
         v2 = {k: 0.999 * v2[k] + 0.001 * g[k] ** 2 for k in params}
         params = {
-            k: params[k] - lr * (m[k] / (1 - 0.9**step)) / ((v2[k] / (1 - 0.999**step) + 1e-16).sqrt() + 1e-8)
+            k: params[k] - lr * (m[k] / (1 - 0.9**step)) / ((v2[k].detach() / (1 - 0.999**step) + 1e-16).sqrt() + 1e-8)
             for k in params
         }
     return params

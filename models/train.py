@@ -42,6 +42,8 @@ class TrainConfig:
         return d
 
 
+META_CLIP_NORM = 1.0  # global norm limit of a meta-update's gradient
+
 PRESETS = {  # name -> (epochs, meta tasks, meta inner steps)
     "paper": (50, 25, 15),
     "quick": (12, 8, 5),
@@ -156,6 +158,7 @@ def train(
                 for name, p in model.named_parameters():
                     p.grad = grads[name].to(device)
                 _average_gradients(model, world)
+                torch.nn.utils.clip_grad_norm_(model.parameters(), META_CLIP_NORM)
                 optimiser.step()
         val = _validation_loss(model, x_all, y_all, val_idx, cfg.curvature_weight)
         history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val})

@@ -50,9 +50,17 @@ def test_protocol_command_decodes_a_capture(tmp_path, capsys):
     assert '"class": "Sample"' in out.out and '"framing_errors": 1' in out.err
 
 
-def test_demo_runs_the_firmware_fed_by_the_twin_and_stops(capsys):
-    assert main(["demo", "--seconds", "2"]) == 0
+def test_demo_runs_patch_daemon_and_client_and_stops(capsys, tmp_path):
+    png = tmp_path / "shape.png"
+    assert main(["demo", "--seconds", "2.5", "--png", str(png)]) == 0
     out = capsys.readouterr().out
-    assert "patch: protocol v1" in out
-    frames = int(out.strip().splitlines()[-1].split()[1])
-    assert frames > 80 and out.strip().endswith("0 bad frames")
+    assert "[device connected]" in out and "z in mm:" in out
+    shapes = int(out.strip().splitlines()[-1].split()[1])
+    assert shapes > 100  # 80 shapes/s through the daemon
+    assert png.stat().st_size > 1000
+
+
+def test_demo_can_use_the_firmware_in_simavr(capsys):
+    assert main(["demo", "--seconds", "2", "--source", "firmware"]) == 0
+    out = capsys.readouterr().out
+    assert "firmware in simavr" in out and int(out.strip().splitlines()[-1].split()[1]) > 60
