@@ -5,7 +5,6 @@ numpy + onnxruntime only, so the calibration tool and CI can evaluate without to
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -44,34 +43,25 @@ def metrics_of(pred: np.ndarray, truth: np.ndarray) -> dict:
 
 
 class OnnxModel:
-    """An exported model run with onnxruntime (1 thread, no spinning), normalising counts with its card."""
+    """An exported model run the daemon's way (shapesense.host.inference: onnxruntime, 1 thread)."""
 
     def __init__(self, path: Path):
-        import onnxruntime as ort
+        from shapesense.host.inference import ModelError, load_model
 
-        path = Path(path)
-        onnx_path = path / "model.onnx" if path.is_dir() else path
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = 1
-        options.inter_op_num_threads = 1
-        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
-            self.session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
-            card = self.session.get_modelmeta().custom_metadata_map.get("shapesense_card")
-            self.card = json.loads(card) if card else json.loads((onnx_path.parent / "card.json").read_text())
-        except Exception as exc:  # onnxruntime raises its own exception types
-            raise ValueError(f"{onnx_path}: not a usable ShapeSense model ({exc})") from exc
-        norm = self.card["normalisation"]
-        self.offset = np.asarray(norm["input_offset_counts"], np.float64)
-        self.scale = np.asarray(norm["input_scale_counts"], np.float64)
+            self.model = load_model(Path(path))
+        except ModelError as exc:
+            raise ValueError(str(exc)) from exc
+        self.card = self.model.card
+        self.session = self.model.session
 
     def normalise(self, counts: np.ndarray) -> np.ndarray:
         """Counts (B, 6) -> the model's input (B, 6) float32."""
-        return ((np.asarray(counts, np.float64) - self.offset) / self.scale).astype(np.float32)
+        return self.model.normalise(counts)
 
     def predict(self, counts: np.ndarray) -> np.ndarray:
         """Counts (B, 6) -> points (B, 20, 3) mm."""
-        return self.session.run(None, {"strain": self.normalise(counts)})[0]
+        return self.model.predict(self.normalise(counts))
 
 
 def evaluate(model_path: Path, data: Dataset) -> dict:

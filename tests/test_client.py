@@ -130,3 +130,11 @@ def test_field_install_files_name_the_daemon_and_the_patch():
     rule = (ROOT / "host" / "packaging" / "99-shapesense.rules").read_text()
     assert "ExecStart=" in unit and "shapesense run" in unit and "--socket /run/shapesense/shapesense.sock" in unit
     assert 'SYMLINK+="shapesense"' in rule and 'ENV{ID_MM_DEVICE_IGNORE}="1"' in rule and 'MODE="0660"' in rule
+
+
+def test_host_never_imports_torch_opencv_or_the_other_parts():
+    code = ("import sys, shapesense.host.daemon, shapesense.host.client, shapesense.host.run_cli, "
+            "shapesense.host.watch_cli; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'cv2') "
+            "or m.startswith(('shapesense.models', 'shapesense.calibration'))]; print(bad)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and run.stdout.strip() == "[]", run.stdout + run.stderr
