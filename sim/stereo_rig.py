@@ -138,4 +138,4 @@ def patch_pose(rng: np.random.Generator | None = None, distance_mm: float = 190.
 def calibration_pose(rng: np.random.Generator) -> Pose:
     """A random, detectable calibration-board pose: 230–330 mm away, tilted up to ±35°."""
     tilt = (rng.uniform(-35, 35), rng.uniform(-35, 35), rng.uniform(-20, 20))
-    return facing_pose(rng.uniform(230, 330), tilt, (30.0 + rng.uniform(-30, 30), rng.uniform(-25, 25)))
+    return facing_pose(rng.uniform(230, 330), tilt, (30.0 + rng.uniform(-55, 55), rng.uniform(-40, 40)))

@@ -133,8 +133,10 @@ def test_field_install_files_name_the_daemon_and_the_patch():
 
 
 def test_host_never_imports_torch_opencv_or_the_other_parts():
-    code = ("import sys, shapesense.host.daemon, shapesense.host.client, shapesense.host.run_cli, "
-            "shapesense.host.watch_cli; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'cv2') "
-            "or m.startswith(('shapesense.models', 'shapesense.calibration'))]; print(bad)")
+    code = (
+        "import sys, shapesense.host.daemon, shapesense.host.client, shapesense.host.run_cli, "
+        "shapesense.host.watch_cli; bad = [m for m in sys.modules if m.split('.')[0] in ('torch', 'cv2') "
+        "or m.startswith(('shapesense.models', 'shapesense.calibration'))]; print(bad)"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0 and run.stdout.strip() == "[]", run.stdout + run.stderr
