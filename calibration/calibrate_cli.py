@@ -56,9 +56,11 @@ def run(args: argparse.Namespace) -> int:
     tmp = args.out.with_name(args.out.name + ".tmp")
     tmp.write_text(result.to_json() + "\n")
     tmp.replace(args.out)
-    print(f"{args.out}: {len(result.pairs_used)} pairs (rejected {len(result.pairs_rejected)}); RMS left "
-          f"{result.rms_left:.3f} px, right {result.rms_right:.3f} px, stereo {result.stereo_rms:.3f} px; coverage "
-          f"{100 * result.coverage_left:.0f} / {100 * result.coverage_right:.0f} %; rectified epipolar error "
-          f"{result.epipolar_error_px:.3f} px; baseline {float((result.T ** 2).sum() ** 0.5):.3f} "
-          f"(units of the square)")
+    print(
+        f"{args.out}: {len(result.pairs_used)} pairs (rejected {len(result.pairs_rejected)}); RMS left "
+        f"{result.rms_left:.3f} px, right {result.rms_right:.3f} px, stereo {result.stereo_rms:.3f} px; coverage "
+        f"{100 * result.coverage_left:.0f} / {100 * result.coverage_right:.0f} %; rectified epipolar error "
+        f"{result.epipolar_error_px:.3f} px; baseline {float((result.T**2).sum() ** 0.5):.3f} "
+        f"(units of the square)"
+    )
     return 0

@@ -49,16 +49,31 @@ class StereoCalibration:
 
     def to_json(self) -> str:
         """The rig file's contents."""
-        return json.dumps({
-            "format": "shapesense-stereo-rig", "version": 1, "image_size": list(self.image_size),
-            "K1": self.K1.tolist(), "D1": self.D1.ravel().tolist(), "K2": self.K2.tolist(), "D2": self.D2.ravel().tolist(),
-            "R": self.R.tolist(), "T": self.T.ravel().tolist(), "units": f"chessboard square = {self.square}",
-            "rms_left_px": self.rms_left, "rms_right_px": self.rms_right, "stereo_rms": self.stereo_rms,
-            "coverage_left": self.coverage_left, "coverage_right": self.coverage_right,
-            "epipolar_error_px": self.epipolar_error_px, "baseline": float(np.linalg.norm(self.T)),
-            "pairs_used": self.pairs_used, "pairs_rejected": self.pairs_rejected,
-            "forced_despite": self.problems,
-        }, indent=2)
+        return json.dumps(
+            {
+                "format": "shapesense-stereo-rig",
+                "version": 1,
+                "image_size": list(self.image_size),
+                "K1": self.K1.tolist(),
+                "D1": self.D1.ravel().tolist(),
+                "K2": self.K2.tolist(),
+                "D2": self.D2.ravel().tolist(),
+                "R": self.R.tolist(),
+                "T": self.T.ravel().tolist(),
+                "units": f"chessboard square = {self.square}",
+                "rms_left_px": self.rms_left,
+                "rms_right_px": self.rms_right,
+                "stereo_rms": self.stereo_rms,
+                "coverage_left": self.coverage_left,
+                "coverage_right": self.coverage_right,
+                "epipolar_error_px": self.epipolar_error_px,
+                "baseline": float(np.linalg.norm(self.T)),
+                "pairs_used": self.pairs_used,
+                "pairs_rejected": self.pairs_rejected,
+                "forced_despite": self.problems,
+            },
+            indent=2,
+        )
 
 
 def find_corners(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
@@ -67,7 +82,9 @@ def find_corners(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     The classic detector with cornerSubPix (window sized from the corner spacing: on the OpenCV sample pairs
     a 23 px window gave a stereo RMS of 0.45 px, 15 px gave 0.20 px), the SB detector as a fallback.
     """
-    ok, corners = cv2.findChessboardCorners(gray, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    ok, corners = cv2.findChessboardCorners(
+        gray, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    )
     if not ok:
         ok, corners = cv2.findChessboardCornersSB(gray, board, flags=cv2.CALIB_CB_EXHAUSTIVE)
         return corners.astype(np.float32) if ok else None
@@ -116,16 +133,35 @@ def calibrate(
     rms_r, k2, d2, _, _ = cv2.calibrateCamera(obj, right, size, None, None)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-6)
     stereo_rms, k1, d1, k2, d2, rot, trans, _, _ = cv2.stereoCalibrate(
-        obj, left, right, k1, d1, k2, d2, size, criteria=criteria, flags=cv2.CALIB_FIX_INTRINSIC)
-    result = StereoCalibration(size, k1, d1, k2, d2, rot, trans, float(rms_l), float(rms_r), float(stereo_rms),
-                               _coverage(left, size), _coverage(right, size), 0.0, used, rejected, square)
+        obj, left, right, k1, d1, k2, d2, size, criteria=criteria, flags=cv2.CALIB_FIX_INTRINSIC
+    )
+    result = StereoCalibration(
+        size,
+        k1,
+        d1,
+        k2,
+        d2,
+        rot,
+        trans,
+        float(rms_l),
+        float(rms_r),
+        float(stereo_rms),
+        _coverage(left, size),
+        _coverage(right, size),
+        0.0,
+        used,
+        rejected,
+        square,
+    )
     result.epipolar_error_px = rectified_epipolar_error(result, left, right)
     problems = []
     if result.stereo_rms > MAX_STEREO_RMS_PX:
         problems.append(f"stereo RMS {result.stereo_rms:.3f} px exceeds {MAX_STEREO_RMS_PX} px")
     if min(result.coverage_left, result.coverage_right) < MIN_COVERAGE:
-        problems.append(f"the views cover only {100 * min(result.coverage_left, result.coverage_right):.0f} % of "
-                        f"the image (at least {100 * MIN_COVERAGE:.0f} %): move the board into the corners")
+        problems.append(
+            f"the views cover only {100 * min(result.coverage_left, result.coverage_right):.0f} % of "
+            f"the image (at least {100 * MIN_COVERAGE:.0f} %): move the board into the corners"
+        )
     if problems and strict:
         raise CalibrationRefused("; ".join(problems))
     result.problems = problems

@@ -35,8 +35,20 @@ def test_real_opencv_pairs_reach_the_rms_bound(tmp_path):
     rig_path = tmp_path / "rig.json"
     lefts = sorted(folder.glob("left*.jpg"))
     rights = sorted(folder.glob("right*.jpg"))
-    args = ["calibrate", "stereo", "--left", *map(str, lefts), "--right", *map(str, rights),
-            "--board", "9x6", "--square", "1", "--out", str(rig_path)]
+    args = [
+        "calibrate",
+        "stereo",
+        "--left",
+        *map(str, lefts),
+        "--right",
+        *map(str, rights),
+        "--board",
+        "9x6",
+        "--square",
+        "1",
+        "--out",
+        str(rig_path),
+    ]
     assert main(args) == 0
     rig = json.loads(rig_path.read_text())
     assert rig["stereo_rms"] <= 0.3
@@ -67,7 +79,10 @@ def test_a_side_by_side_video_is_a_source(twin_views, tmp_path):
         writer.write(np.hstack([left, right]))
     writer.release()
     rig_path = tmp_path / "rig.json"
-    assert main(["calibrate", "stereo", "--video", str(video), "--every", "1", "--square", "10", "--out", str(rig_path)]) == 0
+    assert (
+        main(["calibrate", "stereo", "--video", str(video), "--every", "1", "--square", "10", "--out", str(rig_path)])
+        == 0
+    )
     assert json.loads(rig_path.read_text())["stereo_rms"] < 0.1
 
 
@@ -78,8 +93,18 @@ def test_poor_calibrations_are_refused_with_the_reason(twin_views, tmp_path, cap
     assert main(["calibrate", "stereo", "--left", *few, "--right", *few_r, "--out", str(out)]) == 3
     assert "only 3 usable pairs" in capsys.readouterr().err and not out.exists()
     four = [str(twin_views / f"left{k:02d}.png") for k in (1, 2, 3, 4)]
-    wrong = ["calibrate", "stereo", "--left", *four, "--right", *[p.replace("left", "right") for p in four],
-             "--board", "7x5", "--out", str(out)]
+    wrong = [
+        "calibrate",
+        "stereo",
+        "--left",
+        *four,
+        "--right",
+        *[p.replace("left", "right") for p in four],
+        "--board",
+        "7x5",
+        "--out",
+        str(out),
+    ]
     assert main(wrong) == 3  # the wrong board is not found
     assert "board not found" in capsys.readouterr().err
     assert main(["calibrate", "stereo", "--left", "missing.png", "--right", "x.png", "--out", str(out)]) == 2

@@ -1,0 +1,118 @@
+"""Ground truth from the stereo rig: the patch's 20 feature points in 3-D, in the patch-fixed frame.
+
+Detection: `findChessboardCornersSB` (EXHAUSTIVE | ACCURACY) on the 5 × 4 inner corners; measured on the
+twin's renders it is the more accurate detector (median 0.03–0.04 px against 0.04 px for the classic one
+with cornerSubPix, and it finds 30/30 pairs against 25/30). Numbering: OpenCV's order may be mirrored or
+rotated by 180°. Mirroring is undone by handedness (the face is seen from the front, so the board's x then
+y axes turn anticlockwise in the image, y up); the rotation by colour: the checker has 6 × 5 squares, so
+the end square beyond point 1 is light and the one beyond point 20 dark. The corners
+are then renumbered to the dataset's order (column by column, 4 per column; point 11 the origin).
+
+Frame (documented in calibration/README.md): at rest the patch is flat; the rotation that best maps the
+flat design grid (x along the 65 mm side, y along the 53 mm side, z out of the checker face) onto the
+triangulated rest points (Kabsch) defines the patch frame. Every later sample is expressed as
+R_rest^T (X − X_11): relative to point 11, in that frame, so the camera's placement does not leak in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+PATTERN = (5, 4)  # inner corners: 5 along the 65 mm side, 4 along the 53 mm side
+SPACING_MM = 12.0
+ORIGIN = 10  # point 11, 0-based
+
+
+def design_points() -> np.ndarray:
+    """The flat patch's 20 points in the dataset numbering, relative to point 11 (mm): (20, 3)."""
+    k = np.arange(20)
+    pts = np.stack([(k // 4 - 2) * SPACING_MM, (k % 4 - 1.5) * SPACING_MM, np.zeros(20)], axis=1)
+    return pts - pts[ORIGIN]
+
+
+def _opencv_to_dataset() -> np.ndarray:
+    """For dataset point k (column k // 4, row k % 4), its index in OpenCV's row-major order."""
+    k = np.arange(20)
+    return (k % 4) * PATTERN[0] + k // 4
+
+
+def detect_patch(gray: np.ndarray) -> np.ndarray | None:
+    """The 20 feature points in one view (dataset numbering), pixels (20, 2); None when not found."""
+    ok, corners = cv2.findChessboardCornersSB(gray, PATTERN, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    if not ok:
+        return None
+    grid = corners.reshape(PATTERN[1], PATTERN[0], 2).astype(np.float64)
+    along_row, along_col = grid[0, 1] - grid[0, 0], grid[1, 0] - grid[0, 0]
+    if along_row[0] * along_col[1] - along_row[1] * along_col[0] > 0:
+        grid = grid[::-1]  # mirrored numbering: seen from the front, x then y turn clockwise in the image
+    if _outer_square_is_dark(gray, grid):
+        grid = grid[::-1, ::-1]  # rotated by 180°: start from the corner next to the light end square
+    return grid.reshape(-1, 2)[_opencv_to_dataset()]
+
+
+def _outer_square_is_dark(gray: np.ndarray, grid: np.ndarray) -> bool:
+    """Whether the end square diagonally beyond grid[0, 0] is darker than the one beyond grid[-1, -1]."""
+
+    def beyond(corner, along_row, along_col) -> float:
+        centre = corner + 0.5 * (corner - along_row) + 0.5 * (corner - along_col)
+        x, y = int(round(centre[0])), int(round(centre[1]))
+        h, w = gray.shape
+        if not (2 <= x < w - 2 and 2 <= y < h - 2):
+            return float("nan")
+        return float(gray[y - 2 : y + 3, x - 2 : x + 3].mean())
+
+    first = beyond(grid[0, 0], grid[0, 1], grid[1, 0])
+    last = beyond(grid[-1, -1], grid[-1, -2], grid[-2, -1])
+    return bool(first < last)
+
+
+@dataclass
+class RigGeometry:
+    """What triangulation needs from rig.json."""
+
+    K1: np.ndarray
+    D1: np.ndarray
+    K2: np.ndarray
+    D2: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+
+    @staticmethod
+    def from_json(d: dict) -> RigGeometry:
+        """From a rig file's (or a truth file's rig) dictionary."""
+        return RigGeometry(*(np.asarray(d[k], np.float64) for k in ("K1", "D1", "K2", "D2", "R", "T")))
+
+
+def triangulate(rig: RigGeometry, left_px: np.ndarray, right_px: np.ndarray) -> np.ndarray:
+    """3-D points in the rig (left camera) frame from matching pixels (N, 2) in both views: (N, 3)."""
+    left = cv2.undistortPoints(left_px.reshape(-1, 1, 2), rig.K1, rig.D1).reshape(-1, 2)
+    right = cv2.undistortPoints(right_px.reshape(-1, 1, 2), rig.K2, rig.D2).reshape(-1, 2)
+    p_left = np.hstack([np.eye(3), np.zeros((3, 1))])
+    p_right = np.hstack([rig.R, rig.T.reshape(3, 1)])
+    homogeneous = cv2.triangulatePoints(p_left, p_right, left.T, right.T)
+    return (homogeneous[:3] / homogeneous[3]).T
+
+
+def rest_frame(points_rig: np.ndarray) -> np.ndarray:
+    """The rotation (3, 3) from the patch frame to the rig frame, fitted (Kabsch) to the flat rest points."""
+    observed = points_rig - points_rig[ORIGIN]
+    design = design_points()
+    u, _, vt = np.linalg.svd(design.T @ observed)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+
+
+def to_patch_frame(points_rig: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Rig-frame points (20, 3) as dataset labels: relative to point 11, in the rest frame (mm)."""
+    return (points_rig - points_rig[ORIGIN]) @ rotation
+
+
+def measure(rig: RigGeometry, left: np.ndarray, right: np.ndarray) -> np.ndarray | None:
+    """Rig-frame 3-D feature points (20, 3) of one stereo pair, or None when either view fails."""
+    lp, rp = detect_patch(left), detect_patch(right)
+    if lp is None or rp is None:
+        return None
+    return triangulate(rig, lp, rp)
