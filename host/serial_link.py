@@ -76,9 +76,11 @@ class PatchLink:
         on_samples: Callable[[list[p.Sample], float, float], None],
         on_event: Callable[[str, dict], None],
         baud: int = pc.BAUD_RATE,
+        on_reply: Callable[[p.Message, float], None] | None = None,
     ):
         self.port_arg = port
         self.on_samples, self.on_event, self.baud = on_samples, on_event, baud
+        self.on_reply = on_reply  # PONG, ACK and ERROR messages, with their host arrival time (monotonic)
         self.stats = LinkStats()
         self.hello: p.Hello | None = None
         self.connected = False
@@ -180,6 +182,8 @@ class PatchLink:
                     elif isinstance(message, p.Hello):  # the board reset: ask it to stream again
                         self.hello = message
                         self._serial.write(p.encode_frame(p.start_command()))
+                    elif self.on_reply is not None and not isinstance(message, p.FrameError):
+                        self.on_reply(message, arrival_mono)
                 if samples:
                     self._count(samples)
                     self.on_samples(samples, arrival_wall, arrival_mono)

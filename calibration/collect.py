@@ -1,0 +1,207 @@
+"""Collecting labelled samples: camera frames → stereo ground truth, paired with the strain stream by time.
+
+Camera frames carry host times (monotonic clock); strain samples carry MCU times mapped to host time by
+the ping clock sync. Each used camera frame (every second one by default, as in the paper) is labelled
+from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
+reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
+MAX_GAP_S on either side), `motion` (the points moved faster than MAX_SPEED_MM_S: motion blur), `before`
+(earlier than the first strain sample). Samples are saved as they come, in chunks written atomically, so
+an interrupted session loses at most the chunk in progress and resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from shapesense.calibration import ground_truth as gt
+from shapesense.calibration.strain_recorder import StrainLog
+from shapesense.models.dataset import Dataset
+
+MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
+MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
+CHUNK = 50  # samples per saved chunk
+
+
+@dataclass
+class CameraFrame:
+    """One stereo frame: host time (s, monotonic clock), left and right grey images, a name."""
+
+    time_s: float
+    left: np.ndarray
+    right: np.ndarray
+    name: str
+
+
+def side_by_side_video(path: Path, start_host_s: float, times_s: list[float] | None = None) -> Iterator[CameraFrame]:
+    """Frames of a side-by-side video; frame k at start + times[k] (or k / fps)."""
+    capture = cv2.VideoCapture(str(path))
+    if not capture.isOpened():
+        raise ValueError(f"cannot open video {path}")
+    fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
+    k = 0
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            return
+        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+        half = gray.shape[1] // 2
+        t = times_s[k] if times_s is not None and k < len(times_s) else k / fps
+        yield CameraFrame(start_host_s + t, gray[:, :half], gray[:, half:], f"frame{k}")
+        k += 1
+
+
+def live_camera(index: int) -> Iterator[CameraFrame]:
+    """A side-by-side USB stereo camera (one frame holds left | right), timestamped at capture."""
+    capture = cv2.VideoCapture(index)
+    if not capture.isOpened():
+        raise ValueError(f"cannot open camera {index}")
+    k = 0
+    while True:
+        ok, frame = capture.read()
+        stamp = time.monotonic()
+        if not ok:
+            return
+        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+        half = gray.shape[1] // 2
+        yield CameraFrame(stamp, gray[:, :half], gray[:, half:], f"live{k}")
+        k += 1
+
+
+def strain_at(log: StrainLog, t: float) -> tuple[np.ndarray | None, str]:
+    """Counts interpolated at host time t from the good samples around it, or (None, reason)."""
+    good = np.flatnonzero(log.ok)
+    times = log.times_s[good]
+    i = int(np.searchsorted(times, t))
+    if i == 0:
+        return None, "before"
+    if i >= len(times):
+        return None, "gap"
+    t0, t1 = times[i - 1], times[i]
+    if t - t0 > MAX_GAP_S or t1 - t > MAX_GAP_S:
+        return None, "gap"
+    w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
+    c0, c1 = log.counts[good[i - 1]], log.counts[good[i]]
+    return (1 - w) * c0 + w * c1, ""
+
+
+@dataclass
+class Session:
+    """A commissioning session folder: rest frame, saved sample chunks, rejection counts."""
+
+    folder: Path
+    patch_id: str = ""
+    rotation: np.ndarray | None = None  # patch frame -> rig frame, from the rest capture
+    rejected: dict[str, int] = field(default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0})
+    counts: list[np.ndarray] = field(default_factory=list)
+    points: list[np.ndarray] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    saved: int = 0
+
+    @staticmethod
+    def open(folder: Path) -> Session:
+        """Opens (resumes) a session folder, creating it if needed."""
+        folder.mkdir(parents=True, exist_ok=True)
+        session = Session(folder)
+        state = folder / "session.json"
+        if state.exists():
+            doc = json.loads(state.read_text())
+            session.patch_id = doc["patch_id"]
+            session.rotation = np.asarray(doc["rotation"]) if doc.get("rotation") else None
+            session.rejected.update(doc["rejected"])
+        for chunk in sorted(folder.glob("chunk-*.npz")):
+            with np.load(chunk) as z:
+                session.counts += list(z["counts"])
+                session.points += list(z["points"])
+                session.times += list(z["times"])
+        session.saved = len(session.counts)
+        return session
+
+    def add(self, counts: np.ndarray, points: np.ndarray, t: float) -> None:
+        """One labelled sample; a full chunk is written at once."""
+        self.counts.append(counts)
+        self.points.append(points)
+        self.times.append(t)
+        if len(self.counts) - self.saved >= CHUNK:
+            self.flush()
+
+    def flush(self) -> None:
+        """Writes the unsaved samples as a chunk and the session state, both atomically."""
+        if len(self.counts) > self.saved:
+            chunk = self.folder / f"chunk-{self.saved:06d}.npz"
+            tmp = chunk.with_name(chunk.name + ".tmp")
+            with open(tmp, "wb") as f:
+                np.savez(
+                    f,
+                    counts=np.array(self.counts[self.saved :]),
+                    points=np.array(self.points[self.saved :]),
+                    times=np.array(self.times[self.saved :]),
+                )
+            tmp.replace(chunk)
+            self.saved = len(self.counts)
+        state = {
+            "patch_id": self.patch_id,
+            "rotation": None if self.rotation is None else self.rotation.tolist(),
+            "rejected": self.rejected,
+            "samples": self.saved,
+        }
+        tmp = self.folder / "session.json.tmp"
+        tmp.write_text(json.dumps(state, indent=1))
+        tmp.replace(self.folder / "session.json")
+
+    def dataset(self) -> Dataset:
+        """The collected samples in the one dataset format (counts rounded to integers)."""
+        return Dataset(
+            np.rint(np.array(self.counts)).astype(np.int32).reshape(-1, 6),
+            np.array(self.points, np.float32).reshape(-1, 20, 3),
+            np.array(self.times),
+            self.patch_id,
+            metadata={"source": "stereo", "rejected": self.rejected},
+        )
+
+
+def collect(
+    frames: Iterator[CameraFrame],
+    log: StrainLog,
+    rig: gt.RigGeometry,
+    session: Session,
+    target: int = 500,
+    every: int = 2,
+    progress=None,
+) -> Session:
+    """Labels camera frames and pairs them with strain until `target` samples; the first frame is the rest."""
+    session.patch_id = session.patch_id or log.patch_id
+    previous: tuple[float, np.ndarray] | None = None
+    for k, frame in enumerate(frames):
+        if len(session.counts) >= target:
+            break
+        if k % every:
+            continue
+        points = gt.measure(rig, frame.left, frame.right)
+        if points is None:
+            session.rejected["detection"] += 1
+            continue
+        if session.rotation is None:
+            session.rotation = gt.rest_frame(points)  # the first good frame: the patch at rest
+        labels = gt.to_patch_frame(points, session.rotation)
+        if previous is not None and frame.time_s > previous[0]:
+            speed = np.linalg.norm(labels - previous[1], axis=1).max() / (frame.time_s - previous[0])
+            if speed > MAX_SPEED_MM_S:
+                session.rejected["motion"] += 1
+                previous = (frame.time_s, labels)
+                continue
+        previous = (frame.time_s, labels)
+        counts, reason = strain_at(log, frame.time_s)
+        if counts is None:
+            session.rejected[reason] += 1
+            continue
+        session.add(counts, labels, frame.time_s)
+        if progress:
+            progress(session)
+    session.flush()
+    return session

@@ -1,0 +1,110 @@
+"""Commissioning on the twin: rendered video + the virtual patch's live strain stream -> labelled dataset
+-> adapted model -> report -> installed, and a running daemon switches to it."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+from daemon_helpers import DaemonThread, LineClient, train_tiny_model
+from shapesense.calibration import commission
+from shapesense.calibration import ground_truth as gt
+from shapesense.calibration.collect import Session, collect, side_by_side_video
+from shapesense.calibration.strain_recorder import StrainRecorder
+from shapesense.host.daemon import DaemonConfig
+from shapesense.models.adapt import AdaptConfig, adapt_and_save
+from shapesense.models.dataset import Dataset
+from shapesense.sim import stereo_capture
+from shapesense.sim.sensor_array import builtin_array
+from shapesense.sim.virtual_device import VirtualPatch
+
+SEED = 7
+SECONDS = 3.0
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """A rendered session video and the virtual patch's strain stream over the same motion."""
+    root = tmp_path_factory.mktemp("commission")
+    truth_path = stereo_capture.write_video(root / "session", SECONDS, fps=30, motion_seed=SEED + 2)
+    truth = json.loads(truth_path.read_text())
+    patch = VirtualPatch(root / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", history=10000)
+    patch.start()
+    recorder = StrainRecorder(str(root / "tty")).start()
+    time.sleep(max(0.0, SECONDS + 0.3 - (time.monotonic() - patch._t0)))
+    log = recorder.stop()
+    patch.stop()
+    return {"root": root, "truth": truth, "video": root / truth["video"], "log": log, "t0": patch._t0, "patch": patch}
+
+
+def test_clock_sync_maps_firmware_time_to_host_time_within_a_millisecond(recording):
+    log, t0 = recording["log"], recording["t0"]
+    errors = np.abs(log.times_s - (t0 + log.mcu_s))  # the virtual patch's MCU clock is monotonic() - t0
+    assert len(errors) > 150 and errors.max() < 0.01  # the issue's bound: 10 ms
+    assert np.median(errors) < 0.002
+    arrival_lag = np.median(log.arrival_s - (t0 + log.mcu_s))
+    assert errors.max() < 0.01 and arrival_lag > 0  # arrival times lag; the sync removes the lag
+    assert log.patch_id == "NEWC" and log.sync_uncertainty_s < 0.005
+
+
+def test_collected_labels_match_the_twins_truth(recording):
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    session = Session.open(recording["root"] / "session-a")
+    collect(side_by_side_video(recording["video"], recording["t0"]), recording["log"], rig, session, target=500)
+    data = session.dataset()
+    assert len(data) >= 20  # every second of 90 frames; the rest (strain gaps under load) rejected and counted
+    truth = {round(r["time_s"] + recording["t0"], 6): np.array(r["points_mm"]) for r in recording["truth"]["records"]}
+    errors = [np.abs(p - truth[round(t, 6)]).max() for p, t in zip(data.points_mm, data.timestamps_s, strict=True)]
+    assert max(errors) < 0.3  # mm
+    assert data.array_id == "NEWC" and sum(session.rejected.values()) + len(data) == 45
+    resumed = Session.open(recording["root"] / "session-a")
+    assert len(resumed.counts) == len(data) and resumed.rotation is not None  # nothing lost on reopen
+
+
+def test_adapt_verify_install_and_the_daemon_switches(recording, tmp_path):
+    base = train_tiny_model(tmp_path / "base")
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    session = collect(
+        side_by_side_video(recording["video"], recording["t0"]),
+        recording["log"],
+        rig,
+        Session.open(tmp_path / "session"),
+        target=500,
+    )
+    data = session.dataset()
+    stereo_report = commission.adapt_session(data, base, tmp_path / "adapted")
+    exact = Dataset(
+        data.strain_counts,
+        np.array(
+            [
+                np.array(r["points_mm"])
+                for t in data.timestamps_s
+                for r in recording["truth"]["records"]
+                if abs(r["time_s"] + recording["t0"] - t) < 1e-6
+            ],
+            np.float32,
+        ),
+        data.timestamps_s,
+        data.array_id,
+    )
+    exact_report = adapt_and_save(base, exact, tmp_path / "exact", AdaptConfig(data_ratio=1.0))
+    a, b = stereo_report["after"]["mean_distance_mm"], exact_report["after"]["mean_distance_mm"]
+    assert abs(a - b) <= 0.1 * b + 0.01  # stereo labels adapt as well as exact ones
+    report = commission.verify(tmp_path / "adapted", tmp_path / "report")
+    assert report["verdict"] == "PASS" and (tmp_path / "report" / "errors.png").stat().st_size > 1000
+    registry = tmp_path / "registry"
+    with (
+        VirtualPatch(tmp_path / "tty", patch_id="NEWC"),
+        DaemonThread(DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, registry, tmp_path)),
+    ):
+        client = LineClient(tmp_path / "s.sock")
+        client.send({"class": "WATCH", "enable": True})
+        client.until(lambda m: m["class"] == "SHAPE")
+        commission.install(tmp_path / "adapted", registry, "NEWC", report)
+        event = client.until(lambda m: m["class"] == "MODEL" and m["event"] == "loaded", timeout=5)
+        assert event["model_id"] == report["model_id"]
+    failing = dict(report, verdict="FAIL")
+    with pytest.raises(ValueError, match="not installed"):
+        commission.install(tmp_path / "adapted", registry, "NEWC", failing)
