@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -167,15 +167,21 @@ class Session:
 
 def collect(
     frames: Iterator[CameraFrame],
-    log: StrainLog,
+    log: StrainLog | Callable[[], StrainLog],
     rig: gt.RigGeometry,
     session: Session,
     target: int = 500,
     every: int = 2,
     progress=None,
 ) -> Session:
-    """Labels camera frames and pairs them with strain until `target` samples; the first frame is the rest."""
-    session.patch_id = session.patch_id or log.patch_id
+    """Labels camera frames and pairs them with strain until `target` samples; the first frame is the rest.
+
+    `log` is a recorded StrainLog, or a callable returning the live one (then each frame waits up to
+    0.1 s for the strain sample after it).
+    """
+    live = callable(log)
+    current = log() if live else log
+    session.patch_id = session.patch_id or current.patch_id
     previous: tuple[float, np.ndarray] | None = None
     for k, frame in enumerate(frames):
         if len(session.counts) >= target:
@@ -196,7 +202,13 @@ def collect(
                 previous = (frame.time_s, labels)
                 continue
         previous = (frame.time_s, labels)
-        counts, reason = strain_at(log, frame.time_s)
+        if live:
+            deadline = time.monotonic() + 0.1
+            current = log()
+            while (not len(current.times_s) or current.times_s[-1] < frame.time_s) and time.monotonic() < deadline:
+                time.sleep(0.01)
+                current = log()
+        counts, reason = strain_at(current, frame.time_s)
         if counts is None:
             session.rejected[reason] += 1
             continue

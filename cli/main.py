@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("shapesense.host.run_cli", "the daemon: read the patch, run its model, serve shapes on a socket"),
     "watch": ("shapesense.host.watch_cli", "print the shapes a running daemon serves"),
     "calibrate": ("shapesense.calibration.calibrate_cli", "calibrate the stereo rig (commissioning)"),
+    "commission": ("shapesense.calibration.commission_cli", "commission a patch: collect, adapt, verify, install"),
     "train": ("shapesense.models.model_cli:train", "train a base model on a dataset"),
     "adapt": ("shapesense.models.model_cli:adapt", "adapt a base model's decoder to a new patch"),
     "evaluate": ("shapesense.models.model_cli:evaluate", "evaluate a model on a dataset"),

@@ -108,3 +108,25 @@ def test_adapt_verify_install_and_the_daemon_switches(recording, tmp_path):
     failing = dict(report, verdict="FAIL")
     with pytest.raises(ValueError, match="not installed"):
         commission.install(tmp_path / "adapted", registry, "NEWC", failing)
+
+
+def test_commission_steps_from_the_command_line(recording, tmp_path, capsys):
+    from shapesense.main import main
+
+    base = train_tiny_model(tmp_path / "base")
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    collect(
+        side_by_side_video(recording["video"], recording["t0"]),
+        recording["log"],
+        rig,
+        Session.open(tmp_path / "session"),
+        target=500,
+    )
+    common = ["--session", str(tmp_path / "session"), "--base", str(base), "--registry", str(tmp_path / "registry")]
+    assert main(["commission", "adapt", *common]) == 0
+    assert main(["commission", "verify", *common]) == 0
+    assert "PASS" in capsys.readouterr().out
+    assert main(["commission", "install", *common]) == 0
+    assert (tmp_path / "registry" / "NEWC" / "model.onnx").exists()
+    assert main(["commission", "collect", "--session", str(tmp_path / "s2")]) == 2  # says what it needs
+    assert "collect needs --port" in capsys.readouterr().err
