@@ -77,6 +77,7 @@ class Daemon:
         self._lock = threading.Lock()
         self._next_poll = 0.0
         self.started = time.time()
+        self.last_error: str | None = None
 
     # ------------------------------------------------------------ lifecycle
 
@@ -129,6 +130,7 @@ class Daemon:
         """Device events from the link: tell clients, switch models on connect."""
         self._to_clients({"class": "DEVICE", "event": kind, **details})
         if kind == "connected":
+            self.last_error = None
             log.info(
                 "patch %r connected on %s (firmware %s)", details["patch_id"], details["port"], details["firmware"]
             )
@@ -137,7 +139,8 @@ class Daemon:
         elif kind == "disconnected":
             log.warning("patch disconnected from %s", details["port"])
         else:
-            log.error("%s", details.get("message"))
+            self.last_error = details.get("message")
+            log.error("%s", self.last_error)
 
     def _model_events(self, events) -> None:
         for event in events:
@@ -283,6 +286,7 @@ class Daemon:
                 "fallback": not own,
             },
             "tare_counts": None if self.tare is None else np.round(self.tare, 1).tolist(),
+            "error": self.last_error,
         }
 
     def _stats(self) -> dict:

@@ -85,8 +85,10 @@ class VirtualPatch:
         patch_id: str = "",
         faults: Faults | None = None,
         history: int = 4096,
+        protocol_version: int = pc.PROTOCOL_VERSION,  # another value plays an out-of-date firmware
     ):
         self.link = Path(link)
+        self.protocol_version = protocol_version
         self.array = array or builtin_array("a")
         self.rate_hz = rate_hz
         self.patch_id = patch_id
@@ -163,7 +165,7 @@ class VirtualPatch:
 
     def _hello(self) -> p.Hello:
         return p.Hello(
-            pc.PROTOCOL_VERSION,
+            self.protocol_version,
             FIRMWARE_VERSION,
             BUILD_ID,
             pc.BACKEND_HX711,

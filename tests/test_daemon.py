@@ -240,3 +240,20 @@ def test_tcp_beyond_loopback_needs_an_explicit_flag(tmp_path, models):
         timeout=60,
     )
     assert run.returncode == 2 and "--allow-remote" in run.stderr
+
+
+def test_a_patch_with_another_protocol_version_is_a_clear_error(tmp_path, models):
+    with (
+        VirtualPatch(tmp_path / "tty", protocol_version=99),
+        DaemonThread(config(tmp_path, models, tmp_path / "tty")) as daemon,
+    ):
+        client = LineClient(tmp_path / "run" / "s.sock")
+        deadline = time.monotonic() + 8
+        while daemon.last_error is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        client.send({"class": "INFO"})
+        info = client.until(lambda m: m["class"] == "INFO")
+        assert "protocol v99" in info["error"] and "update the firmware" in info["error"]
+        assert not info["connected"] and not daemon.link.connected
+        client.send({"class": "STATS"})
+        assert client.until(lambda m: m["class"] == "STATS")["frames"] == 0
