@@ -89,5 +89,6 @@ def install(model_dir: Path, registry: Path, patch_id: str, report: dict, force:
         fd, tmp = tempfile.mkstemp(dir=target, prefix=f".{name}.")
         os.close(fd)
         shutil.copyfile(model_dir / name, tmp)
+        os.chmod(tmp, 0o644)  # readable by the daemon's user
         os.replace(tmp, target / name)
     return target / "model.onnx"
