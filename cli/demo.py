@@ -141,6 +141,11 @@ def run(args: argparse.Namespace) -> int:
                         )
                     if message["class"] != "SHAPE":
                         continue
+                    if not shapes:
+                        print(
+                            f"patch {message['patch_id'] or '(no id)'}: shapes from model {message['model_id']}",
+                            flush=True,
+                        )
                     shapes += 1
                     if now - last_view >= 0.5:
                         last_view = now

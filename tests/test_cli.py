@@ -54,7 +54,7 @@ def test_demo_runs_patch_daemon_and_client_and_stops(capsys, tmp_path):
     png = tmp_path / "shape.png"
     assert main(["demo", "--seconds", "2.5", "--png", str(png)]) == 0
     out = capsys.readouterr().out
-    assert "[device connected]" in out and "z in mm:" in out
+    assert "patch demo-a: shapes from model base-" in out and "z in mm:" in out
     shapes = int(out.strip().splitlines()[-1].split()[1])
     assert shapes > 100  # 80 shapes/s through the daemon
     assert png.stat().st_size > 1000

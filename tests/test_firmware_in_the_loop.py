@@ -184,11 +184,12 @@ def test_firmware_patch_streams_the_twins_counts(tmp_path):
         deadline = time.monotonic() + 20
         while len(samples) < 40 and time.monotonic() < deadline:
             samples += [m for m in decoder.feed(port.read(256)) if isinstance(m, p.Sample)]
-        fed = {value.counts for value in patch.fed}
+        fed = [{value.counts[c] for value in patch.fed} for c in range(6)]
     assert len(samples) >= 40
     full = [s for s in samples if s.fresh_mask == 0x3F]
     assert len(full) >= 30
-    # every complete reading is one set of counts the twin fed (the HX711 models convert them bit-exact)
-    matched = sum(tuple(s.readings) in fed for s in full)
-    assert matched >= 0.8 * len(full)
+    # every reading is a value the twin fed that channel, bit-exact (a frame may mix two feeds: the six
+    # chips convert at slightly different moments)
+    matched = sum(s.readings[c] in fed[c] for s in full for c in range(6))
+    assert matched >= 0.95 * 6 * len(full)
     assert len({tuple(s.readings) for s in full}) > 10  # the shape moves
