@@ -153,14 +153,18 @@ class Decoder(nn.Module):
         self.head = nn.Linear(h2 * d, 3)
 
     def stage_parameters(self) -> dict[str, list[str]]:
-        """Parameter names of each stage, in STAGES order (the unfreeze ratio counts these from the end)."""
+        """Parameter names (relative to the decoder) of each stage, in STAGES order."""
+
+        def layer(name: str) -> list[str]:
+            return [f"{name}.{n}" for n, _ in getattr(self, name).named_parameters() if n != "bias"]
+
         return {
             "nodes": ["node_embed"],
-            "gat1": [n for n, _ in self.gat1.named_parameters() if n != "bias"],
-            "gat1_bias": ["bias"],
-            "gat2": [n for n, _ in self.gat2.named_parameters() if n != "bias"],
-            "gat2_bias": ["bias"],
-            "head": ["weight", "bias"],
+            "gat1": layer("gat1"),
+            "gat1_bias": ["gat1.bias"],
+            "gat2": layer("gat2"),
+            "gat2_bias": ["gat2.bias"],
+            "head": ["head.weight", "head.bias"],
         }
 
     def run_stage(self, stage: str, h: torch.Tensor) -> torch.Tensor:
@@ -225,16 +229,11 @@ class ShapeNet(nn.Module):
         return h * self.out_scale + self.out_mean if stop is None else h
 
     def stage_of(self, name: str) -> int:
-        """Index in Decoder.STAGES of a decoder parameter ('decoder.<attr>.<name>'); -1 for the encoder."""
+        """Index in Decoder.STAGES of a parameter ('decoder.gat2.bias' -> 4); -1 for the encoder."""
         if not name.startswith("decoder."):
             return -1
-        owner, _, leaf = name.removeprefix("decoder.").rpartition(".")
-        owner = owner or leaf
-        for index, (stage, names) in enumerate(self.decoder.stage_parameters().items()):
-            module = {"nodes": "", "gat1": "gat1", "gat1_bias": "gat1", "gat2": "gat2", "gat2_bias": "gat2"}.get(
-                stage, "head"
-            )
-            if (owner == module or (module == "" and name == "decoder.node_embed")) and leaf in names:
+        for index, names in enumerate(self.decoder.stage_parameters().values()):
+            if name.removeprefix("decoder.") in names:
                 return index
         raise KeyError(name)
 
