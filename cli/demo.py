@@ -82,7 +82,7 @@ def draw_png(shape: dict, path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     """Runs the demo until Ctrl-C or --seconds."""
     from shapesense.host.client import ShapeClient
-    from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.host.run_cli import BASE_MODEL, spawn_daemon
     from shapesense.sim.sensor_array import builtin_array
 
     model = args.model or BASE_MODEL
@@ -101,32 +101,14 @@ def run(args: argparse.Namespace) -> int:
 
             patch = VirtualPatch(link, array=builtin_array(args.array), patch_id=f"demo-{args.array}")
         patch.start()
-        daemon = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "shapesense",
-                "run",
-                "--port",
-                str(link),
-                "--socket",
-                str(sock),
-                "--base-model",
-                str(model),
-                "--state-dir",
-                tmp,
-            ],
-            stderr=subprocess.PIPE,
-            text=True,
-        )
         shapes = 0
         try:
-            deadline = time.monotonic() + 20
-            while not sock.exists():
-                if daemon.poll() is not None or time.monotonic() > deadline:
-                    print(f"error: the daemon did not start:\n{daemon.stderr.read()}", file=sys.stderr)
-                    return 2
-                time.sleep(0.05)
+            daemon = spawn_daemon(link, sock, model, Path(tmp), log=Path(tmp) / "daemon.log")
+        except RuntimeError as exc:
+            patch.stop()
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        try:
             start = last_view = time.monotonic()
             with ShapeClient(sock, reconnect=False, timeout=5) as client:
                 for message in client.watch():

@@ -7,11 +7,45 @@ import asyncio
 import json
 import logging
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
 BASE_MODEL = Path(__file__).resolve().parent.parent / "models" / "base"  # the shipped base model
+
+
+def spawn_daemon(
+    port: Path, socket_path: Path, base_model: Path, state_dir: Path, log: Path | None = None, env: dict | None = None
+) -> subprocess.Popen:
+    """Starts `shapesense run` as a child process (stderr to `log`) and waits for its socket.
+
+    RuntimeError, with the log's contents, when it exits or does not open its socket within 20 s.
+    """
+    args = [
+        sys.executable,
+        "-m",
+        "shapesense",
+        "run",
+        "--port",
+        str(port),
+        "--socket",
+        str(socket_path),
+        "--base-model",
+        str(base_model),
+        "--state-dir",
+        str(state_dir),
+    ]
+    with open(log or os.devnull, "w") as stderr:
+        proc = subprocess.Popen(args, stderr=stderr, env=env)
+    deadline = time.monotonic() + 20
+    while not Path(socket_path).exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            output = Path(log).read_text() if log else ""
+            raise RuntimeError(f"the daemon did not start\n{output}".strip())
+        time.sleep(0.05)
+    return proc
 
 
 def default_socket() -> Path:

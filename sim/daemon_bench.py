@@ -12,13 +12,12 @@ import os
 import selectors
 import signal
 import socket
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from shapesense.host.run_cli import spawn_daemon
 from shapesense.sim.virtual_device import VirtualPatch
 
 BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", Path(__file__).resolve().parent.parent / "models" / "base"))
@@ -91,30 +90,8 @@ def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
     """One daemon run at a frame rate with N clients; latency, drops, CPU, memory."""
     link, sock = tmp / f"tty{rate:.0f}-{clients}", tmp / f"s{rate:.0f}-{clients}.sock"
     with VirtualPatch(link, rate_hz=rate, history=int(rate * (seconds + 10))) as patch:
-        daemon = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "shapesense",
-                "run",
-                "--port",
-                str(link),
-                "--socket",
-                str(sock),
-                "--base-model",
-                str(BASE_MODEL),
-                "--state-dir",
-                str(tmp),
-            ],
-            stderr=subprocess.DEVNULL,
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-        )
+        daemon = spawn_daemon(link, sock, BASE_MODEL, tmp, env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
-            deadline = time.monotonic() + 20
-            while not sock.exists():
-                if daemon.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError("the daemon did not start")
-                time.sleep(0.05)
             readers = _Clients(sock, clients)
             readers.pump(1.5)  # connect, identify, settle
             for arrivals in readers.arrivals.values():
