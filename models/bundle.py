@@ -16,12 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from shapesense.models.export import INPUT_NAME, OUTPUT_NAME, export_onnx
 from shapesense.models.network import ModelConfig, ShapeNet
 from shapesense.models.normalise import Normalisation
 
 CARD_FORMAT = "shapesense-model-card"
 CARD_VERSION = 1
-INPUT_NAME, OUTPUT_NAME = "strain", "points"
 
 
 @dataclass
@@ -98,8 +98,6 @@ def make_card(
 
 def save(out: Path, model: ShapeNet, norm: Normalisation, card: dict) -> dict:
     """Writes model.pt, model.onnx and card.json into out/; returns the final card."""
-    from shapesense.models.export import export_onnx
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     weights = {"state_dict": model.state_dict(), "config": model.cfg.to_dict(), "normalisation": norm.to_dict()}

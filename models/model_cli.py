@@ -25,16 +25,24 @@ def configure_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _load_dataset(path: Path):
+    """The dataset at path, or None after printing why it cannot be read."""
+    from shapesense.models.dataset import Dataset, DatasetError
+
+    try:
+        return Dataset.load(path)
+    except (DatasetError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return None
+
+
 def run_train(args: argparse.Namespace) -> int:
     """Trains a base model."""
-    from shapesense.models.dataset import Dataset, DatasetError
     from shapesense.models.network import ModelConfig
     from shapesense.models.train import preset, train
 
-    try:
-        data = Dataset.load(args.data)
-    except (DatasetError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    data = _load_dataset(args.data)
+    if data is None:
         return 2
     cfg = preset(args.preset, meta=not args.no_meta)
     cfg.seed = args.seed
@@ -78,12 +86,9 @@ def configure_adapt(parser: argparse.ArgumentParser) -> None:
 def run_adapt(args: argparse.Namespace) -> int:
     """Adapts a base model to a new patch."""
     from shapesense.models.adapt import AdaptConfig, adapt_and_save
-    from shapesense.models.dataset import Dataset, DatasetError
 
-    try:
-        data = Dataset.load(args.data)
-    except (DatasetError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    data = _load_dataset(args.data)
+    if data is None:
         return 2
     cfg = AdaptConfig(args.steps, args.lr, args.unfreeze, args.ratio, args.samples, args.seed, args.all)
     try:

@@ -37,6 +37,14 @@ def _shot_truth(shot: StereoShot) -> dict:
     }
 
 
+def _write_pair(out: Path, number: int, shot: StereoShot) -> tuple[str, str]:
+    """Writes leftNN.png and rightNN.png; returns their names."""
+    names = (f"left{number:02d}.png", f"right{number:02d}.png")
+    cv2.imwrite(str(out / names[0]), shot.left)
+    cv2.imwrite(str(out / names[1]), shot.right)
+    return names
+
+
 def write_calibration_views(out: Path, views: int, seed: int = 0, rig: StereoRig | None = None) -> Path:
     """Renders `views` pairs of the 9 × 6 calibration board at random poses into out/; returns the truth file."""
     rig = rig or default_rig()
@@ -45,9 +53,7 @@ def write_calibration_views(out: Path, views: int, seed: int = 0, rig: StereoRig
     records = []
     for i in range(views):
         shot = render_pair(rig, CALIBRATION_BOARD, flat_surface, calibration_pose(rng), Look.random(rng), rng)
-        names = (f"left{i + 1:02d}.png", f"right{i + 1:02d}.png")
-        cv2.imwrite(str(out / names[0]), shot.left)
-        cv2.imwrite(str(out / names[1]), shot.right)
+        names = _write_pair(out, i + 1, shot)
         records.append({"left": names[0], "right": names[1], **_shot_truth(shot)})
     board = {"corners": list(CALIBRATION_BOARD.corners), "square_mm": CALIBRATION_BOARD.square_mm}
     return _write_truth(out / "truth.json", rig, board, records)
@@ -62,9 +68,7 @@ def write_patch_views(out: Path, pairs: int, seed: int = 0, rig: StereoRig | Non
     for i in range(pairs):
         deformation = plate.random_deformation(rng)
         shot = render_pair(rig, PATCH_BOARD, patch_surface(deformation), patch_pose(rng), Look.random(rng), rng)
-        names = (f"left{i + 1:02d}.png", f"right{i + 1:02d}.png")
-        cv2.imwrite(str(out / names[0]), shot.left)
-        cv2.imwrite(str(out / names[1]), shot.right)
+        names = _write_pair(out, i + 1, shot)
         points = plate.feature_points(deformation)
         records.append(
             {
