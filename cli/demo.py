@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
                             f"{message.get('message') or message.get('patch_id', '')}",
                             flush=True,
                         )
-                    if message["class"] != "SHAPE":
+                    if message["class"] != "SHAPE" or message["points"] is None:  # None: status invalid
                         continue
                     if not shapes:
                         print(

@@ -23,6 +23,7 @@ from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.host.registry import ModelRegistry
 from shapesense.host.serial_link import PatchLink
+from shapesense.host.shape_message import shape_line
 from shapesense.host.socket_server import API_VERSION, Client, ShapeServer, encode, error
 
 log = logging.getLogger("shapesense.daemon")
@@ -69,6 +70,7 @@ class Daemon:
         self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event)
         self.stop_event = threading.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
+        self._stopped: asyncio.Event | None = None
         self.latencies_ms: collections.deque[float] = collections.deque(maxlen=2000)
         self.shapes_published = 0
         self.tare: np.ndarray | None = None
@@ -97,17 +99,21 @@ class Daemon:
             self.cfg.socket_path,
             f" and tcp {self.cfg.tcp_host}:{self.server.tcp_port()}" if self.cfg.tcp_port is not None else "",
         )
+        self._stopped = asyncio.Event()
+        if self.stop_event.is_set():
+            self._stopped.set()
         worker = threading.Thread(target=self._link_thread, name="patch-link", daemon=True)
         worker.start()
-        while not self.stop_event.is_set():
-            await asyncio.sleep(0.05)
+        await self._stopped.wait()
         await asyncio.get_running_loop().run_in_executor(None, worker.join, 3.0)
         await self.server.close()
         log.info("stopped")
 
     def stop(self) -> None:
-        """Asks the daemon to shut down cleanly."""
+        """Asks the daemon to shut down cleanly (from any thread)."""
         self.stop_event.set()
+        if self.loop is not None and self._stopped is not None:
+            self.loop.call_soon_threadsafe(self._stopped.set)
 
     def _link_thread(self) -> None:
         """The worker: keeps the patch connected and feeds the pipeline."""
@@ -115,7 +121,7 @@ class Daemon:
             self.link.run(self.stop_event.is_set, self._idle)
         except Exception:
             log.exception("patch link failed")
-            self.stop_event.set()
+            self.stop()
 
     def _idle(self) -> None:
         """Between reads: picks up installed or replaced models."""
@@ -160,29 +166,22 @@ class Daemon:
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
-        lines = []
-        for sample, pts, x in zip(samples, points, inputs, strict=True):
-            lines.append(
-                encode(
-                    {
-                        "class": "SHAPE",
-                        "seq": sample.sequence,
-                        "mcu_time_us": sample.mcu_time_us,
-                        "host_time": round(arrival_wall, 6),
-                        "points": np.round(pts, 4).tolist(),
-                        "strain_raw": list(sample.readings),
-                        "strain": np.round(x, 5).tolist(),
-                        "patch_id": patch_id,
-                        "model_id": model.model_id,
-                        "status": _status(sample),
-                        "flags": {
-                            "fresh": sample.fresh_mask,
-                            "timeout": sample.timeout_mask,
-                            "saturated": sample.saturated_mask,
-                        },
-                    }
-                )
+        model_id = model.model_id
+        lines = [
+            shape_line(
+                sample.sequence,
+                sample.mcu_time_us,
+                arrival_wall,
+                pts,
+                sample.readings,
+                x,
+                patch_id,
+                model_id,
+                _status(sample),
+                (sample.fresh_mask, sample.timeout_mask, sample.saturated_mask),
             )
+            for sample, pts, x in zip(samples, points, inputs, strict=True)
+        ]
         self.shapes_published += len(lines)
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._publish_lines, lines)

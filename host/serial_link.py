@@ -11,6 +11,7 @@ from __future__ import annotations
 import glob
 import logging
 import os
+import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -160,18 +161,13 @@ class PatchLink:
         )
 
     def _stream(self, should_stop: Callable[[], bool], idle: Callable[[], None]) -> None:
-        """Reads until the link fails or goes silent: blocks for the first byte (≤ 50 ms), then takes the rest."""
+        """Reads until the link fails or goes silent: waits for bytes (≤ 50 ms), then takes all that are there."""
         assert self._serial is not None
-        self._serial.timeout = 0.05
         last_byte = next_check = time.monotonic()
         while not should_stop():
             while self._pending:
                 self._serial.write(self._pending.pop(0))
-            chunk = self._serial.read(1)
-            if chunk:
-                waiting = self._serial.in_waiting
-                if waiting:
-                    chunk += self._serial.read(waiting)
+            chunk = self._read_available(0.05)
             arrival_wall, arrival_mono = time.time(), time.monotonic()
             if chunk:
                 last_byte = arrival_mono
@@ -194,6 +190,25 @@ class PatchLink:
                 if not os.path.exists(self._serial.port):
                     raise OSError("the port disappeared")
                 idle()
+
+    def _read_available(self, timeout_s: float) -> bytes:
+        """Every byte waiting on the port, after waiting up to timeout_s for the first (one select, one read).
+
+        pyserial's read(n) costs several system calls and timer objects per call; at 80–800 frames/s that
+        is most of the link's CPU, so the open port's descriptor is read directly.
+        """
+        assert self._serial is not None
+        fd = self._serial.fileno()
+        ready, _, _ = select.select([fd], [], [], timeout_s)
+        if not ready:
+            return b""
+        try:
+            chunk = os.read(fd, 4096)
+        except (BlockingIOError, InterruptedError):  # the port is non-blocking; a spurious wakeup
+            return b""
+        if not chunk:  # readable but empty: the device end is gone
+            raise OSError("the port closed")
+        return chunk
 
     def _count(self, samples: list[p.Sample]) -> None:
         """Frame and sequence-gap counters."""

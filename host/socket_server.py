@@ -43,6 +43,8 @@ class Client:
         self.events: collections.deque[bytes] = collections.deque(maxlen=QUEUE_EVENTS)
         self.dropped = 0
         self.wakeup = asyncio.Event()
+        sock = writer.get_extra_info("socket")
+        self.fd = sock.fileno() if sock is not None else -1  # the connection, non-blocking (asyncio's)
 
     def offer_shape(self, line: bytes, now: float) -> None:
         """Queues a shape if watching and not rate-limited; a full queue drops its oldest shape."""
@@ -51,10 +53,32 @@ class Client:
         if self.min_interval and now - self.last_sent < self.min_interval:
             return
         self.last_sent = now
+        if self._idle():  # nothing queued, nothing unsent: straight to the socket, no task switch
+            self._write_now(line)
+            return
         if len(self.shapes) == self.shapes.maxlen:
             self.dropped += 1
         self.shapes.append(line)
         self.wakeup.set()
+
+    def _write_now(self, line: bytes) -> None:
+        """Sends on the socket itself (what the idle transport would do, minus its layers); the transport
+        takes any unsent rest, so order and flow control stay the transport's."""
+        try:
+            sent = os.write(self.fd, line) if self.fd >= 0 else 0
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:  # the client went away: its session ends on the reader side
+            return
+        if sent < len(line):
+            self.writer.write(line[sent:])
+
+    def _idle(self) -> bool:
+        """True when a write would go out at once: queues empty and the transport's buffer drained."""
+        if self.events or self.shapes or self.wakeup.is_set():
+            return False
+        transport = self.writer.transport
+        return not transport.is_closing() and transport.get_write_buffer_size() == 0
 
     def offer(self, line: bytes) -> None:
         """Queues a reply or event (kept unless 64 are already waiting)."""

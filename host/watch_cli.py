@@ -21,6 +21,8 @@ def describe(message: dict) -> str:
     kind = message.get("class")
     if kind == "SHAPE":
         points = message["points"]
+        if points is None:
+            return f"seq {message['seq']:5d} {message['status']:9s} (no shape: the model gave non-finite output)"
         z = [pt[2] for pt in points]
         corners = " ".join(f"{points[i][2]:+6.2f}" for i in (0, 3, 16, 19))
         return (

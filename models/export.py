@@ -3,6 +3,13 @@
 The TorchScript exporter (dynamo=False) is used: 0.15 s against 2–3 s for dynamo, and the dynamo exporter
 silently fixes the batch size when the example batch is 1. The Transformer fast path must be off for it.
 The example batch is 2, and tests run other batch sizes through onnxruntime.
+
+What is exported is the network's inference form (`InferenceForm`): the same function, written with fewer
+graph nodes. With one encoder token, self-attention over a single key is exactly its value projection
+followed by the output projection (softmax over one score is 1), so the exported encoder skips the
+query/key products, and fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
+a model this small: 390 nodes become 121, see
+`shapesense bench model_runtime`.
 """
 
 from __future__ import annotations
@@ -12,13 +19,48 @@ import warnings
 
 import torch
 from shapesense.models.network import ShapeNet
+from torch import nn
+from torch.nn import functional as F
 
 INPUT_NAME, OUTPUT_NAME = "strain", "points"
 OPSET = 17
 
 
-def export_onnx(model: ShapeNet) -> bytes:
-    """The model as ONNX bytes: input 'strain' (batch, 6) float32 -> output 'points' (batch, 20, 3) mm."""
+class InferenceForm(nn.Module):
+    """The model's function in export-friendly form: (B, S) normalised strains -> (B, N, 3) mm (eval only)."""
+
+    def __init__(self, model: ShapeNet):
+        super().__init__()
+        self.model = model
+        enc = model.encoder
+        self.one_token = not enc.sensor_tokens and isinstance(enc.blocks, nn.TransformerEncoder)
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, S) -> latent (B, D), as Encoder.forward in eval mode."""
+        enc = self.model.encoder
+        if not self.one_token:
+            return enc(x)
+        h = enc.embed(x)  # (B, D): the single token
+        d = h.shape[-1]
+        for layer in enc.blocks.layers:  # pre-norm blocks: h + attention(norm1 h), then h + ff(norm2 h)
+            attn = layer.self_attn
+            value = F.linear(layer.norm1(h), attn.in_proj_weight[2 * d :], attn.in_proj_bias[2 * d :])  # (B, D)
+            h = h + attn.out_proj(value)
+            h = h + layer.linear2(layer.activation(layer.linear1(layer.norm2(h))))
+        if enc.blocks.norm is not None:
+            h = enc.blocks.norm(h)
+        return enc.norm(h)  # the mean over one token is the token
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, S) -> (B, N, 3) mm."""
+        return self.model(self.encode(x), start=0)
+
+
+def export_onnx(model: ShapeNet, inference_form: bool = True) -> bytes:
+    """The model as ONNX bytes: input 'strain' (batch, 6) float32 -> output 'points' (batch, 20, 3) mm.
+
+    inference_form=False exports the training module as it is (the runtime benchmark's baseline).
+    """
     torch.backends.mha.set_fastpath_enabled(False)
     was_training = model.training
     model.eval()
@@ -27,7 +69,7 @@ def export_onnx(model: ShapeNet) -> bytes:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            model,
+            InferenceForm(model) if inference_form else model,
             (example,),
             buffer,
             input_names=[INPUT_NAME],

@@ -71,6 +71,7 @@ class GraphAttention(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, heads: int, adjacency: torch.Tensor):
         super().__init__()
         self.heads, self.out_dim = heads, out_dim
+        self.nodes = int(adjacency.shape[0])  # a constant, so the exported graph has no shape arithmetic
         self.weight = nn.Parameter(torch.empty(in_dim, heads * out_dim))
         self.att_src = nn.Parameter(torch.empty(heads, out_dim))
         self.att_dst = nn.Parameter(torch.empty(heads, out_dim))
@@ -82,15 +83,14 @@ class GraphAttention(nn.Module):
 
     def aggregate(self, x: torch.Tensor) -> torch.Tensor:
         """Attention-weighted neighbour sum, before the bias: (B, N, in) -> (B, N, heads·out)."""
-        b, n, _ = x.shape
-        h = (x @ self.weight).view(b, n, self.heads, self.out_dim)  # (B, N, H, F)
+        h = (x @ self.weight).view(-1, self.nodes, self.heads, self.out_dim)  # (B, N, H, F)
         src = (h * self.att_src).sum(-1)  # (B, N, H): score of j as a source
         dst = (h * self.att_dst).sum(-1)  # (B, N, H): score of i as a destination
         scores = F.leaky_relu(dst.unsqueeze(2) + src.unsqueeze(1), 0.2)  # (B, N_i, N_j, H)
         scores = scores.masked_fill(self.mask.unsqueeze(-1), -1e9)
         alpha = torch.softmax(scores, dim=2)  # over neighbours j
-        out = torch.einsum("bijh,bjhf->bihf", alpha, h)  # (B, N, H, F)
-        return out.reshape(b, n, self.heads * self.out_dim)
+        out = alpha.permute(0, 3, 1, 2) @ h.permute(0, 2, 1, 3)  # (B, H, N_i, F): sum over j, per head
+        return out.permute(0, 2, 1, 3).reshape(-1, self.nodes, self.heads * self.out_dim)  # (B, N, H·F)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """aggregate + bias."""

@@ -1,8 +1,9 @@
 """Daemon benchmark on the twin (``make bench``): latency, highest drop-free rate, CPU and memory.
 
-The daemon runs as a real `shapesense run` process with the shipped base model; the virtual patch and
-the clients run in this process. Latency is from the frame's last byte leaving the virtual device
-(time.monotonic, system-wide) to the SHAPE line arriving at a client.
+Three processes share the machine, as in the field: the virtual patch (its own process, so its physics
+does not hold this one's interpreter lock), the daemon (a real `shapesense run` with the shipped base
+model), and the clients (this process). Latency is from the frame's last byte leaving the virtual device
+to the SHAPE line arriving at a client, both on CLOCK_MONOTONIC (time.monotonic is system-wide).
 """
 
 from __future__ import annotations
@@ -12,16 +13,43 @@ import os
 import selectors
 import signal
 import socket
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from shapesense.host.run_cli import spawn_daemon
-from shapesense.sim.virtual_device import VirtualPatch
 
 BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", Path(__file__).resolve().parent.parent / "models" / "base"))
 SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
+
+
+class _DeviceProcess:
+    """The virtual patch in a child process (shapesense.sim.bench_device), asked over a pipe."""
+
+    def __init__(self, link: Path, rate: float, history: int):
+        args = [sys.executable, "-m", "shapesense.sim.bench_device", str(link), str(rate), str(history)]
+        self.process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        if self.process.stdout.readline().strip() != "ready":
+            self.process.kill()
+            raise RuntimeError("the virtual patch did not start")
+
+    def ask(self, what: str):
+        """'sequence' (frames sent so far) or 'sent' ({sequence: monotonic time its last byte was written})."""
+        self.process.stdin.write(what + "\n")
+        self.process.stdin.flush()
+        answer = json.loads(self.process.stdout.readline())
+        return {int(seq): t for seq, t in answer} if what == "sent" else answer
+
+    def close(self) -> None:
+        try:
+            self.process.stdin.write("stop\n")
+            self.process.stdin.close()
+            self.process.wait(5)
+        except (OSError, subprocess.TimeoutExpired):
+            self.process.kill()
 
 
 class _Clients:
@@ -31,15 +59,17 @@ class _Clients:
         self.selector = selectors.DefaultSelector()
         self.buffers: dict[socket.socket, bytes] = {}
         self.arrivals: dict[socket.socket, list[tuple[int, float]]] = {}
+        self.chunks: dict[socket.socket, list[tuple[bytes, float]]] = {}
         for _ in range(count):
             s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             s.connect(str(path))
             s.sendall(b'{"class":"WATCH","enable":true}\n')
             s.setblocking(False)
             self.selector.register(s, selectors.EVENT_READ)
-            self.buffers[s], self.arrivals[s] = b"", []
+            self.buffers[s], self.arrivals[s], self.chunks[s] = b"", [], []
 
     def pump(self, seconds: float) -> None:
+        """Reads every client for `seconds`."""
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
             for key, _ in self.selector.select(timeout=min(left, 0.05)):
@@ -48,12 +78,26 @@ class _Clients:
                     chunk = s.recv(1 << 16)
                 except BlockingIOError:
                     continue
-                now = time.monotonic()
-                data = self.buffers[s] + chunk
-                *lines, self.buffers[s] = data.split(b"\n")
+                self.chunks[s].append((chunk, time.monotonic()))  # parsed later: timestamps stay cheap
+
+    def pump_until_streaming(self, timeout_s: float) -> None:
+        """Reads until every client has had a SHAPE (RuntimeError after timeout_s)."""
+        deadline = time.monotonic() + timeout_s
+        while not all(self.arrivals.values()):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the daemon sent no shapes")
+            self.pump(0.1)
+            self.parse()
+
+    def parse(self) -> None:
+        """Turns received chunks into (seq, arrival) pairs, each line timed by the chunk that completed it."""
+        for s, chunks in self.chunks.items():
+            for chunk, arrived in chunks:
+                *lines, self.buffers[s] = (self.buffers[s] + chunk).split(b"\n")
                 for line in lines:
                     if line.startswith(b'{"class":"SHAPE"'):
-                        self.arrivals[s].append((json.loads(line)["seq"], now))
+                        self.arrivals[s].append((json.loads(line)["seq"], arrived))
+            chunks.clear()
 
     def close(self) -> None:
         for s in self.buffers:
@@ -89,40 +133,45 @@ def _rss_mb(pid: int) -> float:
 def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
     """One daemon run at a frame rate with N clients; latency, drops, CPU, memory."""
     link, sock = tmp / f"tty{rate:.0f}-{clients}", tmp / f"s{rate:.0f}-{clients}.sock"
-    with VirtualPatch(link, rate_hz=rate, history=int(rate * (seconds + 10))) as patch:
+    patch = _DeviceProcess(link, rate, history=int(rate * (seconds + 10)))
+    try:
         daemon = spawn_daemon(link, sock, BASE_MODEL, tmp, env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
             readers = _Clients(sock, clients)
-            readers.pump(1.5)  # connect, identify, settle
+            readers.pump_until_streaming(20.0)
+            readers.pump(1.0)  # settle: the frames queued while the daemon connected are drained
+            readers.parse()
             for arrivals in readers.arrivals.values():
                 arrivals.clear()
-            first_seq = patch.sequence
             cpu0, t0 = _proc_cpu_s(daemon.pid), time.monotonic()
             readers.pump(seconds)
             cpu1, t1 = _proc_cpu_s(daemon.pid), time.monotonic()
-            last_seq = patch.sequence
             readers.pump(0.5)
+            readers.parse()
             stats = _request(sock, {"class": "STATS"})
             maps = Path(f"/proc/{daemon.pid}/maps").read_text()
             rss = _rss_mb(daemon.pid)
-            sent = {s.sequence: s.sent_monotonic for s in patch.sent}
+            # the window: frames whose last byte left the patch while every client was being read
+            sent = {seq: t for seq, t in patch.ask("sent").items() if t0 <= t <= t1}
             latencies, missing = [], 0
             for arrivals in readers.arrivals.values():
-                got = {seq: t for seq, t in arrivals}
-                for seq in range(first_seq, last_seq):
-                    if (seq & 0xFFFF) in got and (seq & 0xFFFF) in sent:
-                        latencies.append(got[seq & 0xFFFF] - sent[seq & 0xFFFF])
+                got = dict(arrivals)
+                for seq, t in sent.items():
+                    if seq in got:
+                        latencies.append(got[seq] - t)
                     else:
                         missing += 1
             readers.close()
         finally:
             daemon.send_signal(signal.SIGTERM)
             daemon.wait(timeout=10)
+    finally:
+        patch.close()
     lat = np.array(latencies) * 1e3 if latencies else np.array([np.nan])
     return {
         "rate_hz": rate,
         "clients": clients,
-        "frames": last_seq - first_seq,
+        "frames": len(sent),
         "latency_ms": {"p50": round(float(np.median(lat)), 3), "p99": round(float(np.percentile(lat, 99)), 3)},
         "missing_at_clients": missing,
         "line_drops": stats["drops"],

@@ -101,6 +101,29 @@ def test_onnx_export_has_a_dynamic_batch_and_matches_torch(model):
         assert np.abs(out - ref).max() < 1e-4  # mm
 
 
+@pytest.mark.parametrize(
+    "cfg",
+    [ModelConfig(sensor_tokens=True, d_model=32, ff_dim=64), ModelConfig(use_transformer=False, use_gnn=False)],
+    ids=["six-tokens", "ablations"],
+)
+def test_every_configuration_exports_the_same_function(cfg):
+    torch.manual_seed(1)
+    net = ShapeNet(cfg).eval()
+    x = np.random.default_rng(1).normal(0, 1, (7, 6)).astype(np.float32)
+    out = ort.InferenceSession(export_onnx(net), providers=["CPUExecutionProvider"]).run(None, {"strain": x})[0]
+    with torch.no_grad():
+        assert np.abs(out - net(torch.from_numpy(x)).numpy()).max() < 1e-4
+
+
+def test_one_token_attention_is_folded_out_of_the_exported_graph(model):
+    import onnx
+
+    graph = onnx.load_from_string(export_onnx(model)).graph
+    ops = [node.op_type for node in graph.node]
+    assert ops.count("Softmax") == 2  # the two graph-attention layers; none left in the encoder
+    assert ops.count("Shape") <= 1 and len(ops) < 150  # no per-call shape arithmetic (390 nodes in the training graph)
+
+
 @pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="no shipped base model")
 def test_shipped_onnx_matches_shipped_weights_and_card():
     shipped = bundle.load(SHIPPED)

@@ -27,7 +27,7 @@ def main() -> int:
     seen = 0
     with ShapeClient(args.socket) as client:
         for message in client.watch(rate=10):
-            if message["class"] != "SHAPE":
+            if message["class"] != "SHAPE" or message["points"] is None:
                 continue
             depth, side = bend_of(message["points"])
             print(f"bend {depth:5.2f} mm, mostly along the {side} side ({message['status']})", flush=True)

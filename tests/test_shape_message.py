@@ -1,0 +1,37 @@
+"""The SHAPE line the daemon sends: valid JSON with every documented field, even for non-finite output."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from shapesense.host.shape_message import shape_line
+
+
+def _line(points: np.ndarray, strain: np.ndarray) -> dict:
+    raw = shape_line(
+        7, 123456, 1765500000.25, points, (1, -2, 3, -4, 5, -6), strain, 'pa"tch', "base-x", "ok", (63, 0, 1)
+    )
+    assert raw.endswith(b"\n") and raw.count(b"\n") == 1
+    return json.loads(raw)
+
+
+def test_a_shape_line_carries_every_field_at_its_precision():
+    rng = np.random.default_rng(0)
+    points = rng.normal(0, 5, (20, 3)).astype(np.float32)
+    strain = rng.normal(0, 1, 6).astype(np.float32)
+    msg = _line(points, strain)
+    assert msg["class"] == "SHAPE" and msg["seq"] == 7 and msg["mcu_time_us"] == 123456
+    assert msg["host_time"] == 1765500000.25
+    assert np.abs(np.array(msg["points"]) - points).max() <= 5.1e-5  # 0.1 µm
+    assert np.abs(np.array(msg["strain"]) - strain).max() <= 5.1e-6
+    assert msg["strain_raw"] == [1, -2, 3, -4, 5, -6]
+    assert msg["patch_id"] == 'pa"tch' and msg["model_id"] == "base-x"  # strings are JSON-escaped
+    assert msg["status"] == "ok" and msg["flags"] == {"fresh": 63, "timeout": 0, "saturated": 1}
+
+
+def test_non_finite_model_output_is_sent_as_null_points_and_status_invalid():
+    points = np.zeros((20, 3), np.float32)
+    points[4, 2] = np.nan
+    msg = _line(points, np.zeros(6, np.float32))
+    assert msg["points"] is None and msg["strain"] is None and msg["status"] == "invalid"
