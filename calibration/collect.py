@@ -17,60 +17,17 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 from shapesense.calibration import ground_truth as gt
+from shapesense.calibration import rig_check
+from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.strain_recorder import StrainLog
 from shapesense.models.dataset import Dataset
 
 MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
 MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
-
-
-@dataclass
-class CameraFrame:
-    """One stereo frame: host time (s, monotonic clock), left and right grey images, a name."""
-
-    time_s: float
-    left: np.ndarray
-    right: np.ndarray
-    name: str
-
-
-def side_by_side_video(path: Path, start_host_s: float, times_s: list[float] | None = None) -> Iterator[CameraFrame]:
-    """Frames of a side-by-side video; frame k at start + times[k] (or k / fps)."""
-    capture = cv2.VideoCapture(str(path))
-    if not capture.isOpened():
-        raise ValueError(f"cannot open video {path}")
-    fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
-    k = 0
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            return
-        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-        half = gray.shape[1] // 2
-        t = times_s[k] if times_s is not None and k < len(times_s) else k / fps
-        yield CameraFrame(start_host_s + t, gray[:, :half], gray[:, half:], f"frame{k}")
-        k += 1
-
-
-def live_camera(index: int) -> Iterator[CameraFrame]:
-    """A side-by-side USB stereo camera (one frame holds left | right), timestamped at capture."""
-    capture = cv2.VideoCapture(index)
-    if not capture.isOpened():
-        raise ValueError(f"cannot open camera {index}")
-    k = 0
-    while True:
-        ok, frame = capture.read()
-        stamp = time.monotonic()
-        if not ok:
-            return
-        gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-        half = gray.shape[1] // 2
-        yield CameraFrame(stamp, gray[:, :half], gray[:, half:], f"live{k}")
-        k += 1
+LIVE_LEAD_S = 5.0  # a frame up to this far ahead of the live strain stream is waited for
 
 
 def strain_at(log: StrainLog, t: float) -> tuple[np.ndarray | None, str]:
@@ -172,12 +129,14 @@ def collect(
     session: Session,
     target: int = 500,
     every: int = 2,
-    progress=None,
+    progress: Callable[[Session], None] | None = None,
+    check_rig: bool = True,
 ) -> Session:
     """Labels camera frames and pairs them with strain until `target` samples; the first frame is the rest.
 
     `log` is a recorded StrainLog, or a callable returning the live one (then each frame waits up to
-    0.1 s for the strain sample after it).
+    0.1 s for the strain sample after it). The rest capture must pass the rig check (spacing and
+    flatness, shapesense.calibration.rig_check) unless check_rig is False; RigCheckError says why.
     """
     live = callable(log)
     current = log() if live else log
@@ -192,8 +151,10 @@ def collect(
         if points is None:
             session.rejected["detection"] += 1
             continue
-        if session.rotation is None:
-            session.rotation = gt.rest_frame(points)  # the first good frame: the patch at rest
+        if session.rotation is None:  # the first good frame: the patch at rest, which also checks the rig
+            if check_rig:
+                rig_check.check_rest(points)
+            session.rotation = gt.rest_frame(points)
         labels = gt.to_patch_frame(points, session.rotation)
         if previous is not None and frame.time_s > previous[0]:
             speed = np.linalg.norm(labels - previous[1], axis=1).max() / (frame.time_s - previous[0])
@@ -202,8 +163,8 @@ def collect(
                 previous = (frame.time_s, labels)
                 continue
         previous = (frame.time_s, labels)
-        if live:
-            deadline = time.monotonic() + 0.1
+        if live:  # wait for the strain sample after the frame (a frame of a recording may be ahead of it)
+            deadline = time.monotonic() + 0.1 + min(max(frame.time_s - time.monotonic(), 0.0), LIVE_LEAD_S)
             current = log()
             while (not len(current.times_s) or current.times_s[-1] < frame.time_s) and time.monotonic() < deadline:
                 time.sleep(0.01)

@@ -12,8 +12,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import numpy as np
-from shapesense.models.adapt import AdaptConfig, adapt_and_save
+from shapesense.calibration import report_plots
+from shapesense.calibration.coverage import Coverage
+from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
 
 PASS_THRESHOLD_MM = 5.0
@@ -26,8 +27,13 @@ def adapt_session(dataset: Dataset, base: Path, out: Path) -> dict:
     return adapt_and_save(base, dataset, out, AdaptConfig(data_ratio=1.0))
 
 
-def verify(model_dir: Path, report_dir: Path) -> dict:
-    """Writes report.json and PNG plots from the adapted model's card; returns the report with a verdict."""
+def verify(model_dir: Path, report_dir: Path, dataset: Dataset | None = None, base: Path | None = None) -> dict:
+    """Writes report.json and PNG plots for the adapted model; returns the report with its verdict.
+
+    With the collected dataset and the base model, the report also has the typical-shape and per-point
+    plots of the held-out samples (the same split the adaptation held out) and the coverage of families
+    and levels; without them, the figures come from the adapted model's card alone.
+    """
     card = json.loads((model_dir / "card.json").read_text())
     adaptation = card["metrics"]["adaptation"]
     before, after = adaptation["before"], adaptation["after"]
@@ -41,40 +47,38 @@ def verify(model_dir: Path, report_dir: Path) -> dict:
         "samples_held_out": adaptation["held_out"],
         "before": before,
         "after": after,
+        "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
     }
     report_dir.mkdir(parents=True, exist_ok=True)
-    (report_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    _plot_errors(report, report_dir / "errors.png")
+    report_plots.error_bars(report, report_dir / "errors.png")
+    if dataset is not None and base is not None:
+        report.update(_held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir))
+    tmp = report_dir / "report.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2) + "\n")
+    tmp.replace(report_dir / "report.json")
     return report
 
 
-def _plot_errors(report: dict, path: Path) -> None:
-    """Before/after bars of the mean and per-axis errors (OpenCV drawing; no matplotlib)."""
-    import cv2
+def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict, report_dir: Path) -> dict:
+    """Typical shapes and per-point errors on the held-out samples, and the collection's coverage."""
+    from shapesense.models.evaluate import OnnxModel
 
-    image = np.full((360, 640, 3), 255, np.uint8)
-    labels = ["mean", "x", "y", "z"]
-    values = [(report["before"]["mean_distance_mm"], report["after"]["mean_distance_mm"])]
-    values += [(report["before"]["mae_mm"][a], report["after"]["mae_mm"][a]) for a in "xyz"]
-    top = max(max(v) for v in values) or 1.0
-    for i, (label, (b, a)) in enumerate(zip(labels, values, strict=True)):
-        x = 80 + i * 140
-        for j, (v, colour) in enumerate(((b, (80, 80, 220)), (a, (80, 170, 60)))):
-            h = int(250 * v / top)
-            cv2.rectangle(image, (x + j * 45, 300 - h), (x + j * 45 + 40, 300), colour, -1)
-            cv2.putText(image, f"{v:.2f}", (x + j * 45, 295 - h), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-        cv2.putText(image, label, (x + 25, 325), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
-    cv2.putText(
-        image,
-        f"{report['patch_id']}: before (red) / after (green) adaptation, mm -> {report['verdict']}",
-        (12, 26),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.5,
-        (0, 0, 0),
-        1,
-    )
-    cv2.imwrite(str(path), image)
+    _, test_idx = choose_samples(dataset, AdaptConfig(**config))
+    test = dataset.subset(test_idx)
+    before = OnnxModel(base).predict(test.strain_counts)  # (B, 20, 3) mm, the daemon's runtime
+    after = OnnxModel(model_dir).predict(test.strain_counts)
+    picks = report_plots.typical_shapes(test.points_mm, before, after, report_dir / "shapes.png")
+    per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
+    coverage = Coverage(len(dataset))
+    for points in dataset.points_mm:
+        coverage.add(points)
+    return {
+        "typical_samples": [int(test_idx[i]) for i in picks],
+        "point_error_mm": per_point,
+        "coverage": coverage.table(),
+        "coverage_missing": coverage.guidance(limit=10),
+    }
 
 
 def install(model_dir: Path, registry: Path, patch_id: str, report: dict, force: bool = False) -> Path:

@@ -16,53 +16,87 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--session", type=Path, required=True, help="session folder (resumable)")
     parser.add_argument("--port", help="the patch's serial port (collect)")
     parser.add_argument("--camera", type=int, help="side-by-side USB stereo camera index (collect)")
+    parser.add_argument("--cameras", type=int, nargs=2, metavar=("LEFT", "RIGHT"), help="or two cameras")
     parser.add_argument("--video", type=Path, help="or a recorded side-by-side video (collect)")
-    parser.add_argument("--video-start", type=float, help="host monotonic time of the video's first frame, s")
+    parser.add_argument("--folder", type=Path, help="or a folder of left*/right* image pairs (collect)")
+    parser.add_argument("--video-start", type=float, help="host monotonic time of the first recorded frame, s")
+    parser.add_argument("--fps", type=float, default=30.0, help="frame rate of a folder without times.json")
     parser.add_argument("--rig", type=Path, help="rig.json from `shapesense calibrate stereo` (collect)")
     parser.add_argument("--samples", type=int, default=500, help="samples to collect")
     parser.add_argument("--base", type=Path, help="base model directory (adapt; default: the shipped one)")
     parser.add_argument("--registry", type=Path, help="the daemon's model registry (install)")
-    parser.add_argument("--force", action="store_true", help="install even a FAIL verdict")
+    parser.add_argument("--force", action="store_true", help="skip the rig check; install even a FAIL verdict")
 
 
-def _progress(session) -> None:
-    """A live progress line: samples toward the target and rejections by reason."""
-    n = len(session.counts)
-    rejected = ", ".join(f"{k} {v}" for k, v in session.rejected.items())
-    print(f"\rsamples {n:4d}  rejected: {rejected}", end="", file=sys.stderr, flush=True)
+class _Guide:
+    """The live progress line: a bar toward the target, rejections by reason, families and levels missing."""
+
+    def __init__(self, target: int):
+        from shapesense.calibration.coverage import Coverage
+
+        self.target, self.coverage, self.seen = target, Coverage(target), 0
+
+    def __call__(self, session) -> None:
+        for points in session.points[self.seen :]:
+            self.coverage.add(points)
+        self.seen = len(session.points)
+        done = min(1.0, self.seen / self.target)
+        bar = "#" * int(30 * done) + "." * (30 - int(30 * done))
+        rejected = ", ".join(f"{k} {v}" for k, v in session.rejected.items() if v) or "none"
+        line = f"[{bar}] {self.seen}/{self.target}  rejected: {rejected}  {self.coverage.guidance()}"
+        print(f"\r{line[:160]:160s}", end="", file=sys.stderr, flush=True)
+
+
+def _frames(args: argparse.Namespace):
+    """The chosen camera source (shapesense.calibration.camera_sources)."""
+    from shapesense.calibration import camera_sources as cams
+
+    if args.video:
+        return cams.side_by_side_video(args.video, args.video_start or 0.0)
+    if args.folder:
+        return cams.image_folder(args.folder, args.video_start or 0.0, args.fps)
+    if args.cameras:
+        return cams.two_cameras(*args.cameras)
+    return cams.live_camera(args.camera)
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen steps."""
-    from shapesense.calibration import commission
+    from shapesense.calibration import commission, rig_check
     from shapesense.calibration import ground_truth as gt
-    from shapesense.calibration.collect import Session, collect, live_camera, side_by_side_video
+    from shapesense.calibration.collect import Session, collect
     from shapesense.calibration.strain_recorder import StrainRecorder
     from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.models.dataset import Dataset
 
     steps = STEPS[1:] if args.step == "all" else (args.step,)
     session_dir, model_dir, report_dir = args.session, args.session / "model", args.session / "report"
     try:
         if "collect" in steps:
-            if not (args.port and args.rig and (args.camera is not None or args.video)):
-                raise ValueError("collect needs --port, --rig and --camera or --video")
-            rig = gt.RigGeometry.from_json(json.loads(args.rig.read_text()))
+            sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
+            if not (args.port and args.rig and sum(sources) == 1):
+                raise ValueError("collect needs --port, --rig and one of --camera, --cameras, --video, --folder")
+            rig_doc = json.loads(args.rig.read_text())
+            if not args.force:
+                rig_check.check_rig_file(rig_doc)
+            rig = gt.RigGeometry.from_json(rig_doc)
             session = Session.open(session_dir)
             recorder = StrainRecorder(args.port).start()
+            guide = _Guide(args.samples)
             try:
-                if args.video:
-                    frames = side_by_side_video(args.video, args.video_start or 0.0)
-                else:
-                    frames = live_camera(args.camera)
                 print(
-                    "hold the patch flat for the first frames (the rest frame), then bend it through every "
-                    "family and level",
+                    "hold the patch flat for the first frames (the rest frame and the rig check), then bend it "
+                    "through every family and level",
                     file=sys.stderr,
                 )
-                collect(frames, recorder.log, rig, session, args.samples, progress=_progress)
+                collect(
+                    _frames(args), recorder.log, rig, session, args.samples, progress=guide, check_rig=not args.force
+                )
             finally:
                 recorder.stop()
-            print(f"\n{len(session.counts)} samples in {session_dir}", file=sys.stderr)
+                session.flush()
+            guide(session)
+            print(f"\n{len(session.counts)} samples in {session_dir}; {guide.coverage.guidance()}", file=sys.stderr)
         if "adapt" in steps:
             data = Session.open(session_dir).dataset()
             data.save(session_dir / "collected.npz")
@@ -72,7 +106,9 @@ def run(args: argparse.Namespace) -> int:
                 f" -> {report['after']['mean_distance_mm']:.2f} mm"
             )
         if "verify" in steps:
-            report = commission.verify(model_dir, report_dir)
+            collected = session_dir / "collected.npz"
+            data = Dataset.load(collected) if collected.exists() else None
+            report = commission.verify(model_dir, report_dir, data, args.base or BASE_MODEL)
             print(
                 f"{report['verdict']}: mean error {report['after']['mean_distance_mm']:.2f} mm "
                 f"(threshold {report['threshold_mm']} mm); report in {report_dir}"
@@ -84,6 +120,9 @@ def run(args: argparse.Namespace) -> int:
             path = commission.install(model_dir, args.registry, report["patch_id"] or "", report, args.force)
             print(f"installed {path}; a running daemon switches to it")
     except (ValueError, OSError, TimeoutError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"\nerror: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: what was collected is saved in {session_dir}; run again to resume", file=sys.stderr)
+        return 130
     return 0

@@ -11,7 +11,8 @@ import pytest
 from daemon_helpers import DaemonThread, LineClient, train_tiny_model
 from shapesense.calibration import commission
 from shapesense.calibration import ground_truth as gt
-from shapesense.calibration.collect import Session, collect, side_by_side_video
+from shapesense.calibration.camera_sources import side_by_side_video
+from shapesense.calibration.collect import Session, collect
 from shapesense.calibration.strain_recorder import StrainRecorder
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
@@ -130,3 +131,39 @@ def test_commission_steps_from_the_command_line(recording, tmp_path, capsys):
     assert (tmp_path / "registry" / "NEWC" / "model.onnx").exists()
     assert main(["commission", "collect", "--session", str(tmp_path / "s2")]) == 2  # says what it needs
     assert "collect needs --port" in capsys.readouterr().err
+
+
+def test_commission_all_from_the_command_line_with_a_live_port_and_a_video(recording, tmp_path, capsys):
+    from shapesense.main import main
+
+    base = train_tiny_model(tmp_path / "base")
+    rig_file = tmp_path / "rig.json"
+    rig_file.write_text(json.dumps(recording["truth"]["rig"]))
+    session, registry = tmp_path / "session", tmp_path / "registry"
+    with VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC") as patch:
+        args = ["commission", "--port", str(tmp_path / "tty"), "--video", str(recording["video"])]
+        args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
+        code = main([*args, "--base", str(base), "--registry", str(registry)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "rejected:" in err and ("still wanted" in err or "every family" in err)  # the live guidance
+    report = json.loads((session / "report" / "report.json").read_text())
+    assert report["verdict"] == "PASS" and report["samples_adapted"] + report["samples_held_out"] >= 16
+    assert set(report["coverage"]) >= {"bend_long", "twist", "corner", "flat"}
+    assert len(report["point_error_mm"]["after"]) == 20 and 1 <= len(set(report["typical_samples"])) <= 3
+    for plot in ("errors.png", "shapes.png", "point_errors.png"):
+        assert (session / "report" / plot).stat().st_size > 1000
+    assert (registry / "NEWC" / "model.onnx").exists()
+
+
+def test_a_rig_in_the_wrong_units_stops_collection_before_any_sample(recording, tmp_path, capsys):
+    from shapesense.main import main
+
+    wrong = dict(recording["truth"]["rig"], T=[1.1 * v for v in recording["truth"]["rig"]["T"]])
+    (tmp_path / "rig.json").write_text(json.dumps(wrong))
+    with VirtualPatch(tmp_path / "tty", patch_id="NEWC") as patch:
+        args = ["commission", "collect", "--port", str(tmp_path / "tty"), "--video", str(recording["video"])]
+        args += ["--video-start", str(patch._t0), "--rig", str(tmp_path / "rig.json")]
+        assert main([*args, "--session", str(tmp_path / "s")]) == 2
+    assert "--square" in capsys.readouterr().err
+    assert not list((tmp_path / "s").glob("chunk-*"))

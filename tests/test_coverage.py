@@ -1,0 +1,75 @@
+"""Family and level guidance during collection: the classifier on the twin's shapes, and what it asks for."""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+from shapesense.calibration.coverage import (
+    ASKED,
+    LEVELS,
+    READ_SCALE,
+    TIGHTEST_RADIUS_MM,
+    Coverage,
+    classify,
+    level_of,
+    peak_curvature,
+)
+from shapesense.sim import plate
+
+
+def _shapes(family: str, count: int, seed: int) -> list[tuple[np.ndarray, int]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        deformation = plate.random_deformation(rng, family)
+        out.append((plate.feature_points(deformation), deformation.level))
+    return out
+
+
+def test_the_paper_families_are_recognised_from_the_labels_alone():
+    accuracy, level_within_one = {}, {}
+    for family in ASKED:
+        shapes = _shapes(family, 120, seed=hash(family) % 1000)
+        results = [classify(points) for points, _ in shapes]
+        accuracy[family] = np.mean([f == family for f, _ in results])
+        level_within_one[family] = np.mean([abs(lv - true) <= 1 for (_, lv), (_, true) in zip(results, shapes)])
+    for family in ("bend_long", "bend_short", "diagonal", "twist", "corner"):
+        assert accuracy[family] >= 0.95, (family, accuracy)
+    assert accuracy["multi_corner"] >= 0.7  # two adjacent corners can look like one wide corner lift
+    for family in ("bend_long", "bend_short", "diagonal"):
+        assert level_within_one[family] >= 0.95, (family, level_within_one)
+
+
+def test_flat_and_levels():
+    assert classify(plate.feature_points(plate.FLAT)) == ("flat", 0)
+    full = READ_SCALE["bend_long"] / TIGHTEST_RADIUS_MM  # level 5 as the grid reads a bend
+    assert [level_of(full * k / 5) for k in (0.5, 1.5, 2.5, 3.5, 4.5, 9)] == [1, 2, 3, 4, 5, 5]
+
+
+def test_the_read_scales_are_the_twins_medians():
+    for family in ASKED:
+        ratios = []
+        for points, level in _shapes(family, 200, seed=11):
+            ratios.append(peak_curvature(points) * TIGHTEST_RADIUS_MM * LEVELS / level)
+        assert abs(np.median(ratios) - READ_SCALE[family]) < 0.06, (family, np.median(ratios))
+
+
+def test_guidance_names_what_is_missing_until_every_cell_is_filled():
+    coverage = Coverage(target_samples=120)  # 2 per cell of 6 families x 5 levels
+    assert coverage.per_cell == 2
+    assert "still wanted" in coverage.guidance() and len(coverage.missing()) == len(ASKED) * LEVELS
+    for points, _ in _shapes("bend_long", 60, seed=1):
+        coverage.add(points)
+    wanted = {family for family, _, _ in coverage.missing()}
+    assert "bend_long" not in wanted or all(f != "bend_long" or lv == 1 for f, lv, _ in coverage.missing())
+    assert "twist" in wanted and "twist" in coverage.guidance(limit=10)
+    rng = np.random.default_rng(5)
+    counts = collections.Counter()
+    while coverage.missing() and sum(counts.values()) < 5000:
+        family, level = ASKED[rng.integers(len(ASKED))], int(rng.integers(1, LEVELS + 1))
+        counts[family] += 1
+        coverage.add(plate.feature_points(plate.random_deformation(rng, family, level)))
+    assert coverage.guidance() == "every family and level covered"
+    table = coverage.table()
+    assert set(ASKED) <= set(table) and all(len(table[f]) == LEVELS for f in ASKED)
