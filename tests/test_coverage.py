@@ -33,7 +33,9 @@ def test_the_paper_families_are_recognised_from_the_labels_alone():
         shapes = _shapes(family, 120, seed=hash(family) % 1000)
         results = [classify(points) for points, _ in shapes]
         accuracy[family] = np.mean([f == family for f, _ in results])
-        level_within_one[family] = np.mean([abs(lv - true) <= 1 for (_, lv), (_, true) in zip(results, shapes)])
+        level_within_one[family] = np.mean(
+            [abs(lv - true) <= 1 for (_, lv), (_, true) in zip(results, shapes, strict=True)]
+        )
     for family in ("bend_long", "bend_short", "diagonal", "twist", "corner"):
         assert accuracy[family] >= 0.95, (family, accuracy)
     assert accuracy["multi_corner"] >= 0.7  # two adjacent corners can look like one wide corner lift
