@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,6 +60,8 @@ class Session:
     points: list[np.ndarray] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
     saved: int = 0
+    next_chunk: int = 0
+    warnings: list[str] = field(default_factory=list)  # what opening the folder found wrong (and did about it)
 
     @staticmethod
     def open(folder: Path) -> Session:
@@ -72,11 +75,25 @@ class Session:
             session.rotation = np.asarray(doc["rotation"]) if doc.get("rotation") else None
             session.rejected.update(doc["rejected"])
         for chunk in sorted(folder.glob("chunk-*.npz")):
-            with np.load(chunk) as z:
-                session.counts += list(z["counts"])
-                session.points += list(z["points"])
-                session.times += list(z["times"])
+            try:
+                with np.load(chunk) as z:
+                    counts, points, times = z["counts"], z["points"], z["times"]
+                if (
+                    counts.shape[1:] != (6,)
+                    or points.shape[1:] != (20, 3)
+                    or not len(counts) == len(points) == len(times)
+                ):
+                    raise ValueError("arrays of the wrong shape")
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+                aside = chunk.with_name(chunk.name + ".corrupt")
+                chunk.replace(aside)  # kept for inspection, never overwritten, no longer loaded
+                session.warnings.append(f"{chunk.name} is corrupt ({exc}); moved to {aside.name}, the rest is kept")
+                continue
+            session.counts += list(counts)
+            session.points += list(points)
+            session.times += list(times)
         session.saved = len(session.counts)
+        session.next_chunk = len(list(folder.glob("chunk-*")))
         return session
 
     def add(self, counts: np.ndarray, points: np.ndarray, t: float) -> None:
@@ -90,7 +107,8 @@ class Session:
     def flush(self) -> None:
         """Writes the unsaved samples as a chunk and the session state, both atomically."""
         if len(self.counts) > self.saved:
-            chunk = self.folder / f"chunk-{self.saved:06d}.npz"
+            chunk = self.folder / f"chunk-{self.next_chunk:06d}.npz"  # numbered past every file, corrupt ones too
+            self.next_chunk += 1
             tmp = chunk.with_name(chunk.name + ".tmp")
             with open(tmp, "wb") as f:
                 np.savez(
@@ -142,7 +160,9 @@ def collect(
     current = log() if live else log
     session.patch_id = session.patch_id or current.patch_id
     previous: tuple[float, np.ndarray] | None = None
+    seen = found = 0
     for k, frame in enumerate(frames):
+        seen += 1
         if len(session.counts) >= target:
             break
         if k % every:
@@ -151,6 +171,7 @@ def collect(
         if points is None:
             session.rejected["detection"] += 1
             continue
+        found += 1
         if session.rotation is None:  # the first good frame: the patch at rest, which also checks the rig
             if check_rig:
                 rig_check.check_rest(points)
@@ -177,4 +198,11 @@ def collect(
         if progress:
             progress(session)
     session.flush()
+    if seen == 0:
+        raise ValueError("the camera source gave no frames: is the camera connected, or the file readable?")
+    if found == 0 and len(session.counts) < target:
+        raise ValueError(
+            f"the patch's checker was not found in any of the {(seen + every - 1) // every} frames used: check "
+            "that both cameras see the whole patch, the focus and the lighting"
+        )
     return session

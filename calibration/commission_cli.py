@@ -47,6 +47,16 @@ class _Guide:
         print(f"\r{line[:160]:160s}", end="", file=sys.stderr, flush=True)
 
 
+def _open(session_class, folder: Path):
+    """Opens (resumes) a session, saying what was wrong with its files."""
+    session = session_class.open(folder)
+    for warning in session.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    if session.counts:
+        print(f"resuming: {len(session.counts)} samples already in {folder}", file=sys.stderr)
+    return session
+
+
 def _frames(args: argparse.Namespace):
     """The chosen camera source (shapesense.calibration.camera_sources)."""
     from shapesense.calibration import camera_sources as cams
@@ -80,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
             if not args.force:
                 rig_check.check_rig_file(rig_doc)
             rig = gt.RigGeometry.from_json(rig_doc)
-            session = Session.open(session_dir)
+            session = _open(Session, session_dir)
             recorder = StrainRecorder(args.port).start()
             guide = _Guide(args.samples)
             try:
@@ -98,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             guide(session)
             print(f"\n{len(session.counts)} samples in {session_dir}; {guide.coverage.guidance()}", file=sys.stderr)
         if "adapt" in steps:
-            data = Session.open(session_dir).dataset()
+            data = _open(Session, session_dir).dataset()
             data.save(session_dir / "collected.npz")
             report = commission.adapt_session(data, args.base or BASE_MODEL, model_dir)
             print(

@@ -11,7 +11,7 @@ import pytest
 from daemon_helpers import DaemonThread, LineClient, train_tiny_model
 from shapesense.calibration import commission
 from shapesense.calibration import ground_truth as gt
-from shapesense.calibration.camera_sources import side_by_side_video
+from shapesense.calibration.camera_sources import CameraFrame, side_by_side_video
 from shapesense.calibration.collect import Session, collect
 from shapesense.calibration.strain_recorder import StrainRecorder
 from shapesense.host.daemon import DaemonConfig
@@ -167,3 +167,55 @@ def test_a_rig_in_the_wrong_units_stops_collection_before_any_sample(recording, 
         assert main([*args, "--session", str(tmp_path / "s")]) == 2
     assert "--square" in capsys.readouterr().err
     assert not list((tmp_path / "s").glob("chunk-*"))
+
+
+def test_a_corrupt_samples_file_is_set_aside_and_nothing_else_is_lost(tmp_path):
+    session = Session.open(tmp_path / "s")
+    rng = np.random.default_rng(0)
+    for i in range(120):  # two full chunks and 20 samples in the third
+        session.add(rng.normal(0, 1e6, 6), rng.normal(0, 3, (20, 3)), float(i))
+    session.flush()
+    chunks = sorted((tmp_path / "s").glob("chunk-*.npz"))
+    assert len(chunks) == 3
+    chunks[1].write_bytes(b"not a zip file")  # a disk error, an editor, a half-copied folder
+    resumed = Session.open(tmp_path / "s")
+    assert len(resumed.counts) == 70 and resumed.times[:2] == [0.0, 1.0] and resumed.times[50] == 100.0
+    assert len(resumed.warnings) == 1 and "corrupt" in resumed.warnings[0]
+    assert (tmp_path / "s" / (chunks[1].name + ".corrupt")).read_bytes() == b"not a zip file"
+    for i in range(50):
+        resumed.add(np.zeros(6), np.zeros((20, 3)), 1000.0 + i)
+    again = Session.open(tmp_path / "s")  # the new chunk did not overwrite any file
+    assert len(again.counts) == 120 and again.times[-1] == 1049.0 and not again.warnings
+
+
+def test_an_empty_camera_or_a_missing_board_says_so_and_keeps_the_session(recording, tmp_path):
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    with pytest.raises(ValueError, match="gave no frames"):
+        collect(iter([]), recording["log"], rig, Session.open(tmp_path / "a"))
+    blank = np.full((720, 1280), 128, np.uint8)
+    frames = (CameraFrame(recording["t0"] + k / 30, blank, blank, f"f{k}") for k in range(6))
+    session = Session.open(tmp_path / "b")
+    with pytest.raises(ValueError, match="checker was not found in any of the 3 frames"):
+        collect(frames, recording["log"], rig, session)
+    assert session.rejected["detection"] == 3 and (tmp_path / "b" / "session.json").exists()
+
+
+def test_a_patch_that_unplugs_mid_collection_loses_no_sample(recording, tmp_path):
+    import threading
+
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    with VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC") as patch:
+        recorder = StrainRecorder(str(tmp_path / "tty")).start()
+        threading.Timer(0.8 - (time.monotonic() - patch._t0), patch.unplug).start()
+        threading.Timer(1.4 - (time.monotonic() - patch._t0), patch.plug).start()
+        try:
+            session = collect(
+                side_by_side_video(recording["video"], patch._t0), recorder.log, rig, Session.open(tmp_path / "s")
+            )
+        finally:
+            log = recorder.stop()
+    times = np.array(session.times) - patch._t0
+    assert session.rejected["gap"] >= 4  # the frames while the patch was away (0.6 s: about 9 used frames)
+    assert (times < 0.8).sum() >= 5 and (times > 1.4).sum() >= 5  # samples before the unplug and after it
+    assert len(Session.open(tmp_path / "s").counts) == len(session.counts)  # all saved
+    assert log.patch_id == "NEWC"
