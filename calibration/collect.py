@@ -5,8 +5,10 @@ the ping clock sync. Each used camera frame (every second one by default, as in 
 from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
 reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
 MAX_GAP_S on either side), `motion` (the points moved faster than MAX_SPEED_MM_S: motion blur), `before`
-(earlier than the first strain sample). Samples are saved as they come, in chunks written atomically, so
-an interrupted session loses at most the chunk in progress and resumes where it stopped.
+(earlier than the first strain sample). The strain of the first sample whose labels are flat (every
+|z| under 0.2 mm) is the patch's rest reading: adaptation tares with it, as the daemon does. Samples are
+saved as they come, in chunks written atomically, so an interrupted session loses at most the chunk in
+progress and resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from shapesense.models.dataset import Dataset
 MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
 MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
+REST_FLAT_MM = 0.2  # a sample this close to flat (every |z|) gives the patch's rest reading
 LIVE_LEAD_S = 5.0  # a frame up to this far ahead of the live strain stream is waited for
 
 
@@ -55,6 +58,7 @@ class Session:
     folder: Path
     patch_id: str = ""
     rotation: np.ndarray | None = None  # patch frame -> rig frame, from the rest capture
+    rest_counts: np.ndarray | None = None  # (6,) the strain of the first flat sample: the patch's tare
     rejected: dict[str, int] = field(default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0})
     counts: list[np.ndarray] = field(default_factory=list)
     points: list[np.ndarray] = field(default_factory=list)
@@ -73,6 +77,7 @@ class Session:
             doc = json.loads(state.read_text())
             session.patch_id = doc["patch_id"]
             session.rotation = np.asarray(doc["rotation"]) if doc.get("rotation") else None
+            session.rest_counts = np.asarray(doc["rest_counts"]) if doc.get("rest_counts") else None
             session.rejected.update(doc["rejected"])
         for chunk in sorted(folder.glob("chunk-*.npz")):
             try:
@@ -122,6 +127,7 @@ class Session:
         state = {
             "patch_id": self.patch_id,
             "rotation": None if self.rotation is None else self.rotation.tolist(),
+            "rest_counts": None if self.rest_counts is None else self.rest_counts.tolist(),
             "rejected": self.rejected,
             "samples": self.saved,
         }
@@ -194,6 +200,8 @@ def collect(
         if counts is None:
             session.rejected[reason] += 1
             continue
+        if session.rest_counts is None and np.abs(labels[:, 2]).max() < REST_FLAT_MM:
+            session.rest_counts = np.asarray(counts, np.float64)  # held flat: the tare the model is adapted with
         session.add(counts, labels, frame.time_s)
         if progress:
             progress(session)

@@ -12,6 +12,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import numpy as np
 from shapesense.calibration import report_plots
 from shapesense.calibration.coverage import Coverage
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
@@ -20,11 +21,14 @@ from shapesense.models.dataset import Dataset
 PASS_THRESHOLD_MM = 5.0
 
 
-def adapt_session(dataset: Dataset, base: Path, out: Path) -> dict:
-    """Adapts on the collected samples' training split (80 %), holding out 10 % for verification."""
+def adapt_session(dataset: Dataset, base: Path, out: Path, rest_counts: np.ndarray | None = None) -> dict:
+    """Adapts on the collected samples' training split (80 %), holding out 10 % for verification.
+
+    rest_counts: the session's rest reading; inputs are tared with it and the card carries it to the daemon.
+    """
     if len(dataset) < 20:
         raise ValueError(f"only {len(dataset)} samples collected; at least 20 are needed to adapt and verify")
-    return adapt_and_save(base, dataset, out, AdaptConfig(data_ratio=1.0))
+    return adapt_and_save(base, dataset, out, AdaptConfig(data_ratio=1.0), rest_counts)
 
 
 def verify(model_dir: Path, report_dir: Path, dataset: Dataset | None = None, base: Path | None = None) -> dict:
@@ -66,8 +70,9 @@ def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict,
 
     _, test_idx = choose_samples(dataset, AdaptConfig(**config))
     test = dataset.subset(test_idx)
-    before = OnnxModel(base).predict(test.strain_counts)  # (B, 20, 3) mm, the daemon's runtime
-    after = OnnxModel(model_dir).predict(test.strain_counts)
+    adapted = OnnxModel(model_dir)  # the daemon's runtime, with the card's tare
+    before = OnnxModel(base).predict(test.strain_counts, adapted.model.card_tare)  # (B, 20, 3) mm
+    after = adapted.predict(test.strain_counts)
     picks = report_plots.typical_shapes(test.points_mm, before, after, report_dir / "shapes.png")
     per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
     coverage = Coverage(len(dataset))

@@ -108,9 +108,12 @@ def run(args: argparse.Namespace) -> int:
             guide(session)
             print(f"\n{len(session.counts)} samples in {session_dir}; {guide.coverage.guidance()}", file=sys.stderr)
         if "adapt" in steps:
-            data = _open(Session, session_dir).dataset()
+            session = _open(Session, session_dir)
+            data = session.dataset()
             data.save(session_dir / "collected.npz")
-            report = commission.adapt_session(data, args.base or BASE_MODEL, model_dir)
+            if session.rest_counts is None:
+                print("warning: no flat sample in the session: adapting without a tare", file=sys.stderr)
+            report = commission.adapt_session(data, args.base or BASE_MODEL, model_dir, session.rest_counts)
             print(
                 f"adapted on {report['samples']} samples: held-out error {report['before']['mean_distance_mm']:.2f}"
                 f" -> {report['after']['mean_distance_mm']:.2f} mm"

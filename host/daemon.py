@@ -162,7 +162,7 @@ class Daemon:
         counts = np.array([s.readings for s in samples], np.float64)  # (B, 6)
         self._collect_tare(counts)
         started = time.perf_counter()
-        inputs = model.normalise(counts, self.tare)
+        inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
@@ -263,6 +263,9 @@ class Daemon:
     def _info(self) -> dict:
         hello = self.link.hello
         model = self.registry.model
+        tare, source = self.tare, "stored" if self.tare is not None else None
+        if tare is None and model is not None and model.card_tare is not None:
+            tare, source = model.card_tare, "model card"
         _, own = self.registry.wanted_path()
         return {
             "class": "INFO",
@@ -284,7 +287,8 @@ class Daemon:
                 "kind": model.card.get("kind"),
                 "fallback": not own,
             },
-            "tare_counts": None if self.tare is None else np.round(self.tare, 1).tolist(),
+            "tare_counts": None if tare is None else np.round(tare, 1).tolist(),
+            "tare_source": source,
             "error": self.last_error,
         }
 

@@ -3,7 +3,8 @@
 One thread, no spinning (the daemon shares a small machine with the wearable app). Counts become the
 model's input with the card's normalisation; a tare replaces the card's rest reading with this patch's:
 normalised = (counts − tare + rest − offset) / scale, so the patch at rest looks like the training data's
-flat patch.
+flat patch. The tare is the daemon's stored TARE for the patch, else the card's `tare_counts` (the rest
+reading an adapted model was trained with, from commissioning), else none.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ class LoadedModel:
     offset: np.ndarray
     scale: np.ndarray
     rest: np.ndarray
+    card_tare: np.ndarray | None = None  # the patch's rest reading an adapted model was trained with
 
     @property
     def model_id(self) -> str:
@@ -80,7 +82,10 @@ def load_model(path: Path) -> LoadedModel:
         offset = np.asarray(norm["input_offset_counts"], np.float64)
         scale = np.asarray(norm["input_scale_counts"], np.float64)
         rest = np.asarray(norm.get("input_rest_counts", norm["input_offset_counts"]), np.float64)
-        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest)
+        card_tare = np.asarray(card["tare_counts"], np.float64) if card.get("tare_counts") is not None else None
+        if card_tare is not None and card_tare.shape != (6,):
+            raise ModelError("the card's tare_counts is not 6 counts")
+        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare)
         probe = model.predict(np.zeros((2, 6), np.float32))
     except ModelError:
         raise

@@ -4,6 +4,8 @@ The encoder and every decoder stage before the first trainable tensor are frozen
 adaptation samples is computed once. Then `steps` full-batch Adam steps (lr 0.003) train the unfrozen
 tensors (the last `unfreeze_ratio` of the decoder's tensors, the same subset meta-learning's inner loop
 trains). The base model's input normalisation is kept: the decoder absorbs the new patch's differences.
+Given the patch's rest reading (a tare), inputs are tared first, as the daemon tares them, so that bridge
+offsets never reach the model and the decoder only has to absorb gains, cross-talk and placement.
 """
 
 from __future__ import annotations
@@ -74,27 +76,47 @@ def predict(model: ShapeNet, norm: Normalisation, counts: np.ndarray) -> np.ndar
         return model(torch.from_numpy(norm.inputs(counts))).numpy()
 
 
-def adapt_and_save(base_dir: Path, data: Dataset, out: Path, cfg: AdaptConfig) -> dict:
-    """Loads the base, adapts it on the new data, writes out/ (weights, ONNX, card); returns the report."""
+def tared(counts: np.ndarray, norm: Normalisation, rest_counts: np.ndarray | None) -> np.ndarray:
+    """Counts (B, 6) as the daemon tares them: this patch's rest reading moved onto the training data's."""
+    if rest_counts is None:
+        return np.asarray(counts, np.float64)
+    rest = norm.rest if norm.rest is not None else norm.offset
+    return np.asarray(counts, np.float64) - rest_counts + rest
+
+
+def adapt_and_save(
+    base_dir: Path, data: Dataset, out: Path, cfg: AdaptConfig, rest_counts: np.ndarray | None = None
+) -> dict:
+    """Loads the base, adapts it on the new data, writes out/ (weights, ONNX, card); returns the report.
+
+    rest_counts (6,), the patch's reading when flat (commissioning's rest capture), tares every input as
+    the daemon does; it goes into the card as `tare_counts`, which the daemon applies to this model.
+    """
     t0 = time.perf_counter()
     base = bundle.load(base_dir)
     adapt_idx, test_idx = choose_samples(data, cfg)
     train, test = data.subset(adapt_idx), data.subset(test_idx)
-    before = metrics_of(predict(base.model, base.norm, test.strain_counts), test.points_mm) if len(test) else None
-    x = torch.from_numpy(base.norm.inputs(train.strain_counts))
+    test_counts = tared(test.strain_counts, base.norm, rest_counts)
+    before = metrics_of(predict(base.model, base.norm, test_counts), test.points_mm) if len(test) else None
+    untared = None
+    if rest_counts is not None and len(test):
+        untared = metrics_of(predict(base.model, base.norm, test.strain_counts), test.points_mm)
+    x = torch.from_numpy(base.norm.inputs(tared(train.strain_counts, base.norm, rest_counts)))
     y = torch.from_numpy(train.points_mm)
     t1 = time.perf_counter()
     model = finetune(base.model, x, y, cfg)
     finetune_s = time.perf_counter() - t1
-    after = metrics_of(predict(model, base.norm, test.strain_counts), test.points_mm) if len(test) else None
+    after = metrics_of(predict(model, base.norm, test_counts), test.points_mm) if len(test) else None
     report = {
         "samples": len(train),
         "held_out": len(test),
         "before": before,
+        "before_untared": untared,
         "after": after,
         "finetune_s": finetune_s,
         "config": asdict(cfg),
         "array_id": data.array_id,
+        "tared": rest_counts is not None,
     }
     card = bundle.make_card(
         model,
@@ -103,7 +125,11 @@ def adapt_and_save(base_dir: Path, data: Dataset, out: Path, cfg: AdaptConfig) -
         data_hash=data.content_hash(),
         base_hash=base.card.get("onnx_sha256"),
         metrics={"adaptation": report},
-        extra={"array_id": data.array_id, "base_model_id": base.card.get("model_id")},
+        extra={
+            "array_id": data.array_id,
+            "base_model_id": base.card.get("model_id"),
+            "tare_counts": None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
+        },
     )
     bundle.save(out, model, base.norm, card)
     report["total_s"] = time.perf_counter() - t0

@@ -55,13 +55,13 @@ class OnnxModel:
         self.card = self.model.card
         self.session = self.model.session
 
-    def normalise(self, counts: np.ndarray) -> np.ndarray:
-        """Counts (B, 6) -> the model's input (B, 6) float32."""
-        return self.model.normalise(counts)
+    def normalise(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
+        """Counts (B, 6) -> the model's input (B, 6) float32, tared as the daemon does (else the card's tare)."""
+        return self.model.normalise(counts, tare if tare is not None else self.model.card_tare)
 
-    def predict(self, counts: np.ndarray) -> np.ndarray:
+    def predict(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
         """Counts (B, 6) -> points (B, 20, 3) mm."""
-        return self.model.predict(self.normalise(counts))
+        return self.model.predict(self.normalise(counts, tare))
 
 
 def evaluate(model_path: Path, data: Dataset) -> dict:

@@ -257,3 +257,33 @@ def test_a_patch_with_another_protocol_version_is_a_clear_error(tmp_path, models
         assert not info["connected"] and not daemon.link.connected
         client.send({"class": "STATS"})
         assert client.until(lambda m: m["class"] == "STATS")["frames"] == 0
+
+
+def test_an_adapted_model_runs_with_its_cards_tare_until_the_patch_is_tared(tmp_path, models):
+    from shapesense.models.adapt import AdaptConfig, adapt_and_save
+    from shapesense.models.evaluate import OnnxModel
+    from shapesense.sim import dataset_gen
+    from shapesense.sim.sensor_array import builtin_array
+
+    data = dataset_gen.generate(builtin_array("c"), 300, seed=3)
+    rest = data.strain_counts[data.level == 0].mean(axis=0)  # commissioning's rest capture
+    adapt_and_save(models["base"], data, tmp_path / "registry" / "P7", AdaptConfig(data_ratio=1.0), rest)
+    adapted = OnnxModel(tmp_path / "registry" / "P7")
+    assert np.allclose(adapted.model.card_tare, rest, atol=0.1)
+    with (
+        VirtualPatch(tmp_path / "tty", array=builtin_array("c"), patch_id="P7"),
+        DaemonThread(config(tmp_path, models, tmp_path / "tty", tmp_path / "registry")),
+    ):
+        client = LineClient(tmp_path / "run" / "s.sock")
+        client.send({"class": "WATCH", "enable": True})
+        got = shapes(client, 5)
+        raw = np.array([s["strain_raw"] for s in got], np.float64)
+        points = np.array([s["points"] for s in got])
+        assert np.abs(points - adapted.predict(raw)).max() < 1e-3  # tared with the card's rest reading
+        assert np.abs(points - adapted.model.predict(adapted.model.normalise(raw))).max() > 0.01  # untared differs
+        client.send({"class": "INFO"})
+        assert client.until(lambda m: m["class"] == "INFO")["tare_source"] == "model card"
+        client.send({"class": "TARE"})
+        client.until(lambda m: m["class"] == "TARE" and m["status"] == "done", timeout=5)
+        client.send({"class": "INFO"})
+        assert client.until(lambda m: m["class"] == "INFO")["tare_source"] == "stored"

@@ -163,3 +163,18 @@ def test_broken_inputs_are_clear_errors(base, data, tmp_path, capsys):
     assert "cannot adapt on 100000 samples" in capsys.readouterr().err
     report = adapt_and_save(base, Dataset.load(data["c"]), tmp_path / "all", AdaptConfig(use_all=True))
     assert report["held_out"] == 0 and report["samples"] == 400
+
+
+def test_a_tared_adaptation_does_not_see_the_bridge_offsets(tmp_path):
+    from daemon_helpers import train_tiny_model
+
+    base = train_tiny_model(tmp_path / "base")
+    data = dataset_gen.generate(builtin_array("b"), 300, seed=4)
+    rest = data.strain_counts[data.level == 0].mean(axis=0)
+    offset = np.array([2.0e6, -1.5e6, 0.5e6, 3.0e6, -2.5e6, 1.0e6])  # bonding pre-strain of another patch
+    shifted = Dataset(data.strain_counts + offset.astype(np.int32), data.points_mm, data.timestamps_s, "b2")
+    plain = adapt_and_save(base, data, tmp_path / "a", AdaptConfig(data_ratio=1.0), rest)
+    moved = adapt_and_save(base, shifted, tmp_path / "b", AdaptConfig(data_ratio=1.0), rest + offset)
+    assert abs(plain["after"]["mean_distance_mm"] - moved["after"]["mean_distance_mm"]) < 1e-3
+    assert abs(plain["before"]["mean_distance_mm"] - moved["before"]["mean_distance_mm"]) < 1e-3
+    assert moved["before_untared"]["mean_distance_mm"] > moved["before"]["mean_distance_mm"] + 0.1
