@@ -90,14 +90,15 @@ class StrainRecorder:
 
     def log(self) -> StrainLog:
         """The samples so far, mapped to host time (ValueError before two ping round trips)."""
-        mcu = np.array([s[0] for s in self._samples])
+        samples = self._samples[: len(self._samples)]  # one snapshot: the link thread keeps appending
+        mcu = np.array([s[0] for s in samples])
         hello = self.link.hello
         return StrainLog(
             self.sync.to_host(mcu) if len(mcu) else mcu,
-            np.array([s[2] for s in self._samples], np.int64).reshape(-1, 6),
-            np.array([s[3] for s in self._samples], np.int64),
-            np.array([s[4] for s in self._samples], bool),
-            np.array([s[1] for s in self._samples]),
+            np.array([s[2] for s in samples], np.int64).reshape(-1, 6),
+            np.array([s[3] for s in samples], np.int64),
+            np.array([s[4] for s in samples], bool),
+            np.array([s[1] for s in samples]),
             mcu,
             hello.patch_id if hello else "",
             self.sync.uncertainty_s(),

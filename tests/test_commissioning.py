@@ -154,6 +154,8 @@ def test_commission_all_from_the_command_line_with_a_live_port_and_a_video(recor
     for plot in ("errors.png", "shapes.png", "point_errors.png"):
         assert (session / "report" / plot).stat().st_size > 1000
     assert (registry / "NEWC" / "model.onnx").exists()
+    card = json.loads((registry / "NEWC" / "card.json").read_text())  # tared with the rest capture's reading
+    assert np.abs(np.array(card["tare_counts"]) - builtin_array("c").offset_counts).max() < 50_000
 
 
 def test_a_rig_in_the_wrong_units_stops_collection_before_any_sample(recording, tmp_path, capsys):
