@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from shapesense.models import baselines, bundle
-from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune
+from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune, tared
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
 from shapesense.models.network import ModelConfig
@@ -71,9 +71,16 @@ def _model(name: str, data: Dataset, preset_name: str, meta: bool, model_cfg: Mo
     return bundle.load(out)
 
 
-def _xy(base: bundle.Bundle, data: Dataset) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised inputs and labels of a dataset for a model."""
-    return base.norm.inputs(data.strain_counts), data.points_mm
+def _xy(base: bundle.Bundle, data: Dataset, rest: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised inputs (tared with `rest`, the patch's rest reading, when given) and labels."""
+    return base.norm.inputs(tared(data.strain_counts, base.norm, rest)), data.points_mm
+
+
+def _rest_reading(data: Dataset) -> np.ndarray:
+    """The patch's rest reading as commissioning takes it: the flat samples of the training split (6,)."""
+    train_idx, _, _ = split(len(data))
+    flat = train_idx[data.level[train_idx] == 0]
+    return data.strain_counts[flat].mean(axis=0)
 
 
 def _predict(model, x: np.ndarray) -> np.ndarray:
@@ -81,11 +88,11 @@ def _predict(model, x: np.ndarray) -> np.ndarray:
         return model(torch.from_numpy(x)).numpy()
 
 
-def _adapted(base: bundle.Bundle, data: Dataset, cfg: AdaptConfig):
+def _adapted(base: bundle.Bundle, data: Dataset, cfg: AdaptConfig, rest: np.ndarray | None = None):
     """(adapted model, held-out x, held-out y, adaptation x, y): the base is not modified."""
     adapt_idx, test_idx = choose_samples(data, cfg)
-    xa, ya = _xy(base, data.subset(adapt_idx))
-    xt, yt = _xy(base, data.subset(test_idx))
+    xa, ya = _xy(base, data.subset(adapt_idx), rest)
+    xt, yt = _xy(base, data.subset(test_idx), rest)
     model = finetune(copy.deepcopy(base.model), torch.from_numpy(xa), torch.from_numpy(ya), cfg)
     return model, xt, yt, xa, ya
 
@@ -141,6 +148,7 @@ def run_benchmark(quick: bool = False) -> dict:
         row["after_50_samples"] = _err(_predict(m50, xt50), yt50)
         arrays[k] = row
     result["arrays"] = arrays
+    result["tared"] = _tared(meta, no_meta, data)
     result["timing"] = _timing(meta, data["b"], quick)
     result["ablations"] = _ablations(data, train_preset, no_meta, quick)
     result["noise"] = _noise(meta, no_meta, data["b"], quick)
@@ -150,6 +158,23 @@ def run_benchmark(quick: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "paper_table.md").write_text(result["table_markdown"] + "\n")
     return result
+
+
+def _tared(meta: bundle.Bundle, no_meta: bundle.Bundle, data: dict) -> dict:
+    """The commissioning flow: inputs tared with the patch's rest reading, then adapted (same samples)."""
+    rows = {}
+    for k in ("b", "c", "d"):
+        rest = _rest_reading(data[k])
+        model, xt, yt, x_ad, y_ad = _adapted(meta, data[k], AdaptConfig(), rest)
+        model_nm, xt_nm, _, _, _ = _adapted(no_meta, data[k], AdaptConfig(), rest)
+        rows[k] = {
+            "before": _err(_predict(meta.model, xt), yt),
+            "after": _err(_predict(model, xt), yt),
+            "after_no_meta": _err(_predict(model_nm, xt_nm), yt),
+            "ridge_from_scratch": _err(baselines.ridge(x_ad, y_ad)(xt), yt),
+            "mlp_from_scratch": _err(baselines.small_mlp(x_ad, y_ad)(xt), yt),
+        }
+    return rows
 
 
 def _timing(base: bundle.Bundle, data: Dataset, quick: bool) -> dict:
@@ -283,6 +308,16 @@ def table_markdown(r: dict) -> str:
         lines.append(
             f"| {name.replace('_', ' ')} | " + " | ".join(f"{a[k]['baselines'][name]:.3f}" for k in "bcd") + " |"
         )
+    t = r["tared"]
+    lines += ["", "| commissioning flow: tared at rest, then adapted (mm) | b | c | d |", "|---|---|---|---|"]
+    for name, label in (
+        ("before", "before adaptation (tared)"),
+        ("after", "after, meta-learned base"),
+        ("after_no_meta", "after, no meta-learning"),
+        ("ridge_from_scratch", "ridge from scratch"),
+        ("mlp_from_scratch", "mlp from scratch"),
+    ):
+        lines.append(f"| {label} | " + " | ".join(f"{t[k][name]:.3f}" for k in "bcd") + " |")
     lines += ["", "| ablation (no meta-learning) | base a | b after | c after | d after |", "|---|---|---|---|---|"]
     for name, row in r["ablations"].items():
         lines.append(

@@ -72,13 +72,15 @@ class _Clients:
         """Reads every client for `seconds`."""
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
-            for key, _ in self.selector.select(timeout=min(left, 0.05)):
+            ready = self.selector.select(timeout=min(left, 0.05))
+            arrived = time.monotonic()  # the bytes are in these clients' buffers and the reader is awake
+            for key, _ in ready:
                 s = key.fileobj
                 try:
                     chunk = s.recv(1 << 16)
                 except BlockingIOError:
                     continue
-                self.chunks[s].append((chunk, time.monotonic()))  # parsed later: timestamps stay cheap
+                self.chunks[s].append((chunk, arrived))  # parsed later: reading stays cheap
 
     def pump_until_streaming(self, timeout_s: float) -> None:
         """Reads until every client has had a SHAPE (RuntimeError after timeout_s)."""
