@@ -88,6 +88,7 @@ class PatchLink:
         self._serial: serial.Serial | None = None
         self._last_seq: int | None = None
         self._pending: list[bytes] = []
+        self._poller: select.poll | None = None  # of the open port
 
     def send(self, frame: bytes) -> None:
         """Queues a command frame for the device (sent from the link's thread)."""
@@ -199,8 +200,10 @@ class PatchLink:
         """
         assert self._serial is not None
         fd = self._serial.fileno()
-        ready, _, _ = select.select([fd], [], [], timeout_s)
-        if not ready:
+        if self._poller is None:  # poll, not select: no limit on descriptor numbers (many clients)
+            self._poller = select.poll()
+            self._poller.register(fd, select.POLLIN)
+        if not self._poller.poll(timeout_s * 1000):
             return b""
         try:
             chunk = os.read(fd, 4096)
@@ -220,6 +223,7 @@ class PatchLink:
 
     def _close(self, port: str) -> None:
         """Closes the port; reports a disconnect if it was connected."""
+        self._poller = None
         if self._serial is not None:
             try:
                 self._serial.close()
