@@ -185,14 +185,26 @@ def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
     }
 
 
+def _median_run(runs: list[dict]) -> dict:
+    """The run with the median p99 latency, with every run's p99 and CPU (the machine's noise shows there)."""
+    ordered = sorted(runs, key=lambda r: r["latency_ms"]["p99"])
+    return {
+        **ordered[len(ordered) // 2],
+        "p99_ms_of_runs": [r["latency_ms"]["p99"] for r in runs],
+        "cpu_percent_of_runs": [r["cpu_percent_of_a_core"] for r in runs],
+    }
+
+
 def run_benchmark(quick: bool = False) -> dict:
-    """80 Hz with 1 and 50 clients; a rate sweep for the highest rate without drops."""
+    """80 Hz with 1 and 50 clients (three runs each, the median run reported); a rate sweep for drops."""
     seconds = 3.0 if quick else 10.0
     with tempfile.TemporaryDirectory(prefix="shapesense-bench-") as tmp:
         tmp_path = Path(tmp)
         result = {
-            "at_80hz_1_client": _session(tmp_path, 80, 1, seconds),
-            "at_80hz_50_clients": _session(tmp_path, 80, 5 if quick else 50, seconds),
+            "at_80hz_1_client": _median_run([_session(tmp_path, 80, 1, seconds) for _ in range(1 if quick else 3)]),
+            "at_80hz_50_clients": _median_run(
+                [_session(tmp_path, 80, 5 if quick else 50, seconds) for _ in range(1 if quick else 3)]
+            ),
         }
         sweep = {}
         for rate in (400, 800) if quick else (200, 400, 600, 800, 1000, 1500):
@@ -212,7 +224,8 @@ def summary(result: dict) -> str:
         r = result[key]
         lines.append(
             f"{r['clients']:2d} client(s) at 80 Hz: latency p50 {r['latency_ms']['p50']:.2f} ms, p99 "
-            f"{r['latency_ms']['p99']:.2f} ms; CPU {r['cpu_percent_of_a_core']} % of a core, RSS {r['rss_mb']} MB, "
+            f"{r['latency_ms']['p99']:.2f} ms (runs: {r['p99_ms_of_runs']}); CPU {r['cpu_percent_of_a_core']} % of a "
+            f"core (runs: {r['cpu_percent_of_runs']}), RSS {r['rss_mb']} MB, "
             f"missing {r['missing_at_clients']}, torch loaded: {r['torch_loaded']}"
         )
     for rate, r in result["rate_sweep"].items():
