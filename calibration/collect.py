@@ -98,7 +98,8 @@ class Session:
             session.points += list(points)
             session.times += list(times)
         session.saved = len(session.counts)
-        session.next_chunk = len(list(folder.glob("chunk-*")))
+        numbers = [int(f.name[6:12]) for f in folder.glob("chunk-*") if f.name[6:12].isdigit()]
+        session.next_chunk = max(numbers, default=-1) + 1  # past every chunk file, corrupt ones included
         return session
 
     def add(self, counts: np.ndarray, points: np.ndarray, t: float) -> None:
@@ -112,7 +113,7 @@ class Session:
     def flush(self) -> None:
         """Writes the unsaved samples as a chunk and the session state, both atomically."""
         if len(self.counts) > self.saved:
-            chunk = self.folder / f"chunk-{self.next_chunk:06d}.npz"  # numbered past every file, corrupt ones too
+            chunk = self.folder / f"chunk-{self.next_chunk:06d}.npz"
             self.next_chunk += 1
             tmp = chunk.with_name(chunk.name + ".tmp")
             with open(tmp, "wb") as f:

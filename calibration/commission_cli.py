@@ -47,9 +47,11 @@ class _Guide:
         print(f"\r{line[:160]:160s}", end="", file=sys.stderr, flush=True)
 
 
-def _open(session_class, folder: Path):
+def _open(folder: Path):
     """Opens (resumes) a session, saying what was wrong with its files."""
-    session = session_class.open(folder)
+    from shapesense.calibration.collect import Session
+
+    session = Session.open(folder)
     for warning in session.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if session.counts:
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     """Runs the chosen steps."""
     from shapesense.calibration import commission, rig_check
     from shapesense.calibration import ground_truth as gt
-    from shapesense.calibration.collect import Session, collect
+    from shapesense.calibration.collect import collect
     from shapesense.calibration.strain_recorder import StrainRecorder
     from shapesense.host.run_cli import BASE_MODEL
     from shapesense.models.dataset import Dataset
@@ -90,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             if not args.force:
                 rig_check.check_rig_file(rig_doc)
             rig = gt.RigGeometry.from_json(rig_doc)
-            session = _open(Session, session_dir)
+            session = _open(session_dir)
             recorder = StrainRecorder(args.port).start()
             guide = _Guide(args.samples)
             try:
@@ -108,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
             guide(session)
             print(f"\n{len(session.counts)} samples in {session_dir}; {guide.coverage.guidance()}", file=sys.stderr)
         if "adapt" in steps:
-            session = _open(Session, session_dir)
+            session = _open(session_dir)
             data = session.dataset()
             data.save(session_dir / "collected.npz")
             if session.rest_counts is None:
