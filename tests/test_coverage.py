@@ -30,7 +30,7 @@ def _shapes(family: str, count: int, seed: int) -> list[tuple[np.ndarray, int]]:
 def test_the_paper_families_are_recognised_from_the_labels_alone():
     accuracy, level_within_one = {}, {}
     for family in ASKED:
-        shapes = _shapes(family, 120, seed=hash(family) % 1000)
+        shapes = _shapes(family, 200, seed=100 + ASKED.index(family))  # fixed seeds: reproducible
         results = [classify(points) for points, _ in shapes]
         accuracy[family] = np.mean([f == family for f, _ in results])
         level_within_one[family] = np.mean(
