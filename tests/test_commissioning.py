@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import time
 
 import numpy as np
@@ -40,6 +41,21 @@ def recording(tmp_path_factory):
     return {"root": root, "truth": truth, "video": root / truth["video"], "log": log, "t0": patch._t0, "patch": patch}
 
 
+@pytest.fixture(scope="module")
+def collected(recording):
+    """The recording collected once (corner detection on every used frame is most of the time)."""
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    folder = recording["root"] / "session-shared"
+    collect(side_by_side_video(recording["video"], recording["t0"]), recording["log"], rig, Session.open(folder))
+    return folder
+
+
+def _copy_of(collected, tmp_path) -> Session:
+    """A test's own copy of the collected session folder."""
+    shutil.copytree(collected, tmp_path / "session")
+    return Session.open(tmp_path / "session")
+
+
 def test_clock_sync_maps_firmware_time_to_host_time_within_a_millisecond(recording):
     log, t0 = recording["log"], recording["t0"]
     errors = np.abs(log.times_s - (t0 + log.mcu_s))  # the virtual patch's MCU clock is monotonic() - t0
@@ -50,31 +66,20 @@ def test_clock_sync_maps_firmware_time_to_host_time_within_a_millisecond(recordi
     assert log.patch_id == "NEWC" and log.sync_uncertainty_s < 0.005
 
 
-def test_collected_labels_match_the_twins_truth(recording):
-    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
-    session = Session.open(recording["root"] / "session-a")
-    collect(side_by_side_video(recording["video"], recording["t0"]), recording["log"], rig, session, target=500)
+def test_collected_labels_match_the_twins_truth(recording, collected):
+    session = Session.open(collected)
     data = session.dataset()
     assert len(data) >= 20  # every second of 90 frames; the rest (strain gaps under load) rejected and counted
     truth = {round(r["time_s"] + recording["t0"], 6): np.array(r["points_mm"]) for r in recording["truth"]["records"]}
     errors = [np.abs(p - truth[round(t, 6)]).max() for p, t in zip(data.points_mm, data.timestamps_s, strict=True)]
     assert max(errors) < 0.3  # mm
     assert data.array_id == "NEWC" and sum(session.rejected.values()) + len(data) == 45
-    resumed = Session.open(recording["root"] / "session-a")
-    assert len(resumed.counts) == len(data) and resumed.rotation is not None  # nothing lost on reopen
+    assert session.rotation is not None and session.rest_counts is not None  # the rest capture, saved
 
 
-def test_adapt_verify_install_and_the_daemon_switches(recording, tmp_path):
+def test_adapt_verify_install_and_the_daemon_switches(recording, collected, tmp_path):
     base = train_tiny_model(tmp_path / "base")
-    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
-    session = collect(
-        side_by_side_video(recording["video"], recording["t0"]),
-        recording["log"],
-        rig,
-        Session.open(tmp_path / "session"),
-        target=500,
-    )
-    data = session.dataset()
+    data = _copy_of(collected, tmp_path).dataset()
     stereo_report = commission.adapt_session(data, base, tmp_path / "adapted")
     exact = Dataset(
         data.strain_counts,
@@ -111,18 +116,11 @@ def test_adapt_verify_install_and_the_daemon_switches(recording, tmp_path):
         commission.install(tmp_path / "adapted", registry, "NEWC", failing)
 
 
-def test_commission_steps_from_the_command_line(recording, tmp_path, capsys):
+def test_commission_steps_from_the_command_line(recording, collected, tmp_path, capsys):
     from shapesense.main import main
 
     base = train_tiny_model(tmp_path / "base")
-    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
-    collect(
-        side_by_side_video(recording["video"], recording["t0"]),
-        recording["log"],
-        rig,
-        Session.open(tmp_path / "session"),
-        target=500,
-    )
+    _copy_of(collected, tmp_path)
     common = ["--session", str(tmp_path / "session"), "--base", str(base), "--registry", str(tmp_path / "registry")]
     assert main(["commission", "adapt", *common]) == 0
     assert main(["commission", "verify", *common]) == 0
