@@ -76,11 +76,14 @@ def _xy(base: bundle.Bundle, data: Dataset, rest: np.ndarray | None = None) -> t
     return base.norm.inputs(tared(data.strain_counts, base.norm, rest)), data.points_mm
 
 
-def _rest_reading(data: Dataset) -> np.ndarray:
-    """The patch's rest reading as commissioning takes it: the flat samples of the training split (6,)."""
+def _rest_reading(data: Dataset) -> np.ndarray | None:
+    """The patch's rest reading as commissioning takes it: the flat samples of the training split (6,).
+
+    None (no tare) when the split has no flat sample.
+    """
     train_idx, _, _ = split(len(data))
     flat = train_idx[data.level[train_idx] == 0]
-    return data.strain_counts[flat].mean(axis=0)
+    return data.strain_counts[flat].mean(axis=0) if len(flat) else None
 
 
 def _predict(model, x: np.ndarray) -> np.ndarray:
