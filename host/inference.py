@@ -43,14 +43,18 @@ class LoadedModel:
 
     def normalise(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
         """Counts (B, 6) -> model input (B, 6) float32, tared when a tare reading is given."""
-        counts = np.asarray(counts, np.float64)
-        if tare is not None:
-            counts = counts - tare + self.rest
-        return ((counts - self.offset) / self.scale).astype(np.float32)
+        return ((tared_counts(counts, tare, self.rest) - self.offset) / self.scale).astype(np.float32)
 
     def predict(self, inputs: np.ndarray) -> np.ndarray:
         """Normalised inputs (B, 6) -> points (B, 20, 3) mm."""
         return self.session.run(None, {"strain": np.ascontiguousarray(inputs, np.float32)})[0]
+
+
+def tared_counts(counts: np.ndarray, tare: np.ndarray | None, rest: np.ndarray) -> np.ndarray:
+    """Counts (B, 6) with a patch's rest reading `tare` moved onto the training data's `rest` (the one
+    definition of the tare: the daemon and adaptation both use it); unchanged when tare is None."""
+    counts = np.asarray(counts, np.float64)
+    return counts if tare is None else counts - tare + rest
 
 
 def file_stamp(path: Path) -> tuple[int, int]:

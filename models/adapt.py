@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapesense.host.inference import tared_counts
 from shapesense.models import bundle
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
@@ -78,10 +79,7 @@ def predict(model: ShapeNet, norm: Normalisation, counts: np.ndarray) -> np.ndar
 
 def tared(counts: np.ndarray, norm: Normalisation, rest_counts: np.ndarray | None) -> np.ndarray:
     """Counts (B, 6) as the daemon tares them: this patch's rest reading moved onto the training data's."""
-    if rest_counts is None:
-        return np.asarray(counts, np.float64)
-    rest = norm.rest if norm.rest is not None else norm.offset
-    return np.asarray(counts, np.float64) - rest_counts + rest
+    return tared_counts(counts, rest_counts, norm.rest if norm.rest is not None else norm.offset)
 
 
 def adapt_and_save(
