@@ -46,7 +46,8 @@ def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
     from shapesense.sim.sensor_array import builtin_array
 
     params = builtin_array(array_id)
-    key = hashlib.sha256(f"{params.to_json()}|{samples}|{seed}".encode()).hexdigest()[:12]
+    key = f"{params.to_json()}|{samples}|{seed}|physics {dataset_gen.PHYSICS_VERSION}"
+    key = hashlib.sha256(key.encode()).hexdigest()[:12]
     path = CACHE / "data" / f"{array_id}-{samples}-{seed}-{key}.npz"
     if path.exists():
         return Dataset.load(path)

@@ -31,6 +31,7 @@ class TrainConfig:
     epochs: int = 50
     batch_size: int = 64
     lr: float = 1e-3
+    lr_schedule: str = "cosine"  # "cosine": lr·½(1 + cos(π·step/total)); "constant": the paper's literal setting
     curvature_weight: float = 0.01
     seed: int = 0
     meta: MetaConfig | None = field(default_factory=MetaConfig)
@@ -43,6 +44,17 @@ class TrainConfig:
 
 
 META_CLIP_NORM = 1.0  # global norm limit of a meta-update's gradient
+LR_SCHEDULES = ("cosine", "constant")
+
+
+def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
+    """The learning rate at optimiser step `step` of `total_steps` (stateless, so resuming needs no state)."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    if cfg.lr_schedule == "cosine":
+        return cfg.lr * 0.5 * (1.0 + np.cos(np.pi * min(step, total_steps) / max(total_steps, 1)))
+    raise ValueError(f"unknown lr_schedule {cfg.lr_schedule!r}: use one of {', '.join(LR_SCHEDULES)}")
+
 
 PRESETS = {  # name -> (epochs, meta tasks, meta inner steps)
     "paper": (50, 25, 15),
@@ -134,6 +146,7 @@ def train(
     x_all = torch.from_numpy(norm.inputs(data.strain_counts)).to(device)  # (N, 6)
     y_all = torch.from_numpy(data.points_mm).to(device)  # (N, 20, 3)
     batches_per_epoch = int(np.ceil(len(train_idx) / cfg.batch_size))
+    total_steps = cfg.epochs * batches_per_epoch
     bar = _Progress((cfg.epochs - start_epoch), progress and rank == 0)
     for epoch in range(start_epoch, cfg.epochs):
         model.train()
@@ -141,6 +154,8 @@ def train(
         losses = []
         for b in range(rank, batches_per_epoch, world):
             idx = torch.from_numpy(order[b * cfg.batch_size : (b + 1) * cfg.batch_size]).to(device)
+            for group in optimiser.param_groups:  # meta-updates share the schedule
+                group["lr"] = learning_rate(cfg, epoch * batches_per_epoch + b, total_steps)
             x, y = x_all[idx], y_all[idx]
             optimiser.zero_grad(set_to_none=True)
             loss = shape_loss(model(x), y, cfg.curvature_weight)

@@ -8,6 +8,9 @@ from shapesense.sim import plate
 from shapesense.sim.sensor_array import ArrayParams, Electronics, gauge_strains
 
 SAMPLE_PERIOD_S = 1 / 80  # HX711 at 80 samples/s
+# Bumped whenever the twin's physics changes what a seed generates (caches of generated data key on it).
+# 1: bending strain only; 2: membrane stretch of doubly curved shapes, exact isometric pull-in of one bend or lift.
+PHYSICS_VERSION = 2
 
 
 def generate(params: ArrayParams, samples: int, seed: int, flat_fraction: float = 0.03) -> Dataset:
@@ -29,5 +32,11 @@ def generate(params: ArrayParams, samples: int, seed: int, flat_fraction: float 
         strains[i] = gauge_strains(deformation, params)
         points[i] = plate.feature_points(deformation)
     counts = electronics.counts(strains, SAMPLE_PERIOD_S)
-    metadata = {"source": "twin", "seed": seed, "families": families, "array": params.to_json()}
+    metadata = {
+        "source": "twin",
+        "physics_version": PHYSICS_VERSION,
+        "seed": seed,
+        "families": families,
+        "array": params.to_json(),
+    }
     return Dataset(counts, points, np.arange(samples) * SAMPLE_PERIOD_S, params.array_id, family, level, metadata)

@@ -1,9 +1,11 @@
 """Plate physics of the twin: deformation families, near-inextensible feature points, surface curvature.
 
 A deformation is a smooth deflection field w(s, t) over the plate's material coordinates (s along the
-65 mm side, t along the 53 mm side, origin at the plate centre). Feature points follow a near-inextensible
-mapping: arc length along both material directions is kept, so the in-plane coordinates pull in as the
-plate bends (see sim/README.md for the formulas). All lengths are in mm.
+65 mm side, t along the 53 mm side, origin at the plate centre), a sum of terms. Feature points follow a
+near-inextensible mapping: each bend or lift pulls the plate in along its direction so that it keeps its
+length exactly; twist keeps the lengths of both grid line families. Where terms combine into a doubly curved
+surface the mid-surface stretches, and `membrane_strain` is that stretch (see sim/README.md for the
+formulas). All lengths are in mm.
 """
 
 from __future__ import annotations
@@ -124,46 +126,111 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
 FLAT = Deformation("flat", 0, ())
 
 
-def surface_points(deformation: Deformation, st: np.ndarray, samples: int = 64) -> np.ndarray:
+_U_TABLE = np.linspace(-50.0, 50.0, 2001)  # mm along a term's direction (covers the plate's ±42 mm), 0.05 mm steps
+
+
+def _direction(kind: str, params: tuple[float, ...]) -> np.ndarray | None:
+    """The in-plane unit direction a developable term varies along (None for twist)."""
+    return None if kind == "twist" else np.array([np.cos(params[0]), np.sin(params[0])])
+
+
+def _displacement(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.ndarray):
+    """In-plane displacement (dx, dy) of one term and its gradient (..., 2, 2) (rows dx, dy; columns ∂s, ∂t).
+
+    A bend or lift w = f(u), u = n·p, is developable and mapped exactly isometrically: the plate pulls in along n
+    by Δ(u) = ∫0^u (sqrt(1 − f'²) − 1) du'. Twist (not developable) keeps both grid line families' lengths:
+    dx = s (sqrt(1 − a²t²) − 1), dy = t (sqrt(1 − a²s²) − 1).
+    """
+    n = _direction(kind, params)
+    if n is None:
+        cx, cy = np.sqrt(np.clip(1 - (a * t) ** 2, 1e-6, 1)), np.sqrt(np.clip(1 - (a * s) ** 2, 1e-6, 1))
+        grad = np.stack([np.stack([cx - 1, -s * a * a * t / cx], -1), np.stack([-t * a * a * s / cy, cy - 1], -1)], -2)
+        return s * (cx - 1), t * (cy - 1), grad
+    slope_table = _slope_along(kind, a, params, n, _U_TABLE)
+    shrink = np.sqrt(np.clip(1 - slope_table**2, 0.0, 1.0)) - 1
+    pull = np.concatenate([[0.0], np.cumsum(0.5 * (shrink[1:] + shrink[:-1]) * np.diff(_U_TABLE))])
+    pull -= pull[len(_U_TABLE) // 2]  # Δ(0) = 0
+    u = n[0] * s + n[1] * t
+    du = np.interp(u, _U_TABLE, pull)
+    shrink_here = np.sqrt(np.clip(1 - _slope_along(kind, a, params, n, u) ** 2, 0.0, 1.0)) - 1
+    grad = shrink_here[..., None, None] * np.outer(n, n)
+    return du * n[0], du * n[1], grad
+
+
+def _slope_along(kind: str, a: float, params: tuple[float, ...], n: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """f'(u) of a developable term: its slope along its direction n at distance u."""
+    _, ws, wt, _, _, _ = _term(kind, a, params, u * n[0], u * n[1])
+    return ws * n[0] + wt * n[1]
+
+
+def _mapping(deformation: Deformation, s: np.ndarray, t: np.ndarray):
+    """3-D positions (..., 3) and the in-plane displacement gradient (..., 2, 2) at material points (s, t).
+
+    One bend or lift: mapped exactly isometrically (_displacement). Twist and sums of terms (doubly curved):
+    both grid line families keep their length (_grid_line_mapping), so the stretch goes into shear.
+    """
+    s, t = np.broadcast_arrays(np.asarray(s, float), np.asarray(t, float))
+    z = deformation.deflection(s, t)[0]
+    if len(deformation.terms) == 1 and _direction(deformation.terms[0][0], deformation.terms[0][2]) is not None:
+        kind, a, params = deformation.terms[0]
+        dx, dy, grad = _displacement(kind, a, params, s, t)
+        return np.stack([s + dx, t + dy, z], axis=-1), grad
+    if not deformation.terms:
+        return np.stack([s, t, z], axis=-1), np.zeros(s.shape + (2, 2))
+    return _grid_line_mapping(deformation, s, t, z)
+
+
+_QUADRATURE = np.linspace(0.0, 1.0, 64)
+
+
+def _grid_line_mapping(deformation: Deformation, s: np.ndarray, t: np.ndarray, z: np.ndarray):
+    """x = ∫0^s sqrt(1 − w_s²) ds' along t = const, y = ∫0^t sqrt(1 − w_t²) dt' along s = const; and their gradient."""
+    f = _QUADRATURE
+    _, ws, _, _, wst_s, _ = deformation.deflection(s[..., None] * f, t[..., None] + 0 * f)  # along s, t fixed
+    _, _, wt, _, wst_t, _ = deformation.deflection(s[..., None] + 0 * f, t[..., None] * f)  # along t, s fixed
+    root_s, root_t = np.sqrt(np.clip(1 - ws**2, 1e-6, 1)), np.sqrt(np.clip(1 - wt**2, 1e-6, 1))
+    x = s * np.trapezoid(root_s, f, axis=-1)
+    y = t * np.trapezoid(root_t, f, axis=-1)
+    _, ws_here, wt_here, _, _, _ = deformation.deflection(s, t)
+    dx_dt = -s * np.trapezoid(ws * wst_s / root_s, f, axis=-1)
+    dy_ds = -t * np.trapezoid(wt * wst_t / root_t, f, axis=-1)
+    grad = np.stack(
+        [
+            np.stack([np.sqrt(np.clip(1 - ws_here**2, 0, 1)) - 1, dx_dt], -1),
+            np.stack([dy_ds, np.sqrt(np.clip(1 - wt_here**2, 0, 1)) - 1], -1),
+        ],
+        -2,
+    )
+    return np.stack([x, y, z], axis=-1), grad
+
+
+def surface_points(deformation: Deformation, st: np.ndarray) -> np.ndarray:
     """3-D positions (mm, plate-centre frame) of material points st (N, 2) under a deformation: (N, 3).
 
-    Near-inextensible: x = ∫0^s sqrt(1 - w_s²) ds' along t = const, y = ∫0^t sqrt(1 - w_t²) dt' along
-    s = const, z = w(s, t), integrated numerically with `samples` steps.
+    z = w(s, t); the in-plane coordinates pull in so that lengths are kept (exactly for one bend or lift;
+    see _mapping and sim/README.md).
     """
-    s, t = st[:, 0:1], st[:, 1:2]
-    frac = np.linspace(0.0, 1.0, samples)[None, :]  # (1, samples)
-    _, ws, _, _, _, _ = deformation.deflection(s * frac, np.broadcast_to(t, (len(st), samples)))
-    _, _, wt, _, _, _ = deformation.deflection(np.broadcast_to(s, (len(st), samples)), t * frac)
-    x = s[:, 0] * np.trapezoid(np.sqrt(np.clip(1 - ws**2, 0.0, 1.0)), frac[0], axis=1)
-    y = t[:, 0] * np.trapezoid(np.sqrt(np.clip(1 - wt**2, 0.0, 1.0)), frac[0], axis=1)
-    z = deformation.deflection(st[:, 0], st[:, 1])[0]
-    return np.stack([x, y, z], axis=1)
+    return _mapping(deformation, st[:, 0], st[:, 1])[0]
 
 
 def surface_grid(deformation: Deformation, s_axis: np.ndarray, t_axis: np.ndarray) -> np.ndarray:
-    """surface_points on a grid, integrated cumulatively along its lines: (len(t_axis), len(s_axis), 3).
-
-    Both axes must be evenly spaced and contain 0 (the integrals start there).
-    """
+    """surface_points on the grid s_axis × t_axis: (len(t_axis), len(s_axis), 3)."""
     ss, tt = np.meshgrid(s_axis, t_axis)
-    w, ws, wt, _, _, _ = deformation.deflection(ss, tt)
-    i0, j0 = int(np.argmin(np.abs(s_axis))), int(np.argmin(np.abs(t_axis)))
-    if abs(s_axis[i0]) > 1e-9 or abs(t_axis[j0]) > 1e-9:
-        raise ValueError("grid axes must contain 0")
-    fx = np.sqrt(np.clip(1 - ws**2, 0.0, 1.0))
-    fy = np.sqrt(np.clip(1 - wt**2, 0.0, 1.0))
-    x = _cumulative_from(fx, s_axis, i0, axis=1)
-    y = _cumulative_from(fy, t_axis, j0, axis=0)
-    return np.stack([x, y, w], axis=-1)
+    return _mapping(deformation, ss, tt)[0]
 
 
-def _cumulative_from(f: np.ndarray, axis_values: np.ndarray, origin: int, axis: int) -> np.ndarray:
-    """Trapezoid integral of f along an axis, from the grid index `origin` (signed)."""
-    step = axis_values[1] - axis_values[0]
-    f = np.moveaxis(f, axis, 0)
-    inc = 0.5 * (f[1:] + f[:-1]) * step
-    total = np.concatenate([np.zeros_like(f[:1]), np.cumsum(inc, axis=0)], axis=0)
-    return np.moveaxis(total - total[origin], 0, axis)
+def membrane_strain(deformation: Deformation, s: np.ndarray, t: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Mid-surface stretch along direction `angle` (rad from the s axis) at material points: |J·d| − 1.
+
+    Zero for a single bend or lift (developable); twist and combinations of bends at different angles have
+    Gaussian curvature, so the mid-surface must stretch somewhere, and a gauge there reads it.
+    """
+    _, grad = _mapping(deformation, s, t)
+    _, ws, wt, _, _, _ = deformation.deflection(s, t)
+    c, d = np.cos(angle), np.sin(angle)
+    jx = c + grad[..., 0, 0] * c + grad[..., 0, 1] * d
+    jy = d + grad[..., 1, 0] * c + grad[..., 1, 1] * d
+    return np.sqrt(jx**2 + jy**2 + (ws * c + wt * d) ** 2) - 1
 
 
 def feature_points(deformation: Deformation) -> np.ndarray:

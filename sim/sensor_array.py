@@ -1,8 +1,9 @@
 """Gauges, bridges and HX711 conversion of the twin, with the per-array variations that make patches differ.
 
-Strain of a gauge: ε = (t/2)·κ_n on the bottom face, κ_n the surface curvature along the gauge axis,
-averaged over the gauge's 10.7 × 2.9 mm grid. Quarter bridge: V_out/V_exc = GF·ε/4. HX711 at gain 128:
-full scale ±0.5·V_exc/128, mapped to ±2^23 counts. See sim/README.md.
+Strain of a gauge: ε = (t/2)·κ_n + ε_m on the bottom face, κ_n the surface curvature along the gauge axis
+and ε_m the mid-surface's membrane stretch along it (non-zero only for doubly curved shapes), averaged over
+the gauge's 10.7 × 2.9 mm grid. Quarter bridge: V_out/V_exc = GF·ε/4. HX711 at gain 128: full scale
+±0.5·V_exc/128, mapped to ±2^23 counts. See sim/README.md.
 """
 
 from __future__ import annotations
@@ -110,14 +111,19 @@ _GRID_V = np.linspace(-0.5, 0.5, 3) * GAUGE_WIDTH_MM  # across it
 
 
 def gauge_strains(deformation: plate.Deformation, params: ArrayParams) -> np.ndarray:
-    """Bottom-face strain of each gauge, averaged over its grid: (6,)."""
+    """Bottom-face strain of each gauge, averaged over its grid: (6,).
+
+    Bending, (t/2)·κ_n, plus the mid-surface's membrane stretch along the gauge axis (doubly curved shapes).
+    """
     centres, axis = gauge_layout(params)
     c, d = np.cos(axis)[:, None, None], np.sin(axis)[:, None, None]
     u, v = _GRID_U[None, :, None], _GRID_V[None, None, :]
     s = centres[:, 0, None, None] + u * c - v * d  # (6, 5, 3)
     t = centres[:, 1, None, None] + u * d + v * c
-    kappa = plate.normal_curvature(deformation, s, t, np.broadcast_to(axis[:, None, None], s.shape))
-    return (plate.PLATE_THICKNESS_MM / 2) * kappa.mean(axis=(1, 2))
+    angle = np.broadcast_to(axis[:, None, None], s.shape)
+    kappa = plate.normal_curvature(deformation, s, t, angle)
+    bottom = (plate.PLATE_THICKNESS_MM / 2) * kappa + plate.membrane_strain(deformation, s, t, angle)
+    return bottom.mean(axis=(1, 2))
 
 
 class Electronics:

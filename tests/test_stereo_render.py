@@ -24,16 +24,15 @@ def matched_error(found: np.ndarray, truth: np.ndarray, pattern: tuple[int, int]
     return min(float(np.linalg.norm(o.reshape(-1, 2) - truth, axis=1).mean()) for o in orders)
 
 
-def test_surface_grid_matches_pointwise_surface():
+def test_rendered_surface_puts_the_checker_corners_at_the_labelled_points():
+    # the renderer's mesh (surface_grid) and the dataset labels (feature_points) are one surface
     rng = np.random.default_rng(4)
-    s, t = np.arange(-70, 71) * 0.5, np.arange(-58, 59) * 0.5
-    ss, tt = np.meshgrid(s, t)
-    for _ in range(4):
-        d = plate.random_deformation(rng, "combined", 5)
-        exact = plate.surface_points(d, np.stack([ss.ravel(), tt.ravel()], 1)).reshape(len(t), len(s), 3)
-        assert np.abs(plate.surface_grid(d, s, t) - exact).max() < 1e-3
-    with pytest.raises(ValueError):
-        plate.surface_grid(plate.FLAT, s + 0.25, t)
+    s, t = np.arange(-24, 25, 12.0), np.array([-18.0, -6.0, 6.0, 18.0])  # the feature points' grid (no 0 in t)
+    for family in ("bend_long", "diagonal", "fold", "twist", "combined"):
+        d = plate.random_deformation(rng, family, 5)
+        mesh = plate.surface_grid(d, s, t)  # (4, 5, 3)
+        points = mesh.transpose(1, 0, 2).reshape(20, 3)  # column by column, as the points are numbered
+        assert np.abs((points - points[plate.ORIGIN_POINT - 1]) - plate.feature_points(d)).max() < 1e-9
 
 
 def test_patch_corners_are_found_in_both_views_and_match_the_truth():

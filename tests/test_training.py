@@ -15,7 +15,7 @@ from shapesense.main import main
 from shapesense.models import bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune
 from shapesense.models.dataset import Dataset
-from shapesense.models.train import preset, train
+from shapesense.models.train import learning_rate, preset, train
 from shapesense.sim import dataset_gen
 from shapesense.sim.sensor_array import builtin_array
 
@@ -60,6 +60,25 @@ def test_resume_continues_from_the_checkpoint(base, data, tmp_path):
     other = dataset.subset(np.arange(100))
     with pytest.raises(ValueError, match="other data"):
         train(other, run, cfg, resume=True, progress=False)
+
+
+def test_the_learning_rate_follows_the_schedule_into_the_optimiser(base, data, tmp_path):
+    cfg = preset("ci", meta=False)
+    assert cfg.lr_schedule == "cosine"
+    assert learning_rate(cfg, 0, 100) == pytest.approx(cfg.lr)
+    assert learning_rate(cfg, 50, 100) == pytest.approx(cfg.lr / 2)
+    assert learning_rate(cfg, 100, 100) == pytest.approx(0.0, abs=1e-12)
+    cfg.lr_schedule = "constant"
+    assert learning_rate(cfg, 99, 100) == cfg.lr
+    cfg.lr_schedule = "linear"
+    with pytest.raises(ValueError, match="unknown lr_schedule"):
+        learning_rate(cfg, 0, 10)
+    cfg = preset("ci", meta=False)
+    cfg.epochs = 1
+    dataset = Dataset.load(data["a"]).subset(np.arange(320))  # 256 training samples: 4 batches of 64
+    train(dataset, tmp_path / "run", cfg, progress=False)
+    used = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["optimiser"]["param_groups"][0]["lr"]
+    assert used == pytest.approx(learning_rate(cfg, 3, 4)) and used < cfg.lr / 2
 
 
 def test_training_lowers_the_error_below_the_mean_shape(base, data):

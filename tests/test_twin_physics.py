@@ -40,10 +40,44 @@ def test_strain_is_linear_in_curvature_for_small_bends():
         assert np.allclose(gauge_strains(bend(k * 1e-4, 0.3), REFERENCE), k * base, rtol=1e-9, atol=1e-15)
 
 
-def test_twist_is_seen_by_the_sixty_degree_gauges_only():
-    strains = gauge_strains(plate.Deformation("twist", 1, (("twist", 1e-3, ()),)), REFERENCE)
-    assert abs(strains[0]) < 1e-12 and abs(strains[3]) < 1e-12
-    assert strains[1] == pytest.approx(-strains[2]) and abs(strains[1]) > 1e-5
+def twist(kappa: float) -> plate.Deformation:
+    return plate.Deformation("twist", 1, (("twist", kappa, ()),))
+
+
+def test_twist_bends_only_the_sixty_degree_gauges():
+    # the bending part is odd in the twist's sign; the membrane part (even) is tested below
+    up, down = gauge_strains(twist(1e-3), REFERENCE), gauge_strains(twist(-1e-3), REFERENCE)
+    bending = (up - down) / 2
+    assert abs(bending[0]) < 1e-12 and abs(bending[3]) < 1e-12
+    assert bending[1] == pytest.approx(-bending[2]) and abs(bending[1]) > 1e-5
+
+
+def test_a_single_bend_or_fold_is_developable_and_does_not_stretch():
+    rng = np.random.default_rng(2)
+    s, t = rng.uniform(-30, 30, 200), rng.uniform(-25, 25, 200)
+    angle = rng.uniform(0, np.pi, 200)
+    fold = plate.Deformation("fold", 5, (("lift", 1 / 40, (2.2, -5.0, 4.0)),))
+    for deformation in (bend(1 / 45, 0.7), bend(-1 / 50, 2.0), fold):
+        assert np.abs(plate.membrane_strain(deformation, s, t, angle)).max() < 1e-6
+        # exactly isometric: a short material segment in any direction keeps its length
+        d = 0.01 * np.stack([np.cos(angle), np.sin(angle)], 1)
+        st = np.stack([s, t], 1)
+        moved = plate.surface_points(deformation, st + d) - plate.surface_points(deformation, st)
+        length = np.linalg.norm(moved, axis=1)
+        assert np.allclose(length, 0.01, rtol=1e-3)
+
+
+def test_twist_stretches_the_mid_surface_and_the_gauges_read_it():
+    kappa = 2e-3
+    s, t = np.array([7.0, -7.0, 14.0, 10.0]), np.array([12.1, 12.1, 0.0, -10.0])
+    angle = np.array([np.pi / 3, 2 * np.pi / 3, 0.0, 0.4])
+    expected = -(kappa**2) * s * t * np.cos(angle) * np.sin(angle)  # second order: ε = −κ² s t cosθ sinθ
+    assert np.allclose(plate.membrane_strain(twist(kappa), s, t, angle), expected, rtol=0.02, atol=1e-9)
+    up, down = gauge_strains(twist(1 / 75), REFERENCE), gauge_strains(twist(-1 / 75), REFERENCE)
+    stretch = (up + down) / 2  # the even part: what the mid-surface stretch adds to each gauge
+    assert np.all(stretch[[1, 2, 4, 5]] < -5e-4) and np.abs(stretch[[0, 3]]).max() < 1e-5
+    combined = plate.Deformation("combined", 5, (("bend", 0.6 / 45, (0.0,)), ("bend", 0.6 / 45, (np.pi / 2,))))
+    assert np.abs(plate.membrane_strain(combined, s, t, angle)).max() > 1e-4  # two bends at 90°: doubly curved
 
 
 @pytest.mark.parametrize("family", plate.FAMILIES)
