@@ -1,6 +1,7 @@
 """The baselines a user would try first on a new patch's few samples (for the benchmark table).
 
 - affine recalibration: per-channel gain and offset on the inputs, fitted through the frozen base model;
+- linear recalibration: the same with a full 6 × 6 matrix (gains and cross-talk);
 - ridge regression from scratch on quadratic features of the normalised strains;
 - a small MLP from scratch.
 Each takes normalised inputs x (B, 6) and points y (B, 20, 3) mm and returns a predictor.
@@ -20,24 +21,41 @@ Predictor = Callable[[np.ndarray], np.ndarray]  # normalised strains (B, 6) -> p
 
 def affine_recalibration(base: ShapeNet, x: np.ndarray, y: np.ndarray, steps: int = 300, lr: float = 0.02) -> Predictor:
     """Fits x' = gain · x + offset per channel so that the frozen base model matches y."""
-    gain = torch.ones(x.shape[1], requires_grad=True)
-    offset = torch.zeros(x.shape[1], requires_grad=True)
+    return _input_recalibration(base, x, y, steps, lr, full_matrix=False)
+
+
+def linear_recalibration(base: ShapeNet, x: np.ndarray, y: np.ndarray, steps: int = 300, lr: float = 0.02) -> Predictor:
+    """Fits x' = A · x + offset (A 6 × 6: gains and cross-talk) so that the frozen base model matches y."""
+    return _input_recalibration(base, x, y, steps, lr, full_matrix=True)
+
+
+def _input_recalibration(base: ShapeNet, x, y, steps: int, lr: float, full_matrix: bool) -> Predictor:
+    """A map of the inputs in front of the frozen base: diagonal (per-channel gain) or a full matrix."""
+    channels = x.shape[1]
+    matrix = torch.eye(channels) if full_matrix else torch.ones(channels)
+    matrix.requires_grad_(True)
+    offset = torch.zeros(channels, requires_grad=True)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+
+    def mapped(inputs: torch.Tensor) -> torch.Tensor:  # (B, 6) -> (B, 6)
+        return (inputs @ matrix.T if full_matrix else inputs * matrix) + offset
+
     for p in base.parameters():
         p.requires_grad_(False)
-    optimiser = torch.optim.Adam([gain, offset], lr=lr)
+    optimiser = torch.optim.Adam([matrix, offset], lr=lr)
     for _ in range(steps):
         optimiser.zero_grad()
-        loss = shape_loss(base(xt * gain + offset), yt)
+        loss = shape_loss(base(mapped(xt)), yt)
         loss.backward()
         optimiser.step()
     for p in base.parameters():
         p.requires_grad_(True)
-    g, o = gain.detach(), offset.detach()
+    matrix.requires_grad_(False)
+    offset.requires_grad_(False)
 
     def predict(xn: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return base(torch.from_numpy(xn) * g + o).numpy()
+            return base(mapped(torch.from_numpy(xn))).numpy()
 
     return predict
 

@@ -143,6 +143,9 @@ def run_benchmark(quick: bool = False) -> dict:
                 "affine_recalibration": _err(
                     baselines.affine_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt
                 ),
+                "linear_recalibration": _err(
+                    baselines.linear_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt
+                ),
                 "ridge_from_scratch": _err(baselines.ridge(x_ad, y_ad)(xt), yt),
                 "mlp_from_scratch": _err(baselines.small_mlp(x_ad, y_ad)(xt), yt),
             },
@@ -175,6 +178,7 @@ def _tared(meta: bundle.Bundle, no_meta: bundle.Bundle, data: dict) -> dict:
             "before": _err(_predict(meta.model, xt), yt),
             "after": _err(_predict(model, xt), yt),
             "after_no_meta": _err(_predict(model_nm, xt_nm), yt),
+            "linear_recalibration": _err(baselines.linear_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt),
             "ridge_from_scratch": _err(baselines.ridge(x_ad, y_ad)(xt), yt),
             "mlp_from_scratch": _err(baselines.small_mlp(x_ad, y_ad)(xt), yt),
         }
@@ -308,7 +312,7 @@ def table_markdown(r: dict) -> str:
         "|---|---|---|---|",
         "| decoder adaptation (meta-learned base) | " + " | ".join(f"{a[k]['after']:.3f}" for k in "bcd") + " |",
     ]
-    for name in ("affine_recalibration", "ridge_from_scratch", "mlp_from_scratch"):
+    for name in ("affine_recalibration", "linear_recalibration", "ridge_from_scratch", "mlp_from_scratch"):
         lines.append(
             f"| {name.replace('_', ' ')} | " + " | ".join(f"{a[k]['baselines'][name]:.3f}" for k in "bcd") + " |"
         )
@@ -318,6 +322,7 @@ def table_markdown(r: dict) -> str:
         ("before", "before adaptation (tared)"),
         ("after", "after, meta-learned base"),
         ("after_no_meta", "after, no meta-learning"),
+        ("linear_recalibration", "linear recalibration of the base (6 × 6 + offset)"),
         ("ridge_from_scratch", "ridge from scratch"),
         ("mlp_from_scratch", "mlp from scratch"),
     ):

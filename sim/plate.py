@@ -135,17 +135,12 @@ def _direction(kind: str, params: tuple[float, ...]) -> np.ndarray | None:
 
 
 def _displacement(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.ndarray):
-    """In-plane displacement (dx, dy) of one term and its gradient (..., 2, 2) (rows dx, dy; columns ∂s, ∂t).
+    """In-plane displacement (dx, dy) of one bend or lift and its gradient (..., 2, 2) (rows dx, dy; columns ∂s, ∂t).
 
-    A bend or lift w = f(u), u = n·p, is developable and mapped exactly isometrically: the plate pulls in along n
-    by Δ(u) = ∫0^u (sqrt(1 − f'²) − 1) du'. Twist (not developable) keeps both grid line families' lengths:
-    dx = s (sqrt(1 − a²t²) − 1), dy = t (sqrt(1 − a²s²) − 1).
+    The term w = f(u), u = n·p, is developable and mapped exactly isometrically: the plate pulls in along n
+    by Δ(u) = ∫0^u (sqrt(1 − f'²) − 1) du', tabulated at 0.05 mm.
     """
     n = _direction(kind, params)
-    if n is None:
-        cx, cy = np.sqrt(np.clip(1 - (a * t) ** 2, 1e-6, 1)), np.sqrt(np.clip(1 - (a * s) ** 2, 1e-6, 1))
-        grad = np.stack([np.stack([cx - 1, -s * a * a * t / cx], -1), np.stack([-t * a * a * s / cy, cy - 1], -1)], -2)
-        return s * (cx - 1), t * (cy - 1), grad
     slope_table = _slope_along(kind, a, params, n, _U_TABLE)
     shrink = np.sqrt(np.clip(1 - slope_table**2, 0.0, 1.0)) - 1
     pull = np.concatenate([[0.0], np.cumsum(0.5 * (shrink[1:] + shrink[:-1]) * np.diff(_U_TABLE))])

@@ -197,3 +197,25 @@ def test_a_tared_adaptation_does_not_see_the_bridge_offsets(tmp_path):
     assert abs(plain["after"]["mean_distance_mm"] - moved["after"]["mean_distance_mm"]) < 1e-3
     assert abs(plain["before"]["mean_distance_mm"] - moved["before"]["mean_distance_mm"]) < 1e-3
     assert moved["before_untared"]["mean_distance_mm"] > moved["before"]["mean_distance_mm"] + 0.1
+
+
+def test_linear_recalibration_undoes_cross_talk_that_per_channel_gains_cannot(base):
+    from shapesense.models import baselines
+
+    model = bundle.load(base).model.eval()
+    rng = np.random.default_rng(3)
+    x_true = rng.normal(0, 1, (256, 6)).astype(np.float32)
+    with torch.no_grad():
+        y = model(torch.from_numpy(x_true)).numpy()  # what the base says for the reference patch
+    mix = np.eye(6) + 0.25 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))  # another patch's cross-talk
+    x_seen = (x_true @ np.linalg.inv(mix).T + 0.3).astype(np.float32)
+
+    def error(predict) -> float:
+        return float(np.linalg.norm(predict(x_seen) - y, axis=-1).mean())
+
+    with torch.no_grad():
+        untouched = float(np.linalg.norm(model(torch.from_numpy(x_seen)).numpy() - y, axis=-1).mean())
+    linear = error(baselines.linear_recalibration(model, x_seen, y))
+    affine = error(baselines.affine_recalibration(model, x_seen, y))
+    assert linear < 0.2 * untouched and linear < 0.5 * affine
+    assert all(p.requires_grad for p in model.parameters())  # the base is left trainable, unchanged in use
