@@ -77,10 +77,12 @@ def make_array(array_id: str, seed: int, severity: float, offset_rms_counts: flo
 
 
 # The built-in arrays: a is the reference; b differs mildly; c and d strongly (see sim/README.md).
-# (seed, severity, bridge offset rms in counts): a was trimmed on the bench; b carries the paper's 0.4 Ω
-# resistance spread of 350 Ω gauges (0.4 / 350 / 4 of the bridge excitation: about 0.6 M counts); c and d
-# add bonding pre-strain of about 0.2 % (2–3 M counts).
-OHM_SPREAD_COUNTS = 0.4 / 350 * COUNTS_PER_STRAIN / GAUGE_FACTOR
+# (seed, severity, bridge offset rms in counts): a was trimmed on the bench; b carries the paper's gauge
+# resistance spread, within ±0.4 Ω of the average for 350 Ω gauges (uniform: rms 0.4/√3 Ω, i.e. 0.23 / 350 / 4
+# of the bridge excitation, about 0.35 M counts); c and d add bonding pre-strain of about 0.2 % (2–3 M counts).
+# Calibrated against the paper (see sim/README.md): untared, the shipped base is off by about 2.8× its own
+# error on b (paper 6.25 / 2.21 mm) and 8–9× on c and d (paper 23 / 2.21 mm).
+OHM_SPREAD_COUNTS = 0.4 / np.sqrt(3) / 350 * COUNTS_PER_STRAIN / GAUGE_FACTOR
 BUILTIN_SEVERITY = {
     "a": (11, 0.15, None),
     "b": (22, 0.6, OHM_SPREAD_COUNTS),
