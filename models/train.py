@@ -59,7 +59,7 @@ def learning_rate(cfg: TrainConfig, step: int, total_steps: int) -> float:
 PRESETS = {  # name -> (epochs, meta tasks, meta inner steps)
     "paper": (50, 25, 15),
     "quick": (12, 8, 5),
-    "ci": (2, 3, 2),
+    "ci": (4, 3, 2),  # 4 epochs: the cosine decay leaves 2 too little to beat the mean shape
 }
 
 
@@ -154,8 +154,8 @@ def train(
         losses = []
         for b in range(rank, batches_per_epoch, world):
             idx = torch.from_numpy(order[b * cfg.batch_size : (b + 1) * cfg.batch_size]).to(device)
-            for group in optimiser.param_groups:  # meta-updates share the schedule
-                group["lr"] = learning_rate(cfg, epoch * batches_per_epoch + b, total_steps)
+            for group in optimiser.param_groups:  # meta-updates share the schedule; the same step on every rank
+                group["lr"] = learning_rate(cfg, epoch * batches_per_epoch + b - rank, total_steps)
             x, y = x_all[idx], y_all[idx]
             optimiser.zero_grad(set_to_none=True)
             loss = shape_loss(model(x), y, cfg.curvature_weight)

@@ -41,11 +41,11 @@ def test_train_writes_weights_onnx_card_and_checkpoint(base, data):
     card = json.loads((base / "card.json").read_text())
     assert {"model.pt", "model.onnx", "card.json", "checkpoint.pt"} <= {p.name for p in base.iterdir()}
     assert card["training_data_sha256"] == Dataset.load(data["a"]).content_hash()
-    assert card["training"]["meta"]["tasks"] == 3 and len(card["metrics"]["history"]) == 2
+    assert card["training"]["meta"]["tasks"] == 3 and len(card["metrics"]["history"]) == 4
     assert card["input"]["name"] == "strain" and card["output"]["name"] == "points"
     assert len(card["normalisation"]["input_offset_counts"]) == 6
     checkpoint = torch.load(base / "checkpoint.pt", weights_only=False)
-    assert checkpoint["epoch"] == 2 and checkpoint["data_sha256"] == card["training_data_sha256"]
+    assert checkpoint["epoch"] == 4 and checkpoint["data_sha256"] == card["training_data_sha256"]
 
 
 def test_resume_continues_from_the_checkpoint(base, data, tmp_path):
