@@ -174,6 +174,7 @@ def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
         "rate_hz": rate,
         "clients": clients,
         "frames": len(sent),
+        "achieved_fps": round(len(sent) / (t1 - t0), 1),  # what the patch really sent (it can fall behind)
         "latency_ms": {"p50": round(float(np.median(lat)), 3), "p99": round(float(np.percentile(lat, 99)), 3)},
         "missing_at_clients": missing,
         "line_drops": stats["drops"],
@@ -211,7 +212,7 @@ def run_benchmark(quick: bool = False) -> dict:
             run = _session(tmp_path, rate, 1, 2.0 if quick else 5.0)
             sweep[str(rate)] = run
         result["rate_sweep"] = sweep
-    clean = [float(r) for r, v in sweep.items() if v["missing_at_clients"] == 0 and v["line_drops"] == 0]
+    clean = [v["achieved_fps"] for v in sweep.values() if v["missing_at_clients"] == 0 and v["line_drops"] == 0]
     result["highest_rate_without_drops_hz"] = max(clean) if clean else None
     result["serial_line_limit_fps"] = round(SERIAL_LIMIT_FPS, 1)
     return result
@@ -230,11 +231,12 @@ def summary(result: dict) -> str:
         )
     for rate, r in result["rate_sweep"].items():
         lines.append(
-            f"{rate:>5} frames/s: missing {r['missing_at_clients']}, line drops {r['line_drops']}, "
+            f"{rate:>5} frames/s asked, {r['achieved_fps']} sent: missing {r['missing_at_clients']}, "
+            f"line drops {r['line_drops']}, "
             f"p99 {r['latency_ms']['p99']:.2f} ms, CPU {r['cpu_percent_of_a_core']} %"
         )
     lines.append(
-        f"highest rate without drops: {result['highest_rate_without_drops_hz']} frames/s "
+        f"highest rate sent without drops: {result['highest_rate_without_drops_hz']} frames/s "
         f"(serial line at 250000 baud: {result['serial_line_limit_fps']} frames/s)"
     )
     return "\n".join(lines)
