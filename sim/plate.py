@@ -126,6 +126,51 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
 FLAT = Deformation("flat", 0, ())
 
 
+class FieldCache:
+    """One deformation's deflection fields at evaluation points it has seen (small point sets only).
+
+    A smooth motion re-evaluates the same gauge and feature-point quadratures every frame; the fields are linear
+    in the terms' amplitudes, so a blend of two cached ends costs one weighted sum instead of every term again.
+    """
+
+    MAX_POINTS = 50_000  # larger sets (the renderer's mesh) are evaluated directly
+
+    def __init__(self, deformation: Deformation):
+        self.deformation = deformation
+        self._fields: dict[tuple, tuple[np.ndarray, ...]] = {}
+
+    def deflection(self, s: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """deformation.deflection(s, t), remembered for these exact points."""
+        s, t = np.broadcast_arrays(np.asarray(s, float), np.asarray(t, float))
+        if s.size > self.MAX_POINTS:
+            return self.deformation.deflection(s, t)
+        key = (s.shape, s.tobytes(), t.tobytes())
+        if key not in self._fields:
+            self._fields[key] = self.deformation.deflection(s, t)
+        return self._fields[key]
+
+
+@dataclass(frozen=True)
+class Blend(Deformation):
+    """(1 − weight)·first + weight·second, with `terms` holding both ends' terms scaled (so it is a Deformation)."""
+
+    weight: float = 0.0
+    ends: tuple[FieldCache, FieldCache] | None = None
+
+    @classmethod
+    def of(cls, first: FieldCache, second: FieldCache, weight: float) -> Blend:
+        """The blend of two cached deformations; family and level are the second's."""
+        terms = tuple((k, (1 - weight) * a, q) for k, a, q in first.deformation.terms)
+        terms += tuple((k, weight * a, q) for k, a, q in second.deformation.terms)
+        d = second.deformation
+        return cls(d.family, d.level, terms, weight=float(weight), ends=(first, second))
+
+    def deflection(self, s: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The weighted sum of the two ends' fields (equal to summing the scaled terms, to rounding)."""
+        first, second = (end.deflection(s, t) for end in self.ends)
+        return tuple((1 - self.weight) * f + self.weight * g for f, g in zip(first, second, strict=True))
+
+
 _U_TABLE = np.linspace(-50.0, 50.0, 2001)  # mm along a term's direction (covers the plate's ±42 mm), 0.05 mm steps
 
 

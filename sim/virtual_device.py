@@ -47,18 +47,16 @@ class DeformationSequence:
     def __init__(self, rng: np.random.Generator, hold_s: float = 1.5):
         self.rng = rng
         self.hold_s = hold_s
-        self._from, self._to = plate.FLAT, plate.random_deformation(rng)
+        self._from, self._to = plate.FieldCache(plate.FLAT), plate.FieldCache(plate.random_deformation(rng))
         self._start = 0.0
 
     def at(self, t_s: float) -> plate.Deformation:
         """The deformation at time t_s (calls must not go back in time)."""
         while t_s - self._start >= self.hold_s:
-            self._from, self._to = self._to, plate.random_deformation(self.rng)
+            self._from, self._to = self._to, plate.FieldCache(plate.random_deformation(self.rng))
             self._start += self.hold_s
         a = 0.5 - 0.5 * np.cos(np.pi * (t_s - self._start) / self.hold_s)  # eased blend
-        terms = tuple((k, (1 - a) * amp, q) for k, amp, q in self._from.terms)
-        terms += tuple((k, a * amp, q) for k, amp, q in self._to.terms)
-        return plate.Deformation(self._to.family, self._to.level, terms)
+        return plate.Blend.of(self._from, self._to, a)
 
 
 @dataclass(frozen=True)

@@ -152,3 +152,19 @@ def test_sim_dataset_command_writes_a_custom_array(tmp_path, capsys):
     assert main(["sim", "dataset", "--array-params", str(params), "--samples", "50", "--out", str(out)]) == 0
     assert len(Dataset.load(out)) == 50 and Dataset.load(out).array_id == "d"
     assert main(["sim", "dataset", "--array", "nope", "--out", str(out)]) == 2
+
+
+def test_a_cached_blend_is_the_same_physics_as_its_scaled_terms():
+    rng = np.random.default_rng(8)
+    params = builtin_array("c")
+    first, second = plate.FieldCache(plate.random_deformation(rng, "twist", 4)), None
+    for family in ("combined", "fold", "multi_corner"):
+        second = plate.FieldCache(plate.random_deformation(rng, family, 5))
+        for weight in (0.0, 0.3, 0.9):
+            blend = plate.Blend.of(first, second, weight)
+            plain = plate.Deformation(blend.family, blend.level, blend.terms)
+            for _ in range(2):  # the second evaluation comes from the cache
+                assert np.allclose(gauge_strains(blend, params), gauge_strains(plain, params), rtol=1e-12, atol=1e-15)
+                assert np.allclose(plate.feature_points(blend), plate.feature_points(plain), rtol=1e-12, atol=1e-12)
+        first = second
+    assert second._fields  # the gauge and feature-point quadratures were remembered
