@@ -15,6 +15,9 @@ def configure_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="model directory to write")
     parser.add_argument("--preset", choices=("paper", "quick", "ci"), default="paper")
     parser.add_argument("--epochs", type=int, help="override the preset's epochs")
+    parser.add_argument(
+        "--lr-schedule", choices=("cosine", "constant"), default="cosine", help="constant: the paper read literally"
+    )
     parser.add_argument("--no-meta", action="store_true", help="train without meta-learning (the ablation)")
     parser.add_argument("--meta-inner", choices=("decoder", "full"), default="decoder")
     parser.add_argument("--no-transformer", action="store_true", help="ablation: MLP encoder")
@@ -46,6 +49,7 @@ def run_train(args: argparse.Namespace) -> int:
         return 2
     cfg = preset(args.preset, meta=not args.no_meta)
     cfg.seed = args.seed
+    cfg.lr_schedule = args.lr_schedule
     if args.epochs:
         cfg.epochs = args.epochs
     if cfg.meta:

@@ -46,6 +46,7 @@ def test_train_writes_weights_onnx_card_and_checkpoint(base, data):
     assert len(card["normalisation"]["input_offset_counts"]) == 6
     checkpoint = torch.load(base / "checkpoint.pt", weights_only=False)
     assert checkpoint["epoch"] == 4 and checkpoint["data_sha256"] == card["training_data_sha256"]
+    assert card["training"]["lr_schedule"] == "cosine"
 
 
 def test_resume_continues_from_the_checkpoint(base, data, tmp_path):
