@@ -179,11 +179,11 @@ def _direction(kind: str, params: tuple[float, ...]) -> np.ndarray | None:
     return None if kind == "twist" else np.array([np.cos(params[0]), np.sin(params[0])])
 
 
-def _displacement(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.ndarray):
+def _displacement(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.ndarray, slope: np.ndarray):
     """In-plane displacement (dx, dy) of one bend or lift and its gradient (..., 2, 2) (rows dx, dy; columns ∂s, ∂t).
 
     The term w = f(u), u = n·p, is developable and mapped exactly isometrically: the plate pulls in along n
-    by Δ(u) = ∫0^u (sqrt(1 − f'²) − 1) du', tabulated at 0.05 mm.
+    by Δ(u) = ∫0^u (sqrt(1 − f'²) − 1) du', tabulated at 0.05 mm. `slope` is f' at the points.
     """
     n = _direction(kind, params)
     slope_table = _slope_along(kind, a, params, n, _U_TABLE)
@@ -192,7 +192,7 @@ def _displacement(kind: str, a: float, params: tuple[float, ...], s: np.ndarray,
     pull -= pull[len(_U_TABLE) // 2]  # Δ(0) = 0
     u = n[0] * s + n[1] * t
     du = np.interp(u, _U_TABLE, pull)
-    shrink_here = np.sqrt(np.clip(1 - _slope_along(kind, a, params, n, u) ** 2, 0.0, 1.0)) - 1
+    shrink_here = np.sqrt(np.clip(1 - slope**2, 0.0, 1.0)) - 1
     grad = shrink_here[..., None, None] * np.outer(n, n)
     return du * n[0], du * n[1], grad
 
@@ -204,34 +204,39 @@ def _slope_along(kind: str, a: float, params: tuple[float, ...], n: np.ndarray, 
 
 
 def _mapping(deformation: Deformation, s: np.ndarray, t: np.ndarray):
-    """3-D positions (..., 3) and the in-plane displacement gradient (..., 2, 2) at material points (s, t).
+    """3-D positions (..., 3), the in-plane displacement gradient (..., 2, 2) and the deflection fields at (s, t).
 
     One bend or lift: mapped exactly isometrically (_displacement). Twist and sums of terms (doubly curved):
     both grid line families keep their length (_grid_line_mapping), so the stretch goes into shear.
     """
     s, t = np.broadcast_arrays(np.asarray(s, float), np.asarray(t, float))
-    z = deformation.deflection(s, t)[0]
+    fields = deformation.deflection(s, t)
+    z, ws, wt = fields[:3]
     if len(deformation.terms) == 1 and _direction(deformation.terms[0][0], deformation.terms[0][2]) is not None:
         kind, a, params = deformation.terms[0]
-        dx, dy, grad = _displacement(kind, a, params, s, t)
-        return np.stack([s + dx, t + dy, z], axis=-1), grad
+        n = _direction(kind, params)
+        dx, dy, grad = _displacement(kind, a, params, s, t, ws * n[0] + wt * n[1])
+        return np.stack([s + dx, t + dy, z], axis=-1), grad, fields
     if not deformation.terms:
-        return np.stack([s, t, z], axis=-1), np.zeros(s.shape + (2, 2))
-    return _grid_line_mapping(deformation, s, t, z)
+        return np.stack([s, t, z], axis=-1), np.zeros(s.shape + (2, 2)), fields
+    return (*_grid_line_mapping(deformation, s, t, fields), fields)
 
 
 _QUADRATURE = np.linspace(0.0, 1.0, 64)
 
 
-def _grid_line_mapping(deformation: Deformation, s: np.ndarray, t: np.ndarray, z: np.ndarray):
-    """x = ∫0^s sqrt(1 − w_s²) ds' along t = const, y = ∫0^t sqrt(1 − w_t²) dt' along s = const; and their gradient."""
+def _grid_line_mapping(deformation: Deformation, s: np.ndarray, t: np.ndarray, fields: tuple[np.ndarray, ...]):
+    """x = ∫0^s sqrt(1 − w_s²) ds' along t = const, y = ∫0^t sqrt(1 − w_t²) dt' along s = const; and their gradient.
+
+    `fields` is the deformation's deflection at (s, t).
+    """
     f = _QUADRATURE
     _, ws, _, _, wst_s, _ = deformation.deflection(s[..., None] * f, t[..., None] + 0 * f)  # along s, t fixed
     _, _, wt, _, wst_t, _ = deformation.deflection(s[..., None] + 0 * f, t[..., None] * f)  # along t, s fixed
     root_s, root_t = np.sqrt(np.clip(1 - ws**2, 1e-6, 1)), np.sqrt(np.clip(1 - wt**2, 1e-6, 1))
     x = s * np.trapezoid(root_s, f, axis=-1)
     y = t * np.trapezoid(root_t, f, axis=-1)
-    _, ws_here, wt_here, _, _, _ = deformation.deflection(s, t)
+    z, ws_here, wt_here = fields[:3]
     dx_dt = -s * np.trapezoid(ws * wst_s / root_s, f, axis=-1)
     dy_ds = -t * np.trapezoid(wt * wst_t / root_t, f, axis=-1)
     grad = np.stack(
@@ -265,8 +270,7 @@ def membrane_strain(deformation: Deformation, s: np.ndarray, t: np.ndarray, angl
     Zero for a single bend or lift (developable); twist and combinations of bends at different angles have
     Gaussian curvature, so the mid-surface must stretch somewhere, and a gauge there reads it.
     """
-    _, grad = _mapping(deformation, s, t)
-    _, ws, wt, _, _, _ = deformation.deflection(s, t)
+    _, grad, (_, ws, wt, _, _, _) = _mapping(deformation, s, t)
     c, d = np.cos(angle), np.sin(angle)
     jx = c + grad[..., 0, 0] * c + grad[..., 0, 1] * d
     jy = d + grad[..., 1, 0] * c + grad[..., 1, 1] * d
