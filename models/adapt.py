@@ -1,11 +1,12 @@
-"""Few-shot adaptation: fine-tune a fraction of the decoder on a new patch's samples, on cached features.
+"""Few-shot adaptation of the base model to a new patch: `shapesense adapt`, and commissioning's adapt step.
 
-The encoder and every decoder stage before the first trainable tensor are frozen; their output for the
-adaptation samples is computed once. Then `steps` full-batch Adam steps (lr 0.003) train the unfrozen
-tensors (the last `unfreeze_ratio` of the decoder's tensors, the same subset meta-learning's inner loop
-trains). The base model's input normalisation is kept: the decoder absorbs the new patch's differences.
-Given the patch's rest reading (a tare), inputs are tared first, as the daemon tares them, so that bridge
-offsets never reach the model and the decoder only has to absorb gains, cross-talk and placement.
+A method (models/adapt_methods.py) is fitted on the new patch's samples: the paper's decoder fine-tuning
+(`paper`, the reproduction), an input recalibration in front of the frozen base and its combinations, or a
+from-scratch fit. `auto` (the default) picks among them by K-fold cross-validation on the same samples
+(models/selection.py) and records every candidate's error in the card. Whatever wins is exported as one
+ONNX graph with the base's card contract (input `strain` normalised with the base's normalisation, output
+`points` in mm), so the daemon runs it unchanged. Given the patch's rest reading (a tare), inputs are
+tared first, as the daemon tares them, so that bridge offsets never reach the model.
 """
 
 from __future__ import annotations
@@ -17,18 +18,23 @@ from pathlib import Path
 import numpy as np
 import torch
 from shapesense.host.inference import tared_counts
-from shapesense.models import bundle
+from shapesense.models import baselines, bundle
+from shapesense.models.adapt_methods import FinetuneSettings, finetune_decoder, fit_methods
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
-from shapesense.models.meta import first_trainable_stage, trainable_names
-from shapesense.models.network import ShapeNet, shape_loss
+from shapesense.models.network import ShapeNet
 from shapesense.models.normalise import Normalisation, split
+from shapesense.models.selection import select_and_fit
+from torch import nn
 
 
 @dataclass
 class AdaptConfig:
-    """Adaptation settings; defaults are the paper's (20 steps, lr 0.003, unfreeze 0.3, 10 % of the split)."""
+    """Adaptation settings: the method (default `auto`), the samples, and the paper's fine-tuning settings
+    (20 steps, lr 0.003, unfreeze 0.3; used by `paper` and `recal+decoder`)."""
 
+    method: str = "auto"  # auto, or one of adapt_methods.METHODS
+    folds: int = 5  # cross-validation folds of auto
     steps: int = 20
     lr: float = 0.003
     unfreeze_ratio: float = 0.3
@@ -49,29 +55,34 @@ def choose_samples(data: Dataset, cfg: AdaptConfig) -> tuple[np.ndarray, np.ndar
     return train_idx[:count], test_idx
 
 
+def settings_of(cfg: AdaptConfig) -> FinetuneSettings:
+    """The paper's fine-tuning settings of a config."""
+    return FinetuneSettings(cfg.steps, cfg.lr, cfg.unfreeze_ratio)
+
+
 def finetune(model: ShapeNet, x: torch.Tensor, y: torch.Tensor, cfg: AdaptConfig) -> ShapeNet:
-    """Fine-tunes `model` in place on x (B, 6) normalised, y (B, 20, 3) mm; returns it."""
+    """The paper's method: fine-tunes `model`'s decoder tail in place on x (B, 6) normalised, y (B, 20, 3) mm."""
+    return finetune_decoder(model, x, y, settings_of(cfg))
+
+
+def fit(base: ShapeNet, x: np.ndarray, y: np.ndarray, cfg: AdaptConfig) -> tuple[nn.Module, dict]:
+    """The adapted module for normalised x (B, 6), y (B, 20, 3) mm by cfg.method, and how it was chosen."""
     torch.backends.mha.set_fastpath_enabled(False)
-    names = trainable_names(model, cfg.unfreeze_ratio)
-    start = first_trainable_stage(model, names)
-    params = dict(model.named_parameters())
-    for name, p in params.items():
-        p.requires_grad_(name in names)
-    model.eval()  # no dropout; the features are a fixed function of the frozen part
-    with torch.no_grad():
-        features = model(x, stop=start)  # (B, ...) computed once, not once per step
-    optimiser = torch.optim.Adam([params[n] for n in names], lr=cfg.lr)
-    for _ in range(cfg.steps):
-        optimiser.zero_grad(set_to_none=True)
-        loss = shape_loss(model(features, start=start), y)
-        loss.backward()
-        optimiser.step()
-    for p in params.values():
-        p.requires_grad_(True)
-    return model
+    if cfg.method == "auto":
+        return select_and_fit(base, x, y, folds=cfg.folds, seed=cfg.seed, settings=settings_of(cfg))
+    module = fit_methods([cfg.method], base, x, y, settings_of(cfg), cfg.seed)[cfg.method]
+    return module, {"method": cfg.method, "winner": cfg.method, "why": "chosen with --method"}
 
 
-def predict(model: ShapeNet, norm: Normalisation, counts: np.ndarray) -> np.ndarray:
+def from_scratch_held_out(x: np.ndarray, y: np.ndarray, xt: np.ndarray, yt: np.ndarray) -> dict:
+    """Held-out metrics of the from-scratch fits a sceptic tries first (quadratic ridge, small MLP), same samples."""
+    return {
+        "ridge": metrics_of(baselines.ridge(x, y)(xt), yt),
+        "mlp": metrics_of(baselines.small_mlp(x, y)(xt), yt),
+    }
+
+
+def predict(model: nn.Module, norm: Normalisation, counts: np.ndarray) -> np.ndarray:
     """Points (B, 20, 3) mm from counts (B, 6), with torch."""
     with torch.no_grad():
         return model(torch.from_numpy(norm.inputs(counts))).numpy()
@@ -89,6 +100,8 @@ def adapt_and_save(
 
     rest_counts (6,), the patch's reading when flat (commissioning's rest capture), tares every input as
     the daemon does; it goes into the card as `tare_counts`, which the daemon applies to this model.
+    With a held-out split, the report also has the from-scratch fits' held-out error (`from_scratch`),
+    which commissioning's verdict compares the installed model with.
     """
     t0 = time.perf_counter()
     base = bundle.load(base_dir)
@@ -99,18 +112,25 @@ def adapt_and_save(
     untared = None
     if rest_counts is not None and len(test):
         untared = metrics_of(predict(base.model, base.norm, test.strain_counts), test.points_mm)
-    x = torch.from_numpy(base.norm.inputs(tared(train.strain_counts, base.norm, rest_counts)))
-    y = torch.from_numpy(train.points_mm)
+    x = base.norm.inputs(tared(train.strain_counts, base.norm, rest_counts))
+    y = train.points_mm
     t1 = time.perf_counter()
-    model = finetune(base.model, x, y, cfg)
+    model, selection = fit(base.model, x, y, cfg)
     finetune_s = time.perf_counter() - t1
     after = metrics_of(predict(model, base.norm, test_counts), test.points_mm) if len(test) else None
+    scratch = None
+    if len(test):
+        scratch = from_scratch_held_out(x, y, base.norm.inputs(test_counts), test.points_mm)
     report = {
         "samples": len(train),
         "held_out": len(test),
+        "method": cfg.method,
+        "installed": selection["winner"],
+        "selection": selection,
         "before": before,
         "before_untared": untared,
         "after": after,
+        "from_scratch": scratch,
         "finetune_s": finetune_s,
         "config": asdict(cfg),
         "array_id": data.array_id,
@@ -123,6 +143,7 @@ def adapt_and_save(
         data_hash=data.content_hash(),
         base_hash=base.card.get("onnx_sha256"),
         metrics={"adaptation": report},
+        cfg=base.model.cfg,
         extra={
             "array_id": data.array_id,
             "base_model_id": base.card.get("model_id"),

@@ -16,9 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from shapesense.models import adapters
 from shapesense.models.export import INPUT_NAME, OUTPUT_NAME, export_onnx
 from shapesense.models.network import ModelConfig, ShapeNet
 from shapesense.models.normalise import Normalisation
+from torch import nn
 
 CARD_FORMAT = "shapesense-model-card"
 CARD_VERSION = 1
@@ -26,9 +28,9 @@ CARD_VERSION = 1
 
 @dataclass
 class Bundle:
-    """A loaded model: the network, its normalisation, and its card."""
+    """A loaded model: the network (a ShapeNet, or an adapted module), its normalisation, and its card."""
 
-    model: ShapeNet
+    model: nn.Module
     norm: Normalisation
     card: dict
 
@@ -56,7 +58,7 @@ def atomic_write(path: Path, data: bytes) -> None:
 
 
 def make_card(
-    model: ShapeNet,
+    model: nn.Module,
     norm: Normalisation,
     *,
     kind: str,
@@ -64,9 +66,15 @@ def make_card(
     base_hash: str | None,
     metrics: dict,
     extra: dict | None = None,
+    cfg: ModelConfig | None = None,
 ) -> dict:
-    """The card's fields (models/MODEL.md); model_id and onnx_sha256 are filled in by save()."""
+    """The card's fields (models/MODEL.md); model_id and onnx_sha256 are filled in by save().
+
+    cfg: the base network's config, for adapted modules that are not a ShapeNet (default: model.cfg).
+    """
     from shapesense.host.protocol_constants import PROTOCOL_VERSION
+
+    cfg = cfg or model.cfg
 
     return {
         "format": CARD_FORMAT,
@@ -75,20 +83,20 @@ def make_card(
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "input": {
             "name": INPUT_NAME,
-            "shape": ["batch", model.cfg.sensors],
+            "shape": ["batch", cfg.sensors],
             "dtype": "float32",
             "meaning": "normalised strain: (counts - input_offset_counts) / input_scale_counts",
         },
         "output": {
             "name": OUTPUT_NAME,
-            "shape": ["batch", model.cfg.nodes, 3],
+            "shape": ["batch", cfg.nodes, 3],
             "dtype": "float32",
             "units": "mm",
             "meaning": "feature points 1..20, x y z, relative to point 11",
         },
         "normalisation": norm.to_dict(),
         "protocol_version": PROTOCOL_VERSION,
-        "config": model.cfg.to_dict(),
+        "config": cfg.to_dict(),
         "training_data_sha256": data_hash,
         "base_model_sha256": base_hash,
         "metrics": metrics,
@@ -96,14 +104,21 @@ def make_card(
     }
 
 
-def save(out: Path, model: ShapeNet, norm: Normalisation, card: dict) -> dict:
-    """Writes model.pt, model.onnx and card.json into out/; returns the final card."""
+def save(out: Path, model: nn.Module, norm: Normalisation, card: dict) -> dict:
+    """Writes model.pt, model.onnx and card.json into out/; returns the final card.
+
+    model: a ShapeNet (a base) or an adapted module (models/adapters.py), whose structure goes into
+    model.pt as `adapter` so that load() rebuilds it.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    weights = {"state_dict": model.state_dict(), "config": model.cfg.to_dict(), "normalisation": norm.to_dict()}
+    cfg = ModelConfig.from_dict(card["config"])
+    weights = {"state_dict": model.state_dict(), "config": cfg.to_dict(), "normalisation": norm.to_dict()}
+    if not isinstance(model, ShapeNet):
+        weights["adapter"] = adapters.spec_of(model)
     tmp_pt = out / ".model.pt.tmp"
     torch.save(weights, tmp_pt)
-    onnx_bytes = export_onnx(model)
+    onnx_bytes = export_onnx(model, sensors=cfg.sensors)
     card = dict(card)
     card["weights_sha256"] = hashlib.sha256(tmp_pt.read_bytes()).hexdigest()
     card["onnx_sha256"] = hashlib.sha256(onnx_bytes).hexdigest()  # of the graph without the card
@@ -133,7 +148,8 @@ def load(directory: Path) -> Bundle:
     try:
         weights = torch.load(directory / "model.pt", map_location="cpu", weights_only=True)
         card = json.loads((directory / "card.json").read_text())
-        model = ShapeNet(ModelConfig.from_dict(weights["config"]))
+        cfg = ModelConfig.from_dict(weights["config"])
+        model = adapters.build(weights["adapter"], cfg) if "adapter" in weights else ShapeNet(cfg)
         model.load_state_dict(weights["state_dict"])
     except (OSError, KeyError, RuntimeError, ValueError, TypeError, EOFError, pickle.UnpicklingError) as exc:
         raise ValueError(f"{directory}: not a loadable model ({str(exc).splitlines()[0]})") from exc

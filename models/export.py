@@ -56,20 +56,23 @@ class InferenceForm(nn.Module):
         return self.model(self.encode(x), start=0)
 
 
-def export_onnx(model: ShapeNet, inference_form: bool = True) -> bytes:
+def export_onnx(model: nn.Module, inference_form: bool = True, sensors: int | None = None) -> bytes:
     """The model as ONNX bytes: input 'strain' (batch, 6) float32 -> output 'points' (batch, 20, 3) mm.
 
-    inference_form=False exports the training module as it is (the runtime benchmark's baseline).
+    model: a ShapeNet (exported in its inference form) or an adapted module (models/adapters.py, which
+    runs the inference form already). inference_form=False exports a ShapeNet's training module as it
+    is (the runtime benchmark's baseline).
     """
     torch.backends.mha.set_fastpath_enabled(False)
     was_training = model.training
     model.eval()
     buffer = io.BytesIO()
-    example = torch.zeros(2, model.cfg.sensors)
+    is_network = isinstance(model, ShapeNet)
+    example = torch.zeros(2, sensors or model.cfg.sensors)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            InferenceForm(model) if inference_form else model,
+            InferenceForm(model) if is_network and inference_form else model,
             (example,),
             buffer,
             input_names=[INPUT_NAME],

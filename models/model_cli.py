@@ -81,7 +81,15 @@ def configure_adapt(parser: argparse.ArgumentParser) -> None:
     amount.add_argument("--ratio", type=float, default=0.1, help="fraction of the data's training split to use")
     amount.add_argument("--samples", type=int, help="use this many samples of the training split")
     parser.add_argument("--all", action="store_true", help="adapt on every sample given (no held-out split)")
-    parser.add_argument("--unfreeze", type=float, default=0.3, help="fraction of decoder tensors trained")
+    parser.add_argument(
+        "--method",
+        default="auto",
+        choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
+        help="auto (default): cross-validation on the samples picks the method; paper: the paper's decoder"
+        " fine-tuning (models/MODEL.md)",
+    )
+    parser.add_argument("--folds", type=int, default=5, help="cross-validation folds of --method auto")
+    parser.add_argument("--unfreeze", type=float, default=0.3, help="fraction of decoder tensors trained (paper)")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--lr", type=float, default=0.003)
     parser.add_argument("--seed", type=int, default=0)
@@ -94,17 +102,34 @@ def run_adapt(args: argparse.Namespace) -> int:
     data = _load_dataset(args.data)
     if data is None:
         return 2
-    cfg = AdaptConfig(args.steps, args.lr, args.unfreeze, args.ratio, args.samples, args.seed, args.all)
+    if args.folds < 2:
+        print("error: --folds must be at least 2", file=sys.stderr)
+        return 2
+    cfg = AdaptConfig(
+        method=args.method,
+        folds=args.folds,
+        steps=args.steps,
+        lr=args.lr,
+        unfreeze_ratio=args.unfreeze,
+        data_ratio=args.ratio,
+        samples=args.samples,
+        seed=args.seed,
+        use_all=args.all,
+    )
     try:
         report = adapt_and_save(args.base, data, args.out, cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    before, after = report["before"]["mean_distance_mm"], report["after"]["mean_distance_mm"]
-    print(
-        f"{args.out}: adapted on {report['samples']} samples; held-out mean distance {before:.2f} -> "
-        f"{after:.2f} mm; fine-tuning {report['finetune_s'] * 1e3:.0f} ms, total {report['total_s']:.2f} s"
-    )
+    print(f"{args.out}: {report['installed']} ({report['selection']['why']}), {report['samples']} samples")
+    if report["after"] is not None:
+        before, after = report["before"]["mean_distance_mm"], report["after"]["mean_distance_mm"]
+        scratch = min(m["mean_distance_mm"] for m in report["from_scratch"].values())
+        print(
+            f"  held-out mean distance ({report['held_out']} samples): base {before:.3f} mm -> adapted {after:.3f} mm;"
+            f" best from-scratch fit {scratch:.3f} mm"
+        )
+    print(f"  fit {report['finetune_s']:.2f} s, command to ONNX written {report['total_s']:.2f} s")
     return 0
 
 

@@ -205,7 +205,7 @@ def _timing(base: bundle.Bundle, data: Dataset, quick: bool) -> dict:
             bundle.save(source, base.model, base.norm, base.card)
         for i in range(2 if quick else 5):
             t = time.perf_counter()
-            report = adapt_and_save(source, data, Path(tmp) / f"out{i}", cfg)
+            report = adapt_and_save(source, data, Path(tmp) / f"out{i}", AdaptConfig(method="paper"))
             total.append(time.perf_counter() - t)
     return {
         "samples": len(x),

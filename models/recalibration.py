@@ -1,0 +1,150 @@
+"""Input recalibration through a frozen network, fitted by Levenberg–Marquardt, and ridge fits with LOO alpha.
+
+The recalibration x' = A x + b (A 6 × 6, b 6: 42 parameters, identity at start) is what a new patch's gains,
+cross-talk and bridge offsets change. With the network frozen, the residuals are a smooth function of the 42
+parameters, so Gauss–Newton steps converge in a few iterations where plain Adam needs hundreds: the
+network's Jacobian with respect to its 6 inputs comes from 6 batched forward-mode products (`torch.func.jvp`)
+and the parameters' Jacobian follows from it (∂out/∂A_ij = ∂out/∂x'_i · x_j).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from torch.func import jvp, vmap
+
+Net = Callable[[torch.Tensor], torch.Tensor]  # (B, 6) -> (B, 20, 3)
+
+
+def _input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outputs (B, 60) and their Jacobian with respect to the inputs (B, 60, 6) at x (B, 6)."""
+    basis = torch.eye(x.shape[1], dtype=x.dtype)
+
+    def along(direction: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return jvp(lambda z: net(z).reshape(len(z), -1), (x,), (direction.expand_as(x),))
+
+    outputs, tangents = vmap(along)(basis)  # (6, B, 60) each
+    return outputs[0], tangents.permute(1, 2, 0)
+
+
+def fit_recalibration(
+    net: Net,
+    x: np.ndarray,
+    y: np.ndarray,
+    iterations: int = 10,
+    jacobian_samples: int = 160,
+    seed: int = 0,
+    start: tuple[torch.Tensor, torch.Tensor] | None = None,
+    cost_samples: int = 1024,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(A (6, 6), b (6,)) minimising the squared point error of net(A x + b) against y; x (B, 6), y (B, 20, 3).
+
+    Starts from `start`, else from the identity or, when it fits better, the identity with the inputs' mean
+    removed (an untared patch's bridge offsets). 42 parameters need far fewer samples than a few hundred
+    to be determined, so the fit runs on up to `cost_samples` of them (a seeded draw), and each
+    iteration's Gauss–Newton matrix on `jacobian_samples` of those; it stops when an iteration gains
+    less than 0.1 %. That keeps a 510-sample fit around a second on 2 cores.
+    """
+    rng = np.random.default_rng(seed)
+    keep = np.sort(rng.permutation(len(x))[:cost_samples])
+    xt, yt = torch.from_numpy(np.asarray(x, np.float32)[keep]), torch.from_numpy(np.asarray(y, np.float32)[keep])
+    yt = yt.reshape(len(yt), -1)  # (B, 60)
+    channels = xt.shape[1]
+
+    def cost(a: torch.Tensor, b: torch.Tensor) -> float:
+        with torch.no_grad():
+            return float(((net(xt @ a.T + b).reshape(len(xt), -1) - yt) ** 2).mean())
+
+    if start is not None:
+        a, b = start[0].clone(), start[1].clone()
+        current = cost(a, b)
+    else:
+        a = torch.eye(channels)
+        starts = [torch.zeros(channels), -xt.mean(dim=0)]
+        costs = [cost(a, b) for b in starts]
+        b, current = starts[int(np.argmin(costs))], min(costs)
+    damping = 1e-2
+    for _ in range(iterations):
+        pick = rng.permutation(len(xt))[:jacobian_samples]
+        with torch.no_grad():
+            out, jac = _input_jacobian(net, xt[pick] @ a.T + b)  # (K, 60), (K, 60, 6)
+        hessian, gradient = normal_equations(jac, out - yt[pick], xt[pick])
+        improved = False
+        for _ in range(8):
+            a2, b2 = damped_step(a, b, hessian, gradient, damping)
+            trial = cost(a2, b2)
+            if trial < current:
+                improvement = (current - trial) / current
+                a, b, current, improved = a2, b2, trial, True
+                damping = max(damping / 3, 1e-7)
+                break
+            damping *= 4
+        if not improved or improvement < 1e-3:
+            break
+    return a, b
+
+
+def parameter_jacobian(jac: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """∂out/∂(A, b) (K, 60, 42) from ∂out/∂x' (K, 60, 6) at inputs x (K, 6): row i of A, then b_i."""
+    augmented = torch.cat([x, torch.ones(len(x), 1)], dim=1)  # (K, 7)
+    return (jac.unsqueeze(-1) * augmented[:, None, None, :]).reshape(len(x), jac.shape[1], -1)
+
+
+def normal_equations(jac: torch.Tensor, residual: torch.Tensor, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gauss–Newton matrix (42, 42) and gradient (42,) in float64 from the input Jacobian and residuals (K, 60)."""
+    jp = parameter_jacobian(jac, x)
+    return torch.einsum("bkp,bkq->pq", jp, jp).double(), torch.einsum("bkp,bk->p", jp, residual).double()
+
+
+def damped_step(
+    a: torch.Tensor, b: torch.Tensor, hessian: torch.Tensor, gradient: torch.Tensor, damping: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """One Levenberg–Marquardt step from (A, b)."""
+    channels = a.shape[0]
+    damped = hessian + damping * torch.diag(torch.diag(hessian) + 1e-9)
+    step = torch.linalg.solve(damped, -gradient).float().reshape(channels, channels + 1)
+    return a + step[:, :channels], b + step[:, channels]
+
+
+def input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Outputs (B, 60) and input Jacobian (B, 60, 6) of net at inputs x (B, 6)."""
+    return _input_jacobian(net, x)
+
+
+def input_gradients(net: Net, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per sample J_iᵀ r_i (B, 6): the input gradient of ½|net(x_i) − target_i|², one backward pass for all."""
+    xr = x.detach().clone().requires_grad_(True)
+    out = net(xr).reshape(len(x), -1)
+    residual = (out - target.reshape(len(x), -1)).detach()
+    (gradient,) = torch.autograd.grad((out * residual).sum(), xr)
+    return gradient
+
+
+def parameter_gradient(input_grad: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Gradient (42,) float64 for (A, b) from per-sample input gradients (K, 6) at inputs x (K, 6)."""
+    augmented = torch.cat([x, torch.ones(len(x), 1)], dim=1)  # (K, 7)
+    return torch.einsum("bi,bj->ij", input_grad, augmented).reshape(-1).double()
+
+
+def ridge_loo(features: np.ndarray, target: np.ndarray, alphas: tuple[float, ...]) -> tuple[np.ndarray, float]:
+    """Ridge weights (F, T) of target (B, T) on features (B, F) (column 0 the unpenalised intercept).
+
+    The penalty alpha · B · I is chosen among `alphas` by the closed-form leave-one-out error.
+    """
+    f = np.asarray(features, np.float64)
+    t = np.asarray(target, np.float64)
+    gram, cross = f.T @ f, f.T @ t
+    best = (np.inf, alphas[0], None)
+    for alpha in alphas:
+        penalty = alpha * len(f) * np.eye(f.shape[1])
+        penalty[0, 0] = 0.0
+        inverse = np.linalg.inv(gram + penalty)
+        weights = inverse @ cross
+        leverage = np.einsum("ij,jk,ik->i", f, inverse, f)
+        loo = (t - f @ weights) / np.maximum(1.0 - leverage, 1e-6)[:, None]
+        error = float((loo**2).mean())
+        if error < best[0]:
+            best = (error, alpha, weights)
+    return best[2], best[1]

@@ -1,0 +1,202 @@
+"""`auto` adaptation: K-fold cross-validation on the patch's own samples picks the method (or a blend of two).
+
+Every candidate method is fitted on K − 1 folds and predicts the fold left out, so each sample gets one
+out-of-fold prediction per method. The error of a method is the mean point distance of its out-of-fold
+predictions (mean and spread over the folds); convex blends of two methods (weights 0.2–0.8) are
+scored on the same out-of-fold predictions at no extra fitting cost. The lowest mean wins and is fitted
+once more on all the samples. Held-out verification (commissioning's test split) never enters here.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import torch
+from shapesense.models.adapt_methods import METHODS, FinetuneSettings, fit_methods, fit_mlps, frozen_features, predict
+from shapesense.models.adapters import Blend
+from shapesense.models.export import InferenceForm
+from shapesense.models.network import ShapeNet
+from shapesense.models.recalibration import (
+    damped_step,
+    fit_recalibration,
+    input_gradients,
+    input_jacobian,
+    normal_equations,
+    parameter_gradient,
+)
+from torch import nn
+
+BLEND_WEIGHTS = (0.2, 0.35, 0.5, 0.65, 0.8)
+MIN_SAMPLES = 10
+
+
+def _distance(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per-sample mean point distance (B,) in mm."""
+    return np.linalg.norm(pred - truth, axis=-1).mean(axis=1)
+
+
+def fold_of(samples: int, folds: int, seed: int) -> np.ndarray:
+    """Seeded fold index (0..folds-1) of every sample, folds as equal as possible."""
+    order = np.random.default_rng(seed).permutation(samples)
+    fold = np.empty(samples, np.int64)
+    fold[order] = np.arange(samples) % folds
+    return fold
+
+
+def cross_validate(
+    base: ShapeNet,
+    x: np.ndarray,
+    y: np.ndarray,
+    candidates: tuple[str, ...] = METHODS,
+    folds: int = 5,
+    seed: int = 0,
+    settings: FinetuneSettings | None = None,
+) -> tuple[dict, dict]:
+    """Out-of-fold errors of every candidate and two-method blend ({name: {mean_mm, std_mm}}), and the
+    all-sample fits cross-validation computed on the way (reused by the final fit).
+
+    Two shortcuts keep it within a few seconds: the MLPs of all folds (and of all the samples) train side
+    by side as one batched network, and each fold's recalibration is one Gauss–Newton step from the
+    all-sample fit on the fold's own samples (the fold's fit is a small move from it; the step uses only
+    the fold's training samples, so no held-out sample informs its own prediction).
+    """
+    if len(x) < MIN_SAMPLES:
+        raise ValueError(f"auto needs at least {MIN_SAMPLES} samples to cross-validate, got {len(x)}")
+    x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
+    folds = min(folds, len(x) // 2)
+    fold = fold_of(len(x), folds, seed)
+    shared: dict = {}
+    fold_recal = [None] * folds
+    if any(name.startswith("recal") for name in candidates):
+        shared["recal"] = fold_recal_fits(base, x, y, fold, folds, seed, fold_recal)
+    fold_mlp = [None] * folds
+    if "mlp" in candidates:
+        masks = np.stack([fold != k for k in range(folds)] + [np.ones(len(x), bool)])
+        mlps = fit_mlps(np.repeat(x[None], folds + 1, 0), np.repeat(y[None], folds + 1, 0), masks, seed=seed)
+        fold_mlp, shared["mlp"] = mlps[:folds], mlps[folds]
+    features = frozen_features(base, torch.from_numpy(x), settings or FinetuneSettings()) if "paper" in candidates else None
+    oof = {name: np.zeros_like(y) for name in candidates}
+    for k in range(folds):
+        train, held = fold != k, fold == k
+        fitted = fit_methods(
+            candidates,
+            base,
+            x[train],
+            y[train],
+            settings,
+            seed,
+            recal=fold_recal[k],
+            mlp=fold_mlp[k],
+            base_features=None if features is None else features[torch.from_numpy(train)],
+        )
+        for name, module in fitted.items():
+            oof[name][held] = predict(module, x[held])
+    scores = {}
+    for name in candidates:
+        scores[name] = _score(_distance(oof[name], y), fold, folds)
+    for (a, b), w in itertools.product(itertools.combinations(candidates, 2), BLEND_WEIGHTS):
+        scores[blend_name(a, b, w)] = _score(_distance(w * oof[a] + (1 - w) * oof[b], y), fold, folds)
+    return scores, shared
+
+
+def fold_recal_fits(
+    base: ShapeNet, x: np.ndarray, y: np.ndarray, fold: np.ndarray, folds: int, seed: int, out: list
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The all-sample recalibration (returned) and, in `out`, each fold's: one Levenberg–Marquardt step from it.
+
+    The step's gradient is exact over the fold's training samples (per-sample input gradients from one
+    backward pass); its Gauss–Newton matrix comes from a subset of up to 160 of them. A step that does
+    not lower the fold's training cost is retried with more damping (and dropped after four tries).
+    """
+    form = InferenceForm(base).eval()
+    a, b = fit_recalibration(form, x, y, seed=seed)
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    grads = input_gradients(form, xt @ a.T + b, yt)  # (B, 6)
+    pick = torch.from_numpy(np.random.default_rng(seed).permutation(len(x))[:160])
+    with torch.no_grad():
+        outputs, jac = input_jacobian(form, xt[pick] @ a.T + b)  # (K, 60), (K, 60, 6)
+    residual = outputs - yt[pick].reshape(len(pick), -1)
+    for k in range(folds):
+        train = torch.from_numpy(fold != k)
+        sub = train[pick]
+        hessian, _ = normal_equations(jac[sub], residual[sub], xt[pick][sub])
+        hessian = hessian * (float(train.sum()) / max(int(sub.sum()), 1))
+        gradient = parameter_gradient(grads[train], xt[train])
+        out[k] = (a, b)
+        start_cost = _cost(form, xt[train], yt[train], a, b)
+        for damping in (1e-3, 1e-2, 1e-1, 1.0):
+            step = damped_step(a, b, hessian, gradient, damping)
+            if _cost(form, xt[train], yt[train], *step) < start_cost:
+                out[k] = step
+                break
+    return a, b
+
+
+def _cost(form: nn.Module, x: torch.Tensor, y: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> float:
+    """Mean squared point error of the recalibrated network."""
+    with torch.no_grad():
+        return float(((form(x @ a.T + b) - y) ** 2).mean())
+
+
+def _score(per_sample: np.ndarray, fold: np.ndarray, folds: int) -> dict:
+    """Mean over samples and spread over folds of a per-sample error."""
+    per_fold = [float(per_sample[fold == k].mean()) for k in range(folds)]
+    return {"mean_mm": round(float(per_sample.mean()), 5), "std_mm": round(float(np.std(per_fold)), 5)}
+
+
+def blend_name(a: str, b: str, weight: float) -> str:
+    """'0.75·recal+residual | 0.25·mlp'."""
+    return f"{weight:g}·{a} | {1 - weight:g}·{b}"
+
+
+def parse_blend(name: str) -> tuple[str, str, float] | None:
+    """Inverse of blend_name, None for a single method."""
+    if " | " not in name:
+        return None
+    first, second = name.split(" | ")
+    weight, a = first.split("·", 1)
+    return a, second.split("·", 1)[1], float(weight)
+
+
+def select_and_fit(
+    base: ShapeNet,
+    x: np.ndarray,
+    y: np.ndarray,
+    candidates: tuple[str, ...] = METHODS,
+    folds: int = 5,
+    seed: int = 0,
+    settings: FinetuneSettings | None = None,
+) -> tuple[nn.Module, dict]:
+    """Cross-validates, then fits the winner on all samples: (module, selection record for the card)."""
+    t0 = time.perf_counter()
+    scores, shared = cross_validate(base, x, y, candidates, folds, seed, settings)
+    cv_s = time.perf_counter() - t0
+    ranked = sorted(scores, key=lambda n: scores[n]["mean_mm"])
+    winner = ranked[0]
+    blend = parse_blend(winner)
+    needed = [blend[0], blend[1]] if blend else [winner]
+    t1 = time.perf_counter()
+    fitted = fit_methods(needed, base, x, y, settings, seed, recal=shared.get("recal"), mlp=shared.get("mlp"))
+    module = Blend(fitted[blend[0]], fitted[blend[1]], blend[2]) if blend else fitted[winner]
+    fit_s = time.perf_counter() - t1
+    best_single = min(candidates, key=lambda n: scores[n]["mean_mm"])
+    scratch = min((n for n in candidates if n in ("ridge", "mlp")), key=lambda n: scores[n]["mean_mm"], default=None)
+    why = f"lowest {min(folds, len(x) // 2)}-fold cross-validated error, {scores[winner]['mean_mm']:.3f} mm"
+    if len(ranked) > 1:
+        why += f"; next {ranked[1]} {scores[ranked[1]]['mean_mm']:.3f} mm"
+    if scratch:
+        why += f"; best from scratch {scratch} {scores[scratch]['mean_mm']:.3f} mm"
+    record = {
+        "method": "auto",
+        "winner": winner,
+        "why": why,
+        "folds": min(folds, len(x) // 2),
+        "candidates": {n: scores[n] for n in candidates},
+        "blends_top": {n: scores[n] for n in [r for r in ranked if parse_blend(r)][:5]},
+        "best_single": best_single,
+        "cross_validation_s": round(cv_s, 3),
+        "winner_fit_s": round(fit_s, 3),
+    }
+    return module.eval(), record
