@@ -1,7 +1,11 @@
-"""Commissioning steps after collection: adapt the decoder, verify with a report, install into the registry.
+"""Commissioning steps after collection: adapt (auto: the method cross-validation picks), verify, install.
 
-Verdict: PASS when the adapted model's mean point error on the held-out part of the collected samples is at
-most PASS_THRESHOLD_MM (the paper's "under 5 mm" criterion); a FAIL is not installed unless forced.
+Verdict, on the held-out part of the collected samples (never used by the adaptation or its selection):
+PASS when the adapted model's mean point error is at most the technician's `max_error_mm` (default
+PASS_THRESHOLD_MM, the paper's "under 5 mm" criterion) *and* it is better than the best from-scratch fit
+of the same samples (a quadratic ridge, a small MLP). Not beating a from-scratch fit means something went
+wrong (the wrong base, a patch far from it, bad labels): the report says which rule failed. A FAIL is not
+installed unless forced.
 """
 
 from __future__ import annotations
@@ -21,17 +25,40 @@ from shapesense.models.dataset import Dataset
 PASS_THRESHOLD_MM = 5.0
 
 
-def adapt_session(dataset: Dataset, base: Path, out: Path, rest_counts: np.ndarray | None = None) -> dict:
+def adapt_session(
+    dataset: Dataset, base: Path, out: Path, rest_counts: np.ndarray | None = None, method: str = "auto"
+) -> dict:
     """Adapts on the collected samples' training split (80 %), holding out 10 % for verification.
 
     rest_counts: the session's rest reading; inputs are tared with it and the card carries it to the daemon.
     """
     if len(dataset) < 20:
         raise ValueError(f"only {len(dataset)} samples collected; at least 20 are needed to adapt and verify")
-    return adapt_and_save(base, dataset, out, AdaptConfig(data_ratio=1.0), rest_counts)
+    return adapt_and_save(base, dataset, out, AdaptConfig(method=method, data_ratio=1.0), rest_counts)
 
 
-def verify(model_dir: Path, report_dir: Path, dataset: Dataset | None = None, base: Path | None = None) -> dict:
+def judge(after_mm: float, scratch_mm: dict[str, float] | None, max_error_mm: float) -> tuple[str, list[str]]:
+    """(verdict, reasons): PASS needs after ≤ max_error_mm and after < every from-scratch fit's held-out error."""
+    reasons = []
+    if not after_mm <= max_error_mm:
+        reasons.append(f"held-out error {after_mm:.3f} mm is above the limit of {max_error_mm:g} mm")
+    if scratch_mm:
+        name = min(scratch_mm, key=scratch_mm.get)
+        if not after_mm < scratch_mm[name]:
+            reasons.append(
+                f"the adapted model ({after_mm:.3f} mm) is not better than a {name} fitted from scratch on the same"
+                f" samples ({scratch_mm[name]:.3f} mm): check the base model, the labels and the gauges"
+            )
+    return ("PASS" if not reasons else "FAIL"), reasons
+
+
+def verify(
+    model_dir: Path,
+    report_dir: Path,
+    dataset: Dataset | None = None,
+    base: Path | None = None,
+    max_error_mm: float = PASS_THRESHOLD_MM,
+) -> dict:
     """Writes report.json and PNG plots for the adapted model; returns the report with its verdict.
 
     With the collected dataset and the base model, the report also has the typical-shape and per-point
@@ -41,12 +68,17 @@ def verify(model_dir: Path, report_dir: Path, dataset: Dataset | None = None, ba
     card = json.loads((model_dir / "card.json").read_text())
     adaptation = card["metrics"]["adaptation"]
     before, after = adaptation["before"], adaptation["after"]
-    verdict = "PASS" if after["mean_distance_mm"] <= PASS_THRESHOLD_MM else "FAIL"
+    scratch = {k: v["mean_distance_mm"] for k, v in (adaptation.get("from_scratch") or {}).items()}
+    verdict, reasons = judge(after["mean_distance_mm"], scratch, max_error_mm)
     report = {
         "patch_id": card.get("array_id"),
         "model_id": card["model_id"],
         "verdict": verdict,
-        "threshold_mm": PASS_THRESHOLD_MM,
+        "verdict_reasons": reasons,
+        "threshold_mm": max_error_mm,
+        "method": adaptation.get("installed", "paper"),
+        "selection": adaptation.get("selection"),
+        "from_scratch_mm": scratch,
         "samples_adapted": adaptation["samples"],
         "samples_held_out": adaptation["held_out"],
         "before": before,

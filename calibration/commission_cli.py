@@ -26,6 +26,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--base", type=Path, help="base model directory (adapt; default: the shipped one)")
     parser.add_argument("--registry", type=Path, help="the daemon's model registry (install)")
     parser.add_argument("--force", action="store_true", help="skip the rig check; install even a FAIL verdict")
+    parser.add_argument(
+        "--max-error-mm", type=float, default=5.0, help="PASS limit on the held-out mean error (the paper's 5 mm)"
+    )
+    parser.add_argument(
+        "--method",
+        default="auto",
+        choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
+        help="adaptation method (auto: picked by cross-validation on the collected samples)",
+    )
 
 
 class _Guide:
@@ -115,19 +124,25 @@ def run(args: argparse.Namespace) -> int:
             data.save(session_dir / "collected.npz")
             if session.rest_counts is None:
                 print("warning: no flat sample in the session: adapting without a tare", file=sys.stderr)
-            report = commission.adapt_session(data, args.base or BASE_MODEL, model_dir, session.rest_counts)
+            report = commission.adapt_session(
+                data, args.base or BASE_MODEL, model_dir, session.rest_counts, args.method
+            )
             print(
-                f"adapted on {report['samples']} samples: held-out error {report['before']['mean_distance_mm']:.2f}"
+                f"adapted on {report['samples']} samples with {report['installed']}"
+                f" ({report['selection']['why']}): held-out error {report['before']['mean_distance_mm']:.2f}"
                 f" -> {report['after']['mean_distance_mm']:.2f} mm"
             )
         if "verify" in steps:
             collected = session_dir / "collected.npz"
             data = Dataset.load(collected) if collected.exists() else None
-            report = commission.verify(model_dir, report_dir, data, args.base or BASE_MODEL)
+            report = commission.verify(model_dir, report_dir, data, args.base or BASE_MODEL, args.max_error_mm)
             print(
                 f"{report['verdict']}: mean error {report['after']['mean_distance_mm']:.2f} mm "
-                f"(threshold {report['threshold_mm']} mm); report in {report_dir}"
+                f"(limit {report['threshold_mm']} mm; best from-scratch fit "
+                f"{min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm); report in {report_dir}"
             )
+            for reason in report["verdict_reasons"]:
+                print(f"  {reason}")
         if "install" in steps:
             if not args.registry:
                 raise ValueError("install needs --registry")

@@ -5,7 +5,8 @@
 | `paper` | the paper's decoder fine-tuning: the last 30 % of the decoder's tensors, 20 Adam steps, cached features |
 | `recal` | a 6 × 6 + offset input recalibration in front of the frozen base (Levenberg–Marquardt) |
 | `recal+decoder` | the recalibration, then the paper's decoder fine-tuning on the recalibrated inputs |
-| `recal+residual` | the recalibration, then a ridge correction of the remaining error from the base's latent and the recalibrated inputs' quadratic terms |
+| `recal+residual` | the recalibration, then a ridge fit of the remaining error on the base's latent and |
+|   | the recalibrated inputs' quadratic terms (alpha by leave-one-out) |
 | `ridge` | from scratch: ridge regression on quadratic features (alpha by leave-one-out) |
 | `mlp` | from scratch: a 6-64-64-60 MLP, 300 full-batch Adam steps at lr 0.006 |
 

@@ -76,7 +76,9 @@ def cross_validate(
         masks = np.stack([fold != k for k in range(folds)] + [np.ones(len(x), bool)])
         mlps = fit_mlps(np.repeat(x[None], folds + 1, 0), np.repeat(y[None], folds + 1, 0), masks, seed=seed)
         fold_mlp, shared["mlp"] = mlps[:folds], mlps[folds]
-    features = frozen_features(base, torch.from_numpy(x), settings or FinetuneSettings()) if "paper" in candidates else None
+    features = None
+    if "paper" in candidates:  # the base's frozen features do not depend on the fold: computed once
+        features = frozen_features(base, torch.from_numpy(x), settings or FinetuneSettings())
     oof = {name: np.zeros_like(y) for name in candidates}
     for k in range(folds):
         train, held = fold != k, fold == k

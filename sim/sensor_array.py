@@ -91,6 +91,20 @@ BUILTIN_SEVERITY = {
 }
 
 
+PRESTRAIN_COUNTS_PER_SEVERITY = 2.5e6  # bonding pre-strain rms per unit of severity above b's 0.6 (c: 2.5 M at 1.6)
+
+
+def random_array(seed: int, severity: float) -> ArrayParams:
+    """A new patch drawn as the built-in arrays are: `make_array` at this severity, with bridge offsets of the
+    gauge resistance spread (as b) plus bonding pre-strain growing with the severity above b's (as c, d).
+    Its id is `r<seed>-s<severity>`."""
+    if not 0.0 <= severity <= 5.0:
+        raise ValueError(f"severity {severity} is outside 0..5 (built-in arrays: a 0.15, b 0.6, c 1.6, d 1.8)")
+    prestrain = PRESTRAIN_COUNTS_PER_SEVERITY * max(0.0, severity - 0.6)
+    offset_rms = float(np.hypot(OHM_SPREAD_COUNTS, prestrain))
+    return make_array(f"r{seed}-s{severity:g}", 1000 + seed, severity, offset_rms)
+
+
 def builtin_array(array_id: str) -> ArrayParams:
     """One of the built-in arrays a, b, c, d."""
     if array_id not in BUILTIN_SEVERITY:

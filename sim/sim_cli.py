@@ -15,6 +15,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     source = ds.add_mutually_exclusive_group()
     source.add_argument("--array", default="a", help="built-in array: a (reference), b, c or d")
     source.add_argument("--array-params", type=Path, help="JSON parameter file of a custom array")
+    source.add_argument("--random", type=int, metavar="SEED", help="a random array drawn with this seed")
+    ds.add_argument("--severity", type=float, default=1.6, help="how far a --random array is from a (c: 1.6)")
     ds.add_argument("--samples", type=int, default=6400)
     ds.add_argument("--seed", type=int, default=1)
     ds.add_argument("--out", type=Path, required=True)
@@ -41,8 +43,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     video.add_argument("--motion-seed", type=int, default=2, help="DeformationSequence seed (device seed + 2)")
     video.add_argument("--codec", choices=("mjpg", "ffv1"), default="mjpg")
     video.add_argument("--out", type=Path, required=True, help="video file (suffix set by the codec)")
-    ap = sub.add_parser("array", help="write a built-in array's parameters as JSON, to edit into a custom one")
-    ap.add_argument("array_id", help="a, b, c or d")
+    ap = sub.add_parser("array", help="write an array's parameters as JSON (built-in or random), to edit or reuse")
+    ap.add_argument("array_id", nargs="?", help="a, b, c or d")
+    ap.add_argument("--random", type=int, metavar="SEED", help="a random array drawn with this seed instead")
+    ap.add_argument("--severity", type=float, default=1.6, help="how far a --random array is from a (c: 1.6)")
     ap.add_argument("--out", type=Path, help="file to write (default: stdout)")
 
 
@@ -51,17 +55,25 @@ def run(args: argparse.Namespace) -> int:
     if args.action in ("views", "video"):
         return _run_render(args)
     from shapesense.sim import dataset_gen
-    from shapesense.sim.sensor_array import ArrayParams, builtin_array
+    from shapesense.sim.sensor_array import ArrayParams, builtin_array, random_array
 
     try:
         if args.action == "array":
-            text = builtin_array(args.array_id).to_json()
+            if (args.random is None) == (args.array_id is None):
+                raise ValueError("give a built-in array id or --random SEED")
+            params = random_array(args.random, args.severity) if args.random is not None else None
+            text = (params or builtin_array(args.array_id)).to_json()
             if args.out:
                 args.out.write_text(text + "\n")
             else:
                 print(text)
             return 0
-        params = ArrayParams.load(args.array_params) if args.array_params else builtin_array(args.array)
+        if getattr(args, "random", None) is not None:
+            params = random_array(args.random, args.severity)
+        elif args.array_params:
+            params = ArrayParams.load(args.array_params)
+        else:
+            params = builtin_array(args.array)
     except (ValueError, TypeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,202 @@
+"""Adaptation methods, auto selection by cross-validation, export parity, and random twin patches."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from shapesense.main import main
+from shapesense.models import bundle
+from shapesense.models.adapt import AdaptConfig, adapt_and_save
+from shapesense.models.adapt_methods import METHODS, fit_methods, predict
+from shapesense.models.dataset import Dataset
+from shapesense.models.evaluate import OnnxModel, metrics_of
+from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
+from shapesense.sim import dataset_gen
+from shapesense.sim.sensor_array import builtin_array, random_array
+
+BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+
+
+@pytest.fixture(scope="module")
+def base() -> bundle.Bundle:
+    return bundle.load(BASE)
+
+
+@pytest.fixture(scope="module")
+def patch_c() -> Dataset:
+    return dataset_gen.generate(builtin_array("c"), 700, seed=5)
+
+
+def _xy(base: bundle.Bundle, data: Dataset) -> tuple[np.ndarray, np.ndarray]:
+    return base.norm.inputs(data.strain_counts), data.points_mm
+
+
+def _error(pred: np.ndarray, truth: np.ndarray) -> float:
+    return metrics_of(pred, truth)["mean_distance_mm"]
+
+
+def test_every_method_beats_the_unadapted_base_on_a_strongly_different_patch(base, patch_c):
+    x, y = _xy(base, patch_c)
+    xa, ya, xt, yt = x[:170], y[:170], x[200:], y[200:]
+    fitted = fit_methods(METHODS, base.model, xa, ya)
+    before = _error(predict(base.model, xt), yt)
+    errors = {name: _error(predict(module, xt), yt) for name, module in fitted.items()}
+    assert before > 0.9  # c untared: the base alone is about 1.2 mm off
+    assert all(e < 0.75 * before for e in errors.values()), errors
+    # the recalibration undoes what the paper's decoder subset cannot: the input side of the difference
+    assert errors["recal"] < 0.5 * errors["paper"]
+    assert errors["recal+residual"] < errors["recal"]
+    assert min(errors["recal"], errors["recal+residual"]) < min(errors["ridge"], errors["mlp"])
+
+
+def test_the_base_is_never_modified_by_fitting(base, patch_c):
+    x, y = _xy(base, patch_c)
+    before = {n: p.detach().clone() for n, p in base.model.named_parameters()}
+    fit_methods(("paper", "recal+decoder"), base.model, x[:60], y[:60])
+    assert all(torch.equal(p, before[n]) for n, p in base.model.named_parameters())
+
+
+def test_recalibration_recovers_a_known_input_distortion(base):
+    rng = np.random.default_rng(3)
+    x_true = rng.normal(0, 1, (300, 6)).astype(np.float32)
+    y = predict(base.model, x_true)  # what the base says for the reference patch
+    mix = np.eye(6) + 0.2 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))
+    x_seen = ((x_true - 0.4) @ np.linalg.inv(mix).T).astype(np.float32)  # cross-talk and an offset
+    module = fit_methods(["recal"], base.model, x_seen, y)["recal"]
+    assert _error(predict(module, x_seen), y) < 0.02 * _error(predict(base.model, x_seen), y)
+    recovered = module.recal_matrix.detach().numpy()
+    assert np.abs(recovered - mix).max() < 0.05
+
+
+def test_cross_validation_picks_a_from_scratch_fit_when_the_base_has_nothing_to_offer(base):
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 1, (120, 6)).astype(np.float32)
+    weights = rng.normal(0, 2, (6, 60))
+    y = (x @ weights + 0.5 * (x[:, :1] * x[:, 1:2])).reshape(-1, 20, 3).astype(np.float32)  # quadratic, exact
+    module, record = select_and_fit(base.model, x, y)
+    assert record["winner"] == "ridge" or (parse_blend(record["winner"]) or ("",))[:2].count("ridge") == 1
+    assert record["candidates"]["ridge"]["mean_mm"] < 0.5 * record["candidates"]["recal"]["mean_mm"]
+    assert set(record["candidates"]) == set(METHODS)
+    assert _error(predict(module, x), y) < 0.05
+
+
+def test_cross_validation_picks_the_recalibration_when_the_patch_is_the_base_behind_a_matrix(base):
+    rng = np.random.default_rng(1)
+    x_true = rng.normal(0, 1, (150, 6)).astype(np.float32)
+    y = predict(base.model, x_true)
+    mix = np.eye(6) + 0.3 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))
+    x_seen = (x_true @ np.linalg.inv(mix).T).astype(np.float32)
+    scores, _ = cross_validate(base.model, x_seen, y, folds=5)
+    best = min(("paper", "recal", "ridge", "mlp"), key=lambda n: scores[n]["mean_mm"])
+    assert best == "recal"
+    assert scores["recal"]["mean_mm"] < 0.25 * scores["mlp"]["mean_mm"]
+
+
+def test_folds_cover_every_sample_once_and_are_balanced():
+    fold = fold_of(53, 5, seed=2)
+    counts = np.bincount(fold)
+    assert counts.sum() == 53 and counts.max() - counts.min() <= 1
+    assert not np.array_equal(fold, fold_of(53, 5, seed=3))
+
+
+def test_auto_needs_enough_samples(base, patch_c):
+    x, y = _xy(base, patch_c)
+    with pytest.raises(ValueError, match="at least 10 samples"):
+        select_and_fit(base.model, x[:6], y[:6])
+
+
+@pytest.mark.parametrize("method", ["auto", "recal+residual", "mlp", "ridge", "paper"])
+def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, patch_c, tmp_path):
+    report = adapt_and_save(BASE, patch_c, tmp_path / "m", AdaptConfig(method=method, samples=170))
+    loaded = bundle.load(tmp_path / "m")  # rebuilt from model.pt's adapter spec
+    onnx = OnnxModel(tmp_path / "m")  # the daemon's runtime
+    counts = patch_c.strain_counts[:1000]
+    with torch.no_grad():
+        torch_points = loaded.model(torch.from_numpy(loaded.norm.inputs(counts))).numpy()
+    for batch in (1, 3, 1000):
+        assert np.abs(onnx.predict(counts[:batch]) - torch_points[:batch]).max() < 1e-4
+    card = json.loads((tmp_path / "m" / "card.json").read_text())
+    assert card["input"]["name"] == "strain" and card["output"]["shape"] == ["batch", 20, 3]
+    assert card["kind"] == "adapted" and card["metrics"]["adaptation"]["installed"] == report["installed"]
+    if method != "auto":
+        assert report["installed"] == method
+    evaluated = json.loads(json.dumps(report["after"]))["mean_distance_mm"]
+    assert abs(_error(onnx.predict(patch_c.strain_counts), patch_c.points_mm) - evaluated) < 0.15
+
+
+def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, tmp_path, capsys):
+    data = tmp_path / "c.npz"
+    patch_c.save(data)
+    common = ["adapt", "--base", str(BASE), "--data", str(data)]
+    assert main([*common, "--samples", "170", "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    assert "held-out mean distance" in out and "best from-scratch fit" in out
+    card = json.loads((tmp_path / "o" / "card.json").read_text())
+    adaptation = card["metrics"]["adaptation"]
+    selection = adaptation["selection"]
+    assert adaptation["method"] == "auto" and selection["winner"] == adaptation["installed"]
+    assert set(selection["candidates"]) == set(METHODS)
+    assert all({"mean_mm", "std_mm"} <= set(v) for v in selection["candidates"].values())
+    assert "cross-validated" in selection["why"]
+    # the installed model beats what a sceptic fits from scratch on the same samples, on held-out data
+    scratch = min(v["mean_distance_mm"] for v in adaptation["from_scratch"].values())
+    assert adaptation["after"]["mean_distance_mm"] < scratch
+    with pytest.raises(SystemExit):  # argparse: an unknown method is a usage error
+        main(["adapt", "--base", str(BASE), "--data", str(data), "--out", str(tmp_path / "p"), "--method", "x"])
+
+
+def test_random_arrays_are_reproducible_and_scale_with_severity():
+    a1, a2, other = random_array(4, 1.2), random_array(4, 1.2), random_array(5, 1.2)
+    assert a1 == a2 and a1.to_json() != other.to_json() and a1.array_id == "r4-s1.2"
+    spread = [np.std(np.log(random_array(s, sev).gain)) for sev in (0.3, 2.0) for s in range(10)]
+    assert np.mean(spread[10:]) > 3 * np.mean(spread[:10])
+    offsets = [np.abs(random_array(s, sev).offset_counts).mean() for sev in (0.6, 1.8) for s in range(10)]
+    assert np.mean(offsets[10:]) > 4 * np.mean(offsets[:10])
+    with pytest.raises(ValueError, match="severity"):
+        random_array(1, -1.0)
+
+
+def test_sim_cli_writes_random_array_parameters_and_datasets(tmp_path):
+    params = tmp_path / "r.json"
+    assert main(["sim", "array", "--random", "7", "--severity", "0.9", "--out", str(params)]) == 0
+    dataset = ["sim", "dataset", "--samples", "20", "--out"]
+    assert main([*dataset, str(tmp_path / "d.npz"), "--random", "7", "--severity", "0.9"]) == 0
+    assert main([*dataset, str(tmp_path / "e.npz"), "--array-params", str(params)]) == 0
+    d, e = Dataset.load(tmp_path / "d.npz"), Dataset.load(tmp_path / "e.npz")
+    assert d.array_id == "r7-s0.9" and np.array_equal(d.strain_counts, e.strain_counts)
+    assert main(["sim", "array"]) == 2
+
+
+def test_the_verdict_fails_when_a_from_scratch_fit_beats_the_adapted_model(patch_c, tmp_path):
+    from shapesense.calibration import commission
+
+    paper = tmp_path / "paper"
+    adapt_and_save(BASE, patch_c, paper, AdaptConfig(method="paper", data_ratio=1.0))  # c: 0.6 mm, ridge 0.3 mm
+    report = commission.verify(paper, tmp_path / "r1")
+    assert report["verdict"] == "FAIL" and report["after"]["mean_distance_mm"] < 5.0
+    assert any("not better than a" in r for r in report["verdict_reasons"])
+    with pytest.raises(ValueError, match="not installed"):
+        commission.install(paper, tmp_path / "registry", "P1", report)
+    auto = tmp_path / "auto"
+    adapt_and_save(BASE, patch_c, auto, AdaptConfig(data_ratio=1.0))
+    assert commission.verify(auto, tmp_path / "r2")["verdict"] == "PASS"
+    strict = commission.verify(auto, tmp_path / "r3", max_error_mm=0.05)  # a technician's tighter limit
+    assert strict["verdict"] == "FAIL" and strict["threshold_mm"] == 0.05
+    assert strict["verdict_reasons"] == [r for r in strict["verdict_reasons"] if "above the limit of 0.05 mm" in r]
+    saved = json.loads((tmp_path / "r3" / "report.json").read_text())
+    assert saved["verdict"] == "FAIL" and saved["method"] == strict["method"]
+
+
+def test_judge_rules():
+    from shapesense.calibration.commission import judge
+
+    assert judge(0.2, {"ridge": 0.3, "mlp": 0.25}, 5.0) == ("PASS", [])
+    verdict, reasons = judge(0.26, {"ridge": 0.3, "mlp": 0.25}, 5.0)
+    assert verdict == "FAIL" and "mlp" in reasons[0]
+    verdict, reasons = judge(6.0, None, 5.0)
+    assert verdict == "FAIL" and "above the limit" in reasons[0]
+    assert judge(float("nan"), None, 5.0)[0] == "FAIL"
