@@ -16,6 +16,7 @@ BENCHMARKS = {
     "daemon": "shapesense.sim.daemon_bench",
     "model_runtime": "shapesense.models.runtime_bench",
     "paper_table": "shapesense.models.paper_bench",
+    "adaptation": "shapesense.models.adaptation_bench",
 }
 
 

@@ -9,6 +9,9 @@ Two inner loops (measured against each other in models/MODEL.md):
   the decoder) on features computed once per task; the meta-gradient is differentiated through the inner
   steps (second order) into every parameter, encoder included (ANIL, Raghu et al. 2020). vmap over tasks.
 - "full": Algorithm 1 read literally: every parameter is cloned and stepped; first-order meta-gradients.
+- "recal": the inner loop trains what the product's recalibration methods adapt: a 6 × 6 + offset input
+  recalibration (identity at start) and the same decoder subset, through the whole network (the
+  recalibration sits in front of the encoder, so nothing can be cached); second order, vmapped.
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ class MetaConfig:
     inner_lr: float = 0.003
     every: int = 5
     task_samples: int = 32  # samples of the batch each virtual task uses
-    inner: str = "decoder"  # "decoder" (second order, vmapped) or "full" (first order, all parameters)
+    inner: str = "decoder"  # "decoder" (second order, vmapped), "full" (first order, all) or "recal"
     unfreeze_ratio: float = 0.3
     scale: tuple[float, float] = (0.8, 1.2)
     offset: tuple[float, float] = (0.0, 0.4)
@@ -99,6 +102,8 @@ def meta_gradients(model: ShapeNet, x: torch.Tensor, y: torch.Tensor, cfg: MetaC
     buffers = dict(model.named_buffers())
     if cfg.inner == "full":
         return _first_order_full(model, params, buffers, xs, ys, cfg)
+    if cfg.inner == "recal":
+        return _recal_inner(model, params, buffers, xs, ys, cfg)
     names = trainable_names(model, cfg.unfreeze_ratio)
     start = first_trainable_stage(model, names)
 
@@ -136,3 +141,36 @@ def _first_order_full(model, params, buffers, xs, ys, cfg):
 
     grads, losses = vmap(task_grad)(xs, ys)
     return {k: g.mean(0) for k, g in grads.items()}, float(losses.mean())
+
+
+def _recal_inner(model, params, buffers, xs, ys, cfg):
+    """Inner loop on a recalibration (A, b from the identity) plus the decoder subset; second-order meta-gradients."""
+    from shapesense.models.export import InferenceForm
+
+    names = trainable_names(model, cfg.unfreeze_ratio)
+    channels = xs.shape[-1]
+    form = InferenceForm(model)  # the same function without the fused attention kernel (no double backward)
+    if not form.one_token:
+        raise ValueError("the recal inner loop needs the one-token encoder (ModelConfig.sensor_tokens=False)")
+
+    def task_loss(p: dict, xt: torch.Tensor, yt: torch.Tensor) -> torch.Tensor:
+        frozen = {k: v for k, v in {**p, **buffers}.items() if k not in names}
+
+        def adapted_loss(q: dict) -> torch.Tensor:
+            inputs = xt @ q["recal.matrix"].T + q["recal.offset"]  # (K, S): the recalibrated readings
+            tail = {k: v for k, v in q.items() if not k.startswith("recal.")}
+            weights = {f"model.{k}": v for k, v in {**frozen, **tail}.items()}
+            return shape_loss(functional_call(form, weights, (inputs,)), yt)
+
+        start = {k: p[k] for k in names}
+        start["recal.matrix"] = torch.eye(channels, dtype=xt.dtype)
+        start["recal.offset"] = torch.zeros(channels, dtype=xt.dtype)
+        adapted = adam_steps(adapted_loss, start, cfg.inner_steps, cfg.inner_lr)
+        return adapted_loss(adapted)
+
+    def mean_task_loss(p: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        losses = vmap(task_loss, in_dims=(None, 0, 0))(p, xs, ys)
+        return losses.mean(), losses.detach().mean()
+
+    grads, loss = grad(mean_task_loss, has_aux=True)(params)
+    return grads, float(loss)

@@ -19,7 +19,13 @@ def configure_train(parser: argparse.ArgumentParser) -> None:
         "--lr-schedule", choices=("cosine", "constant"), default="cosine", help="constant: the paper read literally"
     )
     parser.add_argument("--no-meta", action="store_true", help="train without meta-learning (the ablation)")
-    parser.add_argument("--meta-inner", choices=("decoder", "full"), default="decoder")
+    parser.add_argument(
+        "--meta-inner",
+        choices=("decoder", "full", "recal"),
+        default="decoder",
+        help="what the inner loop adapts: the decoder subset (paper's adaptation), everything, or a 6 × 6"
+        " input recalibration plus the decoder subset (what the recal methods adapt)",
+    )
     parser.add_argument("--no-transformer", action="store_true", help="ablation: MLP encoder")
     parser.add_argument("--no-gnn", action="store_true", help="ablation: no graph attention")
     parser.add_argument("--no-curvature", action="store_true", help="ablation: λ = 0")

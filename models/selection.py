@@ -3,8 +3,10 @@
 Every candidate method is fitted on K − 1 folds and predicts the fold left out, so each sample gets one
 out-of-fold prediction per method. The error of a method is the mean point distance of its out-of-fold
 predictions (mean and spread over the folds); convex blends of two methods (weights 0.2–0.8) are
-scored on the same out-of-fold predictions at no extra fitting cost. The lowest mean wins and is fitted
-once more on all the samples. Held-out verification (commissioning's test split) never enters here.
+scored on the same out-of-fold predictions at no extra fitting cost. The single method with the lowest mean
+wins unless the best blend beats it by more than one standard error of the paired per-sample difference
+(`choose`); the winner is fitted once more on all the samples. Held-out verification (commissioning's
+test split) never enters here.
 """
 
 from __future__ import annotations
@@ -95,12 +97,30 @@ def cross_validate(
         )
         for name, module in fitted.items():
             oof[name][held] = predict(module, x[held])
-    scores = {}
-    for name in candidates:
-        scores[name] = _score(_distance(oof[name], y), fold, folds)
+    errors = {name: _distance(oof[name], y) for name in candidates}  # (B,) per-sample out-of-fold errors
     for (a, b), w in itertools.product(itertools.combinations(candidates, 2), BLEND_WEIGHTS):
-        scores[blend_name(a, b, w)] = _score(_distance(w * oof[a] + (1 - w) * oof[b], y), fold, folds)
-    return scores, shared
+        errors[blend_name(a, b, w)] = _distance(w * oof[a] + (1 - w) * oof[b], y)
+    shared["errors"] = errors
+    return {name: _score(e, fold, folds) for name, e in errors.items()}, shared
+
+
+def choose(candidates: tuple[str, ...], errors: dict[str, np.ndarray]) -> tuple[str, str]:
+    """(winner, reason): the single method with the lowest cross-validated error, replaced by the best blend
+    only where the blend's paired per-sample improvement over it exceeds one standard error (blends are many
+    options: at a few dozen samples the lowest of them is often lower by chance)."""
+    single = min(candidates, key=lambda n: errors[n].mean())
+    best, reason = single, f"lowest cross-validated error of the single methods, {errors[single].mean():.3f} mm"
+    for name in sorted((n for n in errors if parse_blend(n)), key=lambda n: errors[n].mean()):
+        gain = errors[single] - errors[name]  # (B,) paired: the same out-of-fold samples
+        standard_error = gain.std(ddof=1) / np.sqrt(len(gain))
+        if gain.mean() > standard_error:
+            best = name
+            reason = (
+                f"cross-validated error {errors[name].mean():.3f} mm, {gain.mean():.3f} ± {standard_error:.3f} mm"
+                f" below the best single method ({single}, {errors[single].mean():.3f} mm)"
+            )
+        break  # only the lowest blend is considered
+    return best, reason
 
 
 def fold_recal_fits(
@@ -176,7 +196,7 @@ def select_and_fit(
     scores, shared = cross_validate(base, x, y, candidates, folds, seed, settings)
     cv_s = time.perf_counter() - t0
     ranked = sorted(scores, key=lambda n: scores[n]["mean_mm"])
-    winner = ranked[0]
+    winner, reason = choose(candidates, shared.pop("errors"))
     blend = parse_blend(winner)
     needed = [blend[0], blend[1]] if blend else [winner]
     t1 = time.perf_counter()
@@ -185,9 +205,7 @@ def select_and_fit(
     fit_s = time.perf_counter() - t1
     best_single = min(candidates, key=lambda n: scores[n]["mean_mm"])
     scratch = min((n for n in candidates if n in ("ridge", "mlp")), key=lambda n: scores[n]["mean_mm"], default=None)
-    why = f"lowest {min(folds, len(x) // 2)}-fold cross-validated error, {scores[winner]['mean_mm']:.3f} mm"
-    if len(ranked) > 1:
-        why += f"; next {ranked[1]} {scores[ranked[1]]['mean_mm']:.3f} mm"
+    why = f"{min(folds, len(x) // 2)}-fold: {reason}"
     if scratch:
         why += f"; best from scratch {scratch} {scores[scratch]['mean_mm']:.3f} mm"
     record = {
