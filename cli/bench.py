@@ -17,6 +17,7 @@ BENCHMARKS = {
     "model_runtime": "shapesense.models.runtime_bench",
     "paper_table": "shapesense.models.paper_bench",
     "adaptation": "shapesense.models.adaptation_bench",
+    "meta_recal": "shapesense.models.meta_recal_bench",
 }
 
 

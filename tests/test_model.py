@@ -77,7 +77,7 @@ def test_virtual_tasks_follow_the_augmentation_ranges():
     assert 0.8 <= float(scaled.min()) and float(scaled.max()) <= 1.2
 
 
-@pytest.mark.parametrize("inner", ["decoder", "full"])
+@pytest.mark.parametrize("inner", ["decoder", "full", "recal"])
 def test_meta_gradients_cover_every_parameter_including_the_encoder(model, inner):
     torch.backends.mha.set_fastpath_enabled(False)
     gen = torch.Generator().manual_seed(1)
