@@ -250,6 +250,7 @@ def plot(cases: list[dict], path: Path) -> Path:
         ax.plot(counts, median(lambda c: c["best_from_scratch"]), ls="--", color="gray", label="best from scratch")
         ax.set_xscale("log")
         ax.set_xticks(counts, [str(n) for n in counts])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_yscale("log")
         ax.set_xlabel("adaptation samples")
         patches_shown = len({c["array"] for c in rows})
