@@ -154,6 +154,24 @@ def test_analog_backend_rate_and_values():
     assert last.saturated_mask == 0b100001 and last.fresh_mask == 0x3F
 
 
+@pytest.mark.parametrize(("rate_hz", "oversampling"), [(1, 0), (5, 0), (40, 0), (1000, 1), (1000, 64), (100, 64)])
+def test_analog_backend_values_are_right_at_every_rate_and_oversampling(rate_hz, oversampling):
+    mv = [0, 1000, 2500, 2600, 4000, 5000]
+    injections = [
+        Injection.command(0.05, p.set_backend_command(pc.BACKEND_ANALOG)),
+        Injection.command(0.1, p.set_analog_rate_command(rate_hz, oversampling)),
+        START,
+    ]
+    seconds = 0.3 + max(3.2 / rate_hz, 0.3)
+    run = run_for(seconds, injections=injections, adc_mv=mv)
+    samples = [s for s in run.samples() if s.mcu_time_us > 0.25e6]
+    assert len(samples) >= 2
+    expected = [min(int(v * 1024 / 5000), 1023) * 64 - 32768 for v in mv]  # (mean raw − 512) × 64
+    for sample in samples[1:]:  # the first frame after START may cover a partial period
+        assert list(sample.readings) == pytest.approx(expected, abs=64), f"{rate_hz} Hz, oversampling {oversampling}"
+        assert sample.fresh_mask == 0x3F
+
+
 @pytest.mark.slow
 def test_pyserial_talks_to_the_simulated_board_on_a_pty(tmp_path):
     link = tmp_path / "ttyPATCH"

@@ -7,7 +7,10 @@
 namespace analog {
 
 static volatile uint32_t sums[protocol::CHANNELS];
-static volatile uint8_t counts[protocol::CHANNELS];
+// Conversions summed per channel since the last frame. 16 bits: at 1 frame/s a channel gets about 3 200
+// conversions (250 kHz / 13 cycles / 6 channels); at the cap the sum stops too, so the mean stays right.
+// 65 535 × 1023 × 64 < 2^32, so the mean × 64 below fits 32 bits.
+static volatile uint16_t counts[protocol::CHANNELS];
 static volatile uint8_t saturated_bits;
 static volatile uint8_t channel;
 static volatile uint8_t cap;
@@ -21,8 +24,10 @@ static inline void start_conversion(uint8_t c) {
 ISR(ADC_vect) {
     uint16_t value = ADC;
     uint8_t c = channel;
-    sums[c] += value;
-    if (counts[c] < 255) counts[c]++;
+    if (counts[c] < 0xFFFF) {
+        sums[c] += value;
+        counts[c]++;
+    }
     if (value == 0 || value >= 1023) saturated_bits |= static_cast<uint8_t>(1 << c);
     c = (c + 1 == protocol::CHANNELS) ? 0 : c + 1;
     channel = c;
@@ -45,7 +50,7 @@ void end() {
 
 uint8_t collect(int32_t readings[protocol::CHANNELS], uint8_t& saturated) {
     uint32_t s[protocol::CHANNELS];
-    uint8_t n[protocol::CHANNELS];
+    uint16_t n[protocol::CHANNELS];
     uint8_t sreg = SREG;
     cli();
     for (uint8_t c = 0; c < protocol::CHANNELS; ++c) {
@@ -56,9 +61,11 @@ uint8_t collect(int32_t readings[protocol::CHANNELS], uint8_t& saturated) {
     }
     saturated = saturated_bits;
     saturated_bits = 0;
-    bool idle = running && !(ADCSRA & _BV(ADSC));
+    // The cap had paused the conversion chain: resume it for the next frame. Not while a conversion runs
+    // or its interrupt is pending (the ISR restarts the chain itself): a second start would convert the
+    // old channel and the ISR would count that value on the next channel.
+    if (running && !(ADCSRA & (_BV(ADSC) | _BV(ADIF)))) start_conversion(channel);
     SREG = sreg;
-    if (idle) start_conversion(channel);  // the cap had paused conversions: resume for the next frame
     uint8_t fresh = 0;
     for (uint8_t c = 0; c < protocol::CHANNELS; ++c) {
         if (!n[c]) continue;
