@@ -23,7 +23,7 @@ CORE_CPP := $(addprefix $(CORE_DIR)/,HardwareSerial.cpp HardwareSerial0.cpp Prin
 CC  := avr-gcc
 CXX := avr-g++
 COMMON := -mmcu=$(MCU) -DF_CPU=$(F_CPU) -DARDUINO=10807 -DARDUINO_AVR_UNO -DARDUINO_ARCH_AVR \
-          -DDECIMAL_DIG=__DECIMAL_DIG__ -DSERIAL_TX_BUFFER_SIZE=128 -DSERIAL_RX_BUFFER_SIZE=64 \
+          -DDECIMAL_DIG=__DECIMAL_DIG__ -DSERIAL_TX_BUFFER_SIZE=128 -DSERIAL_RX_BUFFER_SIZE=256 \
           -Os -g -flto -ffunction-sections -fdata-sections -Wall -Wextra \
           -I$(CORE_DIR) -I$(VARIANT_DIR) -Isrc
 CFLAGS   := $(COMMON) -std=gnu11
@@ -39,15 +39,15 @@ HEX := $(BUILD)/shapesense.hex
 
 all: $(ELF) $(HEX)
 
-$(BUILD)/app/%.o: src/%.cpp $(HEADERS)
+$(BUILD)/app/%.o: src/%.cpp $(HEADERS) Makefile
 	@mkdir -p $(dir $@)
 	$(CXX) $(CXXFLAGS) -DBUILD_ID=$(BUILD_ID)UL -c $< -o $@
 
-$(BUILD)/core/%.c.o: $(CORE_DIR)/%.c
+$(BUILD)/core/%.c.o: $(CORE_DIR)/%.c Makefile
 	@mkdir -p $(dir $@)
 	@$(CC) $(CFLAGS) -w -c $< -o $@
 
-$(BUILD)/core/%.cpp.o: $(CORE_DIR)/%.cpp
+$(BUILD)/core/%.cpp.o: $(CORE_DIR)/%.cpp Makefile
 	@mkdir -p $(dir $@)
 	@$(CXX) $(CXXFLAGS) -w -c $< -o $@
 

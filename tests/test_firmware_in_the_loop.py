@@ -117,6 +117,31 @@ def test_malformed_commands_get_errors_while_streaming_continues():
     assert samples[-1].mcu_time_us > 2.4e6
 
 
+def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
+    # 8 PINGs (104 bytes): the project's harness stops feeding input after about 128 contiguous bytes (simavr's
+    # UART flow control), so longer bursts are out of its reach; the replies (17 bytes each) outrun the input
+    frames = b"".join(Injection.command(1.0, p.ping_command(1000 + i)).data for i in range(8))
+    run = run_for(1.4, injections=[START, Injection(1.0, frames)])
+    pongs = run.of_type(p.Pong)
+    assert [pong.host_time for pong in pongs] == [1000 + i for i in range(8)]
+    assert not run.of_type(p.ErrorReply)
+    assert run.decoder.stats.bad_frames == 0
+    assert run.samples()[-1].mcu_time_us > 1.3e6  # streaming went on
+
+
+def test_commands_right_behind_a_stored_setting_are_answered_within_ten_ms():
+    frames = Injection.command(1.0, p.set_patch_id_command("SS-0777")).data
+    frames += b"".join(Injection.command(1.0, p.ping_command(50 + i)).data for i in range(6))
+    run = run_for(1.5, injections=[START, Injection(1.0, frames)])
+    replies = [m for m in run.messages if isinstance(m, (p.Ack, p.Pong, p.ErrorReply))]
+    assert replies[1] == p.Ack(pc.CMD_SET_PATCH_ID)  # after START's
+    pongs = run.of_type(p.Pong)
+    assert [pong.host_time for pong in pongs] == [50 + i for i in range(6)]
+    # the last PING arrives ~ (17 + 6 · 14) bytes · 40 us after 1.0 s; its answer is computed at once
+    assert all(pong.mcu_time_us < 1.0e6 + 10_000 for pong in pongs)
+    assert not run.of_type(p.ErrorReply)
+
+
 def test_a_silent_chip_is_reported_timed_out_not_a_hang():
     run = run_for(3.0, injections=[START], dead={3: 1.0})
     samples = run.samples()

@@ -38,8 +38,6 @@ static uint8_t timeout_mask = 0;
 static uint32_t first_ready_us = 0;  // when a partial set of chips became ready
 static bool waiting_for_chips = false;
 static uint32_t last_emit_us = 0;
-static uint8_t pending_store_ack = 0;  // command to acknowledge once the EEPROM write is done
-static bool store_done = false;
 
 // Measured frame rate: frames latched over a window of at least RATE_WINDOW_US.
 static uint32_t window_start_us = 0, window_last_us = 0;
@@ -47,19 +45,31 @@ static uint16_t window_frames = 0;
 static uint16_t rate_centihz = 0;
 static uint32_t period_us = DEFAULT_HX711_PERIOD_US;
 
-// One reply waits here when the UART is busy; replies take priority over samples.
-static uint8_t reply[MAX_ENCODED_BYTES];
-static uint8_t reply_length = 0;
+// Replies wait in this queue while the UART is busy; they take priority over samples. Commands are read
+// only while the queue has room for the largest reply, so a burst of commands (40 PINGs back to back) is
+// answered in full: the rest waits in the UART receive buffer (SERIAL_RX_BUFFER_SIZE, 256 in the Makefile).
+static const uint8_t REPLY_QUEUE_BYTES = 128;
+static const uint8_t LARGEST_REPLY_BYTES = 40;  // MSG_HELLO encoded (33 bytes), with margin
+static uint8_t replies[REPLY_QUEUE_BYTES];
+static uint8_t reply_start = 0, reply_length = 0;  // a ring: reply_length bytes from reply_start
 
 static void queue_reply(const uint8_t* frame, uint8_t n) {
-    memcpy(reply, frame, n);  // poll_serial() reads no command while a reply is waiting
-    reply_length = n;
+    if (n > REPLY_QUEUE_BYTES - reply_length) return;  // cannot happen: poll_serial() keeps room for one
+    for (uint8_t i = 0; i < n; ++i) {
+        replies[static_cast<uint8_t>((reply_start + reply_length + i) % REPLY_QUEUE_BYTES)] = frame[i];
+    }
+    reply_length = static_cast<uint8_t>(reply_length + n);
 }
 
 static void flush_reply() {
-    if (reply_length && Serial.availableForWrite() >= reply_length) {
-        Serial.write(reply, reply_length);
-        reply_length = 0;
+    while (reply_length && Serial.availableForWrite() > 0) {
+        uint8_t room = static_cast<uint8_t>(Serial.availableForWrite());
+        uint8_t run = static_cast<uint8_t>(REPLY_QUEUE_BYTES - reply_start);  // contiguous bytes from the start
+        uint8_t n = reply_length < run ? reply_length : run;
+        if (n > room) n = room;
+        Serial.write(replies + reply_start, n);
+        reply_start = static_cast<uint8_t>((reply_start + n) % REPLY_QUEUE_BYTES);
+        reply_length = static_cast<uint8_t>(reply_length - n);
     }
 }
 
@@ -126,21 +136,21 @@ static void handle_command(const Command& command) {
         case CMD_SET_PATCH_ID:
             memset(config.patch_id, 0, PATCH_ID_BYTES);
             memcpy(config.patch_id, command.payload, command.length);
-            settings::store(config);
-            pending_store_ack = command.type;
+            settings::store(config);  // staged: written to EEPROM in the background by settings::poll()
+            send_ack(command.type);
             break;
         case CMD_SET_ANALOG_RATE:
             config.analog_rate_hz = static_cast<uint16_t>(command.payload[0] | (command.payload[1] << 8));
             config.analog_oversampling = command.payload[2];
             if (config.backend == BACKEND_ANALOG) select_backend();
             settings::store(config);
-            pending_store_ack = command.type;
+            send_ack(command.type);
             break;
         case CMD_SET_BACKEND:
             config.backend = command.payload[0];
             select_backend();
             settings::store(config);
-            pending_store_ack = command.type;
+            send_ack(command.type);
             break;
         case CMD_PING: {
             uint8_t frame[MAX_ENCODED_BYTES];
@@ -151,9 +161,10 @@ static void handle_command(const Command& command) {
 }
 
 static void poll_serial() {
-    // Bounded, so that a flood of input cannot starve sampling; and one command at a time: while a
-    // reply waits for the UART, further input stays in the receive buffer.
-    for (uint8_t i = 0; i < 32 && !reply_length && !pending_store_ack && Serial.available() > 0; ++i) {
+    // Bounded, so that a flood of input cannot starve sampling; and only while the reply queue has room
+    // for one more reply: otherwise further input stays in the receive buffer until replies went out.
+    for (uint8_t i = 0; i < 32 && REPLY_QUEUE_BYTES - reply_length >= LARGEST_REPLY_BYTES && Serial.available() > 0;
+         ++i) {
         Received r = receiver.push(static_cast<uint8_t>(Serial.read()));
         if (r == Received::Frame) handle_command(receiver.frame());
         if (r == Received::Error) send_error(receiver.error(), 0xFF);
@@ -256,12 +267,7 @@ void loop() {
     wdt_reset();
     flush_reply();
     poll_serial();
-    if (settings::poll()) store_done = true;
-    if (store_done && pending_store_ack && !reply_length) {  // acknowledged once stored
-        send_ack(pending_store_ack);
-        pending_store_ack = 0;
-        store_done = false;
-    }
+    settings::poll();  // one EEPROM byte when the EEPROM is ready (3.4 ms a byte); never waits
     if (config.backend == BACKEND_HX711) {
         poll_hx711();
     } else {
