@@ -72,11 +72,13 @@ def finetune_decoder(
 
 def frozen_features(net: ShapeNet, x: torch.Tensor, settings: FinetuneSettings) -> torch.Tensor:
     """The input of the first fine-tuned decoder stage for x (B, 6): what the frozen part computes."""
+    from shapesense.models.export import InferenceForm
     from shapesense.models.meta import first_trainable_stage, trainable_names
 
     start = first_trainable_stage(net, trainable_names(net, settings.unfreeze_ratio))
+    form = InferenceForm(net.eval())  # the same function, fewer operations
     with torch.no_grad():
-        return net.eval()(x, stop=start)
+        return form.decode(form.encode(x), stop=start)
 
 
 def _frozen_copy(base: ShapeNet) -> ShapeNet:
@@ -118,7 +120,7 @@ def _with_residual(recal: NetworkAdapter, x: np.ndarray, y: np.ndarray) -> Netwo
     with torch.no_grad():
         xr = module.recalibrate(torch.from_numpy(x))
         features = module.residual_inputs(xr).numpy()  # (B, F)
-        remaining = y.reshape(len(y), -1) - module.net(module.form.encode(xr), start=0).reshape(len(y), -1).numpy()
+        remaining = y.reshape(len(y), -1) - module.form.decode(module.form.encode(xr)).reshape(len(y), -1).numpy()
     scale = features.std(axis=0)
     scale[0] = 1.0
     scale = np.where(scale < 1e-6, 1.0, scale)  # features standardised for the penalty, folded back below

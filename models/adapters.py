@@ -65,7 +65,7 @@ class NetworkAdapter(nn.Module):
         """(B, 6) normalised strains -> (B, 20, 3) mm."""
         xr = self.recalibrate(x)
         latent = self.form.encode(xr)  # (B, D)
-        points = self.net(latent, start=0)  # (B, N, 3)
+        points = self.form.decode(latent)  # (B, N, 3)
         if self.residual_features:
             features = torch.cat([torch.ones_like(xr[:, :1]), latent, quadratic_terms(xr)], dim=1)
             points = points + (features @ self.residual).view(-1, POINTS, 3)

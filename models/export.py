@@ -18,7 +18,7 @@ import io
 import warnings
 
 import torch
-from shapesense.models.network import ShapeNet
+from shapesense.models.network import Decoder, GraphAttention, ShapeNet
 from torch import nn
 from torch.nn import functional as F
 
@@ -51,9 +51,27 @@ class InferenceForm(nn.Module):
             h = enc.blocks.norm(h)
         return enc.norm(h)  # the mean over one token is the token
 
+    def decode(self, latent: torch.Tensor, stop: int | None = None) -> torch.Tensor:
+        """Latent (B, D) -> (B, N, 3) mm, as the decoder's stages in eval mode (or, with stop, the input of
+        decoder stage `stop`, as ShapeNet.forward(latent, start=0, stop=stop)).
+
+        GAT1's input is node embedding + latent, so its projection splits exactly: (E + l) W = E W + l W,
+        one (N, D) × (D, 2D) product per batch instead of one per sample (about 40 % of the decoder's work).
+        """
+        dec = self.model.decoder
+        after_gat1 = Decoder.STAGES.index("gat2")
+        if not isinstance(dec.gat1, GraphAttention) or (stop is not None and stop < after_gat1):
+            return self.model(latent, start=0, stop=stop)
+        weight = dec.gat1.weight  # (D, H1·D)
+        projected = (dec.node_embed @ weight).unsqueeze(0) + (latent @ weight).unsqueeze(1)  # (B, N, H1·D)
+        h = F.elu(dec.gat1.attend(projected) + dec.gat1.bias)
+        for stage in Decoder.STAGES[after_gat1:stop]:
+            h = dec.run_stage(stage, h)
+        return h * self.model.out_scale + self.model.out_mean if stop is None else h
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, S) -> (B, N, 3) mm."""
-        return self.model(self.encode(x), start=0)
+        return self.decode(self.encode(x))
 
 
 def export_onnx(model: nn.Module, inference_form: bool = True, sensors: int | None = None) -> bytes:

@@ -83,7 +83,11 @@ class GraphAttention(nn.Module):
 
     def aggregate(self, x: torch.Tensor) -> torch.Tensor:
         """Attention-weighted neighbour sum, before the bias: (B, N, in) -> (B, N, heads·out)."""
-        h = (x @ self.weight).view(-1, self.nodes, self.heads, self.out_dim)  # (B, N, H, F)
+        return self.attend(x @ self.weight)
+
+    def attend(self, projected: torch.Tensor) -> torch.Tensor:
+        """aggregate() from the projected node features x @ weight: (B, N, heads·out) -> (B, N, heads·out)."""
+        h = projected.view(-1, self.nodes, self.heads, self.out_dim)  # (B, N, H, F)
         src = (h * self.att_src).sum(-1)  # (B, N, H): score of j as a source
         dst = (h * self.att_dst).sum(-1)  # (B, N, H): score of i as a destination
         scores = F.leaky_relu(dst.unsqueeze(2) + src.unsqueeze(1), 0.2)  # (B, N_i, N_j, H)

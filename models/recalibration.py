@@ -18,8 +18,23 @@ from torch.func import jvp, vmap
 Net = Callable[[torch.Tensor], torch.Tensor]  # (B, 6) -> (B, 20, 3)
 
 
+FD_STEP = 1e-2  # forward-difference step in normalised input units (readings span about ±3)
+
+
 def _input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Outputs (B, 60) and their Jacobian with respect to the inputs (B, 60, 6) at x (B, 6)."""
+    """Outputs (B, 60) and their Jacobian with respect to the inputs (B, 60, 6) at x (B, 6), by forward
+    differences: one batched forward of 7 B inputs, half the cost of 6 forward-mode products. The 1e-2 step
+    keeps float32 rounding near 1e-5 and the truncation error near 1 %, which changes how fast Gauss–Newton
+    converges, not where: every step is accepted only if the exact cost falls."""
+    channels = x.shape[1]
+    steps = (torch.eye(channels, dtype=x.dtype) * FD_STEP).unsqueeze(1)  # (6, 1, 6)
+    batch = torch.cat([x.unsqueeze(0), x.unsqueeze(0) + steps]).reshape(-1, channels)  # (7 B, 6)
+    out = net(batch).reshape(channels + 1, len(x), -1)  # (7, B, 60)
+    return out[0], ((out[1:] - out[0]) / FD_STEP).permute(1, 2, 0)
+
+
+def _input_jacobian_exact(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """As _input_jacobian, by 6 batched forward-mode products (tests compare the two)."""
     basis = torch.eye(x.shape[1], dtype=x.dtype)
 
     def along(direction: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -200,3 +200,26 @@ def test_judge_rules():
     verdict, reasons = judge(6.0, None, 5.0)
     assert verdict == "FAIL" and "above the limit" in reasons[0]
     assert judge(float("nan"), None, 5.0)[0] == "FAIL"
+
+
+def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
+    from shapesense.models.export import InferenceForm
+    from shapesense.models.recalibration import _input_jacobian, _input_jacobian_exact
+
+    form = InferenceForm(base.model).eval()
+    x = torch.from_numpy(np.random.default_rng(4).normal(0, 1, (40, 6)).astype(np.float32))
+    with torch.no_grad():
+        out, approx = _input_jacobian(form, x)
+        out_exact, exact = _input_jacobian_exact(form, x)
+    assert torch.allclose(out, out_exact, atol=1e-5)
+    assert float((approx - exact).norm() / exact.norm()) < 0.05
+
+
+def test_the_inference_form_decodes_as_the_network_at_every_stage(base):
+    from shapesense.models.export import InferenceForm
+
+    form = InferenceForm(base.model).eval()
+    x = torch.from_numpy(np.random.default_rng(5).normal(0, 1, (30, 6)).astype(np.float32))
+    with torch.no_grad():
+        for stop in (None, 2, 3, 4, 5):
+            assert torch.allclose(form.decode(form.encode(x), stop=stop), base.model(x, stop=stop), atol=1e-4)

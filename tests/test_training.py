@@ -146,7 +146,7 @@ def test_adaptation_runs_the_encoder_once_and_trains_only_the_chosen_tensors(bas
     x = torch.from_numpy(loaded.norm.inputs(dataset.strain_counts[idx]))
     y = torch.from_numpy(dataset.points_mm[idx])
     calls = []
-    loaded.model.encoder.register_forward_hook(lambda *_: calls.append(1))
+    loaded.model.encoder.embed.register_forward_hook(lambda *_: calls.append(1))
     before = {n: p.detach().clone() for n, p in loaded.model.named_parameters()}
     finetune(loaded.model, x, y, AdaptConfig(steps=20))
     assert len(calls) == 1
