@@ -7,7 +7,8 @@ The example batch is 2, and tests run other batch sizes through onnxruntime.
 What is exported is the network's inference form (`InferenceForm`): the same function, written with fewer
 graph nodes. With one encoder token, self-attention over a single key is exactly its value projection
 followed by the output projection (softmax over one score is 1), so the exported encoder skips the
-query/key products, and fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
+query/key products; GAT1's projection of node embedding + latent is split into E·W (once) + latent·W (per
+sample); and fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
 a model this small: 390 nodes become 121, see
 `shapesense bench model_runtime`.
 """

@@ -2,9 +2,9 @@
 
 The recalibration x' = A x + b (A 6 × 6, b 6: 42 parameters, identity at start) is what a new patch's gains,
 cross-talk and bridge offsets change. With the network frozen, the residuals are a smooth function of the 42
-parameters, so Gauss–Newton steps converge in a few iterations where plain Adam needs hundreds: the
-network's Jacobian with respect to its 6 inputs comes from 6 batched forward-mode products (`torch.func.jvp`)
-and the parameters' Jacobian follows from it (∂out/∂A_ij = ∂out/∂x'_i · x_j).
+parameters, so Gauss–Newton steps converge in about ten iterations where plain Adam needs hundreds: the
+network's Jacobian with respect to its 6 inputs comes from forward differences (one batched forward of 7
+inputs per sample) and the parameters' Jacobian follows from it (∂out/∂A_ij = ∂out/∂x'_i · x_j).
 """
 
 from __future__ import annotations
