@@ -9,7 +9,7 @@ graph nodes. With one encoder token, self-attention over a single key is exactly
 followed by the output projection (softmax over one score is 1), so the exported encoder skips the
 query/key products; GAT1's projection of node embedding + latent is split into E·W (once) + latent·W (per
 sample); and fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
-a model this small: 390 nodes become 121, see
+a model this small: 390 nodes become 124 (121 before the GAT1 split; the shipped base was exported so), see
 `shapesense bench model_runtime`.
 """
 
