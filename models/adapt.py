@@ -105,6 +105,8 @@ def adapt_and_save(
     """
     t0 = time.perf_counter()
     base = bundle.load(base_dir)
+    if not isinstance(base.model, ShapeNet):
+        raise ValueError(f"{base_dir} is an adapted model ({base.card.get('model_id')}): adapt from a base model")
     adapt_idx, test_idx = choose_samples(data, cfg)
     train, test = data.subset(adapt_idx), data.subset(test_idx)
     test_counts = tared(test.strain_counts, base.norm, rest_counts)

@@ -145,6 +145,10 @@ def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, 
     # the installed model beats what a sceptic fits from scratch on the same samples, on held-out data
     scratch = min(v["mean_distance_mm"] for v in adaptation["from_scratch"].values())
     assert adaptation["after"]["mean_distance_mm"] < scratch
+    assert main([*common, "--samples", "170", "--out", str(tmp_path / "q"), "--base", str(tmp_path / "o")]) == 2
+    assert "adapt from a base model" in capsys.readouterr().err
+    assert main([*common, "--samples", "6", "--out", str(tmp_path / "r")]) == 2
+    assert "at least 10 samples" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: an unknown method is a usage error
         main(["adapt", "--base", str(BASE), "--data", str(data), "--out", str(tmp_path / "p"), "--method", "x"])
 
