@@ -53,8 +53,8 @@ def patches(quick: bool) -> list:
     return [builtin_array(k) for k in "bcd"] + [random_array(i, round(float(s), 2)) for i, s in enumerate(severities)]
 
 
-def _dataset(params, samples: int, seed: int) -> Dataset:
-    """A twin dataset of an array, cached on disk by its parameters."""
+def cached_dataset(params, samples: int, seed: int) -> Dataset:
+    """A twin dataset of an array, cached in bench/cache by its parameters, size, seed and physics version."""
     from shapesense.sim import dataset_gen
 
     key = f"{params.to_json()}|{samples}|{seed}|physics {dataset_gen.PHYSICS_VERSION}"
@@ -110,12 +110,12 @@ def run_benchmark(quick: bool = False) -> dict:
     no_meta = _no_meta_base(quick)
     from shapesense.sim.sensor_array import builtin_array
 
-    fresh_a = _dataset(builtin_array("a"), 1500, 99)
+    fresh_a = cached_dataset(builtin_array("a"), 1500, 99)
     base_a = _err(predict(base.model, base.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
     rng = np.random.default_rng(0)
     cases = []
     for i, params in enumerate(patches(quick)):
-        data = _dataset(params, 510 + HELD_OUT, 500 + i)
+        data = cached_dataset(params, 510 + HELD_OUT, 500 + i)
         x_all, y_all = base.norm.inputs(data.strain_counts), data.points_mm
         xt, yt = x_all[510:], y_all[510:]
         before = _err(predict(base.model, xt), yt)
@@ -191,7 +191,7 @@ def _timing(base: bundle.Bundle, quick: bool) -> dict:
     """Median times on 510 samples of c: the winner's fit alone, auto (cross-validation and fit), adapt end to end."""
     from shapesense.sim.sensor_array import builtin_array
 
-    data = _dataset(builtin_array("c"), 510 + HELD_OUT, 501)
+    data = cached_dataset(builtin_array("c"), 510 + HELD_OUT, 501)
     x, y = base.norm.inputs(data.strain_counts[:510]), data.points_mm[:510]
     repeats = 1 if quick else 3
     auto, winner_fit, record = [], [], {}

@@ -50,13 +50,13 @@ def run_benchmark(quick: bool = False) -> dict:
     bases = {name: _base(inner, data_a) for name, inner in VARIANTS.items()}
     from shapesense.sim.sensor_array import builtin_array
 
-    fresh_a = ab._dataset(builtin_array("a"), 1500, 99)
+    fresh_a = ab.cached_dataset(builtin_array("a"), 1500, 99)
     patches = ab.patches(True)[: 5 if quick else 9]
     rows: dict = {name: {"base_a": None, "arrays": {}} for name in bases}
     for name, b in bases.items():
         rows[name]["base_a"] = ab._err(predict(b.model, b.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
     for i, params in enumerate(patches):
-        data = ab._dataset(params, 510 + ab.HELD_OUT, 500 + i)
+        data = ab.cached_dataset(params, 510 + ab.HELD_OUT, 500 + i)
         for name, b in bases.items():
             x_all, y_all = b.norm.inputs(data.strain_counts), data.points_mm
             x, y, xt, yt = x_all[:SAMPLES], y_all[:SAMPLES], x_all[510:], y_all[510:]

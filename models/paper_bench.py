@@ -41,19 +41,11 @@ PAPER = {
 
 
 def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
-    """A twin dataset, cached on disk."""
-    from shapesense.sim import dataset_gen
+    """A twin dataset of a built-in array, cached on disk."""
+    from shapesense.models.adaptation_bench import cached_dataset
     from shapesense.sim.sensor_array import builtin_array
 
-    params = builtin_array(array_id)
-    key = f"{params.to_json()}|{samples}|{seed}|physics {dataset_gen.PHYSICS_VERSION}"
-    key = hashlib.sha256(key.encode()).hexdigest()[:12]
-    path = CACHE / "data" / f"{array_id}-{samples}-{seed}-{key}.npz"
-    if path.exists():
-        return Dataset.load(path)
-    data = dataset_gen.generate(params, samples, seed)
-    data.save(path)
-    return data
+    return cached_dataset(builtin_array(array_id), samples, seed)
 
 
 def _model(name: str, data: Dataset, preset_name: str, meta: bool, model_cfg: ModelConfig, lam: float = 0.01):
