@@ -119,8 +119,9 @@ def _with_residual(recal: NetworkAdapter, x: np.ndarray, y: np.ndarray) -> Netwo
     module.load_state_dict(recal.state_dict(), strict=False)
     with torch.no_grad():
         xr = module.recalibrate(torch.from_numpy(x))
-        features = module.residual_inputs(xr).numpy()  # (B, F)
-        remaining = y.reshape(len(y), -1) - module.form.decode(module.form.encode(xr)).reshape(len(y), -1).numpy()
+        latent = module.form.encode(xr)  # (B, D), once for the features and the base's prediction
+        features = module.residual_inputs(xr, latent).numpy()  # (B, F)
+        remaining = y.reshape(len(y), -1) - module.form.decode(latent).reshape(len(y), -1).numpy()
     scale = features.std(axis=0)
     scale[0] = 1.0
     scale = np.where(scale < 1e-6, 1.0, scale)  # features standardised for the penalty, folded back below

@@ -56,9 +56,10 @@ class NetworkAdapter(nn.Module):
         """(B, 6) -> (B, 6): the recalibrated input."""
         return x @ self.recal_matrix.T + self.recal_offset
 
-    def residual_inputs(self, xr: torch.Tensor) -> torch.Tensor:
-        """Features of the residual correction, from the recalibrated input: (B, 6) -> (B, 1 + 128 + 27)."""
-        latent = self.form.encode(xr)  # (B, D)
+    @staticmethod
+    def residual_inputs(xr: torch.Tensor, latent: torch.Tensor) -> torch.Tensor:
+        """Features of the residual correction: [1, latent, x'_i x'_j] from the recalibrated input (B, 6) and
+        its latent (B, D): (B, 1 + D + 21)."""
         return torch.cat([torch.ones_like(xr[:, :1]), latent, quadratic_terms(xr)], dim=1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -67,8 +68,7 @@ class NetworkAdapter(nn.Module):
         latent = self.form.encode(xr)  # (B, D)
         points = self.form.decode(latent)  # (B, N, 3)
         if self.residual_features:
-            features = torch.cat([torch.ones_like(xr[:, :1]), latent, quadratic_terms(xr)], dim=1)
-            points = points + (features @ self.residual).view(-1, POINTS, 3)
+            points = points + (self.residual_inputs(xr, latent) @ self.residual).view(-1, POINTS, 3)
         return points
 
 

@@ -21,7 +21,7 @@ Net = Callable[[torch.Tensor], torch.Tensor]  # (B, 6) -> (B, 20, 3)
 FD_STEP = 1e-2  # forward-difference step in normalised input units (readings span about ±3)
 
 
-def _input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Outputs (B, 60) and their Jacobian with respect to the inputs (B, 60, 6) at x (B, 6), by forward
     differences: one batched forward of 7 B inputs, half the cost of 6 forward-mode products. The 1e-2 step
     keeps float32 rounding near 1e-5 and the truncation error near 1 %, which changes how fast Gauss–Newton
@@ -33,8 +33,8 @@ def _input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tens
     return out[0], ((out[1:] - out[0]) / FD_STEP).permute(1, 2, 0)
 
 
-def _input_jacobian_exact(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """As _input_jacobian, by 6 batched forward-mode products (tests compare the two)."""
+def input_jacobian_exact(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """As input_jacobian, by 6 batched forward-mode products (tests compare the two)."""
     basis = torch.eye(x.shape[1], dtype=x.dtype)
 
     def along(direction: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -84,7 +84,7 @@ def fit_recalibration(
     for _ in range(iterations):
         pick = rng.permutation(len(xt))[:jacobian_samples]
         with torch.no_grad():
-            out, jac = _input_jacobian(net, xt[pick] @ a.T + b)  # (K, 60), (K, 60, 6)
+            out, jac = input_jacobian(net, xt[pick] @ a.T + b)  # (K, 60), (K, 60, 6)
         hessian, gradient = normal_equations(jac, out - yt[pick], xt[pick])
         improved = False
         for _ in range(8):
@@ -121,11 +121,6 @@ def damped_step(
     damped = hessian + damping * torch.diag(torch.diag(hessian) + 1e-9)
     step = torch.linalg.solve(damped, -gradient).float().reshape(channels, channels + 1)
     return a + step[:, :channels], b + step[:, channels]
-
-
-def input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Outputs (B, 60) and input Jacobian (B, 60, 6) of net at inputs x (B, 6)."""
-    return _input_jacobian(net, x)
 
 
 def input_gradients(net: Net, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

@@ -208,13 +208,13 @@ def test_judge_rules():
 
 def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
     from shapesense.models.export import InferenceForm
-    from shapesense.models.recalibration import _input_jacobian, _input_jacobian_exact
+    from shapesense.models.recalibration import input_jacobian, input_jacobian_exact
 
     form = InferenceForm(base.model).eval()
     x = torch.from_numpy(np.random.default_rng(4).normal(0, 1, (40, 6)).astype(np.float32))
     with torch.no_grad():
-        out, approx = _input_jacobian(form, x)
-        out_exact, exact = _input_jacobian_exact(form, x)
+        out, approx = input_jacobian(form, x)
+        out_exact, exact = input_jacobian_exact(form, x)
     assert torch.allclose(out, out_exact, atol=1e-5)
     assert float((approx - exact).norm() / exact.norm()) < 0.05
 
