@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
-from shapesense.models.adapt_methods import FinetuneSettings, finetune_decoder, fit_methods
+from shapesense.models.adapt_methods import AUTO_CANDIDATES, METHODS, FinetuneSettings, finetune_decoder, fit_methods
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
 from shapesense.models.network import ShapeNet
@@ -35,6 +35,7 @@ class AdaptConfig:
 
     method: str = "auto"  # auto, or one of adapt_methods.METHODS
     folds: int = 5  # cross-validation folds of auto
+    candidates: tuple[str, ...] | None = None  # what auto chooses among; None: adapt_methods.AUTO_CANDIDATES
     steps: int = 20
     lr: float = 0.003
     unfreeze_ratio: float = 0.3
@@ -69,7 +70,11 @@ def fit(base: ShapeNet, x: np.ndarray, y: np.ndarray, cfg: AdaptConfig) -> tuple
     """The adapted module for normalised x (B, 6), y (B, 20, 3) mm by cfg.method, and how it was chosen."""
     torch.backends.mha.set_fastpath_enabled(False)
     if cfg.method == "auto":
-        return select_and_fit(base, x, y, folds=cfg.folds, seed=cfg.seed, settings=settings_of(cfg))
+        candidates = cfg.candidates or AUTO_CANDIDATES
+        unknown = [n for n in candidates if n not in METHODS]
+        if unknown or len(candidates) < 2:
+            raise ValueError(f"auto needs two or more candidates from {', '.join(METHODS)}, got {','.join(candidates)}")
+        return select_and_fit(base, x, y, tuple(candidates), folds=cfg.folds, seed=cfg.seed, settings=settings_of(cfg))
     module = fit_methods([cfg.method], base, x, y, settings_of(cfg), cfg.seed)[cfg.method]
     return module, {"method": cfg.method, "winner": cfg.method, "why": "chosen with --method"}
 

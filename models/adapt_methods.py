@@ -8,7 +8,7 @@
 | `recal+residual` | the recalibration, then a ridge fit of the remaining error on the base's latent and |
 |   | the recalibrated inputs' quadratic terms (alpha by leave-one-out) |
 | `ridge` | from scratch: ridge regression on quadratic features (alpha by leave-one-out) |
-| `mlp` | from scratch: a 6-64-64-60 MLP, 300 full-batch Adam steps at lr 0.006 |
+| `mlp` | from scratch: a 6-64-64-60 MLP, 150 full-batch Adam steps at lr 0.01, MSE |
 
 All take normalised inputs x (B, 6) float32 and points y (B, 20, 3) mm. `fit_methods` fits several at once
 and shares the recalibration between the methods that start from it.
@@ -22,11 +22,16 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from shapesense.models.adapters import NetworkAdapter, QuadraticRidge, ScratchMLP, quadratic_features
-from shapesense.models.network import ShapeNet, curvature_term, shape_loss
+from shapesense.models.network import ShapeNet, shape_loss
 from shapesense.models.recalibration import fit_recalibration, ridge_loo
 from torch import nn
 
 METHODS = ("paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp")
+# What `auto` cross-validates. `paper` and `recal+decoder` stay methods (`--method`) but not candidates:
+# over 23 twin patches × 50/170/510 samples (bench/results/adaptation.json of 2026-12) `paper` was never
+# the best on held-out data and `recal+decoder` never beat `recal+residual` at 170 or 510 samples, while
+# their blends won selection by chance at 50 samples (10 % regret) and their fine-tunes cost 0.9 s of auto.
+AUTO_CANDIDATES = ("recal", "recal+residual", "ridge", "mlp")
 FROM_SCRATCH = ("ridge", "mlp")
 RIDGE_ALPHAS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
 RESIDUAL_ALPHAS = (3e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
@@ -141,13 +146,13 @@ def fit_ridge(x: np.ndarray, y: np.ndarray) -> QuadraticRidge:
     return module
 
 
-def fit_mlp(x: np.ndarray, y: np.ndarray, steps: int = 300, lr: float = 6e-3, seed: int = 0) -> ScratchMLP:
+def fit_mlp(x: np.ndarray, y: np.ndarray, steps: int = 150, lr: float = 1e-2, seed: int = 0) -> ScratchMLP:
     """A 6-64-64-60 MLP from scratch, full-batch Adam (weight decay 1e-4)."""
     return fit_mlps(x[None], y[None], np.ones((1, len(x)), bool), steps, lr, seed)[0]
 
 
 def fit_mlps(
-    x: np.ndarray, y: np.ndarray, masks: np.ndarray, steps: int = 300, lr: float = 6e-3, seed: int = 0
+    x: np.ndarray, y: np.ndarray, masks: np.ndarray, steps: int = 150, lr: float = 1e-2, seed: int = 0
 ) -> list[ScratchMLP]:
     """M independent MLPs trained side by side (one Adam over stacked weights: the same as M separate runs).
 
@@ -176,9 +181,9 @@ def fit_mlps(
         h = torch.nn.functional.gelu(torch.baddbmm(biases[0], xt, weights[0]))  # (M, B, H)
         h = torch.nn.functional.gelu(torch.baddbmm(biases[1], h, weights[1]))
         pred = torch.baddbmm(biases[2], h, weights[2]) * scale + mean  # (M, B, 60)
+        # plain MSE: the paper's curvature term made these MLPs no better on held-out data and cost a third
         mse = (((pred - yt) ** 2).mean(dim=2) * masks_t).sum(dim=1) / counts  # (M,)
-        curvature = (curvature_term(pred.reshape(-1, 20, 3)).view(masks_t.shape) * masks_t).sum(dim=1) / counts
-        (mse + 0.01 * curvature).sum().backward()
+        mse.sum().backward()
         optimiser.step()
     with torch.no_grad():
         for m, mod in enumerate(modules):

@@ -95,6 +95,11 @@ def configure_adapt(parser: argparse.ArgumentParser) -> None:
         " fine-tuning (models/MODEL.md)",
     )
     parser.add_argument("--folds", type=int, default=5, help="cross-validation folds of --method auto")
+    parser.add_argument(
+        "--candidates",
+        help="comma-separated methods --method auto chooses among (default: recal,recal+residual,ridge,mlp;"
+        " paper and recal+decoder can be added)",
+    )
     parser.add_argument("--unfreeze", type=float, default=0.3, help="fraction of decoder tensors trained (paper)")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--lr", type=float, default=0.003)
@@ -114,6 +119,7 @@ def run_adapt(args: argparse.Namespace) -> int:
     cfg = AdaptConfig(
         method=args.method,
         folds=args.folds,
+        candidates=tuple(args.candidates.split(",")) if args.candidates else None,
         steps=args.steps,
         lr=args.lr,
         unfreeze_ratio=args.unfreeze,

@@ -152,7 +152,7 @@ def ridge_loo(features: np.ndarray, target: np.ndarray, alphas: tuple[float, ...
         penalty[0, 0] = 0.0
         inverse = np.linalg.inv(gram + penalty)
         weights = inverse @ cross
-        leverage = np.einsum("ij,jk,ik->i", f, inverse, f)
+        leverage = ((f @ inverse) * f).sum(axis=1)  # (B,) diag of the hat matrix
         loo = (t - f @ weights) / np.maximum(1.0 - leverage, 1e-6)[:, None]
         error = float((loo**2).mean())
         if error < best[0]:

@@ -16,7 +16,14 @@ import time
 
 import numpy as np
 import torch
-from shapesense.models.adapt_methods import METHODS, FinetuneSettings, fit_methods, fit_mlps, frozen_features, predict
+from shapesense.models.adapt_methods import (
+    AUTO_CANDIDATES,
+    FinetuneSettings,
+    fit_methods,
+    fit_mlps,
+    frozen_features,
+    predict,
+)
 from shapesense.models.adapters import Blend
 from shapesense.models.export import InferenceForm
 from shapesense.models.network import ShapeNet
@@ -51,7 +58,7 @@ def cross_validate(
     base: ShapeNet,
     x: np.ndarray,
     y: np.ndarray,
-    candidates: tuple[str, ...] = METHODS,
+    candidates: tuple[str, ...] = AUTO_CANDIDATES,
     folds: int = 5,
     seed: int = 0,
     settings: FinetuneSettings | None = None,
@@ -186,7 +193,7 @@ def select_and_fit(
     base: ShapeNet,
     x: np.ndarray,
     y: np.ndarray,
-    candidates: tuple[str, ...] = METHODS,
+    candidates: tuple[str, ...] = AUTO_CANDIDATES,
     folds: int = 5,
     seed: int = 0,
     settings: FinetuneSettings | None = None,

@@ -11,7 +11,7 @@ import torch
 from shapesense.main import main
 from shapesense.models import bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
-from shapesense.models.adapt_methods import METHODS, fit_methods, predict
+from shapesense.models.adapt_methods import AUTO_CANDIDATES, METHODS, fit_methods, predict
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import OnnxModel, metrics_of
 from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
@@ -80,7 +80,7 @@ def test_cross_validation_picks_a_from_scratch_fit_when_the_base_has_nothing_to_
     module, record = select_and_fit(base.model, x, y)
     assert record["winner"] == "ridge" or (parse_blend(record["winner"]) or ("",))[:2].count("ridge") == 1
     assert record["candidates"]["ridge"]["mean_mm"] < 0.5 * record["candidates"]["recal"]["mean_mm"]
-    assert set(record["candidates"]) == set(METHODS)
+    assert set(record["candidates"]) == set(AUTO_CANDIDATES)
     assert _error(predict(module, x), y) < 0.05
 
 
@@ -90,7 +90,7 @@ def test_cross_validation_picks_the_recalibration_when_the_patch_is_the_base_beh
     y = predict(base.model, x_true)
     mix = np.eye(6) + 0.3 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))
     x_seen = (x_true @ np.linalg.inv(mix).T).astype(np.float32)
-    scores, _ = cross_validate(base.model, x_seen, y, folds=5)
+    scores, _ = cross_validate(base.model, x_seen, y, METHODS, folds=5)  # every method, paper's included
     best = min(("paper", "recal", "ridge", "mlp"), key=lambda n: scores[n]["mean_mm"])
     assert best == "recal"
     assert scores["recal"]["mean_mm"] < 0.25 * scores["mlp"]["mean_mm"]
@@ -139,7 +139,7 @@ def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, 
     adaptation = card["metrics"]["adaptation"]
     selection = adaptation["selection"]
     assert adaptation["method"] == "auto" and selection["winner"] == adaptation["installed"]
-    assert set(selection["candidates"]) == set(METHODS)
+    assert set(selection["candidates"]) == set(AUTO_CANDIDATES)
     assert all({"mean_mm", "std_mm"} <= set(v) for v in selection["candidates"].values())
     assert "cross-validated" in selection["why"]
     # the installed model beats what a sceptic fits from scratch on the same samples, on held-out data
@@ -149,6 +149,12 @@ def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, 
     assert "adapt from a base model" in capsys.readouterr().err
     assert main([*common, "--samples", "6", "--out", str(tmp_path / "r")]) == 2
     assert "at least 10 samples" in capsys.readouterr().err
+    chosen = ["--samples", "60", "--candidates", "paper,recal", "--out", str(tmp_path / "s")]
+    assert main([*common, *chosen]) == 0  # the paper's method can be put back among the candidates
+    card = json.loads((tmp_path / "s" / "card.json").read_text())
+    assert set(card["metrics"]["adaptation"]["selection"]["candidates"]) == {"paper", "recal"}
+    assert main([*common, "--samples", "60", "--candidates", "recal,bogus", "--out", str(tmp_path / "t")]) == 2
+    assert "bogus" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: an unknown method is a usage error
         main(["adapt", "--base", str(BASE), "--data", str(data), "--out", str(tmp_path / "p"), "--method", "x"])
 
