@@ -48,6 +48,7 @@ class SimRun:
     wire: bytes
     stats: dict
     readouts: list[tuple[float, int, int]]  # (time_us, chip, value) for every value the chips shifted out
+    conversions: list[tuple[float, int, int, int]] = field(default_factory=list)  # (time_us, chip, index, value)
     messages: list = field(default_factory=list)
     decoder: protocol.FrameDecoder = field(default_factory=protocol.FrameDecoder)
 
@@ -58,6 +59,49 @@ class SimRun:
     def of_type(self, kind: type) -> list:
         """The decoded messages of one class, in order."""
         return [m for m in self.messages if isinstance(m, kind)]
+
+    def wrong_values(self, chips: range = range(6)) -> list[tuple[int, int]]:
+        """(sequence, chip) of every fresh reading that is not a new conversion of that chip: each chip's
+        fresh readings must be its converted values in order, each one at most once (a subsequence)."""
+        converted: dict[int, list[int]] = {c: [] for c in chips}
+        for _, chip, _, value in self.conversions:
+            if chip in converted:
+                converted[chip].append(value)
+        position = dict.fromkeys(chips, 0)
+        wrong = []
+        for sample in self.samples():
+            for chip in chips:
+                if not sample.fresh_mask & (1 << chip):
+                    continue
+                values, start = converted[chip], position[chip]
+                try:
+                    position[chip] = values.index(sample.readings[chip], start) + 1
+                except ValueError:
+                    wrong.append((sample.sequence, chip))
+        return wrong
+
+
+@dataclass
+class ChipFaults:
+    """Line faults of the emulated HX711s, as (chip, simulated time s) pairs, and each chip's oscillator."""
+
+    spread: list[float] | None = None  # chip c at rate × (1 + spread[c])
+    phase_us: list[float] | None = None  # chip c's first conversion
+    alive: list[tuple[int, float]] = field(default_factory=list)  # reconnects (after `dead`)
+    stuck_low: list[tuple[int, float]] = field(default_factory=list)
+    release: list[tuple[int, float]] = field(default_factory=list)
+
+    def options(self) -> list[str]:
+        """The harness's command-line options."""
+        args = []
+        if self.spread is not None:
+            args += ["--spread", ",".join(f"{v:.6f}" for v in self.spread)]
+        if self.phase_us is not None:
+            args += ["--phase", ",".join(f"{v:.1f}" for v in self.phase_us)]
+        for flag, events in (("--alive", self.alive), ("--stuck-low", self.stuck_low), ("--release", self.release)):
+            for chip, t in events:
+                args += [flag, f"{chip}:{t}"]
+        return args
 
 
 def _options(
@@ -85,7 +129,15 @@ def _options(
     return args
 
 
-def run_for(
+def run_for(seconds: float, *, timeout_s: float = 600, **options) -> SimRun:
+    """Simulates ``seconds`` of the board and returns its UART stream, decoded, with the harness's stats.
+
+    options: those of `start_run` (rate_hz, injections, reset_at, dead, adc_mv, values, eeprom, chips).
+    """
+    return start_run(seconds, **options).result(timeout_s)
+
+
+def start_run(
     seconds: float,
     *,
     rate_hz: float = 80,
@@ -95,39 +147,59 @@ def run_for(
     adc_mv: list[int] | None = None,
     values: list[list[int]] | None = None,
     eeprom: Path | None = None,
-    timeout_s: float = 600,
-) -> SimRun:
-    """Simulates ``seconds`` of the board and returns its UART stream, decoded, with the harness's stats."""
+    chips: ChipFaults | None = None,
+) -> RunningSim:
+    """Starts a fixed-time simulation in the background (e.g. a soak beside other tests); see `run_for`."""
     build()
-    with tempfile.TemporaryDirectory(prefix="shapesense-sim-") as tmp:
-        tmp_path = Path(tmp)
-        values_file = None
-        if values:
-            values_file = tmp_path / "values.txt"
-            values_file.write_text("".join(" ".join(str(int(v)) for v in row) + "\n" for row in values))
-        args = [
-            str(HARNESS),
-            "--elf",
-            str(ELF),
-            "--seconds",
-            str(seconds),
-            "--out",
-            str(tmp_path / "uart.bin"),
-        ]
-        args += ["--stats", str(tmp_path / "stats.json"), "--readout-log", str(tmp_path / "readouts.txt")]
-        args += _options(rate_hz, list(injections), list(reset_at), dead or {}, adc_mv, values_file, eeprom)
-        result = subprocess.run(args, capture_output=True, text=True, timeout=timeout_s)
-        if result.returncode:
-            raise RuntimeError(f"simavr harness failed ({result.returncode}): {result.stderr.strip()}")
-        wire = (tmp_path / "uart.bin").read_bytes()
-        stats = json.loads((tmp_path / "stats.json").read_text())
-        readouts = []
-        for line in (tmp_path / "readouts.txt").read_text().splitlines():
-            t, chip, value = line.split()
-            readouts.append((float(t), int(chip), int(value)))
-    run = SimRun(wire, stats, readouts)
-    run.messages = [m for m in run.decoder.feed(wire) if not isinstance(m, protocol.FrameError)]
-    return run
+    tmp = tempfile.TemporaryDirectory(prefix="shapesense-sim-")
+    tmp_path = Path(tmp.name)
+    values_file = None
+    if values:
+        values_file = tmp_path / "values.txt"
+        values_file.write_text("".join(" ".join(str(int(v)) for v in row) + "\n" for row in values))
+    args = [str(HARNESS), "--elf", str(ELF), "--seconds", str(seconds), "--out", str(tmp_path / "uart.bin")]
+    args += ["--stats", str(tmp_path / "stats.json"), "--readout-log", str(tmp_path / "readouts.txt")]
+    args += ["--conversion-log", str(tmp_path / "conversions.txt")]
+    args += _options(rate_hz, list(injections), list(reset_at), dead or {}, adc_mv, values_file, eeprom)
+    args += chips.options() if chips else []
+    process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    return RunningSim(process, tmp)
+
+
+@dataclass
+class RunningSim:
+    """A fixed-time simulation running in the background."""
+
+    process: subprocess.Popen
+    tmp: tempfile.TemporaryDirectory
+
+    def result(self, timeout_s: float = 600) -> SimRun:
+        """Waits for the simulation to end and decodes what it produced."""
+        try:
+            _, stderr = self.process.communicate(timeout=timeout_s)
+            if self.process.returncode:
+                raise RuntimeError(f"simavr harness failed ({self.process.returncode}): {stderr.strip()}")
+            tmp_path = Path(self.tmp.name)
+            wire = (tmp_path / "uart.bin").read_bytes()
+            stats = json.loads((tmp_path / "stats.json").read_text())
+            readouts = [_parse(line, (float, int, int)) for line in _lines(tmp_path / "readouts.txt")]
+            conversions = [_parse(line, (float, int, int, int)) for line in _lines(tmp_path / "conversions.txt")]
+        finally:
+            if self.process.poll() is None:
+                self.process.kill()
+                self.process.wait()
+            self.tmp.cleanup()
+        run = SimRun(wire, stats, readouts, conversions)
+        run.messages = [m for m in run.decoder.feed(wire) if not isinstance(m, protocol.FrameError)]
+        return run
+
+
+def _lines(path: Path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+def _parse(line: str, types: tuple) -> tuple:
+    return tuple(kind(field) for kind, field in zip(types, line.split(), strict=True))
 
 
 class SimulatedBoard:

@@ -7,7 +7,7 @@
 
 #define POWERDOWN_US 60
 #define SETTLING_PERIODS 4
-#define BURST_GAP_US 50
+#define READ_EDGES 25  // channel A, gain 128
 
 typedef struct {
     hx711_bank_t* bank;
@@ -15,26 +15,58 @@ typedef struct {
 } chip_ref_t;
 static chip_ref_t refs[HX711_CHIPS];
 
-static void set_dout(hx711_bank_t* b, int c, int level) { avr_raise_irq(b->dout[c], level ? 1 : 0); }
+static void drive(hx711_bank_t* b, int c, int level) {
+    b->chip[c].level = level;
+    avr_raise_irq(b->dout[c], (level && !b->chip[c].stuck_low) ? 1 : 0);
+}
+
+static double now_us(avr_t* avr) { return avr_cycles_to_nsec(avr, avr->cycle) / 1000.0; }
+
+// A value converted at the wrong input or gain: what the chip would really output is another number.
+static int32_t wrong_setting(int32_t v) {
+    int32_t w = (v / 4) ^ 0x2A5;
+    return w & 0x800000 ? (w | ~0xFFFFFF) : (w & 0xFFFFFF);
+}
 
 static avr_cycle_count_t convert(avr_t* avr, avr_cycle_count_t when, void* param) {
-    (void)avr;
     chip_ref_t* ref = param;
     hx711_bank_t* b = ref->bank;
-    int c = ref->chip;
-    if (b->powered_down) return 0;  // restarted by the PD_SCK falling edge
-    if (!b->chip[c].dead) {
-        if (b->chip[c].in_read) {
-            b->chip[c].skipped++;
-        } else {
-            if (b->chip[c].ready) b->chip[c].overwritten++;
-            b->chip[c].value = b->value_fn(c, b->chip[c].conversions, b->value_param);
-            b->chip[c].ready = 1;
-            set_dout(b, c, 0);
-        }
-        b->chip[c].conversions++;
+    hx711_chip_t* chip = &b->chip[ref->chip];
+    if (b->powered_down || chip->dead) return 0;  // restarted on power-up or reconnection
+    int32_t truth = b->value_fn(ref->chip, chip->conversions, b->value_param);
+    if (b->conversion_log) {
+        fprintf(b->conversion_log, "%.3f %d %llu %d\n", now_us(avr), ref->chip, (unsigned long long)chip->conversions,
+                truth);
     }
-    return when + b->chip[c].period;
+    chip->conversions++;
+    if (chip->bits > 0) {  // in the middle of a read: this conversion is lost
+        chip->skipped++;
+        return when + chip->period;
+    }
+    if (chip->edges) {  // the edges since the last data-ready chose this conversion's input and gain
+        if (chip->edges > READ_EDGES) chip->overclocked++;
+        chip->gain_ok = chip->edges == READ_EDGES;
+        chip->edges = 0;
+    }
+    if (!chip->gain_ok) chip->wrong_gain++;
+    if (chip->ready) chip->overwritten++;
+    chip->value = chip->gain_ok ? truth : wrong_setting(truth);
+    chip->ready = 1;
+    drive(b, ref->chip, 0);
+    return when + chip->period;
+}
+
+static void reset_chip(hx711_bank_t* b, int c) {
+    hx711_chip_t* chip = &b->chip[c];
+    chip->ready = chip->bits = chip->edges = 0;
+    chip->gain_ok = 1;  // power-on default: channel A, gain 128
+    drive(b, c, 1);
+}
+
+static void start_conversion(hx711_bank_t* b, int c, int settling) {
+    avr_cycle_timer_cancel(b->avr, convert, &refs[c]);
+    avr_cycle_count_t first = settling ? SETTLING_PERIODS * b->chip[c].period : b->chip[c].phase;
+    avr_cycle_timer_register(b->avr, first ? first : 1, convert, &refs[c]);
 }
 
 static avr_cycle_count_t powerdown_check(avr_t* avr, avr_cycle_count_t when, void* param) {
@@ -45,19 +77,31 @@ static avr_cycle_count_t powerdown_check(avr_t* avr, avr_cycle_count_t when, voi
         b->powered_down = 1;
         b->powerdowns++;
         for (int c = 0; c < HX711_CHIPS; ++c) {
-            b->chip[c].ready = b->chip[c].in_read = b->chip[c].bits = 0;
-            set_dout(b, c, 1);
+            reset_chip(b, c);
             avr_cycle_timer_cancel(b->avr, convert, &refs[c]);
         }
     }
     return 0;
 }
 
-static void start_conversions(hx711_bank_t* b, int settling) {
-    for (int c = 0; c < HX711_CHIPS; ++c) {
-        avr_cycle_timer_cancel(b->avr, convert, &refs[c]);
-        avr_cycle_count_t first = b->chip[c].phase + (settling ? SETTLING_PERIODS * b->chip[c].period : 0);
-        avr_cycle_timer_register(b->avr, first ? first : 1, convert, &refs[c]);
+static void rising_edge(hx711_bank_t* b, int c) {
+    hx711_chip_t* chip = &b->chip[c];
+    if (chip->dead) return;
+    chip->edges++;
+    if (!chip->ready) {  // after the read, or converting: a gain-select edge, nothing shifts
+        chip->busy_edges++;
+        return;
+    }
+    int k = ++chip->bits;
+    if (k <= 24) {
+        drive(b, c, (chip->value >> (24 - k)) & 1);
+        if (k == 24) {
+            chip->readouts++;
+            if (b->readout_log) fprintf(b->readout_log, "%.3f %d %d\n", now_us(b->avr), c, chip->value);
+        }
+    } else {  // the 25th edge: DOUT high until the next conversion
+        chip->ready = chip->bits = 0;
+        drive(b, c, 1);
     }
 }
 
@@ -71,41 +115,23 @@ static void sck_changed(avr_irq_t* irq, uint32_t value, void* param) {
         b->pulses++;
         avr_cycle_timer_register_usec(avr, POWERDOWN_US, powerdown_check, b);
         if (b->powered_down) return;
-        // A burst starts after PD_SCK was low for BURST_GAP_US; only chips ready then take part.
-        int new_burst = avr->cycle - b->sck_fall > avr_usec_to_cycles(avr, BURST_GAP_US);
-        for (int c = 0; c < HX711_CHIPS; ++c) {
-            if (new_burst && !b->chip[c].in_read) b->chip[c].in_burst = b->chip[c].ready;
-            if (!b->chip[c].ready || b->chip[c].dead || !b->chip[c].in_burst) continue;
-            b->chip[c].in_read = 1;
-            int k = ++b->chip[c].bits;
-            if (k <= 24) {
-                set_dout(b, c, (b->chip[c].value >> (24 - k)) & 1);
-                if (k == 24) {
-                    b->chip[c].readouts++;
-                    if (b->readout_log) {
-                        fprintf(b->readout_log, "%.3f %d %d\n", avr_cycles_to_nsec(avr, avr->cycle) / 1000.0, c,
-                                b->chip[c].value);
-                    }
-                }
-            } else {  // 25th pulse: done, DOUT high until the next conversion
-                b->chip[c].ready = b->chip[c].in_read = b->chip[c].bits = 0;
-                set_dout(b, c, 1);
-            }
-        }
+        for (int c = 0; c < HX711_CHIPS; ++c) rising_edge(b, c);
     } else if (!value && b->sck_high) {
         b->sck_high = 0;
-        b->sck_fall = avr->cycle;
         avr_cycle_timer_cancel(avr, powerdown_check, b);
         avr_cycle_count_t high = avr->cycle - b->sck_rise;
         if (high > b->max_high_cycles) b->max_high_cycles = high;
         if (b->powered_down) {
             b->powered_down = 0;
-            start_conversions(b, 1);
+            for (int c = 0; c < HX711_CHIPS; ++c) {
+                if (!b->chip[c].dead) start_conversion(b, c, 1);
+            }
         }
     }
 }
 
-void hx711_init(hx711_bank_t* b, avr_t* avr, double rate_hz, hx711_value_fn fn, void* param) {
+void hx711_init(hx711_bank_t* b, avr_t* avr, double rate_hz, const double* spread, const double* phase_us,
+                hx711_value_fn fn, void* param) {
     b->avr = avr;
     b->rate_hz = rate_hz;
     b->value_fn = fn;
@@ -114,30 +140,39 @@ void hx711_init(hx711_bank_t* b, avr_t* avr, double rate_hz, hx711_value_fn fn, 
         refs[c].bank = b;
         refs[c].chip = c;
         b->dout[c] = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2 + c);
-        b->chip[c].period = avr_usec_to_cycles(avr, (uint32_t)(1e6 / rate_hz));
-        b->chip[c].phase = b->chip[c].period / 3 + avr_usec_to_cycles(avr, 150 * c);  // chips are not in step
-        set_dout(b, c, 1);
+        double rate = rate_hz * (1.0 + (spread ? spread[c] : 0.0));
+        b->chip[c].period = (avr_cycle_count_t)(avr->frequency / rate + 0.5);
+        b->chip[c].phase = phase_us ? avr_usec_to_cycles(avr, (uint32_t)phase_us[c])
+                                    : b->chip[c].period / 3 + avr_usec_to_cycles(avr, 150 * c);
+        reset_chip(b, c);
     }
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 0), sck_changed, b);
-    start_conversions(b, 0);
+    for (int c = 0; c < HX711_CHIPS; ++c) start_conversion(b, c, 0);
 }
 
 void hx711_restart(hx711_bank_t* b) {
     b->sck_high = 0;
     b->powered_down = 0;
     for (int c = 0; c < HX711_CHIPS; ++c) {
-        b->chip[c].ready = b->chip[c].in_read = b->chip[c].bits = 0;
-        set_dout(b, c, 1);
+        reset_chip(b, c);
+        if (!b->chip[c].dead) start_conversion(b, c, 0);
     }
-    start_conversions(b, 0);
 }
 
-void hx711_set_dead(hx711_bank_t* b, int chip, int dead) {
-    b->chip[chip].dead = dead;
+void hx711_set_dead(hx711_bank_t* b, int c, int dead) {
+    if (dead == b->chip[c].dead) return;
+    b->chip[c].dead = dead;
+    reset_chip(b, c);  // disconnected: the pull-up; reconnected: a fresh power-up
     if (dead) {
-        b->chip[chip].ready = b->chip[chip].in_read = b->chip[chip].bits = 0;
-        set_dout(b, chip, 1);
+        avr_cycle_timer_cancel(b->avr, convert, &refs[c]);
+    } else if (!b->powered_down) {
+        start_conversion(b, c, 1);
     }
+}
+
+void hx711_set_stuck_low(hx711_bank_t* b, int c, int stuck) {
+    b->chip[c].stuck_low = stuck;
+    drive(b, c, b->chip[c].level);
 }
 
 double hx711_max_high_us(const hx711_bank_t* b) { return avr_cycles_to_nsec(b->avr, b->max_high_cycles) / 1000.0; }

@@ -9,14 +9,19 @@
 //   --rate HZ            HX711 output rate (10 or 80; default 80)
 //   --values FILE        lines of six integers, one line per conversion (cycled); default: a hash
 //   --readout-log FILE   every value the chips shifted out: "time_us chip value"
+//   --conversion-log FILE  every conversion: "time_us chip index value" (the value it should have)
+//   --spread F0,..,F5    chip c runs at rate × (1 + Fc) (its own oscillator; default all 0)
+//   --phase US0,..,US5   chip c's first conversion at USc microseconds (default staggered)
 //   --eeprom FILE        EEPROM image, loaded if present and saved at exit (power-off persistence)
 //   --inject T:HEX       send bytes to the firmware at simulated time T s (repeatable)
 //   --reset-at T         external reset at T s (EEPROM survives, as on the chip)
-//   --dead C:T           chip C stops answering at T s (repeatable)
+//   --dead C:T           chip C stops answering (DOUT stuck high) at T s (repeatable)
+//   --alive C:T          chip C reconnects at T s (a power-up: 4 periods of settling)
+//   --stuck-low C:T      chip C's DOUT is shorted low at T s;  --release C:T  released at T s
 //   --adc MV,MV,..       millivolts on A0..A5 (default 2500 each)
 //   --stats FILE         JSON: PD_SCK high time, pulses, power-downs, per-chip counters
 //   --control            read commands from stdin: "V v0 .. v5" chip values, "A mv0 .. mv5" analog
-//                        inputs, "DEAD c", "ALIVE c", "RESET"
+//                        inputs, "DEAD c", "ALIVE c", "STUCK c", "RELEASE c", "RESET"
 #include <errno.h>
 #include <fcntl.h>
 #include <getopt.h>
@@ -41,7 +46,7 @@
 #define MAX_EVENTS 64
 #define EEPROM_BYTES 1024
 
-typedef enum { EV_INJECT, EV_RESET, EV_DEAD } event_kind_t;
+typedef enum { EV_INJECT, EV_RESET, EV_DEAD, EV_ALIVE, EV_STUCK, EV_RELEASE } event_kind_t;
 typedef struct {
     double at_s;
     event_kind_t kind;
@@ -159,7 +164,8 @@ static void run_events(void) {
         e->done = 1;
         if (e->kind == EV_INJECT) queue_input(e->bytes, e->length);
         if (e->kind == EV_RESET) do_reset();
-        if (e->kind == EV_DEAD) hx711_set_dead(&bank, e->chip, 1);
+        if (e->kind == EV_DEAD || e->kind == EV_ALIVE) hx711_set_dead(&bank, e->chip, e->kind == EV_DEAD);
+        if (e->kind == EV_STUCK || e->kind == EV_RELEASE) hx711_set_stuck_low(&bank, e->chip, e->kind == EV_STUCK);
     }
 }
 
@@ -175,6 +181,10 @@ static void control_line(char* line) {
         hx711_set_dead(&bank, c, 1);
     } else if (sscanf(line, "ALIVE %d", &c) == 1 && c >= 0 && c < HX711_CHIPS) {
         hx711_set_dead(&bank, c, 0);
+    } else if (sscanf(line, "STUCK %d", &c) == 1 && c >= 0 && c < HX711_CHIPS) {
+        hx711_set_stuck_low(&bank, c, 1);
+    } else if (sscanf(line, "RELEASE %d", &c) == 1 && c >= 0 && c < HX711_CHIPS) {
+        hx711_set_stuck_low(&bank, c, 0);
     } else if (strncmp(line, "RESET", 5) == 0) {
         do_reset();
     }
@@ -248,13 +258,29 @@ static void write_stats(const char* path) {
             sim_seconds(), (unsigned long long)uart_bytes, hx711_max_high_us(&bank),
             (unsigned long long)bank.pulses, (unsigned long long)bank.powerdowns, bank.rate_hz);
     for (int c = 0; c < HX711_CHIPS; ++c) {
-        fprintf(f, "%s{\"conversions\": %llu, \"readouts\": %llu, \"overwritten\": %llu, \"skipped\": %llu}",
-                c ? ", " : "", (unsigned long long)bank.chip[c].conversions,
-                (unsigned long long)bank.chip[c].readouts, (unsigned long long)bank.chip[c].overwritten,
-                (unsigned long long)bank.chip[c].skipped);
+        const hx711_chip_t* k = &bank.chip[c];
+        fprintf(f,
+                "%s{\"conversions\": %llu, \"readouts\": %llu, \"overwritten\": %llu, \"skipped\": %llu, "
+                "\"overclocked\": %llu, \"wrong_gain\": %llu, \"busy_edges\": %llu, \"period_us\": %.3f}",
+                c ? ", " : "", (unsigned long long)k->conversions, (unsigned long long)k->readouts,
+                (unsigned long long)k->overwritten, (unsigned long long)k->skipped, (unsigned long long)k->overclocked,
+                (unsigned long long)k->wrong_gain, (unsigned long long)k->busy_edges,
+                avr_cycles_to_nsec(avr, k->period) / 1000.0);
     }
     fprintf(f, "]}\n");
     fclose(f);
+}
+
+static int parse_list(const char* text, double* out) {
+    int n = 0;
+    char* end;
+    while (n < HX711_CHIPS) {
+        out[n++] = strtod(text, &end);
+        if (end == text) return -1;
+        if (*end != ',') break;
+        text = end + 1;
+    }
+    return n;
 }
 
 static int parse_hex(const char* hex, uint8_t* out, int max) {
@@ -270,13 +296,16 @@ static int parse_hex(const char* hex, uint8_t* out, int max) {
 
 int main(int argc, char** argv) {
     const char *elf_path = NULL, *out_path = NULL, *pty_link = NULL, *eeprom_path = NULL, *stats_path = NULL;
-    const char* readout_path = NULL;
-    double seconds = 0, rate = 80;
+    const char *readout_path = NULL, *conversion_path = NULL;
+    double seconds = 0, rate = 80, spread[HX711_CHIPS] = {0}, phase[HX711_CHIPS] = {0};
+    int have_phase = 0;
     static struct option options[] = {
         {"elf", 1, 0, 'e'},    {"seconds", 1, 0, 's'}, {"out", 1, 0, 'o'},         {"pty", 1, 0, 'p'},
         {"rate", 1, 0, 'r'},   {"values", 1, 0, 'v'},  {"readout-log", 1, 0, 'l'}, {"eeprom", 1, 0, 'E'},
         {"inject", 1, 0, 'i'}, {"reset-at", 1, 0, 'R'}, {"dead", 1, 0, 'd'},       {"adc", 1, 0, 'a'},
-        {"stats", 1, 0, 'S'},  {"control", 0, 0, 'c'}, {0, 0, 0, 0}};
+        {"stats", 1, 0, 'S'},  {"control", 0, 0, 'c'}, {"conversion-log", 1, 0, 'C'}, {"spread", 1, 0, 'f'},
+        {"phase", 1, 0, 'P'},  {"alive", 1, 0, 'A'},   {"stuck-low", 1, 0, 'L'}, {"release", 1, 0, 'u'},
+        {0, 0, 0, 0}};
     int opt;
     while ((opt = getopt_long(argc, argv, "", options, NULL)) != -1) {
         event_t* e = &events[event_count];
@@ -292,6 +321,14 @@ int main(int argc, char** argv) {
             case 'E': eeprom_path = optarg; break;
             case 'S': stats_path = optarg; break;
             case 'c': control_mode = 1; break;
+            case 'C': conversion_path = optarg; break;
+            case 'f':
+                if (parse_list(optarg, spread) != HX711_CHIPS) goto usage;
+                break;
+            case 'P':
+                if (parse_list(optarg, phase) != HX711_CHIPS) goto usage;
+                have_phase = 1;
+                break;
             case 'a':
                 sscanf(optarg, "%d,%d,%d,%d,%d,%d", &adc_mv[0], &adc_mv[1], &adc_mv[2], &adc_mv[3], &adc_mv[4], &adc_mv[5]);
                 break;
@@ -305,8 +342,13 @@ int main(int argc, char** argv) {
                 e->at_s = atof(optarg), e->kind = EV_RESET, event_count++;
                 break;
             case 'd':
+            case 'A':
+            case 'L':
+            case 'u':
                 if (!colon || event_count == MAX_EVENTS) goto usage;
-                e->chip = atoi(optarg), e->at_s = atof(colon + 1), e->kind = EV_DEAD, event_count++;
+                e->chip = atoi(optarg), e->at_s = atof(colon + 1), event_count++;
+                e->kind = opt == 'd' ? EV_DEAD : opt == 'A' ? EV_ALIVE : opt == 'L' ? EV_STUCK : EV_RELEASE;
+                if (e->chip < 0 || e->chip >= HX711_CHIPS) goto usage;
                 break;
             default: goto usage;
         }
@@ -346,8 +388,10 @@ int main(int argc, char** argv) {
         eeprom_io(1);
     }
     FILE* readout = readout_path ? fopen(readout_path, "w") : NULL;
-    hx711_init(&bank, avr, rate, chip_value, NULL);
+    hx711_init(&bank, avr, rate, spread, have_phase ? phase : NULL, chip_value, NULL);
     bank.readout_log = readout;
+    FILE* conversions = conversion_path ? fopen(conversion_path, "w") : NULL;
+    bank.conversion_log = conversions;
     set_adc(adc_mv);
     if (out_path) out_file = fopen(out_path, "wb");
     if (pty_link) pty_master = open_pty(pty_link);
@@ -378,6 +422,7 @@ int main(int argc, char** argv) {
     }
     if (out_file) fclose(out_file);
     if (readout) fclose(readout);
+    if (conversions) fclose(conversions);
     if (eeprom_path) {
         eeprom_io(0);
         FILE* f = fopen(eeprom_path, "wb");

@@ -34,9 +34,10 @@ static bool streaming = false;
 static uint16_t sequence = 0;
 static int32_t readings[CHANNELS];
 static uint32_t last_fresh_us[CHANNELS];
-static uint8_t timeout_mask = 0;
-static uint32_t first_ready_us = 0;  // when a partial set of chips became ready
-static bool waiting_for_chips = false;
+static int32_t good_readings[CHANNELS];  // the last reading of each channel that was used
+static uint8_t timeout_mask = 0;         // chips silent too long (DOUT stuck high)
+static uint8_t stuck_mask = 0;           // chips whose DOUT did not rise after a read (stuck low)
+static uint8_t disturbed_mask = 0;       // chips clocked while not ready: their next value is dropped
 static uint32_t last_emit_us = 0;
 
 // Measured frame rate: frames latched over a window of at least RATE_WINDOW_US.
@@ -108,7 +109,7 @@ static void select_backend() {
     } else {
         analog::end();
     }
-    timeout_mask = 0;
+    timeout_mask = stuck_mask = disturbed_mask = 0;
     uint32_t now = micros();
     for (uint8_t c = 0; c < CHANNELS; ++c) last_fresh_us[c] = now;
     last_emit_us = now;
@@ -193,8 +194,8 @@ static void emit_sample(uint32_t latched_us, uint8_t fresh, uint8_t saturated) {
     s.mcu_time_us = latched_us;
     memcpy(s.readings, readings, sizeof readings);
     s.fresh_mask = fresh;
-    s.timeout_mask = timeout_mask;
-    s.saturated_mask = saturated;
+    s.timeout_mask = static_cast<uint8_t>(timeout_mask | stuck_mask);  // stuck low: both bits (PROTOCOL.md)
+    s.saturated_mask = static_cast<uint8_t>(saturated | stuck_mask);
     uint8_t frame[MAX_ENCODED_BYTES];
     uint8_t n = encode_sample(s, frame);
     // Never wait for the UART: a sample that does not fit is dropped, and the host sees the gap.
@@ -208,39 +209,63 @@ static void update_timeouts(uint32_t now) {
     }
 }
 
+// The six chips run on their own oscillators and share PD_SCK, so every burst clocks all of them: a burst
+// starts only when every chip that is not known to be faulty is ready (DOUT low), and each of those gets
+// exactly 25 pulses. The frame rate follows the slowest healthy chip; a faster chip's newest conversion
+// is the one read. A chip silent for CHANNEL_TIMEOUT_PERIODS periods (DOUT stuck high: dead or absent) is
+// no longer waited for; a chip whose DOUT stays low after the 25th pulse is stuck low. Either kind of chip
+// still sees the other chips' bursts, maybe while converting (a wrong gain select), so its first value
+// after it comes back is read and dropped (`disturbed_mask`) and the next one is used.
 static void poll_hx711() {
     uint32_t now = micros();
     update_timeouts(now);
     uint8_t ready = hx711::ready_mask();
-    uint8_t alive = static_cast<uint8_t>(~timeout_mask & 0x3F);
-    bool all_alive_ready = alive && (ready & alive) == alive;
-    if (ready && !all_alive_ready) {
-        // Some chips are ready: wait for the rest, but not past half a period (a chip may have died).
-        if (!waiting_for_chips) {
-            waiting_for_chips = true;
-            first_ready_us = now;
+    uint8_t released = static_cast<uint8_t>(stuck_mask & ~ready);  // DOUT high again: no longer shorted
+    if (released) {
+        stuck_mask &= static_cast<uint8_t>(~released);
+        disturbed_mask |= released;
+        for (uint8_t c = 0; c < CHANNELS; ++c) {
+            if (released & (1 << c)) last_fresh_us[c] = now;
         }
-        if (now - first_ready_us < period_us / 2) return;
-    } else if (!ready) {
+        timeout_mask &= static_cast<uint8_t>(~released);
+    }
+    uint8_t expected = static_cast<uint8_t>(0x3F & ~timeout_mask & ~stuck_mask);
+    if ((ready & expected) != expected) return;  // wait; update_timeouts() gives up on a chip that never comes
+    if (!expected && !(ready & ~stuck_mask)) {
         // No chip answers at all: still report, once per period, so the host sees timeouts, not a hang.
-        if (alive == 0 && now - last_emit_us >= period_us) {
+        if (now - last_emit_us >= period_us) {
             last_emit_us = now;
             emit_sample(now, 0, 0);
         }
         return;
     }
-    waiting_for_chips = false;
-    hx711::read(ready, readings);
+    uint8_t still_low = static_cast<uint8_t>(hx711::read(ready, readings) & ready);
     now = micros();
+    disturbed_mask |= static_cast<uint8_t>(0x3F & ~ready);  // clocked while not ready
+    // DOUT low after the 25th pulse: shorted (it read all zeros), or the chip finished its next conversion
+    // within the microsecond since; either way that value is not used, and only the first is a fault.
+    uint8_t zero = 0;
+    for (uint8_t c = 0; c < CHANNELS; ++c) {
+        if (readings[c] == 0) zero |= static_cast<uint8_t>(1 << c);
+    }
+    uint8_t was_stuck = stuck_mask;
+    stuck_mask = static_cast<uint8_t>(still_low & (stuck_mask | zero));
+    uint8_t clean = static_cast<uint8_t>(ready & ~still_low);  // DOUT rose after the 25th pulse
+    uint8_t fresh = static_cast<uint8_t>(clean & ~disturbed_mask & ~was_stuck);
+    disturbed_mask = static_cast<uint8_t>((disturbed_mask & ~clean) | (clean & was_stuck));
     uint8_t saturated = 0;
     for (uint8_t c = 0; c < CHANNELS; ++c) {
-        if (!(ready & (1 << c))) continue;
-        last_fresh_us[c] = now;
+        if (!((ready & ~stuck_mask) & (1 << c))) continue;
+        last_fresh_us[c] = now;  // the chip answers
         if (readings[c] == 0x7FFFFFL || readings[c] == -0x800000L) saturated |= static_cast<uint8_t>(1 << c);
     }
-    timeout_mask &= static_cast<uint8_t>(~ready);
+    for (uint8_t c = 0; c < CHANNELS; ++c) {  // what is not fresh repeats the last good reading
+        if ((ready & ~fresh) & (1 << c)) readings[c] = good_readings[c];
+        if (fresh & (1 << c)) good_readings[c] = readings[c];
+    }
+    timeout_mask &= static_cast<uint8_t>(~(ready & ~stuck_mask));
     last_emit_us = now;
-    emit_sample(now, ready, saturated);
+    emit_sample(now, fresh, static_cast<uint8_t>(saturated & fresh));
 }
 
 static void poll_analog() {

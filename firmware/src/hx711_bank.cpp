@@ -32,10 +32,11 @@ static inline uint8_t pulse() {
     return pins;
 }
 
-void read(uint8_t mask, int32_t readings[protocol::CHANNELS]) {
+uint8_t read(uint8_t mask, int32_t readings[protocol::CHANNELS]) {
     uint8_t bits[24];
     for (uint8_t i = 0; i < 24; ++i) bits[i] = pulse();
-    pulse();  // 25th pulse: next conversion on channel A, gain 128
+    pulse();  // 25th pulse: next conversion on channel A, gain 128; DOUT goes high
+    uint8_t still_low = ready_mask();
     for (uint8_t c = 0; c < protocol::CHANNELS; ++c) {
         if (!(mask & (1 << c))) continue;
         uint8_t pin = _BV(c + HX711_DOUT_SHIFT);
@@ -44,6 +45,7 @@ void read(uint8_t mask, int32_t readings[protocol::CHANNELS]) {
         if (value & 0x800000UL) value |= 0xFF000000UL;  // sign-extend the 24-bit two's complement
         readings[c] = static_cast<int32_t>(value);
     }
+    return still_low;
 }
 
 }  // namespace hx711

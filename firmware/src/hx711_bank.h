@@ -13,7 +13,9 @@ void begin();
 uint8_t ready_mask();
 
 // Clocks one 25-pulse burst (channel A, gain 128) and stores the readings of the channels in `mask`.
-// PD_SCK stays high about 1 us per pulse; interrupts are masked per pulse only.
-void read(uint8_t mask, int32_t readings[protocol::CHANNELS]);
+// PD_SCK stays high about 1 us per pulse; interrupts are masked per pulse only. Every chip on the shared
+// PD_SCK sees the burst, so call it only when every chip that is not known to be dead is ready.
+// Returns the channels whose DOUT is still low after the 25th pulse (a healthy chip raises it then).
+uint8_t read(uint8_t mask, int32_t readings[protocol::CHANNELS]);
 
 }  // namespace hx711
