@@ -45,7 +45,9 @@ class DaemonConfig:
 
 
 def _status(sample: p.Sample) -> str:
-    """Per-frame status word: ok, or the first problem."""
+    """Per-frame status word: ok, or the first problem (firmware/PROTOCOL.md, "Status masks")."""
+    if sample.timeout_mask & sample.saturated_mask:
+        return "stuck_low"
     if sample.timeout_mask:
         return "timeout"
     if sample.saturated_mask:

@@ -18,6 +18,7 @@ from shapesense.host import protocol
 
 FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
 ELF = FIRMWARE_DIR / "build" / "shapesense.elf"
+OPTIBOOT_HEX = Path("/usr/share/arduino/hardware/arduino/avr/bootloaders/optiboot/optiboot_atmega328.hex")  # Debian
 HARNESS = FIRMWARE_DIR / "build" / "simavr_harness"
 
 
@@ -132,7 +133,8 @@ def _options(
 def run_for(seconds: float, *, timeout_s: float = 600, **options) -> SimRun:
     """Simulates ``seconds`` of the board and returns its UART stream, decoded, with the harness's stats.
 
-    options: those of `start_run` (rate_hz, injections, reset_at, dead, adc_mv, values, eeprom, chips).
+    options: those of `start_run` (rate_hz, injections, reset_at, dead, adc_mv, values, eeprom, chips,
+    bootloader: an Intel HEX file run from the boot section at every reset, as on an Uno).
     """
     return start_run(seconds, **options).result(timeout_s)
 
@@ -148,6 +150,7 @@ def start_run(
     values: list[list[int]] | None = None,
     eeprom: Path | None = None,
     chips: ChipFaults | None = None,
+    bootloader: Path | None = None,
 ) -> RunningSim:
     """Starts a fixed-time simulation in the background (e.g. a soak beside other tests); see `run_for`."""
     build()
@@ -162,6 +165,7 @@ def start_run(
     args += ["--conversion-log", str(tmp_path / "conversions.txt")]
     args += _options(rate_hz, list(injections), list(reset_at), dead or {}, adc_mv, values_file, eeprom)
     args += chips.options() if chips else []
+    args += ["--bootloader", str(bootloader)] if bootloader else []
     process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     return RunningSim(process, tmp)
 

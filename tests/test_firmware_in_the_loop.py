@@ -236,3 +236,21 @@ def test_firmware_patch_streams_the_twins_counts(tmp_path):
     matched = sum(s.readings[c] in fed[c] for s in full for c in range(6))
     assert matched >= 0.95 * 6 * len(full)
     assert len({tuple(s.readings) for s in full}) > 10  # the shape moves
+
+
+@pytest.mark.parametrize("bootloader", [False, True], ids=["bare", "optiboot"])
+def test_reset_cause_is_power_on_then_reset_pin_also_behind_debians_optiboot(bootloader):
+    from shapesense.sim.firmware_sim import OPTIBOOT_HEX
+
+    if bootloader and not OPTIBOOT_HEX.exists():
+        pytest.skip("Debian's arduino-core-avr (optiboot_atmega328.hex) is not installed")
+    start = Injection.command(2.0, p.start_command())
+    run = run_for(2.3, reset_at=[0.5], injections=[start], bootloader=OPTIBOOT_HEX if bootloader else None)
+    hellos = run.of_type(p.Hello)
+    assert [h.reset_cause for h in hellos] == [0x01, 0x02]  # MCUSR's PORF, then EXTRF
+    # the sketch starts (micros() from 0) when the bootloader lets it: Optiboot 4.4 flashes the LED three
+    # times and waits 1 s for avrdude after a reset; the first frame after START tells when that was
+    app_start_s = 2.0 - run.samples()[0].mcu_time_us / 1e6
+    delay_s = app_start_s - 0.5
+    assert (1.3 < delay_s < 1.45) if bootloader else (-0.02 < delay_s < 0.02)
+    assert not run.wrong_values() and run.samples()[0].fresh_mask == 0x3F  # the chips read right after it

@@ -35,3 +35,16 @@ def test_non_finite_model_output_is_sent_as_null_points_and_status_invalid():
     points[4, 2] = np.nan
     msg = _line(points, np.zeros(6, np.float32))
     assert msg["points"] is None and msg["strain"] is None and msg["status"] == "invalid"
+
+
+def test_the_frame_status_names_a_line_stuck_low_before_a_timeout():
+    from shapesense.host.daemon import _status
+    from shapesense.host.protocol import Sample
+
+    def status(fresh: int, timeout: int, saturated: int) -> str:
+        return _status(Sample(0, 0, (0,) * 6, fresh, timeout, saturated))
+
+    assert status(0x3F, 0, 0) == "ok" and status(0x3F, 0, 1) == "saturated" and status(0x3E, 0, 0) == "stale"
+    assert status(0x3B, 1 << 2, 0) == "timeout"
+    assert status(0x2F, 1 << 4, 1 << 4) == "stuck_low"  # firmware/PROTOCOL.md, "Status masks"
+    assert status(0x2B, (1 << 4) | (1 << 2), 1 << 4) == "stuck_low"

@@ -60,6 +60,7 @@ static void reset_chip(hx711_bank_t* b, int c) {
     hx711_chip_t* chip = &b->chip[c];
     chip->ready = chip->bits = chip->edges = 0;
     chip->gain_ok = 1;  // power-on default: channel A, gain 128
+    avr_raise_irq(b->dout[c], 0);  // an IRQ only propagates a change: after an AVR reset the pin reads 0
     drive(b, c, 1);
 }
 

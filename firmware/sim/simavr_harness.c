@@ -20,6 +20,8 @@
 //   --stuck-low C:T      chip C's DOUT is shorted low at T s;  --release C:T  released at T s
 //   --adc MV,MV,..       millivolts on A0..A5 (default 2500 each)
 //   --stats FILE         JSON: PD_SCK high time, pulses, power-downs, per-chip counters
+//   --bootloader HEX     an Intel HEX bootloader (e.g. Debian's optiboot_atmega328.hex) in the boot
+//                        section, started at reset (BOOTRST), as on an Uno
 //   --control            read commands from stdin: "V v0 .. v5" chip values, "A mv0 .. mv5" analog
 //                        inputs, "DEAD c", "ALIVE c", "STUCK c", "RELEASE c", "RESET"
 #include <errno.h>
@@ -145,11 +147,26 @@ static void eeprom_io(int set) {
 
 static int adc_mv[6] = {2500, 2500, 2500, 2500, 2500, 2500};
 
+#define MCUSR_ADDR 0x54  // data-space address of MCUSR on the ATmega328P
+#define MCUSR_EXTRF 0x02
+
+// Any reset, ours or simavr's own (the watchdog: a bootloader's timeout, or the firmware's), clears the
+// cycle timers the HX711 model runs on; the main loop restarts them once the reset is complete.
+static void (*core_reset)(avr_t*);
+static int reset_seen;
+static void on_core_reset(avr_t* a) {
+    if (core_reset) core_reset(a);
+    reset_seen = 1;
+}
+
 static void do_reset(void) {
-    eeprom_io(0);  // an external reset keeps the EEPROM: carry it across simavr's reset
-    avr_cycle_count_t before = avr->cycle;
-    avr_reset(avr);
-    if (avr->cycle < before) cycle_base += before - avr->cycle;
+    eeprom_io(0);  // an external reset keeps the EEPROM (and SRAM): carry them across simavr's reset
+    static uint8_t sram[2048];
+    size_t sram_bytes = avr->ramend + 1 - 0x100;
+    memcpy(sram, avr->data + 0x100, sram_bytes);
+    avr_reset(avr);  // on_core_reset(): the main loop restarts the chips
+    memcpy(avr->data + 0x100, sram, sram_bytes);
+    avr->data[MCUSR_ADDR] = MCUSR_EXTRF;  // the reset pin
     eeprom_io(1);
     hx711_restart(&bank);
     set_adc(adc_mv);
@@ -283,6 +300,28 @@ static int parse_list(const char* text, double* out) {
     return n;
 }
 
+static void load_bootloader(const char* path) {
+    FILE* f = fopen(path, "r");
+    if (!f) {
+        perror(path);
+        exit(2);
+    }
+    char line[600];
+    uint32_t lowest = avr->flashend + 1;
+    while (fgets(line, sizeof line, f)) {
+        unsigned count, address, type, byte;
+        if (line[0] != ':' || sscanf(line + 1, "%2x%4x%2x", &count, &address, &type) != 3) continue;
+        if (type != 0) continue;  // data records only (the UART bootloaders have no extended addresses)
+        for (unsigned i = 0; i < count && address + i <= avr->flashend; ++i) {
+            if (sscanf(line + 9 + 2 * i, "%2x", &byte) == 1) avr->flash[address + i] = (uint8_t)byte;
+        }
+        if (address < lowest) lowest = address;
+    }
+    fclose(f);
+    avr->reset_pc = lowest;  // BOOTRST: reset starts the bootloader
+    avr->pc = lowest;
+}
+
 static int parse_hex(const char* hex, uint8_t* out, int max) {
     int n = 0;
     while (hex[0] && hex[1] && n < max) {
@@ -296,7 +335,7 @@ static int parse_hex(const char* hex, uint8_t* out, int max) {
 
 int main(int argc, char** argv) {
     const char *elf_path = NULL, *out_path = NULL, *pty_link = NULL, *eeprom_path = NULL, *stats_path = NULL;
-    const char *readout_path = NULL, *conversion_path = NULL;
+    const char *readout_path = NULL, *conversion_path = NULL, *bootloader_path = NULL;
     double seconds = 0, rate = 80, spread[HX711_CHIPS] = {0}, phase[HX711_CHIPS] = {0};
     int have_phase = 0;
     static struct option options[] = {
@@ -305,6 +344,7 @@ int main(int argc, char** argv) {
         {"inject", 1, 0, 'i'}, {"reset-at", 1, 0, 'R'}, {"dead", 1, 0, 'd'},       {"adc", 1, 0, 'a'},
         {"stats", 1, 0, 'S'},  {"control", 0, 0, 'c'}, {"conversion-log", 1, 0, 'C'}, {"spread", 1, 0, 'f'},
         {"phase", 1, 0, 'P'},  {"alive", 1, 0, 'A'},   {"stuck-low", 1, 0, 'L'}, {"release", 1, 0, 'u'},
+        {"bootloader", 1, 0, 'B'},
         {0, 0, 0, 0}};
     int opt;
     while ((opt = getopt_long(argc, argv, "", options, NULL)) != -1) {
@@ -322,6 +362,7 @@ int main(int argc, char** argv) {
             case 'S': stats_path = optarg; break;
             case 'c': control_mode = 1; break;
             case 'C': conversion_path = optarg; break;
+            case 'B': bootloader_path = optarg; break;
             case 'f':
                 if (parse_list(optarg, spread) != HX711_CHIPS) goto usage;
                 break;
@@ -368,10 +409,11 @@ int main(int argc, char** argv) {
     avr->vcc = avr->avcc = avr->aref = 5000;
     avr->log = LOG_ERROR;
     avr_load_firmware(avr, &firmware);
+    if (bootloader_path) load_bootloader(bootloader_path);
 
     uint32_t flags = 0;
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
-    flags &= ~AVR_UART_FLAG_STDIO;
+    flags &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);  // no console, no real sleep in polling loops
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_output, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_hook, NULL);
@@ -389,6 +431,8 @@ int main(int argc, char** argv) {
     }
     FILE* readout = readout_path ? fopen(readout_path, "w") : NULL;
     hx711_init(&bank, avr, rate, spread, have_phase ? phase : NULL, chip_value, NULL);
+    core_reset = avr->reset;
+    avr->reset = on_core_reset;
     bank.readout_log = readout;
     FILE* conversions = conversion_path ? fopen(conversion_path, "w") : NULL;
     bank.conversion_log = conversions;
@@ -406,6 +450,10 @@ int main(int argc, char** argv) {
     while (!stop_requested && (seconds <= 0 || sim_seconds() < seconds)) {
         state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) break;
+        if (reset_seen) {  // a reset (ours or the watchdog's) cleared the cycle timers the chips run on
+            reset_seen = 0;
+            hx711_restart(&bank);
+        }
         feed_uart();
         if (avr->cycle >= next_poll || avr->cycle + poll_step < next_poll) {
             next_poll = avr->cycle + poll_step;

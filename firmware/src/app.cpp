@@ -1,6 +1,8 @@
 // ShapeSense patch firmware: samples six bridges and streams framed readings (firmware/PROTOCOL.md).
 // No heap, fixed buffers, watchdog on, and loop() never waits: it polls and returns.
 #include <Arduino.h>
+#include <avr/interrupt.h>
+#include <avr/pgmspace.h>
 #include <avr/wdt.h>
 #include <string.h>
 
@@ -19,14 +21,38 @@ static const uint8_t FIRMWARE_VERSION[3] = {0, 1, 0};
 static const uint32_t RATE_WINDOW_US = 1000000UL;      // sample rate measured over at least this long
 static const uint32_t DEFAULT_HX711_PERIOD_US = 100000;  // the slower RATE (10/s) until measured
 
-// MCUSR at reset, saved before anything clears it (the watchdog must be disabled early after a WDT reset).
+// Why the board reset (MCUSR bits: 0x01 power-on, 0x02 reset pin, 0x04 brown-out, 0x08 watchdog), saved in
+// .init3 before anything else runs. Behind a bootloader MCUSR reads 0: Optiboot clears it. Optiboot 4.6
+// and later hand its value over in r2 (their version word is at the end of flash); the Uno's Optiboot 4.4
+// (Debian's optiboot_atmega328.hex) keeps nothing, so then SRAM tells: a power-on leaves no marker in
+// .noinit, a reset keeps it, and our own watchdog's interrupt (one period before its reset) marks that.
 static uint8_t reset_cause __attribute__((section(".noinit")));
+static uint32_t sram_marker __attribute__((section(".noinit")));
+static uint8_t watchdog_marker __attribute__((section(".noinit")));
+static const uint32_t SRAM_KEPT = 0x5A17C0DEUL;
+static const uint8_t WATCHDOG_FIRED = 0xA5;
+static const uint16_t BOOTLOADER_VERSION_ADDRESS = 0x7FFE;  // Optiboot's version word (erased: 0xFFFF)
+static const uint16_t OPTIBOOT_HANDS_OVER_R2 = 0x0406;      // major 4, minor 6
+
 extern "C" void save_reset_cause() __attribute__((naked, used, section(".init3")));
 extern "C" void save_reset_cause() {
-    reset_cause = MCUSR;
+    uint8_t handed_over;
+    asm volatile("mov %0, r2" : "=r"(handed_over));
+    uint8_t cause = MCUSR;
     MCUSR = 0;
     wdt_disable();
+    uint16_t bootloader = pgm_read_word(BOOTLOADER_VERSION_ADDRESS);
+    if (!cause && bootloader != 0xFFFF && bootloader >= OPTIBOOT_HANDS_OVER_R2) cause = handed_over & 0x0F;
+    if (!cause) {
+        cause = sram_marker != SRAM_KEPT ? _BV(PORF) : watchdog_marker == WATCHDOG_FIRED ? _BV(WDRF) : _BV(EXTRF);
+    }
+    sram_marker = SRAM_KEPT;
+    watchdog_marker = 0;
+    reset_cause = cause;
 }
+
+// The watchdog runs in interrupt-and-reset mode: a stall first marks itself here, then resets.
+ISR(WDT_vect) { watchdog_marker = WATCHDOG_FIRED; }
 
 static settings::Settings config;
 static FrameReceiver receiver;
@@ -281,6 +307,7 @@ static void poll_analog() {
 
 void setup() {
     wdt_enable(WDTO_250MS);
+    WDTCSR |= _BV(WDIE);  // interrupt first (WDT_vect), then reset at the next timeout
     settings::load(config);
     hx711::begin();
     Serial.begin(BAUD_RATE);
@@ -290,6 +317,10 @@ void setup() {
 
 void loop() {
     wdt_reset();
+    if (!(WDTCSR & _BV(WDIE))) {  // the interrupt fired, yet the loop runs again: no reset came; re-arm
+        watchdog_marker = 0;
+        WDTCSR |= _BV(WDIE);
+    }
     flush_reply();
     poll_serial();
     settings::poll();  // one EEPROM byte when the EEPROM is ready (3.4 ms a byte); never waits
