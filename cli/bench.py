@@ -17,6 +17,7 @@ BENCHMARKS = {
     "model_runtime": "shapesense.models.runtime_bench",
     "paper_table": "shapesense.models.paper_bench",
     "adaptation": "shapesense.models.adaptation_bench",
+    "adaptation_timing": "shapesense.models.adaptation_timing_bench",
     "meta_recal": "shapesense.models.meta_recal_bench",
 }
 

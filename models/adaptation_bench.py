@@ -187,13 +187,13 @@ def _count(items) -> dict:
     return counts
 
 
-def _timing(base: bundle.Bundle, quick: bool) -> dict:
+def _timing(base: bundle.Bundle, quick: bool, repeats: int | None = None) -> dict:
     """Median times on 510 samples of c: the winner's fit alone, auto (cross-validation and fit), adapt end to end."""
     from shapesense.sim.sensor_array import builtin_array
 
     data = cached_dataset(builtin_array("c"), 510 + HELD_OUT, 501)
     x, y = base.norm.inputs(data.strain_counts[:510]), data.points_mm[:510]
-    repeats = 1 if quick else 3
+    repeats = repeats or (1 if quick else 3)
     auto, winner_fit, record = [], [], {}
     for _ in range(repeats):
         t = time.perf_counter()
