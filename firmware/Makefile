@@ -3,6 +3,7 @@
 #   make            firmware .elf and .hex        make size    flash/RAM use, fails above budget
 #   make test       native codec tests            make harness the simavr test harness
 #   make flash PORT=/dev/ttyACM0                  upload through the Uno's bootloader (avrdude)
+#   make sketch     build/sketch/firmware.elf: the sketch-folder build, as the Arduino IDE does it
 
 ARDUINO_DIR ?= /usr/share/arduino/hardware/arduino/avr
 CORE_DIR    := $(ARDUINO_DIR)/cores/arduino
@@ -35,9 +36,12 @@ CORE_OBJ := $(patsubst $(CORE_DIR)/%,$(BUILD)/core/%.o,$(CORE_C) $(CORE_CPP))
 ELF := $(BUILD)/shapesense.elf
 HEX := $(BUILD)/shapesense.hex
 
-.PHONY: all size test harness flash clean
+.PHONY: all size test harness flash clean sketch
 
 all: $(ELF) $(HEX)
+
+sketch:
+	python3 ../tools/arduino_sketch.py . $(BUILD)/sketch
 
 $(BUILD)/app/%.o: src/%.cpp $(HEADERS) Makefile
 	@mkdir -p $(dir $@)

@@ -134,7 +134,8 @@ def run_for(seconds: float, *, timeout_s: float = 600, **options) -> SimRun:
     """Simulates ``seconds`` of the board and returns its UART stream, decoded, with the harness's stats.
 
     options: those of `start_run` (rate_hz, injections, reset_at, dead, adc_mv, values, eeprom, chips,
-    bootloader: an Intel HEX file run from the boot section at every reset, as on an Uno).
+    bootloader: an Intel HEX file run from the boot section at every reset, as on an Uno; elf: another
+    firmware build than the Makefile's).
     """
     return start_run(seconds, **options).result(timeout_s)
 
@@ -151,6 +152,7 @@ def start_run(
     eeprom: Path | None = None,
     chips: ChipFaults | None = None,
     bootloader: Path | None = None,
+    elf: Path | None = None,
 ) -> RunningSim:
     """Starts a fixed-time simulation in the background (e.g. a soak beside other tests); see `run_for`."""
     build()
@@ -160,7 +162,7 @@ def start_run(
     if values:
         values_file = tmp_path / "values.txt"
         values_file.write_text("".join(" ".join(str(int(v)) for v in row) + "\n" for row in values))
-    args = [str(HARNESS), "--elf", str(ELF), "--seconds", str(seconds), "--out", str(tmp_path / "uart.bin")]
+    args = [str(HARNESS), "--elf", str(elf or ELF), "--seconds", str(seconds), "--out", str(tmp_path / "uart.bin")]
     args += ["--stats", str(tmp_path / "stats.json"), "--readout-log", str(tmp_path / "readouts.txt")]
     args += ["--conversion-log", str(tmp_path / "conversions.txt")]
     args += _options(rate_hz, list(injections), list(reset_at), dead or {}, adc_mv, values_file, eeprom)

@@ -38,3 +38,22 @@ def test_platformio_config_has_uno_and_nano():
     assert result.returncode == 0, result.stderr
     envs = [section for section, _ in json.loads(result.stdout)]
     assert "env:uno" in envs and "env:nano" in envs
+
+
+@pytest.mark.firmware
+def test_the_sketch_folder_builds_as_the_arduino_ide_builds_it_and_runs(tmp_path):
+    sys.path.insert(0, str(FIRMWARE.parent / "tools"))
+    import arduino_sketch
+    from shapesense.host import protocol as p
+    from shapesense.sim.firmware_sim import Injection, run_for
+
+    report = arduino_sketch.build(FIRMWARE, tmp_path)  # firmware/firmware.ino + src/, the core's own recipes
+    assert 0 < report["flash_bytes"] < 16384 and 0 < report["ram_bytes"] < 1024
+    props = arduino_sketch.read_properties(arduino_sketch.PLATFORM / "platform.txt")
+    assert "-std=gnu++11" in props["compiler.cpp.flags"]  # the IDE's flags, not the Makefile's
+    run = run_for(1.0, elf=Path(report["elf"]), injections=[Injection.command(0.2, p.start_command())])
+    assert run.of_type(p.Hello)[0].protocol_version == p.pc.PROTOCOL_VERSION
+    samples = run.samples()
+    assert len(samples) > 50 and not run.wrong_values() and p.frames_lost(samples) == 0
+    with pytest.raises(ValueError, match="needs"):
+        arduino_sketch.build(FIRMWARE / "src", tmp_path / "x")  # not a sketch folder: no src.ino
