@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 import serial
 from shapesense.host import protocol as p
@@ -118,14 +119,18 @@ def test_malformed_commands_get_errors_while_streaming_continues():
 
 
 def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
-    # 8 PINGs (104 bytes): the project's harness stops feeding input after about 128 contiguous bytes (simavr's
-    # UART flow control), so longer bursts are out of its reach; the replies (17 bytes each) outrun the input
-    frames = b"".join(Injection.command(1.0, p.ping_command(1000 + i)).data for i in range(8))
-    run = run_for(1.4, injections=[START, Injection(1.0, frames)])
+    # 40 PINGs (520 bytes) at line rate: the harness feeds one byte per 40 us; the replies (17 bytes each)
+    # outrun the input, so the reply queue and the 256-byte receive buffer never overflow
+    pings = [Injection.command(1.0, p.ping_command(1000 + i)).data for i in range(40)]
+    run = run_for(1.4, injections=[START, Injection(1.0, b"".join(pings))])
     pongs = run.of_type(p.Pong)
-    assert [pong.host_time for pong in pongs] == [1000 + i for i in range(8)]
+    assert [pong.host_time for pong in pongs] == [1000 + i for i in range(40)]
     assert not run.of_type(p.ErrorReply)
     assert run.decoder.stats.bad_frames == 0
+    # each answer is computed within 10 ms (simulated) of its PING's last byte arriving
+    arrived_us = 1.0e6 + 40 * np.cumsum([len(f) for f in pings])
+    latency_us = np.array([pong.mcu_time_us for pong in pongs]) - arrived_us
+    assert latency_us.max() < 10_000
     assert run.samples()[-1].mcu_time_us > 1.3e6  # streaming went on
 
 

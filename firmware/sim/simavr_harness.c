@@ -53,7 +53,7 @@ typedef struct {
     double at_s;
     event_kind_t kind;
     int chip;
-    uint8_t bytes[128];
+    uint8_t bytes[2048];
     int length;
     int done;
 } event_t;
@@ -375,7 +375,7 @@ int main(int argc, char** argv) {
                 break;
             case 'i':
                 if (!colon || event_count == MAX_EVENTS) goto usage;
-                e->at_s = atof(optarg), e->kind = EV_INJECT, e->length = parse_hex(colon + 1, e->bytes, 128);
+                e->at_s = atof(optarg), e->kind = EV_INJECT, e->length = parse_hex(colon + 1, e->bytes, (int)sizeof e->bytes);
                 event_count++;
                 break;
             case 'R':
