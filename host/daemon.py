@@ -12,6 +12,7 @@ import asyncio
 import collections
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -21,10 +22,18 @@ from pathlib import Path
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.host.registry import ModelRegistry
+from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
 from shapesense.host.shape_message import shape_line
-from shapesense.host.socket_server import API_VERSION, Client, ShapeServer, encode, error
+from shapesense.host.socket_server import (
+    API_VERSION,
+    IDLE_TIMEOUT_S,
+    MAX_CLIENTS,
+    Client,
+    ShapeServer,
+    encode,
+    error,
+)
 
 log = logging.getLogger("shapesense.daemon")
 TARE_FRAMES = 40
@@ -42,6 +51,12 @@ class DaemonConfig:
     state_dir: Path | None = None
     tcp_port: int | None = None
     tcp_host: str = "127.0.0.1"
+    tcp_control: bool = False  # TCP clients may TARE (else TCP is read-only)
+    max_clients: int = MAX_CLIENTS
+    idle_timeout_s: float = IDLE_TIMEOUT_S
+
+
+MAX_WATCH_RATE = 1000.0
 
 
 def _status(sample: p.Sample) -> str:
@@ -68,7 +83,11 @@ class Daemon:
         self.server = ShapeServer(
             self._command,
             {"class": "VERSION", "release": __version__, "api": API_VERSION, "protocol": pc.PROTOCOL_VERSION},
+            cfg.max_clients,
+            cfg.idle_timeout_s,
+            cfg.tcp_control,
         )
+        self.exit_code = 0  # non-zero when the daemon stopped on an error (systemd's Restart=on-failure)
         self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event)
         self.stop_event = threading.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
@@ -122,7 +141,8 @@ class Daemon:
         try:
             self.link.run(self.stop_event.is_set, self._idle)
         except Exception:
-            log.exception("patch link failed")
+            log.exception("patch link failed; stopping with status 1 so that the service manager restarts it")
+            self.exit_code = 1
             self.stop()
 
     def _idle(self) -> None:
@@ -142,6 +162,14 @@ class Daemon:
             log.info(
                 "patch %r connected on %s (firmware %s)", details["patch_id"], details["port"], details["firmware"]
             )
+            if not safe_patch_id(details["patch_id"]) and details["patch_id"]:
+                message = f"patch id {details['patch_id']!r} is not [A-Za-z0-9._-]{{1,16}}: no stored tare or model"
+                self.last_error = message
+                log.error("%s", message)
+                self._to_clients({"class": "DEVICE", "event": "error", "message": message})
+                self.tare = None
+                self._model_events(self.registry.select(""))
+                return
             self.tare = self._load_tare(details["patch_id"])
             self._model_events(self.registry.select(details["patch_id"]))
         elif kind == "disconnected":
@@ -212,10 +240,17 @@ class Daemon:
         self._save_tare(patch_id, tare)
         reply = {"class": "TARE", "status": "done", "patch_id": patch_id, "tare_counts": np.round(tare, 1).tolist()}
         if self.loop is not None:
-            self.loop.call_soon_threadsafe(lambda: [c.offer(encode(reply)) for c in waiters])
+            self.loop.call_soon_threadsafe(self._announce_tare, reply, waiters)
+
+    def _announce_tare(self, reply: dict, waiters: list[Client]) -> None:
+        """Every watcher hears of a new or cleared tare; whoever asked hears even when not watching."""
+        self.server.publish_event(reply)
+        for client in waiters:
+            if not client.watching:
+                client.offer(encode(reply))
 
     def _tare_path(self, patch_id: str) -> Path | None:
-        if self.cfg.state_dir is None:
+        if self.cfg.state_dir is None or (patch_id and not safe_patch_id(patch_id)):
             return None
         return self.cfg.state_dir / f"tare-{patch_id or 'unnamed'}.json"
 
@@ -224,7 +259,10 @@ class Daemon:
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"patch_id": patch_id, "tare_counts": tare.tolist(), "time": time.time()}))
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)  # not world-readable
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps({"patch_id": patch_id, "tare_counts": tare.tolist(), "time": time.time()}))
+            os.chmod(tmp, 0o640)
             tmp.replace(path)
 
     def _load_tare(self, patch_id: str) -> np.ndarray | None:
@@ -243,16 +281,29 @@ class Daemon:
         if kind == "WATCH":
             enable = request.get("enable", True)
             rate = request.get("rate")
-            if not isinstance(enable, bool) or (rate is not None and (not isinstance(rate, (int, float)) or rate <= 0)):
-                return error('WATCH takes "enable": true/false and an optional "rate" > 0 (shapes per second)')
+            rate_ok = rate is None or (
+                isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= MAX_WATCH_RATE
+            )
+            if not isinstance(enable, bool) or not rate_ok:
+                return error(
+                    f'WATCH takes "enable": true/false and an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
+                    " (shapes per second)"
+                )
             client.watching = enable
-            client.min_interval = 1.0 / rate if rate else 0.0
+            client.rate, client.tokens, client.last_offer = (float(rate) if rate else None), 1.0, time.monotonic()
             return {"class": "WATCH", "enable": enable, "rate": rate}
         if kind == "INFO":
             return self._info()
         if kind == "STATS":
             return self._stats()
         if kind == "TARE":
+            if not client.may_control:
+                return error(
+                    "TARE changes the daemon's state: it needs the Unix socket as root, the daemon's user or its"
+                    " group (or TCP with --tcp-control)"
+                )
+            if request.get("clear") is True:
+                return self._clear_tare()
             if not self.link.connected:
                 return error("no patch connected; cannot tare")
             with self._lock:
@@ -261,6 +312,19 @@ class Daemon:
                 self._tare_waiters.append(client)
             return {"class": "TARE", "status": "started", "frames": TARE_FRAMES}
         return None
+
+    def _clear_tare(self) -> dict:
+        """Forgets the stored tare of the connected patch: back to the model card's (or none)."""
+        patch_id = self.link.hello.patch_id if self.link.hello else ""
+        path = self._tare_path(patch_id)
+        if path is not None:
+            path.unlink(missing_ok=True)
+        self.tare = None
+        model = self.registry.model
+        card = None if model is None or model.card_tare is None else np.round(model.card_tare, 1).tolist()
+        reply = {"class": "TARE", "status": "cleared", "patch_id": patch_id, "tare_counts": card}
+        self.server.publish_event(reply)
+        return reply
 
     def _info(self) -> dict:
         hello = self.link.hello

@@ -19,7 +19,12 @@ from pathlib import Path
 from shapesense.host.inference import LoadedModel, ModelError, file_stamp, load_model
 
 log = logging.getLogger("shapesense.registry")
-SAFE_ID = re.compile(r"^[A-Za-z0-9._-]{1,16}$")
+SAFE_ID = re.compile(r"^[A-Za-z0-9._-]{1,16}$")  # a patch id that may name a file or folder
+
+
+def safe_patch_id(patch_id: str) -> bool:
+    """Whether a patch id from the device may name a file: [A-Za-z0-9._-]{1,16}, not '.' or '..'."""
+    return bool(SAFE_ID.match(patch_id)) and patch_id not in (".", "..")
 
 
 @dataclass
@@ -43,7 +48,7 @@ class ModelRegistry:
 
     def patch_model_path(self, patch_id: str) -> Path | None:
         """Where a patch's own model lives (None for an unset or unsafe id)."""
-        if not self.registry_dir or not SAFE_ID.match(patch_id or ""):
+        if not self.registry_dir or not safe_patch_id(patch_id or ""):
             return None
         return self.registry_dir / patch_id / "model.onnx"
 

@@ -61,6 +61,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tcp", type=int, metavar="PORT", help="also serve TCP on 127.0.0.1:PORT")
     parser.add_argument("--tcp-host", default="127.0.0.1", help="TCP address (anything else needs --allow-remote)")
     parser.add_argument("--allow-remote", action="store_true", help="allow a TCP address other than loopback")
+    parser.add_argument("--tcp-control", action="store_true", help="let TCP clients TARE (TCP is read-only without it)")
+    parser.add_argument("--max-clients", type=int, default=256, help="connections served at once (default 256)")
+    parser.add_argument(
+        "--idle-timeout", type=float, default=300.0, help="close a client that neither watches nor asks (s)"
+    )
     parser.add_argument("--base-model", type=Path, default=BASE_MODEL, help="fallback model directory or .onnx")
     parser.add_argument("--registry", type=Path, help="model registry: one directory per patch id")
     parser.add_argument("--state-dir", type=Path, help="where tares are stored (default: next to the socket)")
@@ -108,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
         args.state_dir or socket_path.parent,
         args.tcp,
         args.tcp_host,
+        args.tcp_control,
+        _client_limit(args.max_clients),
+        args.idle_timeout,
     )
     daemon = Daemon(cfg)
     started = time.time()
@@ -119,4 +127,22 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         pass
     logging.getLogger("shapesense.daemon").info("ran %.1f s", time.time() - started)
-    return 0
+    return daemon.exit_code  # 1 after an internal failure, so that Restart=on-failure restarts the service
+
+
+RESERVED_DESCRIPTORS = 32  # the patch's port, the model, logs, the registry: always available
+
+
+def _client_limit(requested: int) -> int:
+    """--max-clients, lowered so that clients can never take the descriptors the patch needs."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft == resource.RLIM_INFINITY:
+        return requested
+    limit = max(1, min(requested, soft - RESERVED_DESCRIPTORS))
+    if limit < requested:
+        logging.getLogger("shapesense.daemon").warning(
+            "serving at most %d clients: the descriptor limit is %d (raise LimitNOFILE)", limit, soft
+        )
+    return limit

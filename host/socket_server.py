@@ -2,7 +2,10 @@
 
 Unix domain socket (mode 0660) and optional TCP on 127.0.0.1. Every client has a bounded queue: a slow
 client gets the latest shapes (older ones conflated away, counted in its drop count) and never slows the
-pipeline or the other clients. Nothing a client sends can do more than earn an ERROR reply.
+pipeline or the other clients. Replies are never dropped: while a client has `QUEUE_EVENTS` replies
+unsent, its requests are not read (back-pressure), and the request loop yields after every line, so one
+client's burst cannot hold up the others. Nothing a client sends can do more than earn an ERROR reply:
+JSON in is strict (no NaN or Infinity, bounded integers and depth) and so is JSON out.
 """
 
 from __future__ import annotations
@@ -13,36 +16,82 @@ import contextlib
 import json
 import logging
 import os
+import pwd
 import socket
 import stat
+import struct
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.0"
+API_VERSION = "1.1"
 MAX_LINE = 64 * 1024
 QUEUE_SHAPES = 16  # per client
-QUEUE_EVENTS = 64
+QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop being read
+MAX_BROADCAST_BACKLOG = 4 * QUEUE_EVENTS  # events to a watcher that does not read: the oldest go
+MAX_INT_DIGITS = 18
+MAX_CLIENTS = 256
+IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
+MAX_ID_CHARS = 64
+
+
+class RequestError(ValueError):
+    """A request line that is not acceptable JSON."""
+
+
+def _reject_constant(name: str) -> None:
+    raise RequestError(f"{name} is not JSON")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if value in (float("inf"), float("-inf")):
+        raise RequestError(f"number {text[:20]} is out of range")
+    return value
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise RequestError(f"integer of {len(text)} digits is out of range")
+    return int(text)
+
+
+def parse_request(line: bytes) -> object:
+    """Strict JSON: no NaN/Infinity, finite floats, integers of at most 18 digits, bounded nesting."""
+    try:
+        return json.loads(line, parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_bounded_int)
+    except RecursionError:
+        raise RequestError("nested too deeply") from None
 
 
 def encode(obj: dict) -> bytes:
-    """One protocol line."""
-    return (json.dumps(obj, separators=(",", ":")) + "\n").encode()
+    """One protocol line (strict JSON: a non-finite number is a bug, reported as an ERROR line)."""
+    try:
+        return (json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode()
+    except ValueError as exc:
+        log.error("refused to send invalid JSON for %s: %s", obj.get("class"), exc)
+        return encode(error(f"internal error: {obj.get('class')} reply was not valid JSON"))
 
 
 class Client:
     """One connected app: its watch settings, its bounded queues and its sender task."""
 
-    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, number: int):
+    def __init__(
+        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, number: int, may_control: bool = False
+    ):
         self.reader, self.writer, self.number = reader, writer, number
+        self.may_control = may_control  # may send state-changing requests (TARE)
         self.watching = False
-        self.min_interval = 0.0
-        self.last_sent = 0.0
+        self.rate: float | None = None  # shapes per second, a token bucket on the frame stream
+        self.tokens = 1.0
+        self.last_offer = 0.0
         self.shapes: collections.deque[bytes] = collections.deque(maxlen=QUEUE_SHAPES)
-        self.events: collections.deque[bytes] = collections.deque(maxlen=QUEUE_EVENTS)
+        self.events: collections.deque[bytes] = collections.deque()
         self.dropped = 0
+        self.events_dropped = 0
         self.wakeup = asyncio.Event()
+        self.room = asyncio.Event()  # set when the reply queue drains below QUEUE_EVENTS
         sock = writer.get_extra_info("socket")
         self.fd = sock.fileno() if sock is not None else -1  # the connection, non-blocking (asyncio's)
 
@@ -50,9 +99,12 @@ class Client:
         """Queues a shape if watching and not rate-limited; a full queue drops its oldest shape."""
         if not self.watching:
             return
-        if self.min_interval and now - self.last_sent < self.min_interval:
-            return
-        self.last_sent = now
+        if self.rate:  # one token per shape, rate tokens a second: exact on average, at most 2 in a burst
+            self.tokens = min(2.0, self.tokens + (now - self.last_offer) * self.rate)
+            self.last_offer = now
+            if self.tokens < 1.0:
+                return
+            self.tokens -= 1.0
         if self._idle():  # nothing queued, nothing unsent: straight to the socket, no task switch
             self._write_now(line)
             return
@@ -81,9 +133,24 @@ class Client:
         return not transport.is_closing() and transport.get_write_buffer_size() == 0
 
     def offer(self, line: bytes) -> None:
-        """Queues a reply or event (kept unless 64 are already waiting)."""
+        """Queues a reply: never dropped (the session stops reading requests while QUEUE_EVENTS wait)."""
         self.events.append(line)
+        if len(self.events) >= QUEUE_EVENTS:
+            self.room.clear()
         self.wakeup.set()
+
+    def offer_event(self, line: bytes) -> None:
+        """Queues a broadcast event; a watcher that reads nothing loses the oldest beyond a backlog."""
+        if len(self.events) >= MAX_BROADCAST_BACKLOG:
+            self.events.popleft()
+            self.events_dropped += 1
+        self.offer(line)
+
+    async def wait_for_room(self) -> None:
+        """Returns once fewer than QUEUE_EVENTS replies wait (back-pressure on the client's requests)."""
+        while len(self.events) >= QUEUE_EVENTS:
+            self.room.clear()
+            await self.room.wait()
 
     async def sender(self) -> None:
         """Writes queued lines; waits on the socket without holding anyone else up."""
@@ -92,6 +159,8 @@ class Client:
             self.wakeup.clear()
             while self.events or self.shapes:
                 line = self.events.popleft() if self.events else self.shapes.popleft()
+                if len(self.events) < QUEUE_EVENTS:
+                    self.room.set()
                 self.writer.write(line)
                 await self.writer.drain()
 
@@ -99,9 +168,17 @@ class Client:
 class ShapeServer:
     """Accepts clients, answers their commands through `handle_command`, fans out shapes and events."""
 
-    def __init__(self, handle_command: Callable[[Client, dict], dict | None], version: dict):
+    def __init__(
+        self,
+        handle_command: Callable[[Client, dict], dict | None],
+        version: dict,
+        max_clients: int = MAX_CLIENTS,
+        idle_timeout_s: float = IDLE_TIMEOUT_S,
+        tcp_control: bool = False,
+    ):
         self.handle_command = handle_command
         self.version = version
+        self.max_clients, self.idle_timeout_s, self.tcp_control = max_clients, idle_timeout_s, tcp_control
         self.clients: set[Client] = set()
         self.servers: list[asyncio.base_events.Server] = []
         self.socket_path: Path | None = None
@@ -155,19 +232,32 @@ class ShapeServer:
         line = encode(obj)
         for client in self.clients:
             if client.watching:
-                client.offer(line)
+                client.offer_event(line)
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         """One client's session: VERSION, then commands until it goes away."""
         self._count += 1
-        client = Client(reader, writer, self._count)
+        if len(self.clients) >= self.max_clients:
+            log.warning("refused client %d: %d clients already connected", self._count, len(self.clients))
+            with contextlib.suppress(Exception):
+                writer.write(encode(error(f"too many clients ({self.max_clients}); try again later")))
+                await asyncio.wait_for(writer.drain(), 1.0)
+            writer.close()
+            return
+        client = Client(reader, writer, self._count, may_control(writer, self.tcp_control))
         self.clients.add(client)
         sender = asyncio.create_task(client.sender())
         client.offer(encode(self.version))
         try:
             while True:
+                await client.wait_for_room()
                 try:
-                    line = await reader.readuntil(b"\n")
+                    timeout = None if client.watching else self.idle_timeout_s
+                    line = await asyncio.wait_for(reader.readuntil(b"\n"), timeout)
+                except TimeoutError:
+                    client.offer(encode(error(f"idle for {self.idle_timeout_s:g} s without WATCH; closing")))
+                    await asyncio.sleep(0.05)
+                    break
                 except asyncio.LimitOverrunError:
                     client.offer(encode(error("line longer than 64 KiB; discarded")))
                     await _discard_line(reader)
@@ -176,8 +266,11 @@ class ShapeServer:
                     break
                 if line.strip():
                     client.offer(encode(self._dispatch(client, line)))
+                await asyncio.sleep(0)  # one line per turn: a burst from one client never holds up the rest
         except (ConnectionError, OSError):
             pass
+        except Exception:  # a bug in one session ends that session, never the daemon
+            log.exception("client %d session failed", client.number)
         finally:
             self.clients.discard(client)
             sender.cancel()
@@ -188,17 +281,44 @@ class ShapeServer:
     def _dispatch(self, client: Client, line: bytes) -> dict:
         """Parses one line and runs its command; any problem becomes an ERROR object."""
         try:
-            request = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            return error(f"malformed JSON: {exc}")
+            request = parse_request(line)
+        except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError and RequestError are ValueErrors
+            return error(f"malformed JSON: {str(exc)[:200]}")
         if not isinstance(request, dict) or not isinstance(request.get("class"), str):
             return error('every request is a JSON object with a "class"')
+        request_id = request.get("id")
+        if request_id is not None and not (
+            (isinstance(request_id, str) and len(request_id) <= MAX_ID_CHARS)
+            or (isinstance(request_id, int) and not isinstance(request_id, bool))
+        ):
+            return error(f'"id" is a string of at most {MAX_ID_CHARS} characters or an integer')
         try:
             reply = self.handle_command(client, request)
         except Exception as exc:  # a bug in one command must not take the daemon down
             log.exception("command %s failed", request.get("class"))
-            return error(f"{request['class']} failed: {exc}")
-        return reply if reply is not None else error(f"unknown command {request['class']!r}")
+            reply = error(f"{request['class'][:40]} failed: {exc}")
+        if reply is None:
+            reply = error(f"unknown command {request['class'][:40]!r}")
+        return reply if request_id is None else {**reply, "id": request_id}
+
+
+def may_control(writer: asyncio.StreamWriter, tcp_control: bool) -> bool:
+    """Whether a connection may change state: a Unix-socket peer that is root, the daemon's own user or in
+    the daemon's group (SO_PEERCRED), or a TCP peer when the daemon runs with --tcp-control."""
+    sock = writer.get_extra_info("socket")
+    if sock is None or sock.family != socket.AF_UNIX:
+        return tcp_control
+    try:
+        _, uid, gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, 12))
+    except OSError:
+        return False
+    if uid in (0, os.getuid()) or gid == os.getgid():
+        return True
+    try:
+        user = pwd.getpwuid(uid)
+    except KeyError:
+        return False
+    return os.getgid() in os.getgrouplist(user.pw_name, user.pw_gid)
 
 
 def error(message: str) -> dict:

@@ -1,0 +1,237 @@
+"""The daemon against hostile and careless clients and devices (issue: daemon hardening): strict JSON, no
+silent loss, fairness, access control, limits, a bad patch id, exact WATCH rates, failing loudly."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import socket
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from daemon_helpers import DaemonThread, LineClient, train_tiny_model
+from shapesense.host.daemon import Daemon, DaemonConfig
+from shapesense.sim.virtual_device import VirtualPatch
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    return train_tiny_model(tmp_path_factory.mktemp("models") / "base", 0)
+
+
+def config(tmp_path: Path, base: Path, **options) -> DaemonConfig:
+    return DaemonConfig(str(tmp_path / "tty"), tmp_path / "run" / "s.sock", base, None, tmp_path / "state", **options)
+
+
+def _client(tmp_path: Path) -> LineClient:
+    client = LineClient(tmp_path / "run" / "s.sock")
+    assert client.receive()["class"] == "VERSION"
+    return client
+
+
+def _shapes(client: LineClient, count: int, timeout: float = 10.0) -> list[dict]:
+    out, deadline = [], time.monotonic() + timeout
+    while len(out) < count and time.monotonic() < deadline:
+        message = client.receive()
+        if message["class"] == "SHAPE":
+            out.append(message)
+    return out
+
+
+def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        for bad in (
+            b'{"class":"WATCH","rate":NaN}\n',
+            b'{"class":"WATCH","rate":Infinity}\n',
+            b'{"class":"WATCH","rate":1e999}\n',
+            b'{"class":"WATCH","rate":' + b"9" * 5000 + b"}\n",
+            b"[" * 30000 + b"]" * 30000 + b"\n",
+            b'{"class":"WATCH","rate":5000}\n',  # beyond 1000 per second
+            b'{"class":"INFO","id":{"x":1}}\n',
+        ):
+            client.send_raw(bad)
+            reply = client.until(lambda m: m["class"] in ("ERROR", "WATCH", "INFO"))
+            assert reply["class"] == "ERROR", bad[:40]
+        client.send({"class": "INFO", "id": "req-7"})
+        assert client.until(lambda m: m["class"] == "INFO")["id"] == "req-7"  # the id is echoed
+
+
+def test_pipelined_requests_are_all_answered_in_order_with_their_ids(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.send_raw(b"".join(b'{"class":"STATS","id":%d}\n' % i for i in range(300)))
+        ids = [client.until(lambda m: m["class"] == "STATS")["id"] for _ in range(300)]
+        assert ids == list(range(300))  # back-pressure, never a discarded reply
+
+
+def test_one_clients_flood_does_not_hold_up_anothers_shapes(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
+        watcher = _client(tmp_path)
+        watcher.send({"class": "WATCH", "enable": True})
+        _shapes(watcher, 5)
+        flood = _client(tmp_path)
+        flood.send_raw(b'{"class":"STATS"}\n' * 20000)  # and reads its replies only later
+        got = _shapes(watcher, 120, timeout=5)
+        seqs = [m["seq"] for m in got]
+        assert len(got) == 120 and seqs == list(range(seqs[0], seqs[0] + 120))  # no shape conflated away
+        late = _client(tmp_path)  # a new client is greeted at once, in the middle of the flood
+        late.send({"class": "VERSION"})
+        flood.sock.settimeout(20)
+        replies = sum(1 for _ in range(20000) if flood.until(lambda m: m["class"] == "STATS"))
+        assert replies == 20000
+
+
+def test_watch_rates_are_exact_on_average(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty", rate_hz=80), DaemonThread(config(tmp_path, base)):
+        clients = {}
+        for rate in (10, 25, 40, 60):
+            clients[rate] = _client(tmp_path)
+            clients[rate].send({"class": "WATCH", "enable": True, "rate": rate})
+        for rate, client in clients.items():
+            first = _shapes(client, 1)[0]
+            got = _shapes(client, rate * 3, timeout=10)  # 3 s worth
+            span = got[-1]["host_time"] - first["host_time"]
+            assert len(got) / span == pytest.approx(rate, rel=0.06), rate
+
+
+def test_tcp_is_read_only_unless_told_and_tare_can_be_undone_and_is_announced(tmp_path, base):
+    with (
+        VirtualPatch(tmp_path / "tty", patch_id="T9"),
+        DaemonThread(config(tmp_path, base, tcp_port=0)) as daemon,
+    ):
+        tcp = socket.create_connection(("127.0.0.1", daemon.server.tcp_port()), timeout=5)
+        tcp.sendall(b'{"class":"TARE"}\n{"class":"INFO"}\n')
+        lines = b""
+        while lines.count(b"\n") < 3:
+            lines += tcp.recv(65536)
+        tare_reply = json.loads(lines.split(b"\n")[1])
+        assert tare_reply["class"] == "ERROR" and "--tcp-control" in tare_reply["message"]
+        tcp.close()
+        owner, other = _client(tmp_path), _client(tmp_path)
+        other.send({"class": "WATCH", "enable": True})
+        _shapes(other, 2)
+        owner.send({"class": "TARE"})
+        assert owner.until(lambda m: m["class"] == "TARE")["status"] == "started"
+        assert other.until(lambda m: m["class"] == "TARE")["status"] == "done"  # every watcher is told
+        stored = tmp_path / "state" / "tare-T9.json"
+        assert stat.S_IMODE(stored.stat().st_mode) == 0o640
+        assert owner.until(lambda m: m["class"] == "TARE")["status"] == "done"  # the asker, not watching
+        owner.send({"class": "TARE", "clear": True})
+        assert owner.until(lambda m: m["class"] == "TARE")["status"] == "cleared"
+        assert other.until(lambda m: m["class"] == "TARE")["status"] == "cleared"
+        assert not stored.exists()
+        owner.send({"class": "INFO"})
+        assert owner.until(lambda m: m["class"] == "INFO")["tare_source"] is None
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root to connect as another user")
+def test_a_unix_client_of_another_user_may_read_but_not_tare(tmp_path, base):
+    import tempfile
+
+    public = Path(tempfile.mkdtemp(prefix="shapesense-peer-"))  # pytest's own folders are 0700
+    os.chmod(public, 0o755)
+    cfg = config(tmp_path, base)
+    cfg.socket_path = public / "s.sock"
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
+        path = cfg.socket_path
+        os.chmod(path, 0o666)  # let uid 65534 connect at all; the peer check is what is tested
+        script = (
+            "import os, socket, sys; os.setgroups([]); os.setgid(65534); os.setuid(65534);"
+            "s = socket.socket(socket.AF_UNIX); s.connect(sys.argv[1]);"
+            's.sendall(b\'{"class":"INFO"}\\n{"class":"TARE"}\\n\'); data = b\'\';\n'
+            "while data.count(b'\\n') < 3: data += s.recv(65536)\n"
+            "print(data.decode())"
+        )
+        out = subprocess.run([sys.executable, "-c", script, str(path)], capture_output=True, text=True, timeout=10)
+        replies = [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+        assert [r["class"] for r in replies[:3]] == ["VERSION", "INFO", "ERROR"], out.stderr
+        assert "TARE" in replies[2]["message"]
+
+
+def test_a_patch_id_that_is_a_path_names_no_file(tmp_path, base):
+    with (
+        VirtualPatch(tmp_path / "tty", patch_id="/../../../esc"),
+        DaemonThread(config(tmp_path, base, tcp_port=None)),
+    ):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True})
+        _shapes(client, 2)  # served, with the base model
+        client.send({"class": "INFO"})
+        assert "patch id" in client.until(lambda m: m["class"] == "INFO")["error"]  # also a DEVICE error event
+        client.send({"class": "TARE"})
+        client.until(lambda m: m["class"] == "TARE" and m["status"] == "done", timeout=5)
+    written = [p for p in tmp_path.rglob("*") if p.is_file() and "esc" in p.name]
+    assert written == []
+
+
+def test_clients_beyond_the_limit_and_idle_clients_are_told_and_closed(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base, max_clients=3, idle_timeout_s=0.5)):
+        watching = _client(tmp_path)
+        watching.send({"class": "WATCH", "enable": True})
+        idle = [_client(tmp_path), _client(tmp_path)]
+        over = LineClient(tmp_path / "run" / "s.sock")
+        refused = over.receive()
+        assert refused["class"] == "ERROR" and "too many clients" in refused["message"]
+        for client in idle:
+            assert "idle" in client.until(lambda m: m["class"] == "ERROR", timeout=3)["message"]
+            with pytest.raises(ConnectionError):
+                client.until(lambda m: False, timeout=3)
+        assert len(_shapes(watching, 10)) == 10  # a watcher is never idle
+        again = _client(tmp_path)  # room again once the idle ones are gone
+        again.send({"class": "INFO"})
+        assert again.until(lambda m: m["class"] == "INFO")["class"] == "INFO"
+
+
+def test_under_a_low_descriptor_limit_clients_are_refused_and_the_patch_still_reconnects(tmp_path, base):
+    def low_limit() -> None:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (96, resource.getrlimit(resource.RLIMIT_NOFILE)[1]))
+
+    sock = tmp_path / "run" / "s.sock"
+    with VirtualPatch(tmp_path / "tty", patch_id="FD") as patch:
+        command = [sys.executable, "-m", "shapesense", "run", "--port", str(tmp_path / "tty"), "--socket", str(sock)]
+        command += ["--base-model", str(base), "--state-dir", str(tmp_path / "state")]
+        daemon = subprocess.Popen(command, preexec_fn=low_limit, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 20
+            while not sock.exists():
+                assert time.monotonic() < deadline and daemon.poll() is None, "the daemon did not start"
+                time.sleep(0.05)
+            clients, refused = [], 0
+            for _ in range(110):
+                client = LineClient(sock)
+                if client.receive()["class"] == "ERROR":
+                    refused += 1
+                    client.close()
+                else:
+                    clients.append(client)
+            assert len(clients) == 96 - 32 and refused == 110 - len(clients)  # 32 descriptors kept back
+            watcher = clients[0]
+            watcher.send({"class": "WATCH", "enable": True})
+            _shapes(watcher, 3)
+            patch.unplug()
+            watcher.until(lambda m: m["class"] == "DEVICE" and m["event"] == "disconnected", timeout=5)
+            patch.plug()
+            assert len(_shapes(watcher, 5, timeout=10)) == 5  # the patch got its descriptor back
+            assert daemon.poll() is None
+        finally:
+            daemon.terminate()
+            assert daemon.wait(timeout=10) == 0
+
+
+def test_a_failing_link_stops_the_daemon_with_a_failure_status(tmp_path, base):
+    import asyncio
+
+    daemon = Daemon(config(tmp_path, base))
+
+    def broken(*args, **kwargs) -> None:
+        raise RuntimeError("injected fault in the link thread")
+
+    daemon.link.run = broken
+    asyncio.run(asyncio.wait_for(daemon.serve(), 20))
+    assert daemon.exit_code == 1 and not (tmp_path / "run" / "s.sock").exists()
