@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
+from shapesense.host.frozen_channels import FrozenChannels
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
 from shapesense.host.shape_message import shape_line
@@ -57,9 +58,10 @@ class DaemonConfig:
 
 
 MAX_WATCH_RATE = 1000.0
+CAPABILITIES = ("id", "tare-clear", "watch-rate-exact", "flags-frozen", "status-stuck-low", "control-rights")
 
 
-def _status(sample: p.Sample) -> str:
+def _status(sample: p.Sample, frozen: int = 0) -> str:
     """Per-frame status word: ok, or the first problem (firmware/PROTOCOL.md, "Status masks")."""
     if sample.timeout_mask & sample.saturated_mask:
         return "stuck_low"
@@ -67,6 +69,8 @@ def _status(sample: p.Sample) -> str:
         return "timeout"
     if sample.saturated_mask:
         return "saturated"
+    if frozen:
+        return "frozen"
     if sample.fresh_mask != (1 << pc.CHANNELS) - 1:
         return "stale"
     return "ok"
@@ -82,7 +86,13 @@ class Daemon:
         self.registry = ModelRegistry(cfg.registry_dir, cfg.base_model)
         self.server = ShapeServer(
             self._command,
-            {"class": "VERSION", "release": __version__, "api": API_VERSION, "protocol": pc.PROTOCOL_VERSION},
+            {
+                "class": "VERSION",
+                "release": __version__,
+                "api": API_VERSION,
+                "protocol": pc.PROTOCOL_VERSION,
+                "capabilities": list(CAPABILITIES),
+            },
             cfg.max_clients,
             cfg.idle_timeout_s,
             cfg.tcp_control,
@@ -95,6 +105,7 @@ class Daemon:
         self.latencies_ms: collections.deque[float] = collections.deque(maxlen=2000)
         self.shapes_published = 0
         self.tare: np.ndarray | None = None
+        self.frozen = FrozenChannels()
         self._tare_frames: list[np.ndarray] | None = None
         self._tare_waiters: list[Client] = []
         self._lock = threading.Lock()
@@ -159,6 +170,7 @@ class Daemon:
         self._to_clients({"class": "DEVICE", "event": kind, **details})
         if kind == "connected":
             self.last_error = None
+            self.frozen.reset()
             log.info(
                 "patch %r connected on %s (firmware %s)", details["patch_id"], details["port"], details["firmware"]
             )
@@ -190,6 +202,7 @@ class Daemon:
         if model is None:
             return
         counts = np.array([s.readings for s in samples], np.float64)  # (B, 6)
+        frozen = self.frozen.update(counts, arrival_mono)  # (B,) masks
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
@@ -207,10 +220,10 @@ class Daemon:
                 x,
                 patch_id,
                 model_id,
-                _status(sample),
-                (sample.fresh_mask, sample.timeout_mask, sample.saturated_mask),
+                _status(sample, still),
+                (sample.fresh_mask, sample.timeout_mask, sample.saturated_mask, still),
             )
-            for sample, pts, x in zip(samples, points, inputs, strict=True)
+            for sample, pts, x, still in zip(samples, points, inputs, frozen, strict=True)
         ]
         self.shapes_published += len(lines)
         if self.loop is not None:

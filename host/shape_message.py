@@ -15,7 +15,7 @@ _POINTS = "[" + ",".join(["[%.4f,%.4f,%.4f]"] * 20) + "]"
 _STRAIN = "[" + ",".join(["%.5f"] * 6) + "]"
 _TEMPLATE = (
     '{"class":"SHAPE","seq":%d,"mcu_time_us":%d,"host_time":%.6f,"points":%s,"strain_raw":[%d,%d,%d,%d,%d,%d],'
-    '"strain":%s,"patch_id":%s,"model_id":%s,"status":"%s","flags":{"fresh":%d,"timeout":%d,"saturated":%d}}\n'
+    '"strain":%s,"patch_id":%s,"model_id":%s,"status":"%s","flags":{"fresh":%d,"timeout":%d,"saturated":%d,"frozen":%d}}\n'
 )
 
 
@@ -29,9 +29,9 @@ def shape_line(
     patch_id: str,
     model_id: str,
     status: str,
-    flags: tuple[int, int, int],
+    flags: tuple[int, int, int, int],
 ) -> bytes:
-    """One SHAPE line: points (20, 3) mm, strain (6,) normalised; flags are (fresh, timeout, saturated)."""
+    """One SHAPE line: points (20, 3) mm, strain (6,) normalised; flags are (fresh, timeout, saturated, frozen)."""
     finite = bool(np.isfinite(points).all() and np.isfinite(strain).all())
     point_text = _POINTS % tuple(points.ravel().tolist()) if finite else "null"
     strain_text = _STRAIN % tuple(strain.tolist()) if finite else "null"

@@ -45,7 +45,9 @@ def _shapes(client: LineClient, count: int, timeout: float = 10.0) -> list[dict]
 
 def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
-        client = _client(tmp_path)
+        client = LineClient(tmp_path / "run" / "s.sock")
+        version = client.receive()
+        assert version["api"] == "1.1" and {"id", "tare-clear", "control-rights"} <= set(version["capabilities"])
         for bad in (
             b'{"class":"WATCH","rate":NaN}\n',
             b'{"class":"WATCH","rate":Infinity}\n',
@@ -235,3 +237,13 @@ def test_a_failing_link_stops_the_daemon_with_a_failure_status(tmp_path, base):
     daemon.link.run = broken
     asyncio.run(asyncio.wait_for(daemon.serve(), 20))
     assert daemon.exit_code == 1 and not (tmp_path / "run" / "s.sock").exists()
+
+
+def test_a_frozen_gauge_is_reported_in_status_and_flags(tmp_path, base):
+    from shapesense.sim.virtual_device import Faults
+
+    with VirtualPatch(tmp_path / "tty", faults=Faults(frozen_channel=2)), DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True})
+        late = _shapes(client, 100)[50:]  # after the first half second (and a batch)
+        assert all(m["flags"]["frozen"] == 1 << 2 and m["status"] == "frozen" for m in late)

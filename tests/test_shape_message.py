@@ -10,7 +10,7 @@ from shapesense.host.shape_message import shape_line
 
 def _line(points: np.ndarray, strain: np.ndarray) -> dict:
     raw = shape_line(
-        7, 123456, 1765500000.25, points, (1, -2, 3, -4, 5, -6), strain, 'pa"tch', "base-x", "ok", (63, 0, 1)
+        7, 123456, 1765500000.25, points, (1, -2, 3, -4, 5, -6), strain, 'pa"tch', "base-x", "ok", (63, 0, 1, 4)
     )
     assert raw.endswith(b"\n") and raw.count(b"\n") == 1
     return json.loads(raw)
@@ -27,7 +27,7 @@ def test_a_shape_line_carries_every_field_at_its_precision():
     assert np.abs(np.array(msg["strain"]) - strain).max() <= 5.1e-6
     assert msg["strain_raw"] == [1, -2, 3, -4, 5, -6]
     assert msg["patch_id"] == 'pa"tch' and msg["model_id"] == "base-x"  # strings are JSON-escaped
-    assert msg["status"] == "ok" and msg["flags"] == {"fresh": 63, "timeout": 0, "saturated": 1}
+    assert msg["status"] == "ok" and msg["flags"] == {"fresh": 63, "timeout": 0, "saturated": 1, "frozen": 4}
 
 
 def test_non_finite_model_output_is_sent_as_null_points_and_status_invalid():
@@ -48,3 +48,20 @@ def test_the_frame_status_names_a_line_stuck_low_before_a_timeout():
     assert status(0x3B, 1 << 2, 0) == "timeout"
     assert status(0x2F, 1 << 4, 1 << 4) == "stuck_low"  # firmware/PROTOCOL.md, "Status masks"
     assert status(0x2B, (1 << 4) | (1 << 2), 1 << 4) == "stuck_low"
+
+
+def test_a_channel_that_stops_changing_while_the_others_move_is_frozen_after_half_a_second():
+    from shapesense.host.frozen_channels import FrozenChannels
+
+    rng = np.random.default_rng(0)
+    watch = FrozenChannels()
+    masks = []
+    for k in range(120):  # 80 frames/s, 1.5 s; channel 3 latches at 0.25 s
+        row = rng.integers(-1000, 1000, 6)
+        if k >= 20:
+            row[3] = 4242
+        masks += watch.update(row[None], k / 80)
+    assert all(m == 0 for m in masks[:60])  # 0.25 s + 0.5 s hold: not before frame 60
+    assert all(m == 1 << 3 for m in masks[62:])
+    still = FrozenChannels()  # a patch whose six readings all stand still is still, not frozen
+    assert all(m == 0 for k in range(100) for m in still.update(np.full((1, 6), 7), k / 80))
