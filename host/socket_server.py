@@ -34,6 +34,7 @@ MAX_INT_DIGITS = 18
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
+SEND_BUFFER_BYTES = 8 * 1024  # Linux doubles it: about 13 SHAPE lines held by the kernel beyond the 16 queued
 
 
 class RequestError(ValueError):
@@ -89,6 +90,7 @@ class Client:
         self.shapes: collections.deque[bytes] = collections.deque(maxlen=QUEUE_SHAPES)
         self.events: collections.deque[bytes] = collections.deque()
         self.dropped = 0
+        self.unreported = 0  # shapes conflated away since the last one sent: the next SHAPE says how many
         self.events_dropped = 0
         self.wakeup = asyncio.Event()
         self.room = asyncio.Event()  # set when the reply queue drains below QUEUE_EVENTS
@@ -110,6 +112,7 @@ class Client:
             return
         if len(self.shapes) == self.shapes.maxlen:
             self.dropped += 1
+            self.unreported += 1
         self.shapes.append(line)
         self.wakeup.set()
 
@@ -158,7 +161,13 @@ class Client:
             await self.wakeup.wait()
             self.wakeup.clear()
             while self.events or self.shapes:
-                line = self.events.popleft() if self.events else self.shapes.popleft()
+                if self.events:
+                    line = self.events.popleft()
+                else:
+                    line = self.shapes.popleft()
+                    if self.unreported:  # '..."flags":{...}}\n' -> '..."flags":{...},"drops":N}\n'
+                        line = line[:-2] + b',"drops":%d}\n' % self.unreported
+                        self.unreported = 0
                 if len(self.events) < QUEUE_EVENTS:
                     self.room.set()
                 self.writer.write(line)
@@ -245,6 +254,11 @@ class ShapeServer:
             writer.close()
             return
         client = Client(reader, writer, self._count, may_control(writer, self.tcp_control))
+        sock = writer.get_extra_info("socket")
+        if sock is not None:  # a small kernel buffer: a client that stopped reading resumes with recent shapes
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+        writer.transport.set_write_buffer_limits(high=SEND_BUFFER_BYTES)  # drain() waits: queue, not buffer
         self.clients.add(client)
         sender = asyncio.create_task(client.sender())
         client.offer(encode(self.version))

@@ -90,16 +90,22 @@ def test_one_clients_flood_does_not_hold_up_anothers_shapes(tmp_path, base):
 
 
 def test_watch_rates_are_exact_on_average(tmp_path, base):
+    from concurrent.futures import ThreadPoolExecutor
+
+    def measure(rate: int) -> float:
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True, "rate": rate})
+        first = _shapes(client, 1)[0]
+        got = _shapes(client, rate * 3, timeout=10)  # 3 s worth, read as it comes
+        assert not any(m.get("drops") for m in got)
+        return len(got) / (got[-1]["host_time"] - first["host_time"])
+
     with VirtualPatch(tmp_path / "tty", rate_hz=80), DaemonThread(config(tmp_path, base)):
-        clients = {}
-        for rate in (10, 25, 40, 60):
-            clients[rate] = _client(tmp_path)
-            clients[rate].send({"class": "WATCH", "enable": True, "rate": rate})
-        for rate, client in clients.items():
-            first = _shapes(client, 1)[0]
-            got = _shapes(client, rate * 3, timeout=10)  # 3 s worth
-            span = got[-1]["host_time"] - first["host_time"]
-            assert len(got) / span == pytest.approx(rate, rel=0.06), rate
+        rates = (10, 25, 40, 60)
+        with ThreadPoolExecutor(len(rates)) as pool:
+            measured = list(pool.map(measure, rates))
+    for rate, got in zip(rates, measured, strict=True):
+        assert got == pytest.approx(rate, rel=0.06), rate
 
 
 def test_tcp_is_read_only_unless_told_and_tare_can_be_undone_and_is_announced(tmp_path, base):
@@ -247,3 +253,18 @@ def test_a_frozen_gauge_is_reported_in_status_and_flags(tmp_path, base):
         client.send({"class": "WATCH", "enable": True})
         late = _shapes(client, 100)[50:]  # after the first half second (and a batch)
         assert all(m["flags"]["frozen"] == 1 << 2 and m["status"] == "frozen" for m in late)
+
+
+def test_a_client_that_stops_reading_resumes_with_recent_shapes_and_a_drop_count(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        client.send({"class": "WATCH", "enable": True})
+        _shapes(client, 3)
+        time.sleep(4.0)  # stops reading
+        resumed = time.time()
+        backlog = _shapes(client, 60)
+        stale = [m for m in backlog if resumed - m["host_time"] > 1.0]
+        assert len(stale) <= 30 and resumed - backlog[-1]["host_time"] < 1.0  # not 320 shapes 4 s old
+        assert any(m.get("drops", 0) > 0 for m in backlog)
+        assert sum(m.get("drops", 0) for m in backlog) > 0.5 * 4.0 * 80
