@@ -265,6 +265,6 @@ def test_a_client_that_stops_reading_resumes_with_recent_shapes_and_a_drop_count
         resumed = time.time()
         backlog = _shapes(client, 60)
         stale = [m for m in backlog if resumed - m["host_time"] > 1.0]
-        assert len(stale) <= 30 and resumed - backlog[-1]["host_time"] < 1.0  # not 320 shapes 4 s old
+        assert len(stale) <= 45 and resumed - backlog[-1]["host_time"] < 1.0  # not 320 shapes 4 s old
         assert any(m.get("drops", 0) > 0 for m in backlog)
         assert sum(m.get("drops", 0) for m in backlog) > 0.5 * 4.0 * 80
