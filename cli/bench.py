@@ -14,6 +14,7 @@ BENCHMARKS = {
     "firmware": "shapesense.sim.firmware_bench",
     "twin": "shapesense.sim.twin_bench",
     "daemon": "shapesense.sim.daemon_bench",
+    "daemon_soak": "shapesense.sim.daemon_soak_bench",
     "model_runtime": "shapesense.models.runtime_bench",
     "paper_table": "shapesense.models.paper_bench",
     "adaptation": "shapesense.models.adaptation_bench",

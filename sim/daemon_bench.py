@@ -29,8 +29,9 @@ SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames
 class _DeviceProcess:
     """The virtual patch in a child process (shapesense.sim.bench_device), asked over a pipe."""
 
-    def __init__(self, link: Path, rate: float, history: int):
+    def __init__(self, link: Path, rate: float, history: int, faulty: bool = False):
         args = [sys.executable, "-m", "shapesense.sim.bench_device", str(link), str(rate), str(history)]
+        args += ["faulty"] if faulty else []
         self.process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         if self.process.stdout.readline().strip() != "ready":
             self.process.kill()
@@ -41,7 +42,7 @@ class _DeviceProcess:
         self.process.stdin.write(what + "\n")
         self.process.stdin.flush()
         answer = json.loads(self.process.stdout.readline())
-        return {int(seq): t for seq, t in answer} if what == "sent" else answer
+        return {int(seq): t for seq, t in answer} if what.startswith("sent") else answer  # 'unplug', 'plug': "ok"
 
     def close(self) -> None:
         try:
