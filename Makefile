@@ -4,10 +4,10 @@ BIN    := $(VENV)/bin
 PY     := $(BIN)/python
 PORT   ?= /dev/ttyACM0
 
-.PHONY: setup test test-python test-firmware lint format firmware flash demo bench base-model clean help
+.PHONY: setup test test-fast test-python test-firmware lint format firmware flash demo bench base-model clean help
 
 help:
-	@echo "make setup | test | lint | firmware | flash PORT=... | demo | bench | base-model | clean"
+	@echo "make setup | test | test-fast | test-python | test-firmware | lint | firmware | flash PORT=... | demo | bench | base-model | clean"
 
 setup:
 	@bash tools/setup.sh
@@ -16,6 +16,18 @@ setup:
 test: setup
 	$(MAKE) -C firmware test
 	$(PY) -m pytest
+
+## test-fast: the edit loop: Python tests without the firmware simulations or the slow ones, stop at the first failure.
+test-fast: setup
+	$(PY) -m pytest -x -q -m "not firmware and not slow"
+
+## test-python / test-firmware: the two halves of `make test`.
+test-python: setup
+	$(PY) -m pytest -m "not firmware"
+
+test-firmware: setup
+	$(MAKE) -C firmware test
+	$(PY) -m pytest -m firmware
 
 lint: setup
 	$(BIN)/ruff check .

@@ -8,6 +8,7 @@ import pytest
 SOAK_TEST = "test_ten_simulated_minutes_with_spread_oscillators_have_no_wrong_value"
 
 
+@pytest.hookimpl(trylast=True)  # after -m and -k have deselected: a deselected soak never starts
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list) -> None:
     """Moves the soak's test to the end and starts its simulation now."""
     soak = [item for item in items if item.name == SOAK_TEST]
