@@ -30,6 +30,7 @@ from shapesense.host.socket_server import (
     API_VERSION,
     IDLE_TIMEOUT_S,
     MAX_CLIENTS,
+    SHAPE_FIELDS,
     Client,
     ShapeServer,
     encode,
@@ -58,7 +59,16 @@ class DaemonConfig:
 
 
 MAX_WATCH_RATE = 1000.0
-CAPABILITIES = ("id", "tare-clear", "watch-rate-exact", "flags-frozen", "status-stuck-low", "control-rights")
+CAPABILITIES = (
+    "id",
+    "tare-clear",
+    "watch-rate-exact",
+    "watch-fields",
+    "flags-frozen",
+    "status-stuck-low",
+    "control-rights",
+    "device-connection",
+)
 
 
 def _status(sample: p.Sample, frozen: int = 0) -> str:
@@ -297,14 +307,19 @@ class Daemon:
             rate_ok = rate is None or (
                 isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= MAX_WATCH_RATE
             )
-            if not isinstance(enable, bool) or not rate_ok:
+            fields = request.get("fields")
+            fields_ok = fields is None or (
+                isinstance(fields, list) and fields and all(isinstance(f, str) and f in SHAPE_FIELDS for f in fields)
+            )
+            if not isinstance(enable, bool) or not rate_ok or not fields_ok:
                 return error(
-                    f'WATCH takes "enable": true/false and an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
-                    " (shapes per second)"
+                    f'WATCH takes "enable": true/false, an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
+                    f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
                 )
             client.watching = enable
             client.rate, client.tokens, client.last_offer = (float(rate) if rate else None), 1.0, time.monotonic()
-            return {"class": "WATCH", "enable": enable, "rate": rate}
+            client.fields = tuple(fields) if fields else None
+            return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields}
         if kind == "INFO":
             return self._info()
         if kind == "STATS":

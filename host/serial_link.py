@@ -158,6 +158,8 @@ class PatchLink:
                 "firmware": ".".join(map(str, hello.firmware_version)),
                 "protocol": hello.protocol_version,
                 "rate_hz": hello.sample_rate_hz,
+                "reset_cause": hello.reset_cause,
+                "connection": self.stats.connects,  # +1 per (re)connection: seq restarts after it
             },
         )
 

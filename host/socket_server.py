@@ -85,6 +85,7 @@ class Client:
         self.may_control = may_control  # may send state-changing requests (TARE)
         self.watching = False
         self.rate: float | None = None  # shapes per second, a token bucket on the frame stream
+        self.fields: tuple[str, ...] | None = None  # WATCH "fields": a compact SHAPE with just these
         self.tokens = 1.0
         self.last_offer = 0.0
         self.shapes: collections.deque[bytes] = collections.deque(maxlen=QUEUE_SHAPES)
@@ -107,6 +108,8 @@ class Client:
             if self.tokens < 1.0:
                 return
             self.tokens -= 1.0
+        if self.fields is not None:
+            line = compact_shape(line, self.fields)
         if self._idle():  # nothing queued, nothing unsent: straight to the socket, no task switch
             self._write_now(line)
             return
@@ -314,6 +317,17 @@ class ShapeServer:
         if reply is None:
             reply = error(f"unknown command {request['class'][:40]!r}")
         return reply if request_id is None else {**reply, "id": request_id}
+
+
+SHAPE_FIELDS = (
+    "seq", "mcu_time_us", "host_time", "points", "strain_raw", "strain", "patch_id", "model_id", "status", "flags",
+)  # fmt: skip
+
+
+def compact_shape(line: bytes, fields: tuple[str, ...]) -> bytes:
+    """A SHAPE line with only `class` and the given fields (and `drops`, added when sent)."""
+    shape = json.loads(line)
+    return encode({"class": "SHAPE", **{name: shape[name] for name in fields if name in shape}})
 
 
 def may_control(writer: asyncio.StreamWriter, tcp_control: bool) -> bool:

@@ -268,3 +268,19 @@ def test_a_client_that_stops_reading_resumes_with_recent_shapes_and_a_drop_count
         assert len(stale) <= 45  # not the 320 shapes of the whole stall
         assert any(m.get("drops", 0) > 0 for m in backlog)
         assert sum(m.get("drops", 0) for m in backlog) > 0.5 * 4.0 * 80
+
+
+def test_watch_fields_give_a_compact_shape_and_device_events_count_connections(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty") as patch, DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True, "fields": ["seq", "points"]})
+        assert client.until(lambda m: m["class"] == "WATCH")["fields"] == ["seq", "points"]
+        shape = _shapes(client, 1)[0]
+        assert set(shape) <= {"class", "seq", "points", "drops"} and len(shape["points"]) == 20
+        client.send({"class": "WATCH", "fields": ["seq", "nope"]})
+        assert client.until(lambda m: m["class"] in ("ERROR", "WATCH"))["class"] == "ERROR"
+        patch.unplug()
+        client.until(lambda m: m["class"] == "DEVICE" and m["event"] == "disconnected", timeout=5)
+        patch.plug()
+        event = client.until(lambda m: m["class"] == "DEVICE" and m["event"] == "connected", timeout=5)
+        assert event["connection"] == 2 and event["reset_cause"] in (0x01, 0x02, 0x04, 0x08, 0)
