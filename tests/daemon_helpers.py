@@ -79,3 +79,13 @@ class LineClient:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def shapes(client: LineClient, count: int, timeout: float = 10.0) -> list[dict]:
+    """The next `count` SHAPE messages (fewer if `timeout` passes first), other messages skipped."""
+    out, deadline = [], time.monotonic() + timeout
+    while len(out) < count and time.monotonic() < deadline:
+        message = client.receive()
+        if message["class"] == "SHAPE":
+            out.append(message)
+    return out

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_helpers import DaemonThread, LineClient, train_tiny_model
+from daemon_helpers import DaemonThread, LineClient, shapes, train_tiny_model
 from shapesense.host.daemon import DaemonConfig
 from shapesense.host.inference import load_model
 from shapesense.sim.virtual_device import Faults, VirtualPatch
@@ -27,15 +27,6 @@ def models(tmp_path_factory) -> dict[str, Path]:
 
 def config(tmp_path: Path, models, port: Path, registry: Path | None = None) -> DaemonConfig:
     return DaemonConfig(str(port), tmp_path / "run" / "s.sock", models["base"], registry, tmp_path / "state")
-
-
-def shapes(client: LineClient, count: int, timeout: float = 10.0) -> list[dict]:
-    out, deadline = [], time.monotonic() + timeout
-    while len(out) < count and time.monotonic() < deadline:
-        message = client.receive()
-        if message["class"] == "SHAPE":
-            out.append(message)
-    return out
 
 
 def test_client_gets_the_models_output_for_the_strains_the_twin_sent(tmp_path, models):

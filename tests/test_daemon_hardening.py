@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from daemon_helpers import DaemonThread, LineClient, train_tiny_model
+from daemon_helpers import shapes as _shapes
 from shapesense.host.daemon import Daemon, DaemonConfig
 from shapesense.sim.virtual_device import VirtualPatch
 
@@ -32,15 +33,6 @@ def _client(tmp_path: Path) -> LineClient:
     client = LineClient(tmp_path / "run" / "s.sock")
     assert client.receive()["class"] == "VERSION"
     return client
-
-
-def _shapes(client: LineClient, count: int, timeout: float = 10.0) -> list[dict]:
-    out, deadline = [], time.monotonic() + timeout
-    while len(out) < count and time.monotonic() < deadline:
-        message = client.receive()
-        if message["class"] == "SHAPE":
-            out.append(message)
-    return out
 
 
 def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
