@@ -406,5 +406,6 @@ class Daemon:
             },
             "clients": len(self.server.clients),
             "client_drops": sum(c.dropped for c in self.server.clients),
+            "client_event_drops": sum(c.events_dropped for c in self.server.clients),
             "uptime_s": round(time.time() - self.started, 1),
         }

@@ -146,10 +146,11 @@ class Client:
         self.wakeup.set()
 
     def offer_event(self, line: bytes) -> None:
-        """Queues a broadcast event; a watcher that reads nothing loses the oldest beyond a backlog."""
+        """Queues a broadcast event; to a watcher that reads nothing, events beyond a backlog are not queued
+        (and counted), so that the queue's replies are never the ones to go."""
         if len(self.events) >= MAX_BROADCAST_BACKLOG:
-            self.events.popleft()
             self.events_dropped += 1
+            return
         self.offer(line)
 
     async def wait_for_room(self) -> None:

@@ -53,6 +53,16 @@ class _DeviceProcess:
             self.process.kill()
 
 
+def watching_socket(path: Path, selector: selectors.BaseSelector) -> socket.socket:
+    """A non-blocking client of the daemon's socket that has sent WATCH, registered for reading."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(str(path))
+    s.sendall(b'{"class":"WATCH","enable":true}\n')
+    s.setblocking(False)
+    selector.register(s, selectors.EVENT_READ)
+    return s
+
+
 class _Clients:
     """N watching socket clients read by one selector; records (seq, arrival) per client."""
 
@@ -62,11 +72,7 @@ class _Clients:
         self.arrivals: dict[socket.socket, list[tuple[int, float]]] = {}
         self.chunks: dict[socket.socket, list[tuple[bytes, float]]] = {}
         for _ in range(count):
-            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            s.connect(str(path))
-            s.sendall(b'{"class":"WATCH","enable":true}\n')
-            s.setblocking(False)
-            self.selector.register(s, selectors.EVENT_READ)
+            s = watching_socket(path, self.selector)
             self.buffers[s], self.arrivals[s], self.chunks[s] = b"", [], []
 
     def pump(self, seconds: float) -> None:

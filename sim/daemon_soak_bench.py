@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.host.run_cli import spawn_daemon
-from shapesense.sim.daemon_bench import BASE_MODEL, _DeviceProcess, _proc_cpu_s, _request, _rss_mb
+from shapesense.sim.daemon_bench import BASE_MODEL, _DeviceProcess, _proc_cpu_s, _request, _rss_mb, watching_socket
 
 CLIENTS = 100
 RECORDING = 10
@@ -40,11 +40,7 @@ class _Watchers:
         self.sockets, self.rest, self.counts = [], {}, {}
         self.records: dict[socket.socket, list[tuple[int, float]]] = {}
         for i in range(CLIENTS):
-            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            s.connect(str(path))
-            s.sendall(b'{"class":"WATCH","enable":true}\n')
-            s.setblocking(False)
-            self.selector.register(s, selectors.EVENT_READ)
+            s = watching_socket(path, self.selector)
             self.sockets.append(s)
             self.rest[s], self.counts[s] = b"", 0
             if i < RECORDING:
