@@ -30,6 +30,7 @@ from shapesense.host.socket_server import (
     API_VERSION,
     IDLE_TIMEOUT_S,
     MAX_CLIENTS,
+    REQUEST_RATE,
     SHAPE_FIELDS,
     Client,
     ShapeServer,
@@ -56,6 +57,7 @@ class DaemonConfig:
     tcp_control: bool = False  # TCP clients may TARE (else TCP is read-only)
     max_clients: int = MAX_CLIENTS
     idle_timeout_s: float = IDLE_TIMEOUT_S
+    request_rate: float = REQUEST_RATE  # requests per second per client (bursts of a tenth of it)
 
 
 MAX_WATCH_RATE = 1000.0
@@ -68,6 +70,7 @@ CAPABILITIES = (
     "status-stuck-low",
     "control-rights",
     "device-connection",
+    "request-budget",
 )
 
 
@@ -106,6 +109,7 @@ class Daemon:
             cfg.max_clients,
             cfg.idle_timeout_s,
             cfg.tcp_control,
+            cfg.request_rate,
         )
         self.exit_code = 0  # non-zero when the daemon stopped on an error (systemd's Restart=on-failure)
         self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event)
@@ -407,5 +411,6 @@ class Daemon:
             "clients": len(self.server.clients),
             "client_drops": sum(c.dropped for c in self.server.clients),
             "client_event_drops": sum(c.events_dropped for c in self.server.clients),
+            "client_request_waits": sum(c.budget.waits for c in self.server.clients),
             "uptime_s": round(time.time() - self.started, 1),
         }

@@ -149,11 +149,21 @@ def stop_command() -> Command:
     return Command(pc.CMD_STOP)
 
 
+PATCH_ID_CHARACTERS = frozenset(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789._-")
+
+
+def valid_patch_id(raw: bytes) -> bool:
+    """Whether raw may be a patch id (PROTOCOL.md, CMD_SET_PATCH_ID): [A-Za-z0-9._-]{1,16}, not only dots.
+
+    The firmware checks the same rule; the host names files after the id, so it must not name a path."""
+    return 1 <= len(raw) <= pc.PATCH_ID_BYTES and set(raw) <= PATCH_ID_CHARACTERS and set(raw) != {ord(".")}
+
+
 def set_patch_id_command(patch_id: str) -> Command:
-    """CMD_SET_PATCH_ID: store 1 to 16 printable ASCII characters in the device's EEPROM."""
-    raw = patch_id.encode("ascii")
-    if not 1 <= len(raw) <= pc.PATCH_ID_BYTES or any(not 0x21 <= b <= 0x7E for b in raw):
-        raise ValueError(f"patch id must be 1-{pc.PATCH_ID_BYTES} printable ASCII characters: {patch_id!r}")
+    """CMD_SET_PATCH_ID: store a patch id ([A-Za-z0-9._-]{1,16}, not only dots) in the device's EEPROM."""
+    raw = patch_id.encode("ascii", errors="replace")
+    if not valid_patch_id(raw):
+        raise ValueError(f"patch id must be 1-{pc.PATCH_ID_BYTES} characters from A-Z a-z 0-9 . _ - : {patch_id!r}")
     return Command(pc.CMD_SET_PATCH_ID, raw)
 
 
@@ -402,7 +412,7 @@ def command_error(command: Command) -> int:
     if t == pc.CMD_SET_PATCH_ID:
         if not 1 <= len(p) <= pc.PATCH_ID_BYTES:
             return pc.ERR_BAD_LENGTH
-        return 0 if all(0x21 <= b <= 0x7E for b in p) else pc.ERR_BAD_VALUE
+        return 0 if valid_patch_id(p) else pc.ERR_BAD_VALUE
     if t == pc.CMD_SET_ANALOG_RATE:
         if len(p) != 3:
             return pc.ERR_BAD_LENGTH

@@ -12,19 +12,16 @@ file and reloads it; a broken file is reported and the previous model keeps serv
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from shapesense.host.inference import LoadedModel, ModelError, file_stamp, load_model
+from shapesense.host.protocol import valid_patch_id
 
 log = logging.getLogger("shapesense.registry")
-SAFE_ID = re.compile(r"^[A-Za-z0-9._-]{1,16}$")  # a patch id that may name a file or folder
-
-
 def safe_patch_id(patch_id: str) -> bool:
-    """Whether a patch id from the device may name a file: [A-Za-z0-9._-]{1,16}, not '.' or '..'."""
-    return bool(SAFE_ID.match(patch_id)) and patch_id not in (".", "..")
+    """Whether a patch id from the device may name a file: the firmware's rule (protocol.valid_patch_id)."""
+    return patch_id.isascii() and valid_patch_id(patch_id.encode("ascii"))
 
 
 @dataclass

@@ -66,6 +66,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--idle-timeout", type=float, default=300.0, help="close a client that neither watches nor asks (s)"
     )
+    parser.add_argument(
+        "--request-rate", type=float, default=2000.0, help="requests per second per client, beyond it they wait"
+    )
     parser.add_argument("--base-model", type=Path, default=BASE_MODEL, help="fallback model directory or .onnx")
     parser.add_argument("--registry", type=Path, help="model registry: one directory per patch id")
     parser.add_argument("--state-dir", type=Path, help="where tares are stored (default: next to the socket)")
@@ -116,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         args.tcp_control,
         _client_limit(args.max_clients),
         args.idle_timeout,
+        args.request_rate,
     )
     daemon = Daemon(cfg)
     started = time.time()

@@ -3,8 +3,9 @@
 Unix domain socket (mode 0660) and optional TCP on 127.0.0.1. Every client has a bounded queue: a slow
 client gets the latest shapes (older ones conflated away, counted in its drop count) and never slows the
 pipeline or the other clients. Replies are never dropped: while a client has `QUEUE_EVENTS` replies
-unsent, its requests are not read (back-pressure), and the request loop yields after every line, so one
-client's burst cannot hold up the others. Nothing a client sends can do more than earn an ERROR reply:
+unsent, its requests are not read (back-pressure); the request loop yields after every line, so one
+client's burst cannot hold up the others, and each client has a budget of requests per second (a token
+bucket: beyond it the next line is read later, never discarded). Nothing a client sends can do more than earn an ERROR reply:
 JSON in is strict (no NaN or Infinity, bounded integers and depth) and so is JSON out.
 """
 
@@ -25,7 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.1"
+API_VERSION = "1.2"
 MAX_LINE = 64 * 1024
 QUEUE_SHAPES = 16  # per client
 QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop being read
@@ -34,6 +35,7 @@ MAX_INT_DIGITS = 18
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
+REQUEST_RATE = 2000.0  # requests per second per client, on average; bursts of REQUEST_RATE / 10
 SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 SHAPE lines in the kernel beyond the 16 queued
 
 
@@ -75,14 +77,39 @@ def encode(obj: dict) -> bytes:
         return encode(error(f"internal error: {obj.get('class')} reply was not valid JSON"))
 
 
+class RequestBudget:
+    """A token bucket on one client's requests: `wait()` is how long to pause before handling the next."""
+
+    def __init__(self, rate: float):
+        self.rate, self.burst = rate, max(10.0, rate / 10)
+        self.tokens, self.last = self.burst, time.monotonic()
+        self.waits = 0  # requests that had to wait for the budget
+
+    def wait(self) -> float:
+        """Takes one token; seconds until it was due (0 within the budget)."""
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate) - 1.0
+        self.last = now
+        if self.tokens >= 0:
+            return 0.0
+        self.waits += 1
+        return -self.tokens / self.rate
+
+
 class Client:
     """One connected app: its watch settings, its bounded queues and its sender task."""
 
     def __init__(
-        self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter, number: int, may_control: bool = False
+        self,
+        reader: asyncio.StreamReader,
+        writer: asyncio.StreamWriter,
+        number: int,
+        may_control: bool = False,
+        request_rate: float = REQUEST_RATE,
     ):
         self.reader, self.writer, self.number = reader, writer, number
         self.may_control = may_control  # may send state-changing requests (TARE)
+        self.budget = RequestBudget(request_rate)
         self.watching = False
         self.rate: float | None = None  # shapes per second, a token bucket on the frame stream
         self.fields: tuple[str, ...] | None = None  # WATCH "fields": a compact SHAPE with just these
@@ -188,8 +215,10 @@ class ShapeServer:
         max_clients: int = MAX_CLIENTS,
         idle_timeout_s: float = IDLE_TIMEOUT_S,
         tcp_control: bool = False,
+        request_rate: float = REQUEST_RATE,
     ):
         self.handle_command = handle_command
+        self.request_rate = request_rate
         self.version = version
         self.max_clients, self.idle_timeout_s, self.tcp_control = max_clients, idle_timeout_s, tcp_control
         self.clients: set[Client] = set()
@@ -257,7 +286,7 @@ class ShapeServer:
                 await asyncio.wait_for(writer.drain(), 1.0)
             writer.close()
             return
-        client = Client(reader, writer, self._count, may_control(writer, self.tcp_control))
+        client = Client(reader, writer, self._count, may_control(writer, self.tcp_control), self.request_rate)
         sock = writer.get_extra_info("socket")
         if sock is not None:  # a small kernel buffer: a client that stopped reading resumes with recent shapes
             with contextlib.suppress(OSError):
@@ -283,6 +312,7 @@ class ShapeServer:
                 except asyncio.IncompleteReadError:
                     break
                 if line.strip():
+                    await asyncio.sleep(client.budget.wait())  # beyond its budget, a client's next line waits
                     client.offer(encode(self._dispatch(client, line)))
                 await asyncio.sleep(0)  # one line per turn: a burst from one client never holds up the rest
         except (ConnectionError, OSError):

@@ -39,7 +39,7 @@ def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
         client = LineClient(tmp_path / "run" / "s.sock")
         version = client.receive()
-        assert version["api"] == "1.1" and {"id", "tare-clear", "control-rights"} <= set(version["capabilities"])
+        assert version["api"] == "1.2" and {"id", "tare-clear", "control-rights"} <= set(version["capabilities"])
         for bad in (
             b'{"class":"WATCH","rate":NaN}\n',
             b'{"class":"WATCH","rate":Infinity}\n',
@@ -70,15 +70,31 @@ def test_one_clients_flood_does_not_hold_up_anothers_shapes(tmp_path, base):
         watcher.send({"class": "WATCH", "enable": True})
         _shapes(watcher, 5)
         flood = _client(tmp_path)
-        flood.send_raw(b'{"class":"STATS"}\n' * 20000)  # and reads its replies only later
+        flood.send_raw(b'{"class":"STATS"}\n' * 5000)  # and reads its replies only later (2.5 s of budget)
         got = _shapes(watcher, 120, timeout=5)
         seqs = [m["seq"] for m in got]
         assert len(got) == 120 and seqs == list(range(seqs[0], seqs[0] + 120))  # no shape conflated away
         late = _client(tmp_path)  # a new client is greeted at once, in the middle of the flood
         late.send({"class": "VERSION"})
         flood.sock.settimeout(20)
-        replies = sum(1 for _ in range(20000) if flood.until(lambda m: m["class"] == "STATS"))
-        assert replies == 20000
+        replies = sum(1 for _ in range(5000) if flood.until(lambda m: m["class"] == "STATS"))
+        assert replies == 5000
+
+
+def test_requests_beyond_a_clients_budget_wait_and_are_all_answered(tmp_path, base):
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base, request_rate=100)):
+        client, other = _client(tmp_path), _client(tmp_path)
+        started = time.monotonic()
+        client.send_raw(b"".join(b'{"class":"STATS","id":%d}\n' % i for i in range(300)))
+        other.send({"class": "INFO", "id": "other"})  # its own budget: not behind the 300
+        assert other.until(lambda m: m["class"] == "INFO")["id"] == "other"
+        other_answered = time.monotonic() - started
+        replies = [client.until(lambda m: m["class"] == "STATS") for _ in range(300)]
+        spread = time.monotonic() - started
+        assert [r["id"] for r in replies] == list(range(300))
+        assert spread > 2.5  # 300 requests at 100 per second after a burst of 10: about 2.9 s
+        assert other_answered < spread / 2
+        assert replies[-1]["client_request_waits"] >= 250
 
 
 def test_watch_rates_are_exact_on_average(tmp_path, base):

@@ -90,6 +90,16 @@ def test_hello_fields_and_patch_id_survive_reset_and_power_off(tmp_path):
     assert again.of_type(p.Hello)[0].patch_id == "SS-0042"
 
 
+def test_a_patch_id_that_could_name_a_path_is_refused_and_an_old_one_in_eeprom_reads_as_unset(tmp_path):
+    eeprom = tmp_path / "eeprom.bin"
+    # What an older firmware (any printable character) could have stored: magic 0x5A, then Settings.
+    settings = b"/../../esc".ljust(pc.PATCH_ID_BYTES, b"\0") + bytes([pc.BACKEND_HX711]) + (80).to_bytes(2, "little")
+    eeprom.write_bytes((b"\x5a" + settings + b"\0").ljust(1024, b"\xff"))
+    run = run_for(0.6, injections=[Injection(0.2, p.raw_frame(pc.CMD_SET_PATCH_ID, b".."))], eeprom=eeprom)
+    assert run.of_type(p.Hello)[0].patch_id == ""
+    assert run.of_type(p.ErrorReply) == [p.ErrorReply(pc.ERR_BAD_VALUE, pc.CMD_SET_PATCH_ID)]
+
+
 def test_malformed_commands_get_errors_while_streaming_continues():
     body = bytes([pc.CMD_PING]) + (7).to_bytes(8, "little")
     bad_crc = p.cobs_encode(body + (p.crc16_ccitt_false(body) ^ 0x8000).to_bytes(2, "little")) + b"\0"

@@ -23,6 +23,11 @@ void load(Settings& out) {
     }
     eeprom_read_block(&out, reinterpret_cast<const void*>(BASE), sizeof out);
     if (out.backend > protocol::BACKEND_ANALOG) out.backend = protocol::BACKEND_HX711;
+    // An id stored by an older firmware that allowed any printable character reads as never set.
+    uint8_t length = static_cast<uint8_t>(strnlen(out.patch_id, sizeof out.patch_id));
+    if (length && !protocol::valid_patch_id(reinterpret_cast<const uint8_t*>(out.patch_id), length)) {
+        memset(out.patch_id, 0, sizeof out.patch_id);
+    }
     if (out.analog_rate_hz < protocol::ANALOG_RATE_MIN_HZ || out.analog_rate_hz > protocol::ANALOG_RATE_MAX_HZ) {
         out.analog_rate_hz = protocol::ANALOG_RATE_DEFAULT_HZ;
     }

@@ -141,6 +141,19 @@ Received FrameReceiver::push(uint8_t byte) {
     return Received::Frame;
 }
 
+bool valid_patch_id(const uint8_t* id, uint8_t length) {
+    // [A-Za-z0-9._-]{1,16}, not only dots: the host names files after it (PROTOCOL.md, CMD_SET_PATCH_ID)
+    if (length < 1 || length > PATCH_ID_BYTES) return false;
+    bool only_dots = true;
+    for (uint8_t i = 0; i < length; ++i) {
+        uint8_t ch = id[i];
+        bool alnum = (ch >= '0' && ch <= '9') || (ch >= 'A' && ch <= 'Z') || (ch >= 'a' && ch <= 'z');
+        if (!alnum && ch != '.' && ch != '_' && ch != '-') return false;
+        if (ch != '.') only_dots = false;
+    }
+    return !only_dots;
+}
+
 uint8_t validate_command(const Command& c) {
     switch (c.type) {
         case CMD_HELLO:
@@ -149,10 +162,7 @@ uint8_t validate_command(const Command& c) {
             return c.length == 0 ? 0 : ERR_BAD_LENGTH;
         case CMD_SET_PATCH_ID:
             if (c.length < 1 || c.length > PATCH_ID_BYTES) return ERR_BAD_LENGTH;
-            for (uint8_t i = 0; i < c.length; ++i) {
-                if (c.payload[i] < 0x21 || c.payload[i] > 0x7E) return ERR_BAD_VALUE;
-            }
-            return 0;
+            return valid_patch_id(c.payload, c.length) ? 0 : ERR_BAD_VALUE;
         case CMD_SET_ANALOG_RATE: {
             if (c.length != 3) return ERR_BAD_LENGTH;
             uint16_t rate = static_cast<uint16_t>(c.payload[0] | (c.payload[1] << 8));

@@ -71,6 +71,9 @@ private:
     uint8_t error_ = 0;
 };
 
+// Whether id[0..length) may be a patch id: [A-Za-z0-9._-]{1,16}, not only dots.
+bool valid_patch_id(const uint8_t* id, uint8_t length);
+
 // Checks a received frame against the command table: 0 when valid, else an ERR_* code.
 uint8_t validate_command(const Command& command);
 
