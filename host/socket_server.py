@@ -122,6 +122,7 @@ class Client:
         self.events_dropped = 0
         self.wakeup = asyncio.Event()
         self.room = asyncio.Event()  # set when the reply queue drains below QUEUE_EVENTS
+        self.closed = False  # set when the sender stopped: the connection is gone
         sock = writer.get_extra_info("socket")
         self.fd = sock.fileno() if sock is not None else -1  # the connection, non-blocking (asyncio's)
 
@@ -180,29 +181,41 @@ class Client:
             return
         self.offer(line)
 
-    async def wait_for_room(self) -> None:
-        """Returns once fewer than QUEUE_EVENTS replies wait (back-pressure on the client's requests)."""
+    async def wait_for_room(self, timeout: float | None) -> None:
+        """Returns once fewer than QUEUE_EVENTS replies wait (back-pressure on the client's requests).
+
+        Raises ConnectionResetError when the client went away while its replies waited (its session must end,
+        or a client that floods and disconnects would leave its session behind), TimeoutError when it has
+        read none of them for `timeout` seconds."""
         while len(self.events) >= QUEUE_EVENTS:
+            if self.closed:
+                raise ConnectionResetError("the client went away with replies unread")
             self.room.clear()
-            await self.room.wait()
+            await asyncio.wait_for(self.room.wait(), timeout)
 
     async def sender(self) -> None:
         """Writes queued lines; waits on the socket without holding anyone else up."""
-        while True:
-            await self.wakeup.wait()
-            self.wakeup.clear()
-            while self.events or self.shapes:
-                if self.events:
-                    line = self.events.popleft()
-                else:
-                    line = self.shapes.popleft()
-                    if self.unreported:  # '..."flags":{...}}\n' -> '..."flags":{...},"drops":N}\n'
-                        line = line[:-2] + b',"drops":%d}\n' % self.unreported
-                        self.unreported = 0
-                if len(self.events) < QUEUE_EVENTS:
-                    self.room.set()
-                self.writer.write(line)
-                await self.writer.drain()
+        try:
+            while True:
+                await self.wakeup.wait()
+                self.wakeup.clear()
+                while self.events or self.shapes:
+                    if self.events:
+                        line = self.events.popleft()
+                    else:
+                        line = self.shapes.popleft()
+                        if self.unreported:  # '..."flags":{...}}\n' -> '..."flags":{...},"drops":N}\n'
+                            line = line[:-2] + b',"drops":%d}\n' % self.unreported
+                            self.unreported = 0
+                    if len(self.events) < QUEUE_EVENTS:
+                        self.room.set()
+                    self.writer.write(line)
+                    await self.writer.drain()
+        except (ConnectionError, OSError):
+            pass
+        finally:  # the connection is gone: wake a session waiting for room, so that it ends
+            self.closed = True
+            self.room.set()
 
 
 class ShapeServer:
@@ -297,7 +310,11 @@ class ShapeServer:
         client.offer(encode(self.version))
         try:
             while True:
-                await client.wait_for_room()
+                try:
+                    await client.wait_for_room(self.idle_timeout_s)
+                except TimeoutError:
+                    log.warning("client %d read no reply for %g s; closing", client.number, self.idle_timeout_s)
+                    break
                 try:
                     timeout = None if client.watching else self.idle_timeout_s
                     line = await asyncio.wait_for(reader.readuntil(b"\n"), timeout)

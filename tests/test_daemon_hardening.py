@@ -3,6 +3,7 @@ silent loss, fairness, access control, limits, a bad patch id, exact WATCH rates
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import resource
@@ -202,6 +203,37 @@ def test_clients_beyond_the_limit_and_idle_clients_are_told_and_closed(tmp_path,
         again = _client(tmp_path)  # room again once the idle ones are gone
         again.send({"class": "INFO"})
         assert again.until(lambda m: m["class"] == "INFO")["class"] == "INFO"
+
+
+def test_flooders_that_disconnect_or_never_read_leave_no_session_behind(tmp_path, base):
+    def flood() -> socket.socket:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.connect(str(tmp_path / "run" / "s.sock"))
+        s.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            s.send(b'{"class":"STATS"}\n' * 20000)  # and never reads a reply
+        return s
+
+    def clients(probe: LineClient) -> int:
+        probe.send({"class": "STATS"})
+        return probe.until(lambda m: m["class"] == "STATS")["clients"]
+
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base, idle_timeout_s=1.5)):
+        probe = _client(tmp_path)
+        probe.send({"class": "WATCH", "enable": True})
+        gone = [flood() for _ in range(5)]
+        time.sleep(1.0)  # long enough for their sessions to stop reading (back-pressure)
+        assert clients(probe) == 6
+        for s in gone:
+            s.close()  # with replies queued behind back-pressure: the sessions must still end
+        time.sleep(0.5)
+        assert clients(probe) == 1
+        stuck = flood()  # connected, never reading: closed after the idle timeout
+        time.sleep(0.5)
+        assert clients(probe) == 2
+        time.sleep(2.0)
+        assert clients(probe) == 1
+        stuck.close()
 
 
 def test_under_a_low_descriptor_limit_clients_are_refused_and_the_patch_still_reconnects(tmp_path, base):
