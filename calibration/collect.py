@@ -5,8 +5,9 @@ the ping clock sync. Each used camera frame (every second one by default, as in 
 from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
 reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
 MAX_GAP_S on either side), `motion` (the points moved faster than MAX_SPEED_MM_S: motion blur), `before`
-(earlier than the first strain sample). The strain of the first sample whose labels are flat (every
-|z| under 0.2 mm) is the patch's rest reading: adaptation tares with it, as the daemon does. Samples are
+(earlier than the first strain sample). The strain of the flattest sample (the smallest largest |z|, under
+0.2 mm) is the patch's rest reading: adaptation tares with it, as the daemon does. (The first flat-looking
+sample is not enough: a gauge reads hundreds of thousands of counts at a bend of 0.1 mm.) Samples are
 saved as they come, in chunks written atomically, so an interrupted session loses at most the chunk in
 progress and resumes where it stopped.
 """
@@ -58,7 +59,8 @@ class Session:
     folder: Path
     patch_id: str = ""
     rotation: np.ndarray | None = None  # patch frame -> rig frame, from the rest capture
-    rest_counts: np.ndarray | None = None  # (6,) the strain of the first flat sample: the patch's tare
+    rest_counts: np.ndarray | None = None  # (6,) the strain of the flattest sample: the patch's tare
+    rest_flatness_mm: float = float("inf")  # that sample's largest |z|
     rejected: dict[str, int] = field(default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0})
     counts: list[np.ndarray] = field(default_factory=list)
     points: list[np.ndarray] = field(default_factory=list)
@@ -78,6 +80,10 @@ class Session:
             session.patch_id = doc["patch_id"]
             session.rotation = np.asarray(doc["rotation"]) if doc.get("rotation") else None
             session.rest_counts = np.asarray(doc["rest_counts"]) if doc.get("rest_counts") else None
+            flatness = doc.get("rest_flatness_mm")
+            session.rest_flatness_mm = (
+                flatness if flatness is not None else REST_FLAT_MM if doc.get("rest_counts") else np.inf
+            )
             session.rejected.update(doc["rejected"])
         for chunk in sorted(folder.glob("chunk-*.npz")):
             try:
@@ -129,6 +135,7 @@ class Session:
             "patch_id": self.patch_id,
             "rotation": None if self.rotation is None else self.rotation.tolist(),
             "rest_counts": None if self.rest_counts is None else self.rest_counts.tolist(),
+            "rest_flatness_mm": None if self.rest_counts is None else self.rest_flatness_mm,
             "rejected": self.rejected,
             "samples": self.saved,
         }
@@ -201,8 +208,9 @@ def collect(
         if counts is None:
             session.rejected[reason] += 1
             continue
-        if session.rest_counts is None and np.abs(labels[:, 2]).max() < REST_FLAT_MM:
-            session.rest_counts = np.asarray(counts, np.float64)  # held flat: the tare the model is adapted with
+        flatness = float(np.abs(labels[:, 2]).max())
+        if flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest sample so far: the tare
+            session.rest_counts, session.rest_flatness_mm = np.asarray(counts, np.float64), flatness
         session.add(counts, labels, frame.time_s)
         if progress:
             progress(session)

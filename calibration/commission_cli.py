@@ -14,7 +14,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     """Adds the subcommand's arguments."""
     parser.add_argument("step", nargs="?", choices=STEPS, default="all", help="one step, or all (default)")
     parser.add_argument("--session", type=Path, required=True, help="session folder (resumable)")
-    parser.add_argument("--port", help="the patch's serial port (collect)")
+    parser.add_argument(
+        "--socket",
+        type=Path,
+        help="the running daemon's socket (collect; the default: the daemon's own default socket)",
+    )
+    parser.add_argument("--port", help="or the patch's serial port itself, when no daemon runs (collect)")
     parser.add_argument("--camera", type=int, help="side-by-side USB stereo camera index (collect)")
     parser.add_argument("--cameras", type=int, nargs=2, metavar=("LEFT", "RIGHT"), help="or two cameras")
     parser.add_argument("--video", type=Path, help="or a recorded side-by-side video (collect)")
@@ -81,12 +86,29 @@ def _frames(args: argparse.Namespace):
     return cams.live_camera(args.camera)
 
 
+def _recorder(args: argparse.Namespace):
+    """The strain stream: through the running daemon (apps keep their shapes), or the port itself."""
+    from shapesense.calibration.strain_recorder import DaemonStrainRecorder, StrainRecorder
+    from shapesense.host.run_cli import default_socket
+
+    if args.port:
+        try:
+            return StrainRecorder(args.port).start()
+        except TimeoutError as exc:
+            raise TimeoutError(
+                f"{exc}; if `shapesense run` holds the port, leave out --port: commissioning then goes through the"
+                " daemon, and apps keep their shapes"
+            ) from exc
+    path = args.socket or default_socket()
+    print(f"recording through the daemon at {path}", file=sys.stderr)
+    return DaemonStrainRecorder(path).start()
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen steps."""
     from shapesense.calibration import commission, rig_check
     from shapesense.calibration import ground_truth as gt
     from shapesense.calibration.collect import collect
-    from shapesense.calibration.strain_recorder import StrainRecorder
     from shapesense.host.run_cli import BASE_MODEL
     from shapesense.models.dataset import Dataset
 
@@ -95,14 +117,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         if "collect" in steps:
             sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
-            if not (args.port and args.rig and sum(sources) == 1):
-                raise ValueError("collect needs --port, --rig and one of --camera, --cameras, --video, --folder")
+            if not (args.rig and sum(sources) == 1):
+                raise ValueError("collect needs --rig and one of --camera, --cameras, --video, --folder")
             rig_doc = json.loads(args.rig.read_text())
             if not args.force:
                 rig_check.check_rig_file(rig_doc)
             rig = gt.RigGeometry.from_json(rig_doc)
             session = _open(session_dir)
-            recorder = StrainRecorder(args.port).start()
+            recorder = _recorder(args)
             guide = _Guide(args.samples)
             try:
                 print(

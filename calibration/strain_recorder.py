@@ -1,22 +1,32 @@
-"""Records the patch's strain stream for commissioning, with host timestamps from the ping clock sync.
+"""Records the patch's strain stream for commissioning, with each sample's time on the host's monotonic clock.
 
-Uses the daemon's link (`shapesense.host.serial_link.PatchLink`) in a thread; a PING goes out every
-0.2 s. Each sample's time on the host's monotonic clock is its MCU timestamp mapped through the clock sync,
-so USB and OS latency jitter do not enter the pairing with camera frames.
+Two sources, one log:
+- `DaemonStrainRecorder(socket)`: a client of the running daemon (the one owner of the serial port, as
+  gpsd is): it watches raw counts with the firmware's timestamps and asks the daemon for its device→host
+  clock mapping (CLOCK, host/SOCKET_API.md) every half second. Apps keep their shapes meanwhile.
+- `StrainRecorder(port)`: the serial port itself, through the daemon's `PatchLink`, pinging every 0.2 s
+  (a bench with no daemon).
+
+Each sample's host time is its MCU timestamp mapped through the clock mapping of the connection it came in
+(the board's clock restarts with every reconnection, so each connection has its own), so USB and OS latency
+jitter do not enter the pairing with camera frames.
 """
 
 from __future__ import annotations
 
+import json
+import socket
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-from shapesense.calibration.clock_sync import ClockSync
 from shapesense.host import protocol as p
+from shapesense.host.clock_sync import ClockMapping, ClockSync, Pinger
 from shapesense.host.serial_link import PatchLink
 
-PING_PERIOD_S = 0.2
+CLOCK_PERIOD_S = 0.5  # how often the daemon client asks for the clock mapping
 
 
 @dataclass
@@ -28,25 +38,70 @@ class StrainLog:
     sequence: np.ndarray
     ok: np.ndarray  # (N,) bool: all channels fresh, none saturated or timed out
     arrival_s: np.ndarray  # host arrival times, for comparison
-    mcu_s: np.ndarray  # the firmware's timestamps, unwrapped, s
+    mcu_s: np.ndarray  # the firmware's timestamps, unwrapped within each connection, s
     patch_id: str
     sync_uncertainty_s: float
 
 
+class _Samples:
+    """Samples by connection and each connection's clock mapping; appended by one thread, read by another."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._rows: list[tuple[int, int, float, float, tuple[int, ...], int, bool]] = []
+        self._unwrap: dict[int, ClockSync] = {}
+        self.mappings: dict[int, ClockMapping] = {}
+        self.patch_id = ""
+
+    def add(self, connection: int, mcu_us: int, arrival: float, counts, sequence: int, ok: bool) -> None:
+        """One sample of `connection`."""
+        with self._lock:
+            mcu_s = self._unwrap.setdefault(connection, ClockSync()).unwrap(mcu_us)
+            self._rows.append((connection, mcu_us, mcu_s, arrival, tuple(counts), sequence, ok))
+
+    def log(self) -> StrainLog:
+        """The samples whose connection has a clock mapping, in time order (ValueError when none has)."""
+        with self._lock:
+            rows, mappings = list(self._rows), dict(self.mappings)
+        if rows and not mappings:
+            raise ValueError("clock sync needs at least two PING/PONG round trips")
+        rows = [r for r in rows if r[0] in mappings]
+        raw = np.array([r[1] for r in rows], np.int64)
+        connection = np.array([r[0] for r in rows], np.int64)
+        times = np.zeros(len(rows))
+        for c, mapping in mappings.items():
+            times[connection == c] = mapping.to_host(raw[connection == c])
+        order = np.argsort(times, kind="stable")
+        uncertainty = max((m.uncertainty_s for m in mappings.values()), default=float("inf"))
+        return StrainLog(
+            times[order],
+            np.array([r[4] for r in rows], np.int64).reshape(-1, 6)[order],
+            np.array([r[5] for r in rows], np.int64)[order],
+            np.array([r[6] for r in rows], bool)[order],
+            np.array([r[3] for r in rows])[order],
+            np.array([r[2] for r in rows])[order],
+            self.patch_id,
+            uncertainty,
+        )
+
+
 class StrainRecorder:
-    """Connects to the patch and records until stop()."""
+    """Records from the serial port itself until stop() (no daemon may hold the port)."""
 
     def __init__(self, port: str):
-        self.sync = ClockSync()
-        self._samples: list[tuple[float, float, tuple[int, ...], int, bool]] = []
-        self._pings: dict[int, float] = {}
+        self.samples = _Samples()
         self._stop = threading.Event()
-        self._mcu = ClockSync()  # only its unwrapping, for the samples' MCU times
         self.link = PatchLink(port, self._on_samples, self._on_event, on_reply=self._on_reply)
+        self.pinger = Pinger(self.link.send)
         self.connected = threading.Event()
         self.events: list[tuple[str, dict]] = []
-        self._next_ping = 0.0
+        self._connection = 0
         self._thread = threading.Thread(target=self._run, name="strain-recorder", daemon=True)
+
+    @property
+    def sync(self) -> ClockSync:
+        """The current connection's clock sync."""
+        return self.pinger.sync
 
     def start(self, timeout_s: float = 10.0) -> StrainRecorder:
         """Starts recording; waits until the patch is connected (TimeoutError otherwise)."""
@@ -62,44 +117,136 @@ class StrainRecorder:
         self._thread.join(timeout=5)
         return self.log()
 
+    def log(self) -> StrainLog:
+        """The samples so far, mapped to host time (ValueError before two ping round trips)."""
+        return self.samples.log()
+
     def _run(self) -> None:
         self.link.run(self._stop.is_set, self._idle)
 
     def _idle(self) -> None:
-        now = time.monotonic()
-        if self.link.connected and now >= self._next_ping:
-            self._next_ping = now + PING_PERIOD_S
-            stamp = time.monotonic_ns()
-            self._pings[stamp] = now
-            self.link.send(p.encode_frame(p.ping_command(stamp)))
+        self.pinger.poll(self.link.connected)
 
     def _on_event(self, kind: str, details: dict) -> None:
         self.events.append((kind, details))
         if kind == "connected":
+            self._connection = details["connection"]
+            self.pinger.restart()
+            self.samples.patch_id = details["patch_id"]
             self.connected.set()
 
-    def _on_reply(self, message, arrival_mono: float) -> None:
-        if isinstance(message, p.Pong) and message.host_time in self._pings:
-            self.sync.add(self._pings.pop(message.host_time), arrival_mono, message.mcu_time_us)
+    def _on_reply(self, message: p.Message, arrival_mono: float) -> None:
+        if self.pinger.on_reply(message, arrival_mono):
+            try:
+                self.samples.mappings[self._connection] = self.pinger.sync.mapping()
+            except ValueError:
+                pass  # the first round trip of this connection
 
     def _on_samples(self, samples: list[p.Sample], _wall: float, arrival_mono: float) -> None:
         for s in samples:
             ok = s.fresh_mask == 0x3F and not s.timeout_mask and not s.saturated_mask
-            self._samples.append((self._mcu.unwrap(s.mcu_time_us), arrival_mono, s.readings, s.sequence, ok))
+            self.samples.add(self._connection, s.mcu_time_us, arrival_mono, s.readings, s.sequence, ok)
         self._idle()
 
+
+WATCH_FIELDS = ["seq", "mcu_time_us", "strain_raw", "flags", "patch_id"]
+
+
+class DaemonStrainRecorder:
+    """Records through the running daemon's socket until stop(): raw counts and the daemon's clock mapping."""
+
+    def __init__(self, socket_path: str | Path):
+        self.path = str(socket_path)
+        self.samples = _Samples()
+        self._stop = threading.Event()
+        self.connected = threading.Event()  # the daemon has a patch, a clock mapping and a first sample
+        self.events: list[dict] = []
+        self.error: str | None = None
+        self._connection: int | None = None
+        self._pending: list[tuple[dict, float]] = []
+        self._sock: socket.socket | None = None
+        self._thread = threading.Thread(target=self._run, name="daemon-strain-recorder", daemon=True)
+
+    def start(self, timeout_s: float = 10.0) -> DaemonStrainRecorder:
+        """Connects and starts recording; waits for a patch and a clock mapping (TimeoutError otherwise)."""
+        try:
+            self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            self._sock.settimeout(2.0)
+            self._sock.connect(self.path)
+        except OSError as exc:
+            raise OSError(f"cannot reach the daemon at {self.path}: {exc} (is `shapesense run` running?)") from exc
+        self._thread.start()
+        if not self.connected.wait(timeout_s):
+            self.stop()
+            raise TimeoutError(
+                f"the daemon at {self.path} gave no clock mapping within {timeout_s} s: "
+                f"{self.error or 'is a patch connected?'}"
+            )
+        return self
+
+    def stop(self) -> StrainLog:
+        """Stops and returns the log."""
+        self._stop.set()
+        self._thread.join(timeout=5)
+        if self._sock is not None:
+            self._sock.close()
+        return self.log()
+
     def log(self) -> StrainLog:
-        """The samples so far, mapped to host time (ValueError before two ping round trips)."""
-        samples = self._samples[: len(self._samples)]  # one snapshot: the link thread keeps appending
-        mcu = np.array([s[0] for s in samples])
-        hello = self.link.hello
-        return StrainLog(
-            self.sync.to_host(mcu) if len(mcu) else mcu,
-            np.array([s[2] for s in samples], np.int64).reshape(-1, 6),
-            np.array([s[3] for s in samples], np.int64),
-            np.array([s[4] for s in samples], bool),
-            np.array([s[1] for s in samples]),
-            mcu,
-            hello.patch_id if hello else "",
-            self.sync.uncertainty_s(),
-        )
+        """The samples so far, mapped to host time."""
+        return self.samples.log()
+
+    def _add(self, message: dict, arrival: float) -> None:
+        flags = message["flags"]
+        ok = flags["fresh"] == 0x3F and not flags["timeout"] and not flags["saturated"]
+        self.samples.add(self._connection, message["mcu_time_us"], arrival, message["strain_raw"], message["seq"], ok)
+        if self._connection in self.samples.mappings:
+            self.connected.set()  # a patch, a clock mapping and a first sample
+
+    def _send(self, request: dict) -> None:
+        self._sock.sendall((json.dumps(request) + "\n").encode())
+
+    def _run(self) -> None:
+        sock, rest, next_clock = self._sock, b"", 0.0
+        try:
+            self._send({"class": "WATCH", "enable": True, "fields": WATCH_FIELDS})
+            while not self._stop.is_set():
+                if time.monotonic() >= next_clock:  # quickly until the first mapping, then every 0.5 s
+                    next_clock = time.monotonic() + (CLOCK_PERIOD_S if self.samples.mappings else 0.1)
+                    self._send({"class": "CLOCK"})
+                try:
+                    chunk = sock.recv(1 << 16)
+                except TimeoutError:
+                    continue
+                if not chunk:
+                    self.error = "the daemon closed the connection"
+                    return
+                arrival = time.monotonic()
+                *lines, rest = (rest + chunk).split(b"\n")
+                for line in lines:
+                    self._handle(json.loads(line), arrival)
+        except (OSError, ValueError) as exc:
+            self.error = f"connection to the daemon failed: {exc}"
+
+    def _handle(self, message: dict, arrival: float) -> None:
+        kind = message.get("class")
+        if kind == "SHAPE":
+            self.samples.patch_id = message.get("patch_id", "")
+            if self._connection is None:  # which connection is not known before the first CLOCK reply
+                self._pending.append((message, arrival))
+            else:
+                self._add(message, arrival)
+        elif kind == "CLOCK":
+            if self._connection is None or message["connection"] > self._connection:
+                self._connection = message["connection"]
+            fields = ("mcu_ref_us", "host_ref_s", "rate", "uncertainty_s", "round_trips")
+            self.samples.mappings[message["connection"]] = ClockMapping(*(message[f] for f in fields))
+            for shape, arrived in self._pending:  # no DEVICE connected came between: the same connection
+                self._add(shape, arrived)
+            self._pending = []
+        elif kind == "DEVICE":
+            self.events.append(message)
+            if message.get("event") == "connected":
+                self._connection, self._pending = message["connection"], []  # those were the previous one's
+        elif kind == "ERROR":
+            self.error = message.get("message")

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
+from shapesense.host.clock_sync import Pinger, clock_reply
 from shapesense.host.frozen_channels import FrozenChannels
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
@@ -71,6 +72,7 @@ CAPABILITIES = (
     "control-rights",
     "device-connection",
     "request-budget",
+    "clock",
 )
 
 
@@ -112,7 +114,8 @@ class Daemon:
             cfg.request_rate,
         )
         self.exit_code = 0  # non-zero when the daemon stopped on an error (systemd's Restart=on-failure)
-        self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event)
+        self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event, on_reply=self._on_reply)
+        self.pinger = Pinger(self.link.send, window=300)  # the device→host clock mapping (CLOCK), last minute
         self.stop_event = threading.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
         self._stopped: asyncio.Event | None = None
@@ -171,7 +174,8 @@ class Daemon:
             self.stop()
 
     def _idle(self) -> None:
-        """Between reads: picks up installed or replaced models."""
+        """Between reads: pings for the clock mapping, picks up installed or replaced models."""
+        self.pinger.poll(self.link.connected)
         now = time.monotonic()
         if now >= self._next_poll:
             self._next_poll = now + MODEL_POLL_S
@@ -185,6 +189,7 @@ class Daemon:
         if kind == "connected":
             self.last_error = None
             self.frozen.reset()
+            self.pinger.restart()
             log.info(
                 "patch %r connected on %s (firmware %s)", details["patch_id"], details["port"], details["firmware"]
             )
@@ -203,6 +208,10 @@ class Daemon:
         else:
             self.last_error = details.get("message")
             log.error("%s", self.last_error)
+
+    def _on_reply(self, message: p.Message, arrival_mono: float) -> None:
+        """Replies from the patch: PONGs feed the clock mapping."""
+        self.pinger.on_reply(message, arrival_mono)
 
     def _model_events(self, events) -> None:
         for event in events:
@@ -303,7 +312,7 @@ class Daemon:
     # ------------------------------------------------------------ commands (event-loop thread)
 
     def _command(self, client: Client, request: dict) -> dict | None:
-        """WATCH, INFO, TARE, STATS; None for an unknown class."""
+        """WATCH, INFO, TARE, STATS, CLOCK; None for an unknown class."""
         kind = request["class"]
         if kind == "WATCH":
             enable = request.get("enable", True)
@@ -328,6 +337,8 @@ class Daemon:
             return self._info()
         if kind == "STATS":
             return self._stats()
+        if kind == "CLOCK":
+            return clock_reply(self.pinger.sync, self.link.stats.connects)
         if kind == "TARE":
             if not client.may_control:
                 return error(

@@ -19,6 +19,8 @@ from shapesense.host.inference import LoadedModel, ModelError, file_stamp, load_
 from shapesense.host.protocol import valid_patch_id
 
 log = logging.getLogger("shapesense.registry")
+
+
 def safe_patch_id(patch_id: str) -> bool:
     """Whether a patch id from the device may name a file: the firmware's rule (protocol.valid_patch_id)."""
     return patch_id.isascii() and valid_patch_id(patch_id.encode("ascii"))

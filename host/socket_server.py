@@ -5,8 +5,9 @@ client gets the latest shapes (older ones conflated away, counted in its drop co
 pipeline or the other clients. Replies are never dropped: while a client has `QUEUE_EVENTS` replies
 unsent, its requests are not read (back-pressure); the request loop yields after every line, so one
 client's burst cannot hold up the others, and each client has a budget of requests per second (a token
-bucket: beyond it the next line is read later, never discarded). Nothing a client sends can do more than earn an ERROR reply:
-JSON in is strict (no NaN or Infinity, bounded integers and depth) and so is JSON out.
+bucket: beyond it the next line is read later, never discarded). Nothing a client sends can do more
+than earn an ERROR reply: JSON in is strict (no NaN or Infinity, bounded integers and depth) and so is
+JSON out.
 """
 
 from __future__ import annotations

@@ -91,18 +91,20 @@ def write_video(
     codec: str = "mjpg",
     seed: int = 0,
     rig: StereoRig | None = None,
+    rest_s: float = 0.0,
 ) -> Path:
     """A side-by-side (left | right) video of the patch following DeformationSequence(motion_seed); returns truth.
 
     Frame k shows the patch at t = k / fps seconds on the sequence's clock. A VirtualPatch with seed S moves
-    along DeformationSequence(S + 2) on its own clock (seconds since it was created).
+    along DeformationSequence(S + 2) on its own clock (seconds since it was created); give both the same
+    `rest_s` (flat before the motion starts).
     """
     fourcc, suffix = VIDEO_CODECS[codec]
     path = Path(path).with_suffix(suffix)
     path.parent.mkdir(parents=True, exist_ok=True)
     rig = rig or default_rig()
     rng = np.random.default_rng(seed)
-    motion = DeformationSequence(np.random.default_rng(motion_seed))
+    motion = DeformationSequence(np.random.default_rng(motion_seed), rest_s=rest_s)
     pose, look = patch_pose(), Look()
     w, h = rig.left.size
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (2 * w, h), isColor=False)

@@ -42,16 +42,20 @@ class Faults:
 
 
 class DeformationSequence:
-    """A smooth random sequence: blends from one random deformation to the next over `hold_s` seconds."""
+    """A smooth random sequence: blends from one random deformation to the next over `hold_s` seconds.
 
-    def __init__(self, rng: np.random.Generator, hold_s: float = 1.5):
+    rest_s: held flat this long first (what a technician does for the rest capture of commissioning)."""
+
+    def __init__(self, rng: np.random.Generator, hold_s: float = 1.5, rest_s: float = 0.0):
         self.rng = rng
         self.hold_s = hold_s
         self._from, self._to = plate.FieldCache(plate.FLAT), plate.FieldCache(plate.random_deformation(rng))
-        self._start = 0.0
+        self._start = rest_s
 
     def at(self, t_s: float) -> plate.Deformation:
         """The deformation at time t_s (calls must not go back in time)."""
+        if t_s < self._start:
+            return plate.Blend.of(self._from, self._to, 0.0)
         while t_s - self._start >= self.hold_s:
             self._from, self._to = self._to, plate.FieldCache(plate.random_deformation(self.rng))
             self._start += self.hold_s
@@ -84,6 +88,7 @@ class VirtualPatch:
         faults: Faults | None = None,
         history: int = 4096,
         protocol_version: int = pc.PROTOCOL_VERSION,  # another value plays an out-of-date firmware
+        rest_s: float = 0.0,  # held flat this long before the motion starts (a commissioning rehearsal)
     ):
         self.link = Path(link)
         self.protocol_version = protocol_version
@@ -96,7 +101,7 @@ class VirtualPatch:
         self.sequence = 0
         self._rng = np.random.default_rng(seed)
         self._electronics = Electronics(self.array, np.random.default_rng(seed + 1))
-        self._motion = DeformationSequence(np.random.default_rng(seed + 2))
+        self._motion = DeformationSequence(np.random.default_rng(seed + 2), rest_s=rest_s)
         self._rx = b""
         self._master = self._slave = -1
         self._plugged = threading.Event()

@@ -24,15 +24,18 @@ from shapesense.sim.virtual_device import VirtualPatch
 
 SEED = 7
 SECONDS = 3.0
+REST_S = 0.6  # held flat first, as the technician is told to (the rest capture)
 
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory):
     """A rendered session video and the virtual patch's strain stream over the same motion."""
     root = tmp_path_factory.mktemp("commission")
-    truth_path = stereo_capture.write_video(root / "session", SECONDS, fps=30, motion_seed=SEED + 2)
+    truth_path = stereo_capture.write_video(root / "session", SECONDS, fps=30, motion_seed=SEED + 2, rest_s=REST_S)
     truth = json.loads(truth_path.read_text())
-    patch = VirtualPatch(root / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", history=10000)
+    patch = VirtualPatch(
+        root / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", history=10000, rest_s=REST_S
+    )
     patch.start()
     recorder = StrainRecorder(str(root / "tty")).start()
     time.sleep(max(0.0, SECONDS + 0.3 - (time.monotonic() - patch._t0)))
@@ -130,21 +133,57 @@ def test_commission_steps_from_the_command_line(recording, collected, tmp_path, 
     assert main(["commission", "install", *common]) == 0
     assert (tmp_path / "registry" / "NEWC" / "model.onnx").exists()
     assert main(["commission", "collect", "--session", str(tmp_path / "s2")]) == 2  # says what it needs
-    assert "collect needs --port" in capsys.readouterr().err
+    assert "collect needs --rig" in capsys.readouterr().err
 
 
-def test_commission_all_from_the_command_line_with_a_live_port_and_a_video(recording, tmp_path, capsys):
+class _Watcher:
+    """An app watching shapes in a thread: every (seq, model_id) it got, and the MODEL events."""
+
+    def __init__(self, path):
+        import threading
+
+        self.client, self.shapes, self.models, self.stop = LineClient(path), [], [], threading.Event()
+        self.client.send({"class": "WATCH", "enable": True})
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while not self.stop.is_set():
+            m = self.client.until(lambda m: m["class"] in ("SHAPE", "MODEL"), timeout=5)
+            (self.shapes if m["class"] == "SHAPE" else self.models).append(m)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(timeout=10)
+
+
+def test_commission_all_through_the_running_daemon_while_an_app_watches(recording, tmp_path, capsys):
     from shapesense.main import main
 
     base = train_tiny_model(tmp_path / "base")
     rig_file = tmp_path / "rig.json"
     rig_file.write_text(json.dumps(recording["truth"]["rig"]))
-    session, registry = tmp_path / "session", tmp_path / "registry"
-    with VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC") as patch:
-        args = ["commission", "--port", str(tmp_path / "tty"), "--video", str(recording["video"])]
+    session, registry, sock = tmp_path / "session", tmp_path / "registry", tmp_path / "s.sock"
+    with (
+        VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S) as patch,
+        DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)),
+    ):
+        app = _Watcher(sock)
+        args = ["commission", "--socket", str(sock), "--video", str(recording["video"])]
         args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
         code = main([*args, "--base", str(base), "--registry", str(registry)])
+        deadline = time.monotonic() + 5
+        while not any(m["event"] == "loaded" for m in app.models) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        app.close()
     err = capsys.readouterr().err
+    assert code == 0, err
+    assert "through the daemon" in err
+    seqs = [m["seq"] for m in app.shapes]
+    assert len(seqs) > 80 * SECONDS  # and no gap while commissioning ran:
+    assert all((b - a) % 65536 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    report = json.loads((session / "report" / "report.json").read_text())
+    assert [m["model_id"] for m in app.models if m["event"] == "loaded"] == [report["model_id"]]  # live switch
     assert code == 0, err
     assert "rejected:" in err and ("still wanted" in err or "every family" in err)  # the live guidance
     report = json.loads((session / "report" / "report.json").read_text())
@@ -206,7 +245,7 @@ def test_a_patch_that_unplugs_mid_collection_loses_no_sample(recording, tmp_path
     import threading
 
     rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
-    with VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC") as patch:
+    with VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S) as patch:
         recorder = StrainRecorder(str(tmp_path / "tty")).start()
         threading.Timer(0.8 - (time.monotonic() - patch._t0), patch.unplug).start()
         threading.Timer(1.4 - (time.monotonic() - patch._t0), patch.plug).start()

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from daemon_helpers import DaemonThread, LineClient, train_tiny_model
 from daemon_helpers import shapes as _shapes
@@ -324,3 +325,29 @@ def test_watch_fields_give_a_compact_shape_and_device_events_count_connections(t
         patch.plug()
         event = client.until(lambda m: m["class"] == "DEVICE" and m["event"] == "connected", timeout=5)
         assert event["connection"] == 2 and event["reset_cause"] in (0x01, 0x02, 0x04, 0x08, 0)
+
+
+def test_clock_maps_the_firmwares_time_to_the_host_clock_per_connection(tmp_path, base):
+    from shapesense.host.clock_sync import ClockMapping
+
+    with VirtualPatch(tmp_path / "tty") as patch, DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True, "fields": ["seq", "mcu_time_us"]})
+        _shapes(client, 5)
+        time.sleep(1.0)  # a few round trips
+        client.send({"class": "CLOCK", "id": 1})
+        reply = client.until(lambda m: m["class"] == "CLOCK")
+        assert reply["connection"] == 1 and reply["round_trips"] >= 3 and reply["clock"] == "monotonic"
+        fields = ("mcu_ref_us", "host_ref_s", "rate", "uncertainty_s", "round_trips")
+        mapping = ClockMapping(*(reply[f] for f in fields))
+        got = _shapes(client, 20)
+        mapped = mapping.to_host([m["mcu_time_us"] for m in got])
+        truth = patch._t0 + np.array([m["mcu_time_us"] for m in got]) * 1e-6  # the twin's MCU clock
+        assert np.abs(mapped - truth).max() < 0.005
+        patch.unplug()
+        time.sleep(0.5)
+        patch.plug()
+        client.until(lambda m: m["class"] == "DEVICE" and m["event"] == "connected", timeout=10)
+        client.send({"class": "CLOCK"})
+        first = client.until(lambda m: m["class"] in ("CLOCK", "ERROR"))
+        assert first["class"] == "ERROR" or first["connection"] == 2  # never the old connection's mapping
