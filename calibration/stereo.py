@@ -127,7 +127,17 @@ def calibrate(
         right.append(cr)
         used.append(name)
     if len(used) < MIN_PAIRS:
-        raise CalibrationRefused(f"only {len(used)} usable pairs (at least {MIN_PAIRS} needed); rejected: {rejected}")
+        missing = sum("board not found" in r for r in rejected)
+        advice = (
+            f"board not found in {missing} of {len(used) + len(rejected)} pairs: check --board "
+            f"(the inner corners, {cols}x{rows} given, e.g. 9x6 for a board of 10 x 7 squares)"
+            if missing
+            else "--force writes the rig anyway"
+        )
+        raise CalibrationRefused(
+            f"only {len(used)} usable pairs (at least {MIN_PAIRS} needed): {advice}; rejected: {rejected[:5]}"
+            + (f" and {len(rejected) - 5} more" if len(rejected) > 5 else "")
+        )
     obj = [object_points] * len(used)
     rms_l, k1, d1, _, _ = cv2.calibrateCamera(obj, left, size, None, None)
     rms_r, k2, d2, _, _ = cv2.calibrateCamera(obj, right, size, None, None)

@@ -90,7 +90,7 @@ def test_poor_calibrations_are_refused_with_the_reason(twin_views, tmp_path, cap
     few = [str(twin_views / f"left{k:02d}.png") for k in (1, 2, 3)]
     few_r = [p.replace("left", "right") for p in few]
     out = tmp_path / "rig.json"
-    assert main(["calibrate", "stereo", "--left", *few, "--right", *few_r, "--out", str(out)]) == 3
+    assert main(["calibrate", "stereo", "--left", *few, "--right", *few_r, "--square", "10", "--out", str(out)]) == 3
     assert "only 3 usable pairs" in capsys.readouterr().err and not out.exists()
     four = [str(twin_views / f"left{k:02d}.png") for k in (1, 2, 3, 4)]
     wrong = [
@@ -102,9 +102,20 @@ def test_poor_calibrations_are_refused_with_the_reason(twin_views, tmp_path, cap
         *[p.replace("left", "right") for p in four],
         "--board",
         "7x5",
+        "--square",
+        "10",
         "--out",
         str(out),
     ]
-    assert main(wrong) == 3  # the wrong board is not found
-    assert "board not found" in capsys.readouterr().err
-    assert main(["calibrate", "stereo", "--left", "missing.png", "--right", "x.png", "--out", str(out)]) == 2
+    assert main(wrong) == 3  # the wrong board is not found, and the message says what to check
+    assert "board not found in 4 of 4 pairs: check --board" in capsys.readouterr().err
+    missing = ["calibrate", "stereo", "--left", "missing.png", "--right", "x.png", "--square", "10"]
+    assert main([*missing, "--out", str(out)]) == 2
+    for bad, complaint in (
+        (["--board", "9-6", "--square", "10"], "COLSxROWS"),
+        (["--square", "-3"], "in mm"),
+        ([], "--square"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["calibrate", "stereo", "--left", *four, "--right", *four, *bad, "--out", str(out)])
+        assert exit_info.value.code == 2 and complaint in capsys.readouterr().err
