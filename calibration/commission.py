@@ -3,7 +3,8 @@
 Verdict, on the held-out part of the collected samples (never used by the adaptation or its selection):
 PASS when the adapted model's mean point error is at most the technician's `max_error_mm` (default
 PASS_THRESHOLD_MM, the paper's "under 5 mm" criterion) *and* it is better than the best from-scratch fit
-of the same samples (a quadratic ridge, a small MLP). Not beating a from-scratch fit means something went
+of the same samples (a quadratic ridge, a small MLP) *and* (with the collected samples) at least
+MIN_FAMILY_SAMPLES of every family the technician is asked for. Not beating a from-scratch fit means something went
 wrong (the wrong base, a patch far from it, bad labels): the report says which rule failed. A FAIL is not
 installed unless forced.
 """
@@ -18,11 +19,12 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.calibration import report_plots
-from shapesense.calibration.coverage import Coverage
+from shapesense.calibration.coverage import ASKED, Coverage
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
 
 PASS_THRESHOLD_MM = 5.0
+MIN_FAMILY_SAMPLES = 5  # of each family the technician is asked for (coverage.ASKED), in the collected samples
 
 
 def adapt_session(
@@ -37,11 +39,28 @@ def adapt_session(
     return adapt_and_save(base, dataset, out, AdaptConfig(method=method, data_ratio=1.0), rest_counts)
 
 
-def judge(after_mm: float, scratch_mm: dict[str, float] | None, max_error_mm: float) -> tuple[str, list[str]]:
-    """(verdict, reasons): PASS needs after ≤ max_error_mm and after < every from-scratch fit's held-out error."""
+def judge(
+    after_mm: float,
+    scratch_mm: dict[str, float] | None,
+    max_error_mm: float,
+    family_counts: dict[str, int] | None = None,
+    min_family_samples: int = MIN_FAMILY_SAMPLES,
+) -> tuple[str, list[str]]:
+    """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
+    from-scratch fit's held-out error and, when family_counts are given, min_family_samples of each family."""
     reasons = []
     if not after_mm <= max_error_mm:
-        reasons.append(f"held-out error {after_mm:.3f} mm is above the limit of {max_error_mm:g} mm")
+        reasons.append(
+            f"held-out error {after_mm:.3f} mm is above the limit of {max_error_mm:g} mm: re-run the rig check"
+            " (`shapesense calibrate stereo`, then collect again), check the gauges, or try another base model"
+        )
+    thin = {f: n for f, n in (family_counts or {}).items() if n < min_family_samples}
+    if thin:
+        listed = ", ".join(f"{f.replace('_', ' ')} ({n})" for f, n in thin.items())
+        reasons.append(
+            f"too few samples of {listed}; at least {min_family_samples} of each family are needed: collect more"
+            " of them (`shapesense commission collect` with the same --session resumes), then adapt and verify"
+        )
     if scratch_mm:
         name = min(scratch_mm, key=scratch_mm.get)
         if not after_mm < scratch_mm[name]:
@@ -58,6 +77,7 @@ def verify(
     dataset: Dataset | None = None,
     base: Path | None = None,
     max_error_mm: float = PASS_THRESHOLD_MM,
+    min_family_samples: int = MIN_FAMILY_SAMPLES,
 ) -> dict:
     """Writes report.json and PNG plots for the adapted model; returns the report with its verdict.
 
@@ -69,7 +89,12 @@ def verify(
     adaptation = card["metrics"]["adaptation"]
     before, after = adaptation["before"], adaptation["after"]
     scratch = {k: v["mean_distance_mm"] for k, v in (adaptation.get("from_scratch") or {}).items()}
-    verdict, reasons = judge(after["mean_distance_mm"], scratch, max_error_mm)
+    report_dir.mkdir(parents=True, exist_ok=True)
+    held_out = {}
+    if dataset is not None and base is not None:
+        held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir)
+    families = {f: sum(held_out["coverage"][f]) for f in ASKED} if held_out else None
+    verdict, reasons = judge(after["mean_distance_mm"], scratch, max_error_mm, families, min_family_samples)
     report = {
         "patch_id": card.get("array_id"),
         "model_id": card["model_id"],
@@ -81,15 +106,16 @@ def verify(
         "from_scratch_mm": scratch,
         "samples_adapted": adaptation["samples"],
         "samples_held_out": adaptation["held_out"],
-        "before": before,
+        # before: what the daemon served this patch before (the base with its own card's tare), when the
+        # samples are at hand; before_tared: the base tared with this session's rest reading
+        "before": held_out.pop("before_served", before),
+        "before_tared": before,
         "after": after,
         "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
     }
-    report_dir.mkdir(parents=True, exist_ok=True)
     report_plots.error_bars(report, report_dir / "errors.png")
-    if dataset is not None and base is not None:
-        report.update(_held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir))
+    report.update(held_out)
     tmp = report_dir / "report.json.tmp"
     tmp.write_text(json.dumps(report, indent=2) + "\n")
     tmp.replace(report_dir / "report.json")
@@ -98,12 +124,14 @@ def verify(
 
 def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict, report_dir: Path) -> dict:
     """Typical shapes and per-point errors on the held-out samples, and the collection's coverage."""
-    from shapesense.models.evaluate import OnnxModel
+    from shapesense.models.evaluate import OnnxModel, metrics_of
 
     _, test_idx = choose_samples(dataset, AdaptConfig(**config))
     test = dataset.subset(test_idx)
     adapted = OnnxModel(model_dir)  # the daemon's runtime, with the card's tare
-    before = OnnxModel(base).predict(test.strain_counts, adapted.model.card_tare)  # (B, 20, 3) mm
+    base_model = OnnxModel(base)
+    before = base_model.predict(test.strain_counts, adapted.model.card_tare)  # (B, 20, 3) mm
+    served = base_model.predict(test.strain_counts)  # with the base's own tare: what the daemon served
     after = adapted.predict(test.strain_counts)
     picks = report_plots.typical_shapes(test.points_mm, before, after, report_dir / "shapes.png")
     per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
@@ -115,6 +143,7 @@ def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict,
         "point_error_mm": per_point,
         "coverage": coverage.table(),
         "coverage_missing": coverage.guidance(limit=10),
+        "before_served": metrics_of(served, test.points_mm),
     }
 
 

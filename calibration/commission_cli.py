@@ -35,6 +35,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--max-error-mm", type=float, default=5.0, help="PASS limit on the held-out mean error (the paper's 5 mm)"
     )
     parser.add_argument(
+        "--min-family-samples",
+        type=int,
+        default=5,
+        help="PASS needs this many collected samples of each family asked for (0: no coverage rule)",
+    )
+    parser.add_argument(
         "--method",
         default="auto",
         choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
@@ -43,22 +49,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 class _Guide:
-    """The live progress line: a bar toward the target, rejections by reason, families and levels missing."""
+    """Collection progress (tqdm): a bar toward the target, rejections by reason, families and levels missing.
+
+    Off a terminal the bar is quiet and a plain line is printed every 50 samples instead (logs stay readable)."""
 
     def __init__(self, target: int):
         from shapesense.calibration.coverage import Coverage
+        from tqdm import tqdm
 
         self.target, self.coverage, self.seen = target, Coverage(target), 0
+        self.bar = tqdm(total=target, desc="collecting", unit="sample", file=sys.stderr, disable=None, leave=True)
 
     def __call__(self, session) -> None:
+        """Takes the session's new samples into the coverage and the bar."""
         for points in session.points[self.seen :]:
             self.coverage.add(points)
-        self.seen = len(session.points)
-        done = min(1.0, self.seen / self.target)
-        bar = "#" * int(30 * done) + "." * (30 - int(30 * done))
+        new, self.seen = len(session.points) - self.seen, len(session.points)
+        if new <= 0:
+            return
+        self.bar.update(min(new, max(0, self.target - self.bar.n)))
+        self.bar.set_postfix_str(f"{self.status(session)}"[:120], refresh=False)
+        if self.bar.disable and self.seen % 50 < new:
+            print(f"{self.seen}/{self.target} samples; {self.status(session)}", file=sys.stderr)
+
+    def status(self, session) -> str:
+        """Rejections by reason and what the coverage still wants."""
         rejected = ", ".join(f"{k} {v}" for k, v in session.rejected.items() if v) or "none"
-        line = f"[{bar}] {self.seen}/{self.target}  rejected: {rejected}  {self.coverage.guidance()}"
-        print(f"\r{line[:160]:160s}", end="", file=sys.stderr, flush=True)
+        return f"rejected: {rejected}; {self.coverage.guidance()}"
+
+    def close(self) -> None:
+        """Ends the bar."""
+        self.bar.close()
 
 
 def _open(folder: Path):
@@ -139,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
                 recorder.stop()
                 session.flush()
             guide(session)
-            print(f"\n{len(session.counts)} samples in {session_dir}; {guide.coverage.guidance()}", file=sys.stderr)
+            guide.close()
+            print(f"{len(session.counts)} samples in {session_dir}; {guide.status(session)}", file=sys.stderr)
         if "adapt" in steps:
             session = _open(session_dir)
             data = session.dataset()
@@ -157,14 +179,20 @@ def run(args: argparse.Namespace) -> int:
         if "verify" in steps:
             collected = session_dir / "collected.npz"
             data = Dataset.load(collected) if collected.exists() else None
-            report = commission.verify(model_dir, report_dir, data, args.base or BASE_MODEL, args.max_error_mm)
+            report = commission.verify(
+                model_dir, report_dir, data, args.base or BASE_MODEL, args.max_error_mm, args.min_family_samples
+            )
             print(
-                f"{report['verdict']}: mean error {report['after']['mean_distance_mm']:.2f} mm "
-                f"(limit {report['threshold_mm']} mm; best from-scratch fit "
-                f"{min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm); report in {report_dir}"
+                f"{report['verdict']}: mean error {report['before']['mean_distance_mm']:.2f} mm before (what the"
+                f" daemon served; {report['before_tared']['mean_distance_mm']:.2f} mm tared) ->"
+                f" {report['after']['mean_distance_mm']:.2f} mm after (limit {report['threshold_mm']} mm; best"
+                f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
+                f" report in {report_dir}"
             )
             for reason in report["verdict_reasons"]:
                 print(f"  {reason}")
+            if report["verdict"] != "PASS" and args.step == "verify":
+                return 1
         if "install" in steps:
             if not args.registry:
                 raise ValueError("install needs --registry")

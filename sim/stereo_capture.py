@@ -8,6 +8,7 @@ feature points relative to point 11 (mm) in the dataset's numbering.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -24,6 +25,7 @@ from shapesense.sim.renderer import (
 )
 from shapesense.sim.stereo_rig import StereoRig, calibration_pose, default_rig, patch_pose
 from shapesense.sim.virtual_device import DeformationSequence
+from tqdm import tqdm
 
 VIDEO_CODECS = {"mjpg": ("MJPG", ".avi"), "ffv1": ("FFV1", ".mkv")}  # camera-like (lossy) or lossless
 
@@ -113,7 +115,8 @@ def write_video(
     writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 97)
     records = []
     try:
-        for k in range(int(round(seconds * fps))):
+        frames = int(round(seconds * fps))
+        for k in tqdm(range(frames), desc=f"rendering {path.name}", unit="frame", file=sys.stderr, disable=None):
             t_s = k / fps
             deformation = motion.at(t_s)
             shot = render_pair(rig, PATCH_BOARD, patch_surface(deformation), pose, look, rng)

@@ -128,7 +128,15 @@ def test_commission_steps_from_the_command_line(recording, collected, tmp_path, 
     _copy_of(collected, tmp_path)
     common = ["--session", str(tmp_path / "session"), "--base", str(base), "--registry", str(tmp_path / "registry")]
     assert main(["commission", "adapt", *common]) == 0
-    assert main(["commission", "verify", *common]) == 0
+    capsys.readouterr()
+    assert main(["commission", "verify", *common]) == 1  # 3 s of motion cannot cover every family
+    out = capsys.readouterr().out
+    assert out.startswith("FAIL") and "too few samples of" in out and "collect more" in out
+    report = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
+    # before: what the daemon served (the base's own tare), beside the base tared with the rest reading
+    assert report["before"]["mean_distance_mm"] != report["before_tared"]["mean_distance_mm"]
+    assert main(["commission", "install", *common]) == 2  # a FAIL is not installed
+    assert main(["commission", "verify", *common, "--min-family-samples", "0"]) == 0  # a rehearsal's choice
     assert "PASS" in capsys.readouterr().out
     assert main(["commission", "install", *common]) == 0
     assert (tmp_path / "registry" / "NEWC" / "model.onnx").exists()
@@ -171,7 +179,7 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
         app = _Watcher(sock)
         args = ["commission", "--socket", str(sock), "--video", str(recording["video"])]
         args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
-        code = main([*args, "--base", str(base), "--registry", str(registry)])
+        code = main([*args, "--base", str(base), "--registry", str(registry), "--min-family-samples", "0"])
         deadline = time.monotonic() + 5
         while not any(m["event"] == "loaded" for m in app.models) and time.monotonic() < deadline:
             time.sleep(0.05)
