@@ -56,7 +56,10 @@ class _Samples:
     def add(self, connection: int, mcu_us: int, arrival: float, counts, sequence: int, ok: bool) -> None:
         """One sample of `connection`."""
         with self._lock:
-            mcu_s = self._unwrap.setdefault(connection, ClockSync()).unwrap(mcu_us)
+            unwrap = self._unwrap.get(connection)
+            if unwrap is None:  # a new connection (not setdefault: that builds a ClockSync for every sample)
+                unwrap = self._unwrap[connection] = ClockSync()
+            mcu_s = unwrap.unwrap(mcu_us)
             self._rows.append((connection, mcu_us, mcu_s, arrival, tuple(counts), sequence, ok))
 
     def log(self) -> StrainLog:
@@ -97,11 +100,6 @@ class StrainRecorder:
         self.events: list[tuple[str, dict]] = []
         self._connection = 0
         self._thread = threading.Thread(target=self._run, name="strain-recorder", daemon=True)
-
-    @property
-    def sync(self) -> ClockSync:
-        """The current connection's clock sync."""
-        return self.pinger.sync
 
     def start(self, timeout_s: float = 10.0) -> StrainRecorder:
         """Starts recording; waits until the patch is connected (TimeoutError otherwise)."""

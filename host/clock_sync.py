@@ -89,11 +89,6 @@ class ClockSync:
         trips = self._snapshot()
         return float(np.min(trips[:, 1] - trips[:, 0]) / 2) if len(trips) else float("inf")
 
-    def to_host(self, mcu_s: np.ndarray) -> np.ndarray:
-        """Unwrapped MCU seconds -> host seconds."""
-        a, b = self.fit()
-        return a + b * np.asarray(mcu_s, np.float64)
-
     def mapping(self) -> ClockMapping:
         """The current fit as a mapping of raw firmware timestamps; ValueError with fewer than 2 round trips."""
         with self._lock:
