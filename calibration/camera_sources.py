@@ -30,13 +30,20 @@ class CameraFrame:
     name: str
 
 
-def side_by_side_video(path: Path, start_host_s: float, times_s: list[float] | None = None) -> Iterator[CameraFrame]:
-    """Frames of a side-by-side video; frame k at start + times[k] (or k / fps)."""
+def side_by_side_video(
+    path: Path, start_host_s: float, times_s: list[float] | None = None, after_s: float | None = None
+) -> Iterator[CameraFrame]:
+    """Frames of a side-by-side video; frame k at start + times[k] (or k / fps). With `after_s` (a resumed
+    session's last sample time) it seeks straight to the first frame after it instead of decoding from 0."""
     capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         raise ValueError(f"cannot open video {path}")
     fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
-    k = 0
+    k = 0 if after_s is None else first_frame_after(after_s - start_host_s, fps, times_s)
+    if k and not capture.set(cv2.CAP_PROP_POS_FRAMES, k):
+        for _ in range(k):  # a container that cannot seek: skip by grabbing, no decoding
+            if not capture.grab():
+                return
     while True:
         ok, frame = capture.read()
         if not ok:
@@ -46,6 +53,13 @@ def side_by_side_video(path: Path, start_host_s: float, times_s: list[float] | N
         t = times_s[k] if times_s is not None and k < len(times_s) else k / fps
         yield CameraFrame(start_host_s + t, gray[:, :half], gray[:, half:], f"frame{k}")
         k += 1
+
+
+def first_frame_after(t_s: float, fps: float, times_s: list[float] | None = None) -> int:
+    """Index of the first frame later than t_s on the video's own clock (frame k at times[k] or k / fps)."""
+    if times_s is not None:
+        return int(np.searchsorted(np.asarray(times_s), t_s, side="right"))
+    return max(0, int(np.floor(t_s * fps + 1e-9)) + 1)
 
 
 def live_camera(index: int) -> Iterator[CameraFrame]:
@@ -89,8 +103,11 @@ def two_cameras(left_index: int, right_index: int) -> Iterator[CameraFrame]:
         k += 1
 
 
-def image_folder(folder: Path, start_host_s: float = 0.0, fps: float = 30.0) -> Iterator[CameraFrame]:
-    """Pairs left*/right* from a folder, in name order; times from times.json or start + k / fps."""
+def image_folder(
+    folder: Path, start_host_s: float = 0.0, fps: float = 30.0, after_s: float | None = None
+) -> Iterator[CameraFrame]:
+    """Pairs left*/right* from a folder, in name order; times from times.json or start + k / fps. Pairs at
+    or before `after_s` (a resumed session's last sample time) are skipped unread."""
     folder = Path(folder)
     lefts = sorted(p for p in folder.iterdir() if p.name.startswith("left") and p.suffix in _IMAGE_SUFFIXES)
     rights = sorted(p for p in folder.iterdir() if p.name.startswith("right") and p.suffix in _IMAGE_SUFFIXES)
@@ -99,10 +116,12 @@ def image_folder(folder: Path, start_host_s: float = 0.0, fps: float = 30.0) -> 
     times_file = folder / "times.json"
     times = json.loads(times_file.read_text()) if times_file.exists() else {}
     for k, (lp, rp) in enumerate(zip(lefts, rights, strict=True)):
+        t = float(times[lp.stem]) if lp.stem in times else start_host_s + k / fps
+        if after_s is not None and t <= after_s:
+            continue
         left, right = cv2.imread(str(lp), cv2.IMREAD_GRAYSCALE), cv2.imread(str(rp), cv2.IMREAD_GRAYSCALE)
         if left is None or right is None:
             raise ValueError(f"cannot read the pair {lp.name} / {rp.name}")
-        t = float(times[lp.stem]) if lp.stem in times else start_host_s + k / fps
         yield CameraFrame(t, left, right, lp.stem)
 
 

@@ -163,8 +163,10 @@ def collect(
     every: int = 2,
     progress: Callable[[Session], None] | None = None,
     check_rig: bool = True,
+    enough: Callable[[Session], bool] | None = None,
 ) -> Session:
-    """Labels camera frames and pairs them with strain until `target` samples; the first frame is the rest.
+    """Labels camera frames and pairs them with strain until `enough(session)` (default: `target` samples);
+    the first frame is the rest.
 
     `log` is a recorded StrainLog, or a callable returning the live one (then each frame waits up to
     0.1 s for the strain sample after it). The rest capture must pass the rig check (spacing and
@@ -175,9 +177,10 @@ def collect(
     session.patch_id = session.patch_id or current.patch_id
     previous: tuple[float, np.ndarray] | None = None
     seen = found = 0
+    enough = enough or (lambda s: len(s.counts) >= target)
     for k, frame in enumerate(frames):
         seen += 1
-        if len(session.counts) >= target:
+        if enough(session):
             break
         if k % every:
             continue

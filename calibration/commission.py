@@ -18,7 +18,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from shapesense.calibration import report_plots
+from shapesense.calibration import report_html, report_plots
 from shapesense.calibration.coverage import ASKED, Coverage
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
@@ -45,9 +45,14 @@ def judge(
     max_error_mm: float,
     family_counts: dict[str, int] | None = None,
     min_family_samples: int = MIN_FAMILY_SAMPLES,
+    installed: str | None = None,
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
-    from-scratch fit's held-out error and, when family_counts are given, min_family_samples of each family."""
+    from-scratch fit's held-out error and, when family_counts are given, min_family_samples of each family.
+
+    installed: the installed method's name; a from-scratch fit that *is* the installed model (auto picked
+    it by cross-validation) is not compared with itself."""
+    scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
     reasons = []
     if not after_mm <= max_error_mm:
         reasons.append(
@@ -79,7 +84,7 @@ def verify(
     max_error_mm: float = PASS_THRESHOLD_MM,
     min_family_samples: int = MIN_FAMILY_SAMPLES,
 ) -> dict:
-    """Writes report.json and PNG plots for the adapted model; returns the report with its verdict.
+    """Writes report.json, report.html and the plots for the adapted model; returns the report with its verdict.
 
     With the collected dataset and the base model, the report also has the typical-shape and per-point
     plots of the held-out samples (the same split the adaptation held out) and the coverage of families
@@ -94,7 +99,9 @@ def verify(
     if dataset is not None and base is not None:
         held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir)
     families = {f: sum(held_out["coverage"][f]) for f in ASKED} if held_out else None
-    verdict, reasons = judge(after["mean_distance_mm"], scratch, max_error_mm, families, min_family_samples)
+    verdict, reasons = judge(
+        after["mean_distance_mm"], scratch, max_error_mm, families, min_family_samples, adaptation.get("installed")
+    )
     report = {
         "patch_id": card.get("array_id"),
         "model_id": card["model_id"],
@@ -113,12 +120,14 @@ def verify(
         "after": after,
         "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
+        "min_family_samples": min_family_samples,
     }
     report_plots.error_bars(report, report_dir / "errors.png")
     report.update(held_out)
     tmp = report_dir / "report.json.tmp"
     tmp.write_text(json.dumps(report, indent=2) + "\n")
     tmp.replace(report_dir / "report.json")
+    report_html.write(report, report_dir)
     return report
 
 
@@ -133,13 +142,18 @@ def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict,
     before = base_model.predict(test.strain_counts, adapted.model.card_tare)  # (B, 20, 3) mm
     served = base_model.predict(test.strain_counts)  # with the base's own tare: what the daemon served
     after = adapted.predict(test.strain_counts)
-    picks = report_plots.typical_shapes(test.points_mm, before, after, report_dir / "shapes.png")
+    typical = report_plots.typical_shapes(test.points_mm, before, after, report_dir / "shapes.png")
+    for t in typical:
+        t["index"] = int(test_idx[t["index"]])  # the sample's index in the collected dataset
     per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
+    gauges = report_plots.gauge_ranges(dataset.strain_counts, adapted.model.card_tare, report_dir / "gauges.png")
     coverage = Coverage(len(dataset))
     for points in dataset.points_mm:
         coverage.add(points)
     return {
-        "typical_samples": [int(test_idx[i]) for i in picks],
+        "typical_samples": [t["index"] for t in typical],
+        "typical": typical,
+        "gauges": gauges,
         "point_error_mm": per_point,
         "coverage": coverage.table(),
         "coverage_missing": coverage.guidance(limit=10),

@@ -27,7 +27,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--video-start", type=float, help="host monotonic time of the first recorded frame, s")
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate of a folder without times.json")
     parser.add_argument("--rig", type=Path, help="rig.json from `shapesense calibrate stereo` (collect)")
-    parser.add_argument("--samples", type=int, default=500, help="samples to collect")
+    parser.add_argument(
+        "--samples",
+        type=int,
+        default=500,
+        help="samples to collect at least; collection goes on until every family and level is covered",
+    )
+    parser.add_argument(
+        "--max-samples", type=int, help="stop here even with cells still wanted (default: twice --samples)"
+    )
     parser.add_argument("--base", type=Path, help="base model directory (adapt; default: the shipped one)")
     parser.add_argument("--registry", type=Path, help="the daemon's model registry (install)")
     parser.add_argument("--force", action="store_true", help="skip the rig check; install even a FAIL verdict")
@@ -49,16 +57,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 class _Guide:
-    """Collection progress (tqdm): a bar toward the target, rejections by reason, families and levels missing.
+    """Collection progress (tqdm): a bar toward the target, rejections by reason, families and levels missing;
+    and when collection may stop: at the target once every coverage cell is filled, else at `limit`.
 
     Off a terminal the bar is quiet and a plain line is printed every 50 samples instead (logs stay readable)."""
 
-    def __init__(self, target: int):
+    def __init__(self, target: int, limit: int | None = None):
         from shapesense.calibration.coverage import Coverage
         from tqdm import tqdm
 
         self.target, self.coverage, self.seen = target, Coverage(target), 0
+        self.limit = max(limit or 2 * target, target)
+        self.past_target = False
         self.bar = tqdm(total=target, desc="collecting", unit="sample", file=sys.stderr, disable=None, leave=True)
+
+    def enough(self, session) -> bool:
+        """Whether collection may stop: the target reached with every cell covered, or the limit reached."""
+        self(session)
+        if self.seen < self.target:
+            return False
+        if not self.coverage.missing() or self.seen >= self.limit:
+            return True
+        if not self.past_target:
+            self.past_target = True
+            self.bar.write(
+                f"{self.seen} samples, the target, but {self.coverage.guidance()}: collecting on up to"
+                f" {self.limit} (Ctrl-C stops here and goes on with what was collected)",
+                file=sys.stderr,
+            )
+            self.bar.total = self.limit
+            self.bar.refresh()
+        return False
 
     def __call__(self, session) -> None:
         """Takes the session's new samples into the coverage and the bar."""
@@ -67,7 +96,7 @@ class _Guide:
         new, self.seen = len(session.points) - self.seen, len(session.points)
         if new <= 0:
             return
-        self.bar.update(min(new, max(0, self.target - self.bar.n)))
+        self.bar.update(min(new, max(0, self.bar.total - self.bar.n)))
         self.bar.set_postfix_str(f"{self.status(session)}"[:120], refresh=False)
         if self.bar.disable and self.seen % 50 < new:
             print(f"{self.seen}/{self.target} samples; {self.status(session)}", file=sys.stderr)
@@ -94,14 +123,18 @@ def _open(folder: Path):
     return session
 
 
-def _frames(args: argparse.Namespace):
-    """The chosen camera source (shapesense.calibration.camera_sources)."""
+def _frames(args: argparse.Namespace, session):
+    """The chosen camera source (shapesense.calibration.camera_sources); a recording resumes after the
+    session's last sample."""
     from shapesense.calibration import camera_sources as cams
 
+    after = session.times[-1] if session.times else None
+    if after is not None and (args.video or args.folder):
+        print(f"resuming the recording after t = {after:.3f} s (the last sample collected)", file=sys.stderr)
     if args.video:
-        return cams.side_by_side_video(args.video, args.video_start or 0.0)
+        return cams.side_by_side_video(args.video, args.video_start or 0.0, after_s=after)
     if args.folder:
-        return cams.image_folder(args.folder, args.video_start or 0.0, args.fps)
+        return cams.image_folder(args.folder, args.video_start or 0.0, args.fps, after_s=after)
     if args.cameras:
         return cams.two_cameras(*args.cameras)
     return cams.live_camera(args.camera)
@@ -146,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
             rig = gt.RigGeometry.from_json(rig_doc)
             session = _open(session_dir)
             recorder = _recorder(args)
-            guide = _Guide(args.samples)
+            guide = _Guide(args.samples, args.max_samples)
             try:
                 print(
                     "hold the patch flat for the first frames (the rest frame and the rig check), then bend it "
@@ -154,8 +187,19 @@ def run(args: argparse.Namespace) -> int:
                     file=sys.stderr,
                 )
                 collect(
-                    _frames(args), recorder.log, rig, session, args.samples, progress=guide, check_rig=not args.force
+                    _frames(args, session),
+                    recorder.log,
+                    rig,
+                    session,
+                    args.samples,
+                    progress=guide,
+                    check_rig=not args.force,
+                    enough=guide.enough,
                 )
+            except KeyboardInterrupt:
+                if len(session.counts) < args.samples:
+                    raise
+                print(f"\nstopped by the technician at {len(session.counts)} samples", file=sys.stderr)
             finally:
                 recorder.stop()
                 session.flush()
@@ -187,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
                 f" daemon served; {report['before_tared']['mean_distance_mm']:.2f} mm tared) ->"
                 f" {report['after']['mean_distance_mm']:.2f} mm after (limit {report['threshold_mm']} mm; best"
                 f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
-                f" report in {report_dir}"
+                f" report: {report_dir / 'report.html'}"
             )
             for reason in report["verdict_reasons"]:
                 print(f"  {reason}")

@@ -1,42 +1,54 @@
-"""The commissioning report's PNG plots, drawn with OpenCV (no matplotlib on a technician's laptop).
+"""The commissioning report's plots, drawn with matplotlib (Agg, no display needed), each with axes and units.
 
-- errors.png: before/after bars of the mean and per-axis errors;
+- errors.png: held-out mean and per-axis errors, before (what the daemon served; tared) and after, with the
+  best from-scratch fit and the PASS limit as lines;
 - shapes.png: typical held-out shapes (the median, 75th and 95th percentile of deformation), z along the
-  patch's four rows, truth against the base model's and the adapted model's prediction;
-- point_errors.png: the mean error of each of the 20 points, before and after, on the 5 × 4 grid.
+  patch's four rows against x, truth against the base model's and the adapted model's prediction;
+- point_errors.png: the mean error of each of the 20 points, before and after, on the 5 × 4 grid, one colour
+  scale;
+- gauges.png: each gauge's readings over the session (tared counts): a gauge that barely moves or rails shows.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
+from matplotlib.figure import Figure
 
-_BEFORE, _AFTER, _TRUTH = (80, 80, 220), (80, 170, 60), (30, 30, 30)  # BGR: red, green, black
-_FONT = cv2.FONT_HERSHEY_SIMPLEX
+BEFORE, TARED, AFTER, TRUTH, SCRATCH = "#d62728", "#ff9896", "#2ca02c", "#222222", "#1f77b4"
+_DPI = 110
 
 
-def _text(image: np.ndarray, text: str, at: tuple[int, int], scale: float = 0.45) -> None:
-    cv2.putText(image, text, at, _FONT, scale, (0, 0, 0), 1, cv2.LINE_AA)
+def _save(fig: Figure, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
 
 
 def error_bars(report: dict, path: Path) -> None:
-    """Before/after bars of the mean and per-axis errors."""
-    image = np.full((360, 640, 3), 255, np.uint8)
-    labels = ["mean", "x", "y", "z"]
-    values = [(report["before"]["mean_distance_mm"], report["after"]["mean_distance_mm"])]
-    values += [(report["before"]["mae_mm"][a], report["after"]["mae_mm"][a]) for a in "xyz"]
-    top = max(max(v) for v in values) or 1.0
-    for i, (label, (b, a)) in enumerate(zip(labels, values, strict=True)):
-        x = 80 + i * 140
-        for j, (v, colour) in enumerate(((b, _BEFORE), (a, _AFTER))):
-            h = int(250 * v / top)
-            cv2.rectangle(image, (x + j * 45, 300 - h), (x + j * 45 + 40, 300), colour, -1)
-            _text(image, f"{v:.2f}", (x + j * 45, 295 - h), 0.4)
-        _text(image, label, (x + 25, 325), 0.55)
-    _text(image, f"{report['patch_id']}: before (red) / after (green) adaptation, mm -> {report['verdict']}", (12, 26))
-    cv2.imwrite(str(path), image)
+    """Grouped bars of the held-out mean and per-axis errors (mm), the from-scratch fit and the limit as lines."""
+    rows = [("before (served)", report["before"], BEFORE), ("before (tared)", report["before_tared"], TARED)]
+    rows.append(("after", report["after"], AFTER))
+    labels = ["mean distance", "x", "y", "z"]
+    fig = Figure(figsize=(7.0, 3.8))
+    ax = fig.add_subplot()
+    width = 0.8 / len(rows)
+    for i, (name, metrics, colour) in enumerate(rows):
+        values = [metrics["mean_distance_mm"], *(metrics["mae_mm"][a] for a in "xyz")]
+        bars = ax.bar(np.arange(4) + (i - 1) * width, values, width, label=name, color=colour)
+        ax.bar_label(bars, fmt="%.2f", fontsize=7, padding=1)
+    scratch = report.get("from_scratch_mm") or {}
+    if scratch:
+        name = min(scratch, key=scratch.get)
+        ax.axhline(scratch[name], color=SCRATCH, ls="--", lw=1, label=f"best from scratch ({name}), mean")
+    top = max(report["before"]["mean_distance_mm"], report["before_tared"]["mean_distance_mm"]) * 1.25
+    if report["threshold_mm"] <= 2 * top:  # the limit is drawn when it is on the same scale
+        ax.axhline(report["threshold_mm"], color="black", lw=1.2, label=f"PASS limit {report['threshold_mm']:g} mm")
+    ax.set_xticks(np.arange(4), labels)
+    ax.set_ylabel("held-out error (mm)")
+    ax.set_title(f"patch {report['patch_id']}: {report['verdict']}")
+    ax.legend(fontsize=8)
+    _save(fig, path)
 
 
 def typical_indices(truth: np.ndarray) -> list[int]:
@@ -47,53 +59,87 @@ def typical_indices(truth: np.ndarray) -> list[int]:
     return [int(order[p]) for p in positions]
 
 
-def typical_shapes(truth: np.ndarray, before: np.ndarray, after: np.ndarray, path: Path) -> list[int]:
-    """Draws z along each row of three typical shapes; returns the sample indices drawn. Inputs (B, 20, 3)."""
+def typical_shapes(truth: np.ndarray, before: np.ndarray, after: np.ndarray, path: Path) -> list[dict]:
+    """z (mm) against x (mm) along each grid row for three typical held-out shapes; inputs (B, 20, 3).
+
+    Returns, per sample drawn: its index, its error before and after (mm) and a comment where adapting made
+    it worse."""
     picks = typical_indices(truth)
-    panel_w, panel_h = 420, 300
-    image = np.full((panel_h + 60, panel_w * len(picks), 3), 255, np.uint8)
+    fig = Figure(figsize=(4.0 * len(picks), 3.6))
+    drawn = []
     for p, index in enumerate(picks):
-        shapes = [(truth[index], _TRUTH), (before[index], _BEFORE), (after[index], _AFTER)]
-        z_all = np.concatenate([s[:, 2] for s, _ in shapes])
-        z_lo, z_hi = float(z_all.min()) - 0.5, float(z_all.max()) + 0.5
-        left = p * panel_w
-        for row in range(4):  # each row of the grid: 5 points along the long side
-            y0 = 50 + row * (panel_h // 4)
-            for shape, colour in shapes:
-                z = shape[row::4, 2]  # points row+1, row+5, ...: one per column
-                xs = left + 40 + np.arange(5) * (panel_w - 80) // 4
-                ys = y0 + (panel_h // 4 - 12) * (z_hi - z) / (z_hi - z_lo)
-                cv2.polylines(image, [np.stack([xs, ys], 1).astype(np.int32)], False, colour, 2, cv2.LINE_AA)
-        err_b = np.linalg.norm(before[index] - truth[index], axis=1).mean()
-        err_a = np.linalg.norm(after[index] - truth[index], axis=1).mean()
-        _text(image, f"sample {index}: z {z_lo + 0.5:+.1f}..{z_hi - 0.5:+.1f} mm", (left + 10, 22))
-        _text(image, f"error {err_b:.2f} -> {err_a:.2f} mm", (left + 10, 40))
-    _text(image, "z along rows 1-4 (top to bottom): truth (black), before (red), after (green)", (10, panel_h + 50))
-    cv2.imwrite(str(path), image)
-    return picks
+        ax = fig.add_subplot(1, len(picks), p + 1)
+        for shape, colour, style, name in (
+            (truth[index], TRUTH, "-", "truth (stereo)"),
+            (before[index], BEFORE, "--", "before"),
+            (after[index], AFTER, "-", "after"),
+        ):
+            for row in range(4):  # points row+1, row+5, ...: the 5 points along the long side
+                ax.plot(
+                    shape[row::4, 0], shape[row::4, 2], style, color=colour, lw=1.4, label=name if row == 0 else None
+                )
+        err_b = float(np.linalg.norm(before[index] - truth[index], axis=1).mean())
+        err_a = float(np.linalg.norm(after[index] - truth[index], axis=1).mean())
+        ax.set_title(f"held-out sample {index}: {err_b:.2f} → {err_a:.2f} mm", fontsize=9)
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("z (mm)")
+        ax.grid(alpha=0.3)
+        if p == 0:
+            ax.legend(fontsize=7)
+        comment = ""
+        if err_a > err_b:
+            comment = (
+                f"worse after adapting by {err_a - err_b:.2f} mm: single samples vary; the verdict rests on the"
+                " mean over every held-out sample"
+            )
+        drawn.append({"index": index, "before_mm": round(err_b, 4), "after_mm": round(err_a, 4), "comment": comment})
+    _save(fig, path)
+    return drawn
 
 
 def point_errors(truth: np.ndarray, before: np.ndarray, after: np.ndarray, path: Path) -> dict[str, list[float]]:
-    """Per-point mean error maps (before | after) on the 5 × 4 grid; returns both as lists of 20 (mm)."""
+    """Per-point mean error maps (before | after) on the 5 × 4 grid, one colour scale; returns both (20 each, mm)."""
     per_point = {
         "before": np.linalg.norm(before - truth, axis=2).mean(axis=0),
         "after": np.linalg.norm(after - truth, axis=2).mean(axis=0),
     }
     top = max(float(v.max()) for v in per_point.values()) or 1.0
-    cell = 70
-    image = np.full((4 * cell + 90, 2 * (5 * cell + 40), 3), 255, np.uint8)
+    fig = Figure(figsize=(8.0, 3.4))
     for m, (name, errors) in enumerate(per_point.items()):
-        left = 20 + m * (5 * cell + 40)
-        _text(image, f"{name}: mean {errors.mean():.2f} mm", (left, 25), 0.55)
+        ax = fig.add_subplot(1, 2, m + 1)
+        grid = errors.reshape(5, 4).T  # (rows 4, columns 5): point k at column k // 4, row k % 4
+        image = ax.imshow(grid, cmap="Reds", vmin=0, vmax=top, origin="lower")
         for k, e in enumerate(errors):
             col, row = divmod(k, 4)
-            shade = int(255 * (1 - e / top))
-            x, y = left + col * cell, 40 + row * cell
-            cv2.rectangle(image, (x, y), (x + cell - 4, y + cell - 4), (shade, shade, 255), -1)
-            _text(image, f"{k + 1}", (x + 4, y + 16), 0.4)
-            _text(image, f"{e:.2f}", (x + 12, y + 44), 0.5)
-    _text(
-        image, f"error per point (mm), points numbered column by column; full red = {top:.2f} mm", (20, 4 * cell + 75)
-    )
-    cv2.imwrite(str(path), image)
+            colour = "white" if e > 0.6 * top else "black"
+            ax.text(col, row, f"{k + 1}\n{e:.2f}", ha="center", va="center", fontsize=7, color=colour)
+        ax.set_title(f"{name}: mean {errors.mean():.2f} mm", fontsize=9)
+        ax.set_xticks(range(5), [f"{12 * (c - 2):+d}" for c in range(5)])
+        ax.set_yticks(range(4), [f"{12 * (r - 1.5):+.0f}" for r in range(4)])
+        ax.set_xlabel("x of the column (mm)")
+        ax.set_ylabel("y of the row (mm)")
+    fig.colorbar(image, ax=fig.axes, label="mean point error (mm)", shrink=0.9)
+    fig.savefig(path, dpi=_DPI)
     return {k: np.round(v, 4).tolist() for k, v in per_point.items()}
+
+
+def gauge_ranges(counts: np.ndarray, rest: np.ndarray | None, path: Path) -> list[dict]:
+    """Box plot of each gauge's tared readings over the session (counts (B, 6)); returns each gauge's spread."""
+    tared = counts - (rest if rest is not None else np.median(counts, axis=0))
+    fig = Figure(figsize=(7.0, 3.4))
+    ax = fig.add_subplot()
+    ax.boxplot([tared[:, g] for g in range(tared.shape[1])], whis=(1, 99), showfliers=False)
+    ax.set_xticks(range(1, tared.shape[1] + 1), [f"gauge {g + 1}" for g in range(tared.shape[1])])
+    ax.set_ylabel("reading − rest (counts)")
+    ax.set_title("each gauge's readings over the session (box: quartiles, whiskers: 1–99 %)", fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    _save(fig, path)
+    return [
+        {
+            "gauge": g + 1,
+            "p1_counts": int(np.percentile(tared[:, g], 1)),
+            "p99_counts": int(np.percentile(tared[:, g], 99)),
+            "range_counts": int(np.percentile(tared[:, g], 99) - np.percentile(tared[:, g], 1)),
+        }
+        for g in range(tared.shape[1])
+    ]

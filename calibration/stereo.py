@@ -14,11 +14,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from shapesense.calibration.ground_truth import refine_corners
 
 MIN_PAIRS = 6
 MAX_STEREO_RMS_PX = 0.5
 MIN_COVERAGE = 0.25
-SUBPIX = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
 
 class CalibrationRefused(RuntimeError):  # noqa: N818 - a verdict, not a failure of the code
@@ -79,8 +79,7 @@ class StereoCalibration:
 def find_corners(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     """Sub-pixel inner corners (N, 1, 2) float32 of a cols × rows chessboard, or None.
 
-    The classic detector with cornerSubPix (window sized from the corner spacing: on the OpenCV sample pairs
-    a 23 px window gave a stereo RMS of 0.45 px, 15 px gave 0.20 px), the SB detector as a fallback.
+    The classic detector at full resolution with `refine_corners`, the SB detector as a fallback.
     """
     ok, corners = cv2.findChessboardCorners(
         gray, board, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -88,11 +87,7 @@ def find_corners(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     if not ok:
         ok, corners = cv2.findChessboardCornersSB(gray, board, flags=cv2.CALIB_CB_EXHAUSTIVE)
         return corners.astype(np.float32) if ok else None
-    cols = board[0]
-    grid = corners.reshape(-1, cols, 2)
-    spacing = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=-1)))  # px between neighbours
-    half = int(np.clip(0.25 * spacing, 3, 11))  # the search window must not reach the next corner
-    return cv2.cornerSubPix(gray, corners, (half, half), (-1, -1), SUBPIX)
+    return refine_corners(gray, corners, board[0])[0]
 
 
 def _coverage(corners: list[np.ndarray], size: tuple[int, int]) -> float:

@@ -97,16 +97,22 @@ class StrainRecorder:
         self.link = PatchLink(port, self._on_samples, self._on_event, on_reply=self._on_reply)
         self.pinger = Pinger(self.link.send)
         self.connected = threading.Event()
+        self.synced = threading.Event()  # a clock mapping exists (two ping round trips)
         self.events: list[tuple[str, dict]] = []
         self._connection = 0
         self._thread = threading.Thread(target=self._run, name="strain-recorder", daemon=True)
 
     def start(self, timeout_s: float = 10.0) -> StrainRecorder:
-        """Starts recording; waits until the patch is connected (TimeoutError otherwise)."""
+        """Starts recording; waits until the patch is connected and its clock mapped (TimeoutError otherwise):
+        a log asked for before the first two ping round trips could map no sample."""
         self._thread.start()
+        deadline = time.monotonic() + timeout_s
         if not self.connected.wait(timeout_s):
             self.stop()
             raise TimeoutError(f"no patch answered on {self.link.port_arg} within {timeout_s} s")
+        if not self.synced.wait(max(0.0, deadline - time.monotonic())):
+            self.stop()
+            raise TimeoutError(f"the patch on {self.link.port_arg} answered no clock ping within {timeout_s} s")
         return self
 
     def stop(self) -> StrainLog:
@@ -137,6 +143,7 @@ class StrainRecorder:
         if self.pinger.on_reply(message, arrival_mono):
             try:
                 self.samples.mappings[self._connection] = self.pinger.sync.mapping()
+                self.synced.set()
             except ValueError:
                 pass  # the first round trip of this connection
 

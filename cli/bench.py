@@ -20,6 +20,7 @@ BENCHMARKS = {
     "adaptation": "shapesense.models.adaptation_bench",
     "adaptation_timing": "shapesense.models.adaptation_timing_bench",
     "meta_recal": "shapesense.models.meta_recal_bench",
+    "labelling": "shapesense.calibration.labelling_bench",
 }
 
 

@@ -210,6 +210,9 @@ def test_judge_rules():
     verdict, reasons = judge(6.0, None, 5.0)
     assert verdict == "FAIL" and "above the limit" in reasons[0]
     assert judge(float("nan"), None, 5.0)[0] == "FAIL"
+    assert judge(0.3, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="ridge") == ("PASS", [])  # the ridge installed
+    assert judge(0.3, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="recal")[0] == "FAIL"
+    assert judge(0.3, {"ridge": 0.3, "mlp": 0.25}, 5.0, installed="ridge")[0] == "FAIL"  # the MLP was better
 
 
 def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):

@@ -104,7 +104,8 @@ def test_adapt_verify_install_and_the_daemon_switches(recording, collected, tmp_
     # short recording neighbour adapted ones, so an exact-label fit is near perfect and the gap is the label noise)
     assert abs(a - b) <= 0.1 * b + 0.03
     report = commission.verify(tmp_path / "adapted", tmp_path / "report")
-    assert report["verdict"] == "PASS" and (tmp_path / "report" / "errors.png").stat().st_size > 1000
+    assert report["verdict"] == "PASS", report["verdict_reasons"]
+    assert (tmp_path / "report" / "errors.png").stat().st_size > 1000
     registry = tmp_path / "registry"
     with (
         VirtualPatch(tmp_path / "tty", patch_id="NEWC"),
@@ -133,11 +134,20 @@ def test_commission_steps_from_the_command_line(recording, collected, tmp_path, 
     out = capsys.readouterr().out
     assert out.startswith("FAIL") and "too few samples of" in out and "collect more" in out
     report = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
+    page = (tmp_path / "session" / "report" / "report.html").read_text()  # what the technician opens
+    assert "verdict FAIL" in page and report["model_id"] in page and "Why it failed, and what to do" in page
+    assert "collect more" in page and "<h2>Coverage</h2>" in page and "class='low'" in page  # thin families marked
+    assert page.count("data:image/png;base64,") == 4  # errors, shapes, point errors, gauges: one file to send
+    assert len(report["gauges"]) == 6 and all(g["range_counts"] > 0 for g in report["gauges"])
+    assert all({"index", "before_mm", "after_mm", "comment"} <= set(t) for t in report["typical"])
+    worse = [t for t in report["typical"] if t["after_mm"] > t["before_mm"]]
+    assert all("worse after adapting" in t["comment"] for t in worse)
     # before: what the daemon served (the base's own tare), beside the base tared with the rest reading
     assert report["before"]["mean_distance_mm"] != report["before_tared"]["mean_distance_mm"]
     assert main(["commission", "install", *common]) == 2  # a FAIL is not installed
     assert main(["commission", "verify", *common, "--min-family-samples", "0"]) == 0  # a rehearsal's choice
     assert "PASS" in capsys.readouterr().out
+    assert "verdict PASS" in (tmp_path / "session" / "report" / "report.html").read_text()
     assert main(["commission", "install", *common]) == 0
     assert (tmp_path / "registry" / "NEWC" / "model.onnx").exists()
     assert main(["commission", "collect", "--session", str(tmp_path / "s2")]) == 2  # says what it needs
@@ -198,7 +208,7 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
     assert report["verdict"] == "PASS" and report["samples_adapted"] + report["samples_held_out"] >= 16
     assert set(report["coverage"]) >= {"bend_long", "twist", "corner", "flat"}
     assert len(report["point_error_mm"]["after"]) == 20 and 1 <= len(set(report["typical_samples"])) <= 3
-    for plot in ("errors.png", "shapes.png", "point_errors.png"):
+    for plot in ("errors.png", "shapes.png", "point_errors.png", "gauges.png", "report.html"):
         assert (session / "report" / plot).stat().st_size > 1000
     assert (registry / "NEWC" / "model.onnx").exists()
     card = json.loads((registry / "NEWC" / "card.json").read_text())  # tared with the rest capture's reading

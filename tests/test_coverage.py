@@ -75,3 +75,34 @@ def test_guidance_names_what_is_missing_until_every_cell_is_filled():
     assert coverage.guidance() == "every family and level covered"
     table = coverage.table()
     assert set(ASKED) <= set(table) and all(len(table[f]) == LEVELS for f in ASKED)
+
+
+def test_collection_goes_on_past_the_target_until_covered_or_at_the_limit(capsys):
+    from types import SimpleNamespace
+
+    from shapesense.calibration.commission_cli import _Guide
+
+    flat = [plate.feature_points(plate.FLAT)] * 10
+    guide = _Guide(target=10, limit=15)
+    session = SimpleNamespace(points=list(flat[:9]), rejected={})
+    assert not guide.enough(session)  # under the target
+    session.points.append(flat[0])
+    assert not guide.enough(session)  # the target, but no family covered: collecting on
+    assert "collecting on up to 15" in capsys.readouterr().err
+    session.points += flat[:4]
+    assert not guide.enough(session)
+    session.points.append(flat[0])
+    assert guide.enough(session)  # the limit
+    covered = _Guide(target=30, limit=10_000)
+    session = SimpleNamespace(points=[], rejected={})
+    rng = np.random.default_rng(3)
+    stopped_at = None
+    for k in range(5000):
+        family, level = ASKED[k % len(ASKED)], k // len(ASKED) % LEVELS + 1  # every cell in turn
+        session.points.append(plate.feature_points(plate.random_deformation(rng, family, level)))
+        if covered.enough(session):
+            stopped_at = len(session.points)
+            break
+    assert stopped_at is not None and stopped_at >= 30 and not covered.coverage.missing()
+    covered.coverage.counts.clear()
+    assert not covered.enough(session)  # it was the coverage that allowed the stop

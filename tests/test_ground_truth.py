@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from shapesense.calibration import ground_truth as gt
 from shapesense.sim import plate, renderer
 from shapesense.sim.stereo_rig import default_rig, facing_pose, patch_pose
+from test_stereo_calibration import shared_pairs
 
 RIG = default_rig()
 GEOMETRY = gt.RigGeometry(RIG.left.K, RIG.left.dist, RIG.right.K, RIG.right.dist, RIG.right.R, RIG.right.T)
@@ -52,3 +54,49 @@ def test_a_view_without_the_patch_gives_none():
     blank = np.full((720, 1280), 150, np.uint8)
     assert gt.detect_patch(blank) is None
     assert gt.measure(GEOMETRY, blank, blank) is None
+
+
+def test_the_fast_path_labels_rendered_views_as_the_exhaustive_detector_does():
+    rng = np.random.default_rng(5)
+    pose = patch_pose(rng)
+    for _ in range(3):
+        pair = shot(plate.random_deformation(rng), pose, rng)
+        for view in (pair.left, pair.right):
+            fast, path = gt.locate_corners(view)
+            assert path in ("classic", "sb")  # the fast path, not the 1 s fallback
+            ok, exhaustive = cv2.findChessboardCornersSB(
+                view, gt.PATTERN, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+            )
+            assert ok
+            nearest = np.linalg.norm(fast.reshape(-1, 1, 2) - exhaustive.reshape(1, -1, 2), axis=2).min(axis=1)
+            assert nearest.max() < 0.15  # px: the same corners, refined as well
+
+
+def test_the_fast_path_finds_the_same_corners_on_real_camera_images():
+    folder = shared_pairs()
+    medians = []
+    for image in sorted(folder.glob("*.jpg")):
+        gray = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+        fast, path = gt.locate_corners(gray, (9, 6))
+        flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+        ok, reference = cv2.findChessboardCornersSB(gray, (9, 6), flags=flags)
+        if path not in ("classic", "sb") or not ok:
+            continue
+        nearest = np.linalg.norm(fast.reshape(-1, 1, 2) - reference.reshape(1, -1, 2), axis=2).min(axis=1)
+        medians.append(float(np.median(nearest)))
+    assert len(medians) >= 22  # of the 26 views (the reference misses one)
+    assert max(medians) < 0.25 and np.median(medians) < 0.15  # px, on 640 x 480 images
+
+
+def test_a_board_too_small_for_the_fast_path_is_still_found_by_the_exhaustive_one():
+    rng = np.random.default_rng(8)
+    pair = shot(plate.random_deformation(rng), patch_pose(rng), rng)
+    far = cv2.resize(pair.left, None, fx=1 / 5, fy=1 / 5, interpolation=cv2.INTER_AREA)  # 13 px squares
+    canvas = np.full((720, 1280), int(np.median(pair.left)), np.uint8)
+    canvas[: far.shape[0], : far.shape[1]] = far
+    assert all(gt._fast_corners(canvas, gt.PATTERN, name, 4) is None for name in ("classic", "sb"))
+    corners, path = gt.locate_corners(canvas)
+    assert path == "exhaustive"
+    truth = (pair.corners_left_px + 0.5) / 5 - 0.5
+    nearest = np.linalg.norm(corners.reshape(-1, 1, 2) - truth.reshape(1, -1, 2), axis=2).min(axis=1)
+    assert nearest.max() < 0.3  # px of the small image

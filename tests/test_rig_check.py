@@ -1,14 +1,15 @@
-"""The rig check at the start of commissioning, and the image-folder camera source, on rendered pairs."""
+"""The rig check at the start of commissioning, and the image-folder and video camera sources."""
 
 from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
-from shapesense.calibration.camera_sources import image_folder
+from shapesense.calibration.camera_sources import image_folder, side_by_side_video
 from shapesense.sim import plate
 from shapesense.sim.renderer import PATCH_BOARD, Look, patch_surface, render_pair
 from shapesense.sim.stereo_capture import write_patch_views
@@ -68,6 +69,21 @@ def test_an_image_folder_is_a_camera_source_with_its_times(tmp_path):
     assert frames[0].left.ndim == 2 and frames[0].left.shape == (720, 1280)
     (tmp_path / "times.json").write_text(json.dumps({"left02": 7.5}))
     assert [f.time_s for f in image_folder(tmp_path)][1] == 7.5
+    resumed = list(image_folder(tmp_path, start_host_s=100.0, fps=10.0, after_s=7.5))  # left02 at 7.5: skipped
+    assert [f.name for f in resumed] == ["left03"]
     (tmp_path / "right03.png").unlink()
     with pytest.raises(ValueError, match="as many left"):
         list(image_folder(tmp_path))
+
+
+def test_a_resumed_video_starts_at_the_first_frame_after_the_last_sample(tmp_path):
+    path = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (64, 16), isColor=False)
+    for k in range(40):
+        writer.write(np.full((16, 64), 5 * k, np.uint8))  # frame k is grey level 5 k in both halves
+    writer.release()
+    frames = list(side_by_side_video(path, 100.0, after_s=100.0 + 25 / 30))  # the last sample was frame 25
+    assert frames[0].name == "frame26" and len(frames) == 14
+    assert abs(float(frames[0].left.mean()) - 130) < 3 and abs(float(frames[-1].right.mean()) - 195) < 3
+    assert np.isclose(frames[0].time_s, 100.0 + 26 / 30)
+    assert len(list(side_by_side_video(path, 100.0))) == 40

@@ -1,0 +1,119 @@
+"""report.html: the commissioning report a technician reads, one self-contained file (the PNGs embedded).
+
+Headline first (verdict, error before and after, samples, model id, patch id), then what to do on a FAIL,
+the plots (calibration/report_plots.py), the typical samples with their comments, the coverage table and
+each gauge's spread. Everything shown is read from report.json; nothing is computed here.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from pathlib import Path
+
+PLOTS = (
+    ("errors.png", "Held-out error before and after adapting"),
+    ("shapes.png", "Typical held-out shapes"),
+    ("point_errors.png", "Error per feature point"),
+    ("gauges.png", "Each gauge's readings over the session"),
+)
+_STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 60em; color: #222; }
+.verdict { font-size: 1.6em; font-weight: bold; padding: .3em .6em; border-radius: .3em; display: inline-block; }
+.PASS { background: #d8f0d0; color: #1b5e20; } .FAIL { background: #fbd5d5; color: #8b1111; }
+table { border-collapse: collapse; margin: .5em 0; } td, th { border: 1px solid #ccc; padding: .2em .6em; }
+td.n { text-align: right; } .low { background: #fde2c8; } img { max-width: 100%; }
+"""
+
+
+def write(report: dict, report_dir: Path) -> Path:
+    """Writes report_dir/report.html from the report and the PNGs beside it; returns its path."""
+    e = html.escape
+    before, tared, after = report["before"], report["before_tared"], report["after"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>Commissioning {e(str(report['patch_id']))}"
+        f"</title><style>{_STYLE}</style></head><body>",
+        f"<h1>Patch {e(str(report['patch_id']))}: <span class='verdict {e(report['verdict'])}'>verdict "
+        f"{e(report['verdict'])}</span></h1>",
+        "<table>",
+        _row(
+            "held-out mean error",
+            f"{before['mean_distance_mm']:.3f} mm before (what the daemon served)"
+            f" → <b>{after['mean_distance_mm']:.3f} mm after</b>; {tared['mean_distance_mm']:.3f} mm before,"
+            " tared with this session's rest reading",
+        ),
+        _row(
+            "PASS limit",
+            f"{report['threshold_mm']:g} mm, and better than every from-scratch fit: "
+            + ", ".join(f"{e(k)} {v:.3f} mm" for k, v in (report.get("from_scratch_mm") or {}).items()),
+        ),
+        _row("samples", f"{report['samples_adapted']} adapted on, {report['samples_held_out']} held out"),
+        _row(
+            "method",
+            f"{e(str(report['method']))}" + (f" ({e(report['selection']['why'])})" if report.get("selection") else ""),
+        ),
+        _row("model id", e(str(report["model_id"]))),
+        _row(
+            "samples under 5 mm",
+            f"{report['fraction_under_5mm']['before']:.0%} before, {report['fraction_under_5mm']['after']:.0%} after",
+        ),
+        "</table>",
+    ]
+    if report["verdict_reasons"]:
+        parts.append("<h2>Why it failed, and what to do</h2><ul>")
+        parts += [f"<li>{e(reason)}</li>" for reason in report["verdict_reasons"]]
+        parts.append("</ul>")
+    for name, title in PLOTS:
+        path = report_dir / name
+        if path.exists():
+            data = base64.b64encode(path.read_bytes()).decode("ascii")
+            parts.append(f"<h2>{e(title)}</h2><img alt='{e(title)}' src='data:image/png;base64,{data}'>")
+            if name == "shapes.png":
+                parts += _typical(report.get("typical", []))
+    if report.get("coverage"):
+        parts += _coverage(report["coverage"], report.get("coverage_missing", ""), report.get("min_family_samples"))
+    if report.get("gauges"):
+        parts.append("<h2>Gauges</h2><table><tr><th>gauge</th><th>1 %</th><th>99 %</th><th>range (counts)</th></tr>")
+        parts += [
+            f"<tr><td>{g['gauge']}</td><td class=n>{g['p1_counts']}</td><td class=n>{g['p99_counts']}</td>"
+            f"<td class=n>{g['range_counts']}</td></tr>"
+            for g in report["gauges"]
+        ]
+        parts.append("</table>")
+    parts.append("</body></html>\n")
+    out = report_dir / "report.html"
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text("\n".join(parts), encoding="utf-8")
+    tmp.replace(out)
+    return out
+
+
+def _row(name: str, value: str) -> str:
+    return f"<tr><th>{html.escape(name)}</th><td>{value}</td></tr>"
+
+
+def _typical(typical: list[dict]) -> list[str]:
+    """One line per typical sample drawn, with its comment."""
+    lines = ["<ul>"]
+    for t in typical:
+        note = f": {html.escape(t['comment'])}" if t.get("comment") else ""
+        lines.append(f"<li>sample {t['index']}: {t['before_mm']:.2f} → {t['after_mm']:.2f} mm{note}</li>")
+    return lines + ["</ul>"]
+
+
+def _coverage(table: dict[str, list[int]], missing: str, minimum: int | None) -> list[str]:
+    """The coverage table: samples per family and level; families under the minimum marked."""
+    lines = ["<h2>Coverage</h2><table><tr><th>family</th>"]
+    lines += [f"<th>L{level}</th>" for level in range(1, 6)] + ["<th>total</th></tr>"]
+    for family, counts in table.items():
+        if family == "flat":
+            continue
+        low = " class='low'" if minimum and sum(counts) < minimum else ""
+        cells = "".join(f"<td class=n>{n}</td>" for n in counts)
+        lines.append(
+            f"<tr{low}><td>{html.escape(family.replace('_', ' '))}</td>{cells}<td class=n>{sum(counts)}</td></tr>"
+        )
+    lines.append(f"<tr><td>flat</td><td class=n colspan=6>{sum(table.get('flat', [0]))}</td></tr></table>")
+    if missing:
+        lines.append(f"<p>{html.escape(missing)}</p>")
+    return lines
