@@ -4,7 +4,8 @@ Verdict, on the held-out part of the collected samples (never used by the adapta
 PASS when the adapted model's mean point error is at most the technician's `max_error_mm` (default
 PASS_THRESHOLD_MM, the paper's "under 5 mm" criterion) *and* it is better than the best from-scratch fit
 of the same samples (a quadratic ridge, a small MLP) *and* (with the collected samples) at least
-MIN_FAMILY_SAMPLES of every family the technician is asked for. Not beating a from-scratch fit means something went
+MIN_FAMILY_SAMPLES of every family the technician is asked for *and* every gauge followed the patch (its
+readings span at least DEAD_GAUGE_FRACTION of the median gauge's). Not beating a from-scratch fit means something went
 wrong (the wrong base, a patch far from it, bad labels): the report says which rule failed. A FAIL is not
 installed unless forced.
 """
@@ -25,6 +26,11 @@ from shapesense.models.dataset import Dataset
 
 PASS_THRESHOLD_MM = 5.0
 MIN_FAMILY_SAMPLES = 5  # of each family the technician is asked for (coverage.ASKED), in the collected samples
+# A gauge whose readings span less than this fraction of the median gauge's over a session did not follow
+# the patch. On the twin the six gauges' spans differ by up to ~50x in a short, one-family recording (a
+# corner lift barely reaches the far gauges); a stuck or open channel spans its noise, a few hundred counts
+# against hundreds of thousands.
+DEAD_GAUGE_FRACTION = 0.005
 
 
 def adapt_session(
@@ -46,12 +52,15 @@ def judge(
     family_counts: dict[str, int] | None = None,
     min_family_samples: int = MIN_FAMILY_SAMPLES,
     installed: str | None = None,
+    gauge_ranges: list[float] | None = None,
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
     from-scratch fit's held-out error and, when family_counts are given, min_family_samples of each family.
 
     installed: the installed method's name; a from-scratch fit that *is* the installed model (auto picked
-    it by cross-validation) is not compared with itself."""
+    it by cross-validation) is not compared with itself. gauge_ranges: each gauge's 1–99 % range of readings
+    over the session (counts); a gauge under DEAD_GAUGE_FRACTION of the median range did not follow the patch.
+    """
     scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
     reasons = []
     if not after_mm <= max_error_mm:
@@ -66,6 +75,15 @@ def judge(
             f"too few samples of {listed}; at least {min_family_samples} of each family are needed: collect more"
             " of them (`shapesense commission collect` with the same --session resumes), then adapt and verify"
         )
+    if gauge_ranges:
+        median = float(np.median(gauge_ranges))
+        for g, spread in enumerate(gauge_ranges):
+            if spread < DEAD_GAUGE_FRACTION * median:
+                reasons.append(
+                    f"gauge {g + 1} barely moved over the session ({spread:.0f} counts between its 1st and 99th"
+                    f" percentile, the median gauge {median:.0f}): it is stuck, open or unbonded; check its bond"
+                    " and leads (`shapesense watch` shows each channel), then collect again"
+                )
     if scratch_mm:
         name = min(scratch_mm, key=scratch_mm.get)
         if not after_mm < scratch_mm[name]:
@@ -99,8 +117,15 @@ def verify(
     if dataset is not None and base is not None:
         held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir)
     families = {f: sum(held_out["coverage"][f]) for f in ASKED} if held_out else None
+    spans = [g["range_counts"] for g in held_out["gauges"]] if held_out else None
     verdict, reasons = judge(
-        after["mean_distance_mm"], scratch, max_error_mm, families, min_family_samples, adaptation.get("installed")
+        after["mean_distance_mm"],
+        scratch,
+        max_error_mm,
+        families,
+        min_family_samples,
+        adaptation.get("installed"),
+        spans,
     )
     report = {
         "patch_id": card.get("array_id"),

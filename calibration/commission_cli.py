@@ -111,14 +111,14 @@ class _Guide:
         self.bar.close()
 
 
-def _open(folder: Path):
-    """Opens (resumes) a session, saying what was wrong with its files."""
+def _open(folder: Path, collecting: bool = True):
+    """Opens (resumes) a session, saying what was wrong with its files (and, to collect, what it resumes)."""
     from shapesense.calibration.collect import Session
 
     session = Session.open(folder)
     for warning in session.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    if session.counts:
+    if session.counts and collecting:
         print(f"resuming: {len(session.counts)} samples already in {folder}", file=sys.stderr)
     return session
 
@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
             guide.close()
             print(f"{len(session.counts)} samples in {session_dir}; {guide.status(session)}", file=sys.stderr)
         if "adapt" in steps:
-            session = _open(session_dir)
+            session = _open(session_dir, collecting=False)
             data = session.dataset()
             data.save(session_dir / "collected.npz")
             if session.rest_counts is None:

@@ -104,7 +104,7 @@ def point_errors(truth: np.ndarray, before: np.ndarray, after: np.ndarray, path:
         "after": np.linalg.norm(after - truth, axis=2).mean(axis=0),
     }
     top = max(float(v.max()) for v in per_point.values()) or 1.0
-    fig = Figure(figsize=(8.0, 3.4))
+    fig = Figure(figsize=(8.0, 3.4), layout="constrained")
     for m, (name, errors) in enumerate(per_point.items()):
         ax = fig.add_subplot(1, 2, m + 1)
         grid = errors.reshape(5, 4).T  # (rows 4, columns 5): point k at column k // 4, row k % 4
@@ -117,7 +117,8 @@ def point_errors(truth: np.ndarray, before: np.ndarray, after: np.ndarray, path:
         ax.set_xticks(range(5), [f"{12 * (c - 2):+d}" for c in range(5)])
         ax.set_yticks(range(4), [f"{12 * (r - 1.5):+.0f}" for r in range(4)])
         ax.set_xlabel("x of the column (mm)")
-        ax.set_ylabel("y of the row (mm)")
+        if m == 0:
+            ax.set_ylabel("y of the row (mm)")
     fig.colorbar(image, ax=fig.axes, label="mean point error (mm)", shrink=0.9)
     fig.savefig(path, dpi=_DPI)
     return {k: np.round(v, 4).tolist() for k, v in per_point.items()}

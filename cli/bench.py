@@ -31,9 +31,27 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="shorter runs, for a smoke test")
 
 
+def reference_ms() -> float:
+    """Median time (ms) of a fixed CPU workload (numpy matrix products and a Python loop): this machine's
+    speed at the time, for comparing figures measured on different days (it varied 2-3x here)."""
+    import numpy as np
+
+    a = np.random.default_rng(0).normal(size=(256, 256))
+    times = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(20):
+            a = np.tanh(a @ a.T / 256)
+        sum(i * i for i in range(200_000))
+        times.append(time.perf_counter() - start)
+    return round(1e3 * sorted(times)[2], 1)
+
+
 def run(args: argparse.Namespace) -> int:
     """Runs the selected benchmarks."""
     args.out.mkdir(parents=True, exist_ok=True)
+    reference = reference_ms()
+    print(f"reference workload: {reference} ms (this machine's speed now; lower is faster)")
     for name in args.only or BENCHMARKS:
         module = importlib.import_module(BENCHMARKS[name])
         start = time.perf_counter()
@@ -45,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
             "python": platform.python_version(),
             "quick": args.quick,
             "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "reference_ms": reference,
         }
         path = args.out / f"{name}.json"
         path.write_text(json.dumps(result, indent=2) + "\n")

@@ -32,6 +32,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     dev.add_argument("--garbage-every", type=float, default=0.0, help="seconds between garbage bursts")
     dev.add_argument("--freeze-channel", type=int, help="this channel repeats its first reading")
     dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
+    dev.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (a rehearsal's rest)")
     views = sub.add_parser("views", help="render stereo pairs with ground truth (PNG + truth.json)")
     views.add_argument("--board", choices=("patch", "calibration"), default="patch")
     views.add_argument("--pairs", type=int, default=13)
@@ -42,6 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     video.add_argument("--fps", type=float, default=30.0)
     video.add_argument("--motion-seed", type=int, default=2, help="DeformationSequence seed (device seed + 2)")
     video.add_argument("--codec", choices=("mjpg", "ffv1"), default="mjpg")
+    video.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (as the device's)")
     video.add_argument("--out", type=Path, required=True, help="video file (suffix set by the codec)")
     ap = sub.add_parser("array", help="write an array's parameters as JSON (built-in or random), to edit or reuse")
     ap.add_argument("array_id", nargs="?", help="a, b, c or d")
@@ -96,7 +98,9 @@ def _run_render(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     try:
         if args.action == "video":
-            truth = stereo_capture.write_video(args.out, args.seconds, args.fps, args.motion_seed, args.codec)
+            truth = stereo_capture.write_video(
+                args.out, args.seconds, args.fps, args.motion_seed, args.codec, rest_s=args.rest_s
+            )
         elif args.board == "calibration":
             truth = stereo_capture.write_calibration_views(args.out, args.pairs, args.seed)
         else:
@@ -120,12 +124,30 @@ def _run_device(args: argparse.Namespace, params) -> int:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     with VirtualPatch(
-        args.link, array=params, rate_hz=args.rate, seed=args.seed, patch_id=args.patch_id, faults=faults
-    ):
+        args.link,
+        array=params,
+        rate_hz=args.rate,
+        seed=args.seed,
+        patch_id=args.patch_id,
+        faults=faults,
+        rest_s=args.rest_s,
+    ) as patch:
         print(f"virtual patch (array {params.array_id}) on {args.link} -> {args.link.resolve()}", flush=True)
+        print(rehearsal_hint(patch._t0, args.seed, args.rest_s, args.link), flush=True)
         try:
             while not stop:
                 time.sleep(0.1)
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def rehearsal_hint(t0: float, seed: int, rest_s: float, link: Path) -> str:
+    """What a technician rehearsing commissioning needs to pair a rendered video with this device's motion."""
+    video = f"shapesense sim video --motion-seed {seed + 2} --rest-s {rest_s:g} --seconds 40 --out session"
+    return (
+        f"its motion: DeformationSequence({seed + 2}) from host monotonic time {t0:.6f} s (flat for {rest_s:g} s)\n"
+        f"rehearsal video of this motion (render it before starting the device): {video}\n"
+        f"  then, within the {rest_s:g} s of rest (20 s leaves time to start it): shapesense commission --socket <daemon socket> --video"
+        f" session.avi --video-start {t0:.6f} --rig <rig.json> --session <dir> (or --port {link} with no daemon)"
+    )

@@ -97,3 +97,29 @@ def test_unplug_and_replug(link):
             again.write(p.encode_frame(p.hello_command()) + p.encode_frame(p.start_command()))
             got += read_for(again, p.FrameDecoder(), 0.4)
         assert any(isinstance(m, p.Hello) for m in got) and any(isinstance(m, p.Sample) for m in got)
+
+
+def test_sim_device_prints_how_to_pair_a_rehearsal_video_with_its_clock(link):
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    before = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "shapesense", "sim", "device", "--link", str(link), "--seed", "4", "--rest-s", "0.6"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        lines = [proc.stdout.readline() for _ in range(4)]
+        text = "".join(lines)
+        t0 = float(re.search(r"--video-start (\d+\.\d+)", text).group(1))
+        assert before < t0 < time.monotonic()  # the device's clock origin, on this host's monotonic clock
+        assert "--motion-seed 6 --rest-s 0.6" in text and "DeformationSequence(6)" in text
+        with serial.Serial(str(link), timeout=0.05) as port:  # and the device is really there
+            port.write(p.encode_frame(p.hello_command()))
+            assert any(isinstance(m, p.Hello) for m in read_for(port, p.FrameDecoder(), 0.5))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
