@@ -148,6 +148,7 @@ def rehearsal_hint(t0: float, seed: int, rest_s: float, link: Path) -> str:
     return (
         f"its motion: DeformationSequence({seed + 2}) from host monotonic time {t0:.6f} s (flat for {rest_s:g} s)\n"
         f"rehearsal video of this motion (render it before starting the device): {video}\n"
-        f"  then, within the {rest_s:g} s of rest (20 s leaves time to start it): shapesense commission --socket <daemon socket> --video"
-        f" session.avi --video-start {t0:.6f} --rig <rig.json> --session <dir> (or --port {link} with no daemon)"
+        f"  then, within the {rest_s:g} s of rest (20 s leaves time to start it): shapesense commission"
+        f" --socket <daemon socket> --video session.avi --video-start {t0:.6f} --rig <rig.json> --session <dir>"
+        f" (or --port {link} with no daemon)"
     )
