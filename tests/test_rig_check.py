@@ -69,7 +69,7 @@ def test_an_image_folder_is_a_camera_source_with_its_times(tmp_path):
     assert frames[0].left.ndim == 2 and frames[0].left.shape == (720, 1280)
     (tmp_path / "times.json").write_text(json.dumps({"left02": 7.5}))
     assert [f.time_s for f in image_folder(tmp_path)][1] == 7.5
-    resumed = list(image_folder(tmp_path, start_host_s=100.0, fps=10.0, after_s=7.5))  # left02 at 7.5: skipped
+    resumed = list(image_folder(tmp_path, start_host_s=100.0, fps=10.0, after_s=100.05))  # 100.0 and 7.5 skipped
     assert [f.name for f in resumed] == ["left03"]
     (tmp_path / "right03.png").unlink()
     with pytest.raises(ValueError, match="as many left"):
