@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from shapesense.models.adapters import NetworkAdapter, QuadraticRidge, ScratchMLP, quadratic_features
+from shapesense.models.light_adam import LightAdam
 from shapesense.models.network import ShapeNet, shape_loss
 from shapesense.models.recalibration import fit_recalibration, ridge_loo
 from torch import nn
@@ -64,9 +65,9 @@ def finetune_decoder(
     net.eval()  # no dropout; the features are a fixed function of the frozen part
     if features is None:
         features = frozen_features(net, x, settings)  # (B, ...) computed once, not once per step
-    optimiser = torch.optim.Adam([params[n] for n in names], lr=settings.lr)
+    optimiser = LightAdam([params[n] for n in names], lr=settings.lr)
     for _ in range(settings.steps):
-        optimiser.zero_grad(set_to_none=True)
+        optimiser.zero_grad()
         loss = shape_loss(net(features, start=start), y)
         loss.backward()
         optimiser.step()
@@ -175,9 +176,9 @@ def fit_mlps(
     xt = torch.from_numpy(np.asarray(x, np.float32))
     yt = torch.from_numpy(np.asarray(y, np.float32)).flatten(2)  # (M, B, 60)
     counts = masks_t.sum(dim=1).clamp(min=1.0)  # (M,)
-    optimiser = torch.optim.Adam([*weights, *biases], lr=lr, weight_decay=1e-4)
+    optimiser = LightAdam([*weights, *biases], lr=lr, weight_decay=1e-4)
     for _ in range(steps):
-        optimiser.zero_grad(set_to_none=True)
+        optimiser.zero_grad()
         h = torch.nn.functional.gelu(torch.baddbmm(biases[0], xt, weights[0]))  # (M, B, H)
         h = torch.nn.functional.gelu(torch.baddbmm(biases[1], h, weights[1]))
         pred = torch.baddbmm(biases[2], h, weights[2]) * scale + mean  # (M, B, 60)

@@ -8,9 +8,12 @@ What is exported is the network's inference form (`InferenceForm`): the same fun
 graph nodes. With one encoder token, self-attention over a single key is exactly its value projection
 followed by the output projection (softmax over one score is 1), so the exported encoder skips the
 query/key products; GAT1's projection of node embedding + latent is split into E·W (once) + latent·W (per
-sample); and fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
-a model this small: 390 nodes become 124 (121 before the GAT1 split; the shipped base was exported so), see
-`shapesense bench model_runtime`.
+sample), and since attention rows sum to one its output is α·(E·W) + latent·W; both layers score nodes by
+one matrix product; fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
+a model this small at batch 1: the training graph's 390 nodes become about 140 (most of the rest are
+constants); the shipped base was exported earlier, with 121, and runs about 1.5× slower at batch 1 in
+onnxruntime than today's export; see `shapesense bench model_runtime`. In torch, at the batches adaptation runs, the
+form is about 2.5× faster than the training module.
 """
 
 from __future__ import annotations
@@ -57,15 +60,31 @@ class InferenceForm(nn.Module):
         decoder stage `stop`, as ShapeNet.forward(latent, start=0, stop=stop)).
 
         GAT1's input is node embedding + latent, so its projection splits exactly: (E + l) W = E W + l W,
-        one (N, D) × (D, 2D) product per batch instead of one per sample (about 40 % of the decoder's work).
+        and so do its attention scores; since every row of the attention sums to one, its output is
+        α (E W) + l W, and the (B, N, 2D) projection is never formed. Both layers score nodes with one
+        matrix product (B·N, H·F) × (H·F, 2H) instead of elementwise products and sums. Together about 2.5×
+        fewer operations per sample than the decoder's training form, which Levenberg–Marquardt fits and
+        cross-validation evaluate thousands of times.
         """
         dec = self.model.decoder
         after_gat1 = Decoder.STAGES.index("gat2")
         if not isinstance(dec.gat1, GraphAttention) or (stop is not None and stop < after_gat1):
             return self.model(latent, start=0, stop=stop)
-        weight = dec.gat1.weight  # (D, H1·D)
-        projected = (dec.node_embed @ weight).unsqueeze(0) + (latent @ weight).unsqueeze(1)  # (B, N, H1·D)
-        h = F.elu(dec.gat1.attend(projected) + dec.gat1.bias)
+        gat1 = dec.gat1
+        heads, width, nodes = gat1.heads, gat1.out_dim, gat1.nodes
+        scorer = score_weights(gat1)  # (H·F, 2H)
+        node_part = dec.node_embed @ gat1.weight  # (N, H·F): E W, the same for every sample
+        latent_part = latent @ gat1.weight  # (B, H·F): l W
+        scores = (node_part @ scorer).unsqueeze(0) + (latent_part @ scorer).unsqueeze(1)  # (B, N, 2H)
+        alpha = attention(scores, heads, gat1.mask)  # (B, H, N_i, N_j)
+        spread = alpha @ node_part.view(nodes, heads, width).transpose(0, 1)  # (B, H, N, F): α (E W)
+        h = spread.transpose(1, 2).reshape(-1, nodes, heads * width) + (latent_part + gat1.bias).unsqueeze(1)
+        h = F.elu(h)  # (B, N, H1·D): the input of stage gat2
+        if stop == after_gat1:
+            return h
+        if isinstance(dec.gat2, GraphAttention) and stop is None:
+            h = F.elu(graph_attention(dec.gat2, h) + dec.gat2.bias)  # (B, N, H2·D)
+            return dec.head(h) * self.model.out_scale + self.model.out_mean
         for stage in Decoder.STAGES[after_gat1:stop]:
             h = dec.run_stage(stage, h)
         return h * self.model.out_scale + self.model.out_mean if stop is None else h
@@ -73,6 +92,35 @@ class InferenceForm(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, S) -> (B, N, 3) mm."""
         return self.decode(self.encode(x))
+
+
+def score_weights(gat: GraphAttention) -> torch.Tensor:
+    """(H·F, 2H): projected node features times this give each head's destination scores, then its source scores."""
+    heads, width = gat.heads, gat.out_dim
+    blocks = torch.eye(heads, dtype=gat.att_dst.dtype).unsqueeze(1)  # (H, 1, H): head h's block of rows
+    dst = (blocks * gat.att_dst.unsqueeze(-1)).reshape(heads * width, heads)  # (H·F, H)
+    src = (blocks * gat.att_src.unsqueeze(-1)).reshape(heads * width, heads)
+    return torch.cat([dst, src], dim=1)
+
+
+def attention(scores: torch.Tensor, heads: int, no_edge: torch.Tensor) -> torch.Tensor:
+    """GAT attention (B, H, N_i, N_j) from per-node scores (B, N, 2H) (destination, then source) and the
+    (N, N) mask of missing edges: softmax over neighbours j of LeakyReLU(dst_i + src_j)."""
+    per_head = scores.transpose(1, 2)  # (B, 2H, N)
+    dst, src = per_head[:, :heads], per_head[:, heads:]  # (B, H, N) each
+    pair = F.leaky_relu(dst.unsqueeze(3) + src.unsqueeze(2), 0.2)  # (B, H, N_i, N_j)
+    return torch.softmax(pair.masked_fill(no_edge, -1e9), dim=-1)
+
+
+def graph_attention(gat: GraphAttention, x: torch.Tensor) -> torch.Tensor:
+    """GraphAttention.aggregate (before the bias) with matrix-product scores: (B, N, in) -> (B, N, H·F)."""
+    heads, width, nodes = gat.heads, gat.out_dim, gat.nodes
+    projected = x @ gat.weight  # (B, N, H·F)
+    alpha = attention(projected @ score_weights(gat), heads, gat.mask)  # (B, H, N, N)
+    if heads == 1:
+        return (alpha.squeeze(1) @ projected).view(-1, nodes, width)  # (B, N, F)
+    values = projected.view(-1, nodes, heads, width).transpose(1, 2)  # (B, H, N, F)
+    return (alpha @ values).transpose(1, 2).reshape(-1, nodes, heads * width)
 
 
 def export_onnx(model: nn.Module, inference_form: bool = True, sensors: int | None = None) -> bytes:

@@ -240,3 +240,22 @@ def test_the_inference_form_decodes_as_the_network_at_every_stage(base):
     with torch.no_grad():
         for stop in (None, 2, 3, 4, 5):
             assert torch.allclose(form.decode(form.encode(x), stop=stop), base.model(x, stop=stop), atol=1e-4)
+
+
+def test_light_adam_takes_torch_adams_steps():
+    from shapesense.models.light_adam import LightAdam
+
+    torch.manual_seed(3)
+    start = [torch.randn(4, 3), torch.randn(3)]
+    paths = []
+    for make in (lambda ps: torch.optim.Adam(ps, lr=0.05, weight_decay=1e-3), lambda ps: LightAdam(ps, 0.05, 1e-3)):
+        params = [p.clone().requires_grad_(True) for p in start]
+        optimiser = make(params)
+        for step in range(25):
+            optimiser.zero_grad()
+            (((torch.ones(2, 4) * step) @ params[0] + params[1]) ** 2).sum().backward()
+            optimiser.step()
+        paths.append([p.detach() for p in params])
+    assert not torch.allclose(paths[1][0], start[0])
+    for torch_adam, light in zip(*paths, strict=True):
+        assert torch.allclose(light, torch_adam, atol=1e-6)

@@ -103,8 +103,12 @@ def test_onnx_export_has_a_dynamic_batch_and_matches_torch(model):
 
 @pytest.mark.parametrize(
     "cfg",
-    [ModelConfig(sensor_tokens=True, d_model=32, ff_dim=64), ModelConfig(use_transformer=False, use_gnn=False)],
-    ids=["six-tokens", "ablations"],
+    [
+        ModelConfig(sensor_tokens=True, d_model=32, ff_dim=64),
+        ModelConfig(use_transformer=False, use_gnn=False),
+        ModelConfig(gat_heads=(3, 2), d_model=32, ff_dim=64),
+    ],
+    ids=["six-tokens", "ablations", "multi-head-gat"],
 )
 def test_every_configuration_exports_the_same_function(cfg):
     torch.manual_seed(1)
@@ -115,13 +119,29 @@ def test_every_configuration_exports_the_same_function(cfg):
         assert np.abs(out - net(torch.from_numpy(x)).numpy()).max() < 1e-4
 
 
+def test_the_inference_form_trains_as_the_network(model):
+    from shapesense.models.export import InferenceForm
+
+    x, target = torch.randn(9, 6), torch.randn(9, 20, 3)
+    grads = []
+    for net in (model, InferenceForm(model)):
+        model.zero_grad()
+        shape_loss(net(x), target).backward()
+        grads.append({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None})
+    model.zero_grad()
+    assert grads[0].keys() == grads[1].keys() and len(grads[0]) > 20
+    for name, grad in grads[0].items():  # the rewritten GAT (α·EW + lW, matrix-product scores) has the same gradients
+        assert torch.allclose(grads[1][name], grad, rtol=1e-3, atol=1e-5), name
+
+
 def test_one_token_attention_is_folded_out_of_the_exported_graph(model):
     import onnx
 
     graph = onnx.load_from_string(export_onnx(model)).graph
     ops = [node.op_type for node in graph.node]
     assert ops.count("Softmax") == 2  # the two graph-attention layers; none left in the encoder
-    assert ops.count("Shape") <= 1 and len(ops) < 150  # no per-call shape arithmetic (390 nodes in the training graph)
+    computing = [op for op in ops if op != "Constant"]  # 102 today; the training graph has 390 nodes in all
+    assert ops.count("Shape") <= 1 and len(computing) < 110  # no per-call shape arithmetic
 
 
 @pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="no shipped base model")
