@@ -259,9 +259,37 @@ def surface_points(deformation: Deformation, st: np.ndarray) -> np.ndarray:
 
 
 def surface_grid(deformation: Deformation, s_axis: np.ndarray, t_axis: np.ndarray) -> np.ndarray:
-    """surface_points on the grid s_axis × t_axis: (len(t_axis), len(s_axis), 3)."""
+    """surface_points on the grid s_axis × t_axis: (len(t_axis), len(s_axis), 3).
+
+    Where _mapping integrates along grid lines (twist, sums of terms) and both axes hold 0 on evenly
+    spaced steps, the grid's own lines are the integration paths: cumulative trapezoids from s = 0 and
+    t = 0 over the grid's fields, one deflection evaluation per node instead of 128. With the renderer's
+    0.5 mm mesh this matches the 64-point quadrature of surface_points within 1e-3 mm (typically 1e-4 mm;
+    both are quadratures of the same integral, tests compare).
+    """
     ss, tt = np.meshgrid(s_axis, t_axis)
-    return _mapping(deformation, ss, tt)[0]
+    single = len(deformation.terms) == 1 and _direction(deformation.terms[0][0], deformation.terms[0][2]) is not None
+    if single or not deformation.terms or not (_even_through_zero(s_axis) and _even_through_zero(t_axis)):
+        return _mapping(deformation, ss, tt)[0]
+    z, ws, wt = deformation.deflection(ss, tt)[:3]  # (Nt, Ns) each
+    x = _integral_from_zero(np.sqrt(np.clip(1 - ws**2, 1e-6, 1)), s_axis, axis=1)  # along s, t fixed
+    y = _integral_from_zero(np.sqrt(np.clip(1 - wt**2, 1e-6, 1)), t_axis, axis=0)  # along t, s fixed
+    return np.stack([x, y, z], axis=-1)
+
+
+def _even_through_zero(axis: np.ndarray) -> bool:
+    """Whether a grid axis is evenly spaced, increasing, and has a node at 0."""
+    steps = np.diff(axis)
+    return len(axis) > 1 and bool(np.all(steps > 0)) and np.allclose(steps, steps[0]) and bool(np.any(axis == 0))
+
+
+def _integral_from_zero(values: np.ndarray, axis_values: np.ndarray, axis: int) -> np.ndarray:
+    """∫ from the node at 0 to each node of `values` along one grid axis (trapezoids): the same shape."""
+    step = axis_values[1] - axis_values[0]
+    values = np.moveaxis(values, axis, 0)
+    running = np.concatenate([np.zeros_like(values[:1]), np.cumsum(0.5 * (values[1:] + values[:-1]) * step, axis=0)])
+    running -= running[int(np.flatnonzero(axis_values == 0)[0])]
+    return np.moveaxis(running, 0, axis)
 
 
 def membrane_strain(deformation: Deformation, s: np.ndarray, t: np.ndarray, angle: np.ndarray) -> np.ndarray:

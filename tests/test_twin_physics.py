@@ -168,3 +168,17 @@ def test_a_cached_blend_is_the_same_physics_as_its_scaled_terms():
                 assert np.allclose(plate.feature_points(blend), plate.feature_points(plain), rtol=1e-12, atol=1e-12)
         first = second
     assert second._fields  # the gauge and feature-point quadratures were remembered
+
+
+@pytest.mark.parametrize("family", ["twist", "corner", "multi_corner", "fold"])
+def test_the_renderers_grid_integration_matches_the_points_quadrature(family):
+    s_axis, t_axis = np.arange(-72, 73) * 0.5, np.arange(-60, 61) * 0.5  # the renderer's mesh: 0.5 mm, through 0
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        deformation = plate.random_deformation(rng, family, level=5)
+        grid = plate.surface_grid(deformation, s_axis, t_axis)  # (Nt, Ns, 3)
+        pick = rng.integers(0, [len(t_axis), len(s_axis)], (200, 2))
+        st = np.stack([s_axis[pick[:, 1]], t_axis[pick[:, 0]]], axis=1)
+        exact = plate.surface_points(deformation, st)  # 64-point quadrature along each grid line
+        assert np.abs(grid[pick[:, 0], pick[:, 1]] - exact).max() < 1e-3  # mm; labels are good to ~0.02 mm
+        assert np.abs(grid[..., :2] - np.stack(np.meshgrid(s_axis, t_axis), -1)).max() > 0.01  # it does pull in
