@@ -176,6 +176,7 @@ def collect(
     current = log() if live else log
     session.patch_id = session.patch_id or current.patch_id
     previous: tuple[float, np.ndarray] | None = None
+    log_start: float | None = None
     seen = found = 0
     enough = enough or (lambda s: len(s.counts) >= target)
     for k, frame in enumerate(frames):
@@ -183,6 +184,11 @@ def collect(
         if enough(session):
             break
         if k % every:
+            continue
+        if log_start is None and len(current.times_s):
+            log_start = float(current.times_s[0])  # the stream's first sample: no frame before it has strain
+        if session.rotation is not None and log_start is not None and frame.time_s < log_start:
+            session.rejected["before"] += 1  # not labelled: a resumed recording catches up at decoding speed
             continue
         points = gt.measure(rig, frame.left, frame.right)
         if points is None:

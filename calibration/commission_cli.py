@@ -28,6 +28,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate of a folder without times.json")
     parser.add_argument("--rig", type=Path, help="rig.json from `shapesense calibrate stereo` (collect)")
     parser.add_argument(
+        "--every",
+        type=int,
+        default=2,
+        help="label every Nth frame (default 2: 15 pairs/s of a 30 fps camera, as the paper; 1 for a 15 fps one)",
+    )
+    parser.add_argument(
         "--samples",
         type=int,
         default=500,
@@ -160,19 +166,23 @@ def _recorder(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen steps."""
-    from shapesense.calibration import commission, rig_check
     from shapesense.calibration import ground_truth as gt
+    from shapesense.calibration import rig_check
     from shapesense.calibration.collect import collect
     from shapesense.host.run_cli import BASE_MODEL
     from shapesense.models.dataset import Dataset
 
     steps = STEPS[1:] if args.step == "all" else (args.step,)
+    if set(steps) - {"collect"}:  # torch and matplotlib: 4 s to import here, which a collection need not wait for
+        from shapesense.calibration import commission
     session_dir, model_dir, report_dir = args.session, args.session / "model", args.session / "report"
     try:
         if "collect" in steps:
             sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
             if not (args.rig and sum(sources) == 1):
                 raise ValueError("collect needs --rig and one of --camera, --cameras, --video, --folder")
+            if args.every < 1:
+                raise ValueError(f"--every must be 1 or more, got {args.every}")
             rig_doc = json.loads(args.rig.read_text())
             if not args.force:
                 rig_check.check_rig_file(rig_doc)
@@ -192,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
                     rig,
                     session,
                     args.samples,
+                    every=args.every,
                     progress=guide,
                     check_rig=not args.force,
                     enough=guide.enough,

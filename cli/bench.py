@@ -21,6 +21,8 @@ BENCHMARKS = {
     "adaptation_timing": "shapesense.models.adaptation_timing_bench",
     "meta_recal": "shapesense.models.meta_recal_bench",
     "labelling": "shapesense.calibration.labelling_bench",
+    "gauge_health": "shapesense.sim.health_bench",
+    "collect_soak": "shapesense.calibration.collect_soak_bench",
 }
 
 

@@ -24,9 +24,10 @@ from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.host.clock_sync import Pinger, clock_reply
 from shapesense.host.frozen_channels import FrozenChannels
+from shapesense.host.gauge_health import DEFAULT_NOISE_COUNTS, GaugeHealth
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
-from shapesense.host.shape_message import shape_line
+from shapesense.host.shape_message import ALL_OK, shape_line
 from shapesense.host.socket_server import (
     API_VERSION,
     IDLE_TIMEOUT_S,
@@ -123,6 +124,9 @@ class Daemon:
         self.shapes_published = 0
         self.tare: np.ndarray | None = None
         self.frozen = FrozenChannels()
+        self.health = GaugeHealth()
+        self._health_json = ALL_OK
+        self._health_model: str | None = None
         self._tare_frames: list[np.ndarray] | None = None
         self._tare_waiters: list[Client] = []
         self._lock = threading.Lock()
@@ -189,6 +193,8 @@ class Daemon:
         if kind == "connected":
             self.last_error = None
             self.frozen.reset()
+            self.health.reset()
+            self._health_json = ALL_OK
             self.pinger.restart()
             log.info(
                 "patch %r connected on %s (firmware %s)", details["patch_id"], details["port"], details["firmware"]
@@ -226,6 +232,8 @@ class Daemon:
             return
         counts = np.array([s.readings for s in samples], np.float64)  # (B, 6)
         frozen = self.frozen.update(counts, arrival_mono)  # (B,) masks
+        health_json = self._update_health(model, samples, counts, arrival_mono)
+        degraded = health_json != ALL_OK
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
@@ -245,12 +253,31 @@ class Daemon:
                 model_id,
                 _status(sample, still),
                 (sample.fresh_mask, sample.timeout_mask, sample.saturated_mask, still),
+                health_json,
+                degraded,
             )
             for sample, pts, x, still in zip(samples, points, inputs, frozen, strict=True)
         ]
         self.shapes_published += len(lines)
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._publish_lines, lines)
+
+    def _update_health(self, model, samples: list[p.Sample], counts: np.ndarray, now: float) -> str:
+        """Gauge health after this batch (host/gauge_health.py) as SHAPE's JSON list; a DEVICE `health` event
+        when a channel's state changes."""
+        if model.model_id != self._health_model:  # this patch's noise, from its commissioning, when the card has it
+            self._health_model = model.model_id
+            noise = model.card.get("noise_counts")
+            self.health.noise = np.full(6, DEFAULT_NOISE_COUNTS) if noise is None else np.asarray(noise, float)
+        self.health.tare = self.tare if self.tare is not None else model.card_tare
+        before = list(self.health.states)
+        states = self.health.update(counts, [s.timeout_mask for s in samples], [s.saturated_mask for s in samples], now)
+        if states != before:
+            changed = {str(c): state for c, (was, state) in enumerate(zip(before, states, strict=True)) if was != state}
+            self._health_json = json.dumps(states, separators=(",", ":"))
+            self._to_clients({"class": "DEVICE", "event": "health", "health": states, "changed": changed})
+            log.warning("gauge health %s", ", ".join(f"{c}: {s}" for c, s in changed.items()))
+        return self._health_json
 
     def _publish_lines(self, lines: list[bytes]) -> None:
         for line in lines:
@@ -398,6 +425,7 @@ class Daemon:
             },
             "tare_counts": None if tare is None else np.round(tare, 1).tolist(),
             "tare_source": source,
+            "health": list(self.health.states),
             "error": self.last_error,
         }
 

@@ -11,11 +11,13 @@ import json
 
 import numpy as np
 
+ALL_OK = json.dumps(["ok"] * 6, separators=(",", ":"))
 _POINTS = "[" + ",".join(["[%.4f,%.4f,%.4f]"] * 20) + "]"
 _STRAIN = "[" + ",".join(["%.5f"] * 6) + "]"
 _TEMPLATE = (
     '{"class":"SHAPE","seq":%d,"mcu_time_us":%d,"host_time":%.6f,"points":%s,"strain_raw":[%d,%d,%d,%d,%d,%d],'
-    '"strain":%s,"patch_id":%s,"model_id":%s,"status":"%s","flags":{"fresh":%d,"timeout":%d,"saturated":%d,"frozen":%d}}\n'
+    '"strain":%s,"patch_id":%s,"model_id":%s,"status":"%s","flags":{"fresh":%d,"timeout":%d,"saturated":%d,"frozen":%d},'
+    '"health":%s,"degraded":%s}\n'
 )
 
 
@@ -30,8 +32,11 @@ def shape_line(
     model_id: str,
     status: str,
     flags: tuple[int, int, int, int],
+    health_json: str = ALL_OK,
+    degraded: bool = False,
 ) -> bytes:
-    """One SHAPE line: points (20, 3) mm, strain (6,) normalised; flags are (fresh, timeout, saturated, frozen)."""
+    """One SHAPE line: points (20, 3) mm, strain (6,) normalised; flags are (fresh, timeout, saturated, frozen);
+    health_json the six channels' health as a JSON list (host/gauge_health.py), degraded whether any is not ok."""
     finite = bool(np.isfinite(points).all() and np.isfinite(strain).all())
     point_text = _POINTS % tuple(points.ravel().tolist()) if finite else "null"
     strain_text = _STRAIN % tuple(strain.tolist()) if finite else "null"
@@ -48,5 +53,7 @@ def shape_line(
             json.dumps(model_id),
             status if finite else "invalid",
             *flags,
+            health_json,
+            "true" if degraded else "false",
         )
     ).encode()

@@ -205,7 +205,7 @@ class Client:
                         line = self.events.popleft()
                     else:
                         line = self.shapes.popleft()
-                        if self.unreported:  # '..."flags":{...}}\n' -> '..."flags":{...},"drops":N}\n'
+                        if self.unreported:  # '...,"degraded":false}\n' -> '...,"degraded":false,"drops":N}\n'
                             line = line[:-2] + b',"drops":%d}\n' % self.unreported
                             self.unreported = 0
                     if len(self.events) < QUEUE_EVENTS:
@@ -370,6 +370,7 @@ class ShapeServer:
 
 SHAPE_FIELDS = (
     "seq", "mcu_time_us", "host_time", "points", "strain_raw", "strain", "patch_id", "model_id", "status", "flags",
+    "health", "degraded",
 )  # fmt: skip
 
 

@@ -25,9 +25,11 @@ def describe(message: dict) -> str:
             return f"seq {message['seq']:5d} {message['status']:9s} (no shape: the model gave non-finite output)"
         z = [pt[2] for pt in points]
         corners = " ".join(f"{points[i][2]:+6.2f}" for i in (0, 3, 16, 19))
+        health = message.get("health") or []
+        bad = ", ".join(f"gauge {c} {state}" for c, state in enumerate(health) if state != "ok")
         return (
             f"seq {message['seq']:5d} {message['status']:9s} z min {min(z):+6.2f} max {max(z):+6.2f} mm; "
-            f"corners 1/4/17/20 {corners} mm [{message['model_id']}]"
+            f"corners 1/4/17/20 {corners} mm [{message['model_id']}]" + (f" DEGRADED: {bad}" if bad else "")
         )
     if kind in ("DEVICE", "MODEL"):
         rest = {k: v for k, v in message.items() if k not in ("class", "event")}

@@ -13,8 +13,14 @@ SAMPLE_PERIOD_S = 1 / 80  # HX711 at 80 samples/s
 PHYSICS_VERSION = 2
 
 
-def generate(params: ArrayParams, samples: int, seed: int, flat_fraction: float = 0.03) -> Dataset:
-    """`samples` labelled samples of array `params`; the same seed gives the same dataset."""
+def generate(
+    params: ArrayParams, samples: int, seed: int, flat_fraction: float = 0.03, faults: list | None = None
+) -> Dataset:
+    """`samples` labelled samples of array `params`; the same seed gives the same dataset.
+
+    faults: GaugeFaults (sim/gauge_faults.py) applied along the samples' timestamps; a timed-out channel
+    repeats its last reading, as the firmware's frames do, and the metadata lists the faults.
+    """
     rng = np.random.default_rng(seed)
     electronics = Electronics(params, np.random.default_rng(seed + 1_000_003))
     families = list(plate.FAMILIES)
@@ -32,6 +38,11 @@ def generate(params: ArrayParams, samples: int, seed: int, flat_fraction: float 
         strains[i] = gauge_strains(deformation, params)
         points[i] = plate.feature_points(deformation)
     counts = electronics.counts(strains, SAMPLE_PERIOD_S)
+    if faults:
+        from shapesense.sim.gauge_faults import FaultState
+
+        state = FaultState(faults, params.offset_counts, np.random.default_rng(seed + 2_000_003))
+        counts = np.array([state.apply(i * SAMPLE_PERIOD_S, row)[0] for i, row in enumerate(counts)])
     metadata = {
         "source": "twin",
         "physics_version": PHYSICS_VERSION,
@@ -39,4 +50,6 @@ def generate(params: ArrayParams, samples: int, seed: int, flat_fraction: float 
         "families": families,
         "array": params.to_json(),
     }
+    if faults:
+        metadata["gauge_faults"] = [vars(f) | {"duration_s": str(f.duration_s)} for f in faults]
     return Dataset(counts, points, np.arange(samples) * SAMPLE_PERIOD_S, params.array_id, family, level, metadata)

@@ -33,6 +33,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     dev.add_argument("--freeze-channel", type=int, help="this channel repeats its first reading")
     dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
     dev.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (a rehearsal's rest)")
+    dev.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND:CH@START[=VALUE][/DURATION]",
+        help="a gauge failure from START s on (repeatable): open, stuck, saturated, noise, drift, intermittent,"
+        " bond_loss (sim/gauge_faults.py), e.g. stuck:2@10 or noise:4@5=20000/3",
+    )
     views = sub.add_parser("views", help="render stereo pairs with ground truth (PNG + truth.json)")
     views.add_argument("--board", choices=("patch", "calibration"), default="patch")
     views.add_argument("--pairs", type=int, default=13)
@@ -116,10 +124,17 @@ def _run_device(args: argparse.Namespace, params) -> int:
     """Serves the virtual patch until SIGINT/SIGTERM."""
     import signal
 
+    from shapesense.sim.gauge_faults import GaugeFault
     from shapesense.sim.virtual_device import Faults, VirtualPatch
 
     faults = Faults(
-        args.corrupt_rate, args.drop_rate, args.garbage_every, 40, args.freeze_channel, args.saturate_channel
+        args.corrupt_rate,
+        args.drop_rate,
+        args.garbage_every,
+        40,
+        args.freeze_channel,
+        args.saturate_channel,
+        [GaugeFault.parse(text) for text in args.fault],
     )
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))

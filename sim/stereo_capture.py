@@ -94,12 +94,14 @@ def write_video(
     seed: int = 0,
     rig: StereoRig | None = None,
     rest_s: float = 0.0,
+    frames: range | None = None,
 ) -> Path:
     """A side-by-side (left | right) video of the patch following DeformationSequence(motion_seed); returns truth.
 
     Frame k shows the patch at t = k / fps seconds on the sequence's clock. A VirtualPatch with seed S moves
     along DeformationSequence(S + 2) on its own clock (seconds since it was created); give both the same
-    `rest_s` (flat before the motion starts).
+    `rest_s` (flat before the motion starts). `frames` renders only those frame numbers of the `seconds`
+    (a part, for join_videos).
     """
     fourcc, suffix = VIDEO_CODECS[codec]
     path = Path(path).with_suffix(suffix)
@@ -115,8 +117,8 @@ def write_video(
     writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 97)
     records = []
     try:
-        frames = int(round(seconds * fps))
-        for k in tqdm(range(frames), desc=f"rendering {path.name}", unit="frame", file=sys.stderr, disable=None):
+        numbers = frames if frames is not None else range(int(round(seconds * fps)))
+        for k in tqdm(numbers, desc=f"rendering {path.name}", unit="frame", file=sys.stderr, disable=None):
             t_s = k / fps
             deformation = motion.at(t_s)
             shot = render_pair(rig, PATCH_BOARD, patch_surface(deformation), pose, look, rng)
@@ -134,6 +136,36 @@ def write_video(
         writer.release()
     extra = {"video": path.name, "fps": fps, "layout": "side-by-side: left | right", "motion_seed": motion_seed}
     return _write_truth(path.with_suffix(".json"), rig, _patch_board_json(), records, extra)
+
+
+def join_videos(parts: list[Path], path: Path) -> Path:
+    """One video and truth file from parts written by write_video(frames=...) in order; returns its truth."""
+    docs = [json.loads(Path(part).read_text()) for part in parts]
+    first = docs[0]
+    fourcc = "MJPG" if first["video"].endswith(".avi") else "FFV1"
+    path = Path(path).with_suffix(Path(first["video"]).suffix)
+    writer = None
+    try:
+        for part, doc in zip(parts, docs, strict=True):
+            capture = cv2.VideoCapture(str(Path(part).parent / doc["video"]))
+            while True:
+                ok, frame = capture.read()
+                if not ok:
+                    break
+                grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+                if writer is None:
+                    size = (grey.shape[1], grey.shape[0])
+                    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), first["fps"], size, False)
+                    writer.set(cv2.VIDEOWRITER_PROP_QUALITY, 97)
+                writer.write(grey)
+            capture.release()
+    finally:
+        if writer is not None:
+            writer.release()
+    doc = first | {"video": path.name, "records": [record for doc in docs for record in doc["records"]]}
+    truth = path.with_suffix(".json")
+    truth.write_text(json.dumps(doc) + "\n")
+    return truth
 
 
 def _patch_board_json() -> dict:

@@ -16,13 +16,14 @@ import struct
 import threading
 import time
 import tty
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.sim import plate
+from shapesense.sim.gauge_faults import FaultState, GaugeFault
 from shapesense.sim.sensor_array import ArrayParams, Electronics, builtin_array, gauge_strains
 
 FIRMWARE_VERSION = (0, 1, 0)
@@ -39,6 +40,7 @@ class Faults:
     garbage_bytes: int = 40
     frozen_channel: int | None = None  # this channel repeats its first reading
     saturated_channel: int | None = None  # this channel reads the ADC's positive limit
+    gauges: list[GaugeFault] = field(default_factory=list)  # gauge failures from chosen times (sim/gauge_faults.py)
 
 
 class DeformationSequence:
@@ -110,6 +112,16 @@ class VirtualPatch:
         self._thread: threading.Thread | None = None
         self._t0 = time.monotonic()
         self._frozen: int | None = None
+        self._gauge_faults = FaultState(self.faults.gauges, self.array.offset_counts, np.random.default_rng(seed + 3))
+
+    def inject(self, fault: GaugeFault) -> None:
+        """Adds a gauge failure while running (its start_s is on this patch's clock: seconds since creation)."""
+        with self._lock:
+            self._gauge_faults.faults.append(fault)
+
+    def clock_s(self) -> float:
+        """This patch's clock: seconds since it was created (what GaugeFault.start_s counts)."""
+        return time.monotonic() - self._t0
 
     # ------------------------------------------------------------ lifecycle
 
@@ -227,10 +239,14 @@ class VirtualPatch:
             counts[c] = self._frozen
         if self.faults.saturated_channel is not None:
             counts[self.faults.saturated_channel] = 0x7FFFFF
+        counts, timeout = self._gauge_faults.apply(t_s, counts)
         for c in range(pc.CHANNELS):
-            if counts[c] in (0x7FFFFF, -0x800000):
+            if counts[c] in (0x7FFFFF, -0x800000) and not timeout >> c & 1:
                 saturated |= 1 << c
-        sample = p.Sample(self.sequence & 0xFFFF, self._mcu_us(), tuple(int(v) for v in counts), 0x3F, 0, saturated)
+        fresh = 0x3F & ~timeout
+        sample = p.Sample(
+            self.sequence & 0xFFFF, self._mcu_us(), tuple(int(v) for v in counts), fresh, timeout, saturated
+        )
         self.sent.append(SentSample(sample.sequence, sample.readings, plate.feature_points(deformation)))
         self.sequence += 1
         return p.encode_frame(sample)

@@ -64,3 +64,14 @@ def test_demo_can_use_the_firmware_in_simavr(capsys):
     assert main(["demo", "--seconds", "2", "--source", "firmware"]) == 0
     out = capsys.readouterr().out
     assert "firmware in simavr" in out and int(out.strip().splitlines()[-1].split()[1]) > 60
+
+
+def test_commission_collect_checks_every_and_does_not_wait_for_torch(tmp_path):
+    probe = (
+        "import sys; from shapesense.main import main; "
+        f"code = main(['commission', 'collect', '--session', {str(tmp_path / 's')!r}, '--rig', 'rig.json', "
+        "'--video', 'v.avi', '--every', '0']); print(code, 'torch' in sys.modules, 'matplotlib' in sys.modules)"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True)
+    assert run.stdout.split() == ["2", "False", "False"]  # 4 s of imports a collection does not need
+    assert "--every must be 1 or more" in run.stderr

@@ -351,3 +351,24 @@ def test_clock_maps_the_firmwares_time_to_the_host_clock_per_connection(tmp_path
         client.send({"class": "CLOCK"})
         first = client.until(lambda m: m["class"] in ("CLOCK", "ERROR"))
         assert first["class"] == "ERROR" or first["connection"] == 2  # never the old connection's mapping
+
+
+def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tmp_path, base):
+    from shapesense.sim.gauge_faults import GaugeFault
+    from shapesense.sim.virtual_device import Faults
+
+    faults = Faults(gauges=[GaugeFault("open", 0, 1.0), GaugeFault("stuck", 1, 1.0), GaugeFault("noise", 4, 1.0, 5e4)])
+    with VirtualPatch(tmp_path / "tty", faults=faults, seed=3), DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True})
+        early = _shapes(client, 40)  # the first half second: healthy
+        assert all(m["health"] == ["ok"] * 6 and m["degraded"] is False for m in early[5:])
+        wanted = ["open", "stuck", "ok", "ok", "noisy", "ok"]
+        events = []
+        late = client.until(lambda m: events.append(m) or (m["class"] == "SHAPE" and m["health"] == wanted), 8.0)
+        assert late["degraded"] is True
+        health_events = [m for m in events if m["class"] == "DEVICE" and m["event"] == "health"]
+        assert health_events and health_events[-1]["health"] == wanted  # and one per change on the way
+        assert {c for m in health_events for c in m["changed"]} == {"0", "1", "4"}
+        client.send({"class": "INFO"})
+        assert client.until(lambda m: m["class"] == "INFO")["health"] == wanted

@@ -150,3 +150,23 @@ def test_views_command_writes_pairs_and_truth(tmp_path):
     assert doc["board"]["corners"] == [9, 6] and len(doc["records"]) == 2
     assert cv2.imread(str(out / doc["records"][1]["right"]), cv2.IMREAD_GRAYSCALE).shape == (720, 1280)
     assert set(doc["rig"]) >= {"K1", "D1", "K2", "D2", "R", "T"}
+
+
+def test_a_video_rendered_in_parts_joins_into_one_with_every_frame_and_its_truth(tmp_path):
+    rig = default_rig(320, 180, focal_px=262.5)  # small: the parts' join is under test, not the rendering
+    parts = [
+        stereo_capture.write_video(tmp_path / f"part{i}", 0.4, fps=10, motion_seed=5, rig=rig, frames=numbers)
+        for i, numbers in enumerate((range(0, 2), range(2, 4)))
+    ]
+    doc = json.loads(stereo_capture.join_videos(parts, tmp_path / "whole").read_text())
+    assert [r["frame"] for r in doc["records"]] == [0, 1, 2, 3] and doc["fps"] == 10
+    motion = DeformationSequence(np.random.default_rng(5))
+    for record in doc["records"]:  # each part rendered its own frame numbers on the one motion clock
+        assert np.allclose(record["points_mm"], plate.feature_points(motion.at(record["frame"] / 10)), atol=1e-4)
+    capture = cv2.VideoCapture(str(tmp_path / doc["video"]))
+    frames = []
+    while (frame := capture.read())[0]:
+        frames.append(frame[1])
+    assert len(frames) == 4 and frames[0].shape[:2] == (180, 640)
+    first = cv2.VideoCapture(str(tmp_path / "part1.avi")).read()[1]
+    assert np.abs(frames[2].astype(int) - first.astype(int)).mean() < 3  # part 1's first frame is frame 2

@@ -1,0 +1,146 @@
+"""Health of each gauge channel, from its counts and the firmware's status masks (host/SOCKET_API.md, "health").
+
+One state per channel, the first that applies, in this order (time to detect in brackets):
+
+- `open`: the firmware timed the chip out (timeout bit): dead, unplugged, a broken lead [25 ms, the
+  firmware's 2 periods];
+- `intermittent`: 2 or more open spells in the last 5 s; it stays until 5 s pass without one [the second];
+- `saturated`: at the ADC's limit for 1.5 s while two other channels moved by more than 20 σ over the
+  last 0.5 s (a short). A strong bend clips a gauge too: on the twin's array c for up to 1.2 s, so a
+  shorter hold flags healthy patches [1.5 s];
+- `stuck`: the same count for 0.5 s while another channel changed (a latched bridge, a frozen chip) [0.5 s];
+  or, over 3 s, a range within 10 σ of its noise while two others moved by more than 200 σ (a lost bond) [3 s];
+- `noisy`: its noise over the last 0.5 s above 6× its commissioning noise and 4× the others' ratio [0.5 s];
+- `drifting`: with the patch at rest (every other channel within 5 000 counts of its tare over 0.5 s),
+  this one more than 20 000 counts from its tare [0.5 s at rest];
+- `ok`: none of these.
+
+Noise is the robust standard deviation of the fourth difference over the window (median |Δ⁴| / 0.6745 / √70):
+white noise passes it at full size while the patch's motion, smooth at 80 frames/s, leaves tens of counts
+(a 2·10⁶-count bend once a second: about 10; at 1.5 Hz: about 50; the `noisy` limit is 6 σ, 900 counts).
+Limits come from the patch's commissioning noise (the model card's `noise_counts`) where it exists, else
+`DEFAULT_NOISE_COUNTS`. The checks run on the newest frame of each batch, the window checks at most every
+0.1 s: well under a tenth of a millisecond per frame.
+"""
+
+from __future__ import annotations
+
+import collections
+
+import numpy as np
+
+CHANNELS = 6
+STATES = ("ok", "open", "intermittent", "saturated", "stuck", "noisy", "drifting")
+DEFAULT_NOISE_COUNTS = 150.0  # counts rms: an HX711 at 80/s reads about 50; the twin's arrays 60-180
+RATE_HZ = 80.0
+WINDOW_S = 0.5
+LONG_WINDOW_S = 5.0
+NOISY_FACTOR, NOISY_RELATIVE = 6.0, 4.0
+REST_BAND_COUNTS, DRIFT_LIMIT_COUNTS = 5_000.0, 20_000.0
+LOST_WINDOW_S, LOST_RANGE_SIGMAS, MOVED_SIGMAS = 3.0, 10.0, 200.0
+SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 1.5, 20.0
+WINDOW_CHECK_S = 0.1
+
+
+def fourth_difference_noise(window: np.ndarray) -> np.ndarray:
+    """Robust white-noise σ per channel of a window of counts (N, C), N >= 5: (C,)."""
+    d4 = np.diff(np.asarray(window, np.float64), n=4, axis=0)
+    return np.median(np.abs(d4), axis=0) / 0.6745 / np.sqrt(70.0)
+
+
+class GaugeHealth:
+    """Per-channel health over the recent frames; `update` once per batch, `states` the current ones."""
+
+    def __init__(self, noise_counts: np.ndarray | None = None, tare: np.ndarray | None = None):
+        self.noise = np.full(CHANNELS, DEFAULT_NOISE_COUNTS) if noise_counts is None else np.asarray(noise_counts)
+        self.tare = None if tare is None else np.asarray(tare, np.float64)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets the history (a new connection)."""
+        size = int(LONG_WINDOW_S * RATE_HZ)
+        self._counts: collections.deque[np.ndarray] = collections.deque(maxlen=size)
+        self._timeout: collections.deque[int] = collections.deque(maxlen=size)
+        self._saturated_since = np.full(CHANNELS, np.inf)
+        self._times: collections.deque[float] = collections.deque(maxlen=size)
+        self._open_starts: list[collections.deque[float]] = [collections.deque() for _ in range(CHANNELS)]
+        self._was_open = np.zeros(CHANNELS, bool)
+        self._last_change = np.full(CHANNELS, -np.inf)
+        self._window_states = ["ok"] * CHANNELS
+        self._moved = np.zeros(CHANNELS, bool)  # channels that moved by more than 20 σ in the last 0.5 s
+        self._next_window_check = -np.inf
+        self.states = ["ok"] * CHANNELS
+
+    def set_limits(self, noise_counts: np.ndarray | None, tare: np.ndarray | None) -> None:
+        """New limits (a model or a tare changed): the patch's noise per channel, its tare."""
+        self.noise = np.full(CHANNELS, DEFAULT_NOISE_COUNTS) if noise_counts is None else np.asarray(noise_counts)
+        self.tare = None if tare is None else np.asarray(tare, np.float64)
+
+    def update(self, counts: np.ndarray, timeout_masks: list[int], saturated_masks: list[int], now: float) -> list[str]:
+        """Adds a batch (counts (B, 6), masks (B,)) that arrived at host time `now`; returns the states."""
+        for row, timeout, saturated in zip(np.asarray(counts, np.float64), timeout_masks, saturated_masks, strict=True):
+            if self._counts:
+                self._last_change[row != self._counts[-1]] = now
+            else:
+                self._last_change[:] = now
+            self._counts.append(row)
+            self._timeout.append(timeout)
+            is_saturated = np.array([saturated >> c & 1 for c in range(CHANNELS)], bool)
+            self._last_change[is_saturated] = now  # a clipped reading is constant too: that is `saturated`
+            self._saturated_since[~is_saturated] = np.inf
+            self._saturated_since[is_saturated] = np.minimum(self._saturated_since[is_saturated], now)
+            self._times.append(now)
+            is_open = np.array([timeout >> c & 1 for c in range(CHANNELS)], bool)
+            for c in np.flatnonzero(is_open & ~self._was_open):
+                self._open_starts[c].append(now)
+            self._was_open = is_open
+        for starts in self._open_starts:
+            while starts and now - starts[0] > LONG_WINDOW_S:
+                starts.popleft()
+        if now >= self._next_window_check:
+            self._window_states = self._window_checks(now)
+            self._next_window_check = now + WINDOW_CHECK_S
+        self.states = [self._state(c, now) for c in range(CHANNELS)]
+        return self.states
+
+    def _state(self, c: int, now: float) -> str:
+        """The first state that applies to channel c (the module's table)."""
+        if self._was_open[c]:
+            return "intermittent" if len(self._open_starts[c]) >= 2 else "open"
+        if len(self._open_starts[c]) >= 2:
+            return "intermittent"
+        if now - self._saturated_since[c] >= SATURATED_HOLD_S and (np.delete(self._moved, c)).sum() >= 2:
+            return "saturated"
+        others_moved = any(now - self._last_change[o] <= WINDOW_S for o in range(CHANNELS) if o != c)
+        if now - self._last_change[c] > WINDOW_S and others_moved:
+            return "stuck"
+        return self._window_states[c]
+
+    def _window_checks(self, now: float) -> list[str]:
+        """stuck (lost bond), noisy and drifting from the recent windows of counts."""
+        states = ["ok"] * CHANNELS
+        short = int(WINDOW_S * RATE_HZ)
+        if len(self._counts) < short:
+            return states
+        history = np.array(self._counts)  # (N, 6)
+        recent = history[-short:]
+        noise = fourth_difference_noise(recent)  # (6,)
+        self._moved = np.ptp(recent, axis=0) > SATURATED_MOVED_SIGMAS * np.maximum(self.noise, 1.0)
+        ratio = noise / np.maximum(self.noise, 1.0)
+        for c in range(CHANNELS):
+            others = np.delete(ratio, c)
+            if ratio[c] > NOISY_FACTOR and ratio[c] > NOISY_RELATIVE * np.median(others):
+                states[c] = "noisy"
+        lost = int(LOST_WINDOW_S * RATE_HZ)
+        if len(history) >= lost and now - self._times[-lost] <= LOST_WINDOW_S * 1.5:
+            spread = np.percentile(history[-lost:], 95, axis=0) - np.percentile(history[-lost:], 5, axis=0)  # (6,)
+            sigmas = spread / np.maximum(self.noise, 1.0)
+            for c in range(CHANNELS):
+                if sigmas[c] < LOST_RANGE_SIGMAS and (np.delete(sigmas, c) > MOVED_SIGMAS).sum() >= 2:
+                    states[c] = "stuck"
+        if self.tare is not None:
+            away = np.abs(recent - self.tare).max(axis=0)  # (6,)
+            for c in range(CHANNELS):
+                if away[c] > DRIFT_LIMIT_COUNTS and (np.delete(away, c) < REST_BAND_COUNTS).all():
+                    states[c] = states[c] if states[c] != "ok" else "drifting"
+        return states

@@ -1,0 +1,109 @@
+"""`make bench` (gauge_health): how fast the daemon's gauge health (host/gauge_health.py) flags each twin fault,
+and how often it flags a healthy patch.
+
+The twin's frames are made offline, as the virtual device makes them (DeformationSequence motion, the
+array's electronics at 80 frames/s, sim/gauge_faults.py), and fed to GaugeHealth in batches of one with
+their own times: the daemon's path without the pty, so a 10-minute run takes about a minute. Per fault
+kind and channel: the fault starts at 8 s of realistic motion; detection time is the first frame from its
+start whose state for that channel is not `ok`; a flag on another channel, or before the start, is false.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from shapesense.host.gauge_health import GaugeHealth
+from shapesense.sim.gauge_faults import KINDS, FaultState, GaugeFault
+from shapesense.sim.sensor_array import Electronics, builtin_array, gauge_strains
+from shapesense.sim.virtual_device import DeformationSequence
+
+RATE_HZ = 80.0
+FAULT_AT_S = 8.0
+AFTER_S = 10.0
+EXPECTED = {  # what each kind should be reported as
+    "open": {"open", "intermittent"},
+    "stuck": {"stuck"},
+    "saturated": {"saturated"},
+    "noise": {"noisy"},
+    "drift": {"drifting"},
+    "intermittent": {"intermittent", "open"},
+    "bond_loss": {"stuck"},
+}
+VALUES = {"noise": 3000.0, "drift": 40_000.0, "intermittent": 3.0, "bond_loss": 0.5}
+
+
+def frames(seconds: float, seed: int, faults: list[GaugeFault], array_id: str = "c", rest_s: float = 0.0):
+    """(times (N,), counts (N, 6), timeout masks (N,), saturated masks (N,)) of the twin at 80 frames/s."""
+    params = builtin_array(array_id)
+    electronics = Electronics(params, np.random.default_rng(seed + 1))
+    motion = DeformationSequence(np.random.default_rng(seed + 2), rest_s=rest_s)
+    state = FaultState(faults, params.offset_counts, np.random.default_rng(seed + 3))
+    n = int(seconds * RATE_HZ)
+    times = np.arange(n) / RATE_HZ
+    counts = np.zeros((n, 6), np.int64)
+    timeouts, saturated = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    for i, t in enumerate(times):
+        raw = electronics.counts(gauge_strains(motion.at(t), params)[None, :], 1 / RATE_HZ)[0]
+        counts[i], timeouts[i] = state.apply(t, raw)
+        saturated[i] = sum(1 << c for c in range(6) if abs(counts[i, c]) >= 0x7FFFFF and not timeouts[i] >> c & 1)
+    return times, counts, timeouts, saturated
+
+
+def replay(times, counts, timeouts, saturated, tare: np.ndarray | None) -> np.ndarray:
+    """The health states (N, 6) GaugeHealth gives frame by frame."""
+    health = GaugeHealth(tare=tare)
+    return np.array(
+        [
+            health.update(counts[i : i + 1], [int(timeouts[i])], [int(saturated[i])], float(t))
+            for i, t in enumerate(times)
+        ]
+    )
+
+
+def run_benchmark(quick: bool = False) -> dict:
+    """Detection time per kind and channel, false flags in the fault runs and in a long fault-free run."""
+    params = builtin_array("c")
+    tare = np.asarray(params.offset_counts, np.float64)
+    channels = (0, 3) if quick else range(6)
+    table: dict[str, dict] = {}
+    false_flags = 0
+    for kind in KINDS:
+        row = {}
+        for c in channels:
+            # drifting is seen with the patch at rest: that run holds it flat (rest_s) through the fault
+            rest = FAULT_AT_S + AFTER_S if kind == "drift" else 0.0
+            fault = GaugeFault(kind, c, FAULT_AT_S, VALUES.get(kind))
+            t, x, to, sat = frames(FAULT_AT_S + AFTER_S, 40 + c, [fault], rest_s=rest)
+            states = replay(t, x, to, sat, tare)
+            after = t >= FAULT_AT_S
+            hits = np.flatnonzero(after & np.isin(states[:, c], list(EXPECTED[kind])))
+            row[str(c)] = round(float(t[hits[0]] - FAULT_AT_S), 3) if len(hits) else None
+            others = np.delete(states, c, axis=1)
+            false_flags += int((states[~after] != "ok").any(axis=1).sum() + (others[after] != "ok").any(axis=1).sum())
+        table[kind] = row
+    clean_s = 60.0 if quick else 600.0
+    t, x, to, sat = frames(clean_s, 7, [])
+    clean = replay(t, x, to, sat, tare)
+    flagged = clean != "ok"
+    detected = [v for row in table.values() for v in row.values()]
+    return {
+        "detection_s": table,
+        "worst_detection_s": max((v for v in detected if v is not None), default=None),
+        "missed": sum(v is None for v in detected),
+        "false_flag_frames_in_fault_runs": false_flags,
+        "fault_free_s": clean_s,
+        "fault_free_flagged_frames": int(flagged.any(axis=1).sum()),
+        "fault_free_flags_by_state": {s: int((clean == s).sum()) for s in np.unique(clean[flagged])},
+    }
+
+
+def summary(result: dict) -> str:
+    """One line per kind, then the false flags."""
+    lines = ["detection time after the fault starts (s), per channel:"]
+    for kind, row in result["detection_s"].items():
+        lines.append(f"  {kind:13s} " + " ".join(f"{c}:{v if v is not None else 'MISSED'}" for c, v in row.items()))
+    lines.append(
+        f"worst {result['worst_detection_s']} s, missed {result['missed']}; false-flag frames in the fault runs "
+        f"{result['false_flag_frames_in_fault_runs']}; fault-free {result['fault_free_s']:.0f} s: "
+        f"{result['fault_free_flagged_frames']} flagged frames {result['fault_free_flags_by_state']}"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,89 @@
+"""Gauge failures on the twin (sim/gauge_faults.py) and the daemon's health per channel (host/gauge_health.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapesense.host.gauge_health import GaugeHealth, fourth_difference_noise
+from shapesense.sim import health_bench
+from shapesense.sim.gauge_faults import ADC_MAX, FaultState, GaugeFault
+from shapesense.sim.sensor_array import builtin_array
+
+OFFSETS = np.array([1e5, -2e5, 3e5, 0.0, 5e4, -5e4])
+
+
+def _apply(fault: GaugeFault, seconds: float = 2.0, signal: float = 1e6) -> tuple[np.ndarray, np.ndarray]:
+    """Counts (N, 6) and timeout masks (N,) of a 1 Hz sine on every channel with `fault` applied, at 80/s."""
+    state = FaultState([fault], OFFSETS, np.random.default_rng(0))
+    rows = [state.apply(t, OFFSETS + signal * np.sin(2 * np.pi * t)) for t in np.arange(int(80 * seconds)) / 80]
+    return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+
+
+def test_each_twin_fault_does_what_its_table_says():
+    counts, timeout = _apply(GaugeFault("open", 2, 1.0))
+    assert not timeout[:80].any() and (timeout[80:] == 1 << 2).all()
+    assert (counts[80:, 2] == counts[79, 2]).all()  # the firmware repeats the last reading of a timed-out chip
+    counts, _ = _apply(GaugeFault("stuck", 1, 1.0, 1234.0))
+    assert (counts[80:, 1] == 1234).all() and len(set(counts[:80, 1])) > 40
+    counts, _ = _apply(GaugeFault("saturated", 3, 0.5))
+    assert (counts[40:, 3] == ADC_MAX).all()
+    clean, _ = _apply(GaugeFault("noise", 0, 9.0))  # never starts
+    counts, _ = _apply(GaugeFault("noise", 0, 1.0, 2e4, duration_s=0.5))
+    assert 1e4 < np.std(counts[80:120, 0] - clean[80:120, 0]) < 4e4 and (counts[120:, 0] == clean[120:, 0]).all()
+    counts, _ = _apply(GaugeFault("drift", 5, 1.0, 1e5))
+    assert counts[159, 5] - clean[159, 5] == pytest.approx(1e5 * (159 / 80 - 1), abs=2)
+    _, timeout = _apply(GaugeFault("intermittent", 4, 0.0, 5.0), seconds=10)
+    spells = np.flatnonzero(np.diff((timeout >> 4 & 1).astype(int)) == 1)
+    assert 20 < len(spells) < 90 and ((timeout & ~(1 << 4)) == 0).all()
+    counts, _ = _apply(GaugeFault("bond_loss", 2, 0.0, 0.3), seconds=3)
+    assert np.abs(counts[-40:, 2] - OFFSETS[2]).max() < 1e6 * np.exp(-2.5 / 0.3) + 2  # only the offset is left
+    assert GaugeFault.parse("noise:4@5=20000/3") == GaugeFault("noise", 4, 5.0, 20000.0, 3.0)
+    with pytest.raises(ValueError, match="unknown gauge fault"):
+        GaugeFault.parse("melted:1@2")
+
+
+def test_the_noise_estimate_ignores_smooth_motion_and_finds_white_noise():
+    t = np.arange(40)[:, None] / 80
+    motion = 2e6 * np.sin(2 * np.pi * 1.0 * t)  # a large bend, once a second
+    noise = np.random.default_rng(1).normal(0, 100, (40, 1))
+    assert fourth_difference_noise(motion)[0] < 30 and fourth_difference_noise(motion * 0)[0] == 0
+    assert 60 < fourth_difference_noise(motion + noise)[0] < 160
+
+
+@pytest.mark.parametrize(
+    ("kind", "value", "expected", "within_s"),
+    [
+        ("open", None, {"open"}, 0.05),
+        ("stuck", None, {"stuck"}, 0.6),
+        ("saturated", None, {"saturated"}, 1.6),
+        ("noise", 3000.0, {"noisy"}, 0.6),
+        ("intermittent", 3.0, {"intermittent", "open"}, 1.0),
+        ("bond_loss", 0.5, {"stuck"}, 8.0),
+    ],
+)
+def test_the_daemons_health_flags_each_failure_on_the_twin_in_time(kind, value, expected, within_s):
+    tare = np.asarray(builtin_array("c").offset_counts, float)
+    t, x, to, sat = health_bench.frames(3.0 + within_s + 0.5, 40, [GaugeFault(kind, 2, 3.0, value)])
+    states = health_bench.replay(t, x, to, sat, tare)
+    assert (states[t < 3.0] == "ok").all()  # nothing before the fault
+    hits = np.flatnonzero((t >= 3.0) & np.isin(states[:, 2], list(expected)))
+    assert len(hits) and t[hits[0]] - 3.0 <= within_s
+    assert (np.delete(states, 2, axis=1)[t >= 3.0] == "ok").all()  # the other gauges stay ok
+
+
+def test_a_drifting_gauge_is_seen_with_the_patch_at_rest():
+    tare = np.asarray(builtin_array("c").offset_counts, float)
+    t, x, to, sat = health_bench.frames(5.0, 41, [GaugeFault("drift", 4, 2.0, 4e4)], rest_s=5.0)
+    states = health_bench.replay(t, x, to, sat, tare)
+    assert (states[t < 2.0] == "ok").all()
+    assert (states[t > 3.2, 4] == "drifting").all()
+    health = GaugeHealth()  # no tare known: drift cannot be told, and nothing is flagged for it
+    assert all(health.update(x[i : i + 1], [0], [0], float(ti))[4] == "ok" for i, ti in enumerate(t))
+
+
+def test_a_healthy_patch_in_realistic_motion_raises_no_flag():
+    tare = np.asarray(builtin_array("c").offset_counts, float)
+    t, x, to, sat = health_bench.frames(40.0, 7, [])
+    states = health_bench.replay(t, x, to, sat, tare)
+    assert sat.any()  # array c clips in its strongest bends, and that alone is not a failing gauge
+    assert (states == "ok").all(), {s: int((states == s).sum()) for s in np.unique(states)}
