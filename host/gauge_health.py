@@ -10,7 +10,10 @@ One state per channel, the first that applies, in this order (time to detect in 
   shorter hold flags healthy patches [1.5 s];
 - `stuck`: the same count for 0.5 s while another channel changed (a latched bridge, a frozen chip) [0.5 s];
   or, over 3 s, a range within 10 σ of its noise while two others moved by more than 200 σ (a lost bond) [3 s];
-- `noisy`: its noise over the last 0.5 s above 6× its commissioning noise and 4× the others' ratio [0.5 s];
+- `noisy`: its noise over the last 0.5 s above 6× its commissioning noise plus a quarter of its median
+  frame-to-frame step, and 4× the others' ratio [0.5 s]. The step term is for the HX711s' own clocks:
+  each converts at its own moment within the frame, so a moving channel carries timing noise of about
+  its step × (jitter / period) (a few ms of 12.5 ms), which a noise burst does not need to beat;
 - `drifting`: with the patch at rest (every other channel within 5 000 counts of its tare over 0.5 s),
   this one more than 20 000 counts from its tare [0.5 s at rest];
 - `ok`: none of these.
@@ -35,7 +38,7 @@ DEFAULT_NOISE_COUNTS = 150.0  # counts rms: an HX711 at 80/s reads about 50; the
 RATE_HZ = 80.0
 WINDOW_S = 0.5
 LONG_WINDOW_S = 5.0
-NOISY_FACTOR, NOISY_RELATIVE = 6.0, 4.0
+NOISY_FACTOR, NOISY_RELATIVE, NOISY_STEP_FRACTION = 6.0, 4.0, 0.25
 REST_BAND_COUNTS, DRIFT_LIMIT_COUNTS = 5_000.0, 20_000.0
 LOST_WINDOW_S, LOST_RANGE_SIGMAS, MOVED_SIGMAS = 3.0, 10.0, 200.0
 SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 1.5, 20.0
@@ -124,12 +127,14 @@ class GaugeHealth:
             return states
         history = np.array(self._counts)  # (N, 6)
         recent = history[-short:]
+        step = np.median(np.abs(np.diff(recent, axis=0)), axis=0)  # (6,) counts per frame
         noise = fourth_difference_noise(recent)  # (6,)
         self._moved = np.ptp(recent, axis=0) > SATURATED_MOVED_SIGMAS * np.maximum(self.noise, 1.0)
         ratio = noise / np.maximum(self.noise, 1.0)
+        limit = NOISY_FACTOR * np.maximum(self.noise, 1.0) + NOISY_STEP_FRACTION * step  # (6,)
         for c in range(CHANNELS):
             others = np.delete(ratio, c)
-            if ratio[c] > NOISY_FACTOR and ratio[c] > NOISY_RELATIVE * np.median(others):
+            if noise[c] > limit[c] and ratio[c] > NOISY_RELATIVE * np.median(others):
                 states[c] = "noisy"
         lost = int(LOST_WINDOW_S * RATE_HZ)
         if len(history) >= lost and now - self._times[-lost] <= LOST_WINDOW_S * 1.5:

@@ -31,8 +31,17 @@ EXPECTED = {  # what each kind should be reported as
 VALUES = {"noise": 3000.0, "drift": 40_000.0, "intermittent": 3.0, "bond_loss": 0.5}
 
 
+CLOCK_SPREAD = 0.02  # the HX711s' conversion rates, ± (relative, 1 σ): each chip runs on its own clock
+
+
 def frames(seconds: float, seed: int, faults: list[GaugeFault], array_id: str = "c", rest_s: float = 0.0):
-    """(times (N,), counts (N, 6), timeout masks (N,), saturated masks (N,)) of the twin at 80 frames/s."""
+    """(times (N,), counts (N, 6), timeout masks (N,), saturated masks (N,)) of the twin at 80 frames/s.
+
+    Each channel's chip converts at its own rate (80/s × (1 ± 2 %)) and phase, and a frame carries its
+    latest conversion: the reading is the motion at that chip's conversion time (interpolated between
+    the 80/s grid), so a moving channel carries timing noise and, where a chip is slower than the frames,
+    a repeated value; as on the board.
+    """
     params = builtin_array(array_id)
     electronics = Electronics(params, np.random.default_rng(seed + 1))
     motion = DeformationSequence(np.random.default_rng(seed + 2), rest_s=rest_s)
@@ -41,9 +50,18 @@ def frames(seconds: float, seed: int, faults: list[GaugeFault], array_id: str = 
     times = np.arange(n) / RATE_HZ
     counts = np.zeros((n, 6), np.int64)
     timeouts, saturated = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    exact = np.array([electronics.counts(gauge_strains(motion.at(t), params)[None, :], 1 / RATE_HZ)[0] for t in times])
+    rng = np.random.default_rng(seed + 5)
+    rates = RATE_HZ * (1 + rng.normal(0, CLOCK_SPREAD, 6))  # (6,)
+    phases = rng.uniform(0, 1 / rates)  # (6,) first conversion, s
+    latest = phases + np.floor((times[:, None] - phases) * rates) / rates  # (N, 6) last conversion <= t
+    position = np.clip(latest * RATE_HZ, 0, n - 1)  # on the 80/s grid
+    low = np.floor(position).astype(int)
+    high = np.minimum(low + 1, n - 1)
+    w = position - low
+    held = (1 - w) * exact[low, np.arange(6)] + w * exact[high, np.arange(6)]  # (N, 6)
     for i, t in enumerate(times):
-        raw = electronics.counts(gauge_strains(motion.at(t), params)[None, :], 1 / RATE_HZ)[0]
-        counts[i], timeouts[i] = state.apply(t, raw)
+        counts[i], timeouts[i] = state.apply(t, held[i])
         saturated[i] = sum(1 << c for c in range(6) if abs(counts[i, c]) >= 0x7FFFFF and not timeouts[i] >> c & 1)
     return times, counts, timeouts, saturated
 
