@@ -5,9 +5,11 @@ One state per channel, the first that applies, in this order (time to detect in 
 - `open`: the firmware timed the chip out (timeout bit): dead, unplugged, a broken lead [25 ms, the
   firmware's 2 periods];
 - `intermittent`: 2 or more open spells in the last 5 s; it stays until 5 s pass without one [the second];
-- `saturated`: at the ADC's limit for 1.5 s while two other channels moved by more than 20 σ over the
-  last 0.5 s (a short). A strong bend clips a gauge too: on the twin's array c for up to 1.2 s, so a
-  shorter hold flags healthy patches [1.5 s];
+- `saturated`: at the ADC's limit (a short) for 0.5 s while every other channel is within 150 000 counts
+  of its tare (the patch near flat: nothing should clip), or for 3 s while two other channels moved by
+  more than 20 σ over the last 0.5 s. A strong bend clips a gauge too: on the twin's array c (offsets of
+  up to 4·10⁶ counts) for up to 2.2 s in 10 minutes, with the others at least 410 000 counts from their
+  tares [0.5 s near flat, else 3 s];
 - `stuck`: the same count for 0.5 s while another channel changed (a latched bridge, a frozen chip) [0.5 s];
   or, over 3 s, a range within 10 σ of its noise while two others moved by more than 200 σ (a lost bond) [3 s];
 - `noisy`: its noise over the last 0.5 s above 6× its commissioning noise plus a quarter of its median
@@ -41,7 +43,8 @@ LONG_WINDOW_S = 5.0
 NOISY_FACTOR, NOISY_RELATIVE, NOISY_STEP_FRACTION = 6.0, 4.0, 0.25
 REST_BAND_COUNTS, DRIFT_LIMIT_COUNTS = 5_000.0, 20_000.0
 LOST_WINDOW_S, LOST_RANGE_SIGMAS, MOVED_SIGMAS = 3.0, 10.0, 200.0
-SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 1.5, 20.0
+SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 3.0, 20.0
+SATURATED_FLAT_S, FLAT_COUNTS = 0.5, 150_000.0
 WINDOW_CHECK_S = 0.1
 
 
@@ -112,8 +115,12 @@ class GaugeHealth:
             return "intermittent" if len(self._open_starts[c]) >= 2 else "open"
         if len(self._open_starts[c]) >= 2:
             return "intermittent"
-        if now - self._saturated_since[c] >= SATURATED_HOLD_S and (np.delete(self._moved, c)).sum() >= 2:
+        clipped_s = now - self._saturated_since[c]
+        if clipped_s >= SATURATED_HOLD_S and (np.delete(self._moved, c)).sum() >= 2:
             return "saturated"
+        if clipped_s >= SATURATED_FLAT_S and self.tare is not None:
+            if (np.abs(np.delete(self._counts[-1] - self.tare, c)) < FLAT_COUNTS).all():
+                return "saturated"
         others_moved = any(now - self._last_change[o] <= WINDOW_S for o in range(CHANNELS) if o != c)
         if now - self._last_change[c] > WINDOW_S and others_moved:
             return "stuck"

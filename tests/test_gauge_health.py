@@ -55,7 +55,7 @@ def test_the_noise_estimate_ignores_smooth_motion_and_finds_white_noise():
     [
         ("open", None, {"open"}, 0.05),
         ("stuck", None, {"stuck"}, 0.6),
-        ("saturated", None, {"saturated"}, 1.6),
+        ("saturated", None, {"saturated"}, 3.1),
         ("noise", 3000.0, {"noisy"}, 0.6),
         ("intermittent", 3.0, {"intermittent", "open"}, 1.0),
         ("bond_loss", 0.5, {"stuck"}, 8.0),
@@ -69,6 +69,13 @@ def test_the_daemons_health_flags_each_failure_on_the_twin_in_time(kind, value, 
     hits = np.flatnonzero((t >= 3.0) & np.isin(states[:, 2], list(expected)))
     assert len(hits) and t[hits[0]] - 3.0 <= within_s
     assert (np.delete(states, 2, axis=1)[t >= 3.0] == "ok").all()  # the other gauges stay ok
+
+
+def test_a_shorted_gauge_on_a_flat_patch_is_seen_at_once():
+    tare = np.asarray(builtin_array("c").offset_counts, float)
+    t, x, to, sat = health_bench.frames(4.0, 42, [GaugeFault("saturated", 1, 2.0)], rest_s=4.0)
+    states = health_bench.replay(t, x, to, sat, tare)
+    assert (states[t < 2.0] == "ok").all() and (states[t > 2.55, 1] == "saturated").all()
 
 
 def test_a_drifting_gauge_is_seen_with_the_patch_at_rest():
