@@ -24,8 +24,9 @@ Noise is the robust standard deviation of the fourth difference over the window 
 white noise passes it at full size while the patch's motion, smooth at 80 frames/s, leaves tens of counts
 (a 2·10⁶-count bend once a second: about 10; at 1.5 Hz: about 50; the `noisy` limit is 6 σ, 900 counts).
 Limits come from the patch's commissioning noise (the model card's `noise_counts`) where it exists, else
-`DEFAULT_NOISE_COUNTS`. The checks run on the newest frame of each batch, the window checks at most every
-0.1 s: well under a tenth of a millisecond per frame.
+`DEFAULT_NOISE_COUNTS`. The checks run on the newest frame of each batch; the window checks (noise, rest,
+movement) every 0.1 s, the lost-bond check every 0.5 s. Cost here (2026-12-16, a slow day): median 60 µs
+a frame, mean 0.15 ms (about 1 % of a core at 80 frames/s), 1–2 ms on the frames that run a window check.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ LOST_WINDOW_S, LOST_RANGE_SIGMAS, MOVED_SIGMAS = 3.0, 10.0, 200.0
 SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 3.0, 20.0
 SATURATED_FLAT_S, FLAT_COUNTS = 0.5, 150_000.0
 WINDOW_CHECK_S = 0.1
+LOST_CHECK_S = 0.5
 
 
 def fourth_difference_noise(window: np.ndarray) -> np.ndarray:
@@ -64,17 +66,18 @@ class GaugeHealth:
 
     def reset(self) -> None:
         """Forgets the history (a new connection)."""
-        size = int(LONG_WINDOW_S * RATE_HZ)
-        self._counts: collections.deque[np.ndarray] = collections.deque(maxlen=size)
-        self._timeout: collections.deque[int] = collections.deque(maxlen=size)
+        self._size = int(LONG_WINDOW_S * RATE_HZ)
+        self._ring = np.zeros((self._size, CHANNELS))  # the last 5 s of counts, oldest overwritten
+        self._ring_times = np.zeros(self._size)
+        self._count = 0  # frames seen since the reset
         self._saturated_since = np.full(CHANNELS, np.inf)
-        self._times: collections.deque[float] = collections.deque(maxlen=size)
         self._open_starts: list[collections.deque[float]] = [collections.deque() for _ in range(CHANNELS)]
         self._was_open = np.zeros(CHANNELS, bool)
         self._last_change = np.full(CHANNELS, -np.inf)
         self._window_states = ["ok"] * CHANNELS
+        self._lost = np.zeros(CHANNELS, bool)  # the lost-bond check's verdict, refreshed every 0.5 s
         self._moved = np.zeros(CHANNELS, bool)  # channels that moved by more than 20 σ in the last 0.5 s
-        self._next_window_check = -np.inf
+        self._next_window_check = self._next_lost_check = -np.inf
         self.states = ["ok"] * CHANNELS
 
     def set_limits(self, noise_counts: np.ndarray | None, tare: np.ndarray | None) -> None:
@@ -82,23 +85,30 @@ class GaugeHealth:
         self.noise = np.full(CHANNELS, DEFAULT_NOISE_COUNTS) if noise_counts is None else np.asarray(noise_counts)
         self.tare = None if tare is None else np.asarray(tare, np.float64)
 
+    def _history(self, frames: int) -> tuple[np.ndarray, np.ndarray]:
+        """The last `frames` counts (frames, 6) and their times, oldest first."""
+        index = (self._count - frames + np.arange(frames)) % self._size
+        return self._ring[index], self._ring_times[index]
+
     def update(self, counts: np.ndarray, timeout_masks: list[int], saturated_masks: list[int], now: float) -> list[str]:
         """Adds a batch (counts (B, 6), masks (B,)) that arrived at host time `now`; returns the states."""
+        bits = np.arange(CHANNELS)
         for row, timeout, saturated in zip(np.asarray(counts, np.float64), timeout_masks, saturated_masks, strict=True):
-            if self._counts:
-                self._last_change[row != self._counts[-1]] = now
+            if self._count:
+                self._last_change[row != self._ring[(self._count - 1) % self._size]] = now
             else:
                 self._last_change[:] = now
-            self._counts.append(row)
-            self._timeout.append(timeout)
-            is_saturated = np.array([saturated >> c & 1 for c in range(CHANNELS)], bool)
+            self._ring[self._count % self._size] = row
+            self._ring_times[self._count % self._size] = now
+            self._count += 1
+            is_saturated = (saturated >> bits & 1).astype(bool)
             self._last_change[is_saturated] = now  # a clipped reading is constant too: that is `saturated`
             self._saturated_since[~is_saturated] = np.inf
             self._saturated_since[is_saturated] = np.minimum(self._saturated_since[is_saturated], now)
-            self._times.append(now)
-            is_open = np.array([timeout >> c & 1 for c in range(CHANNELS)], bool)
-            for c in np.flatnonzero(is_open & ~self._was_open):
-                self._open_starts[c].append(now)
+            is_open = (timeout >> bits & 1).astype(bool)
+            if timeout:
+                for c in np.flatnonzero(is_open & ~self._was_open):
+                    self._open_starts[c].append(now)
             self._was_open = is_open
         for starts in self._open_starts:
             while starts and now - starts[0] > LONG_WINDOW_S:
@@ -106,23 +116,24 @@ class GaugeHealth:
         if now >= self._next_window_check:
             self._window_states = self._window_checks(now)
             self._next_window_check = now + WINDOW_CHECK_S
-        self.states = [self._state(c, now) for c in range(CHANNELS)]
+        changed_lately = now - self._last_change <= WINDOW_S  # (6,)
+        self.states = [self._state(c, now, changed_lately) for c in range(CHANNELS)]
         return self.states
 
-    def _state(self, c: int, now: float) -> str:
+    def _state(self, c: int, now: float, changed_lately: np.ndarray) -> str:
         """The first state that applies to channel c (the module's table)."""
         if self._was_open[c]:
             return "intermittent" if len(self._open_starts[c]) >= 2 else "open"
         if len(self._open_starts[c]) >= 2:
             return "intermittent"
         clipped_s = now - self._saturated_since[c]
-        if clipped_s >= SATURATED_HOLD_S and (np.delete(self._moved, c)).sum() >= 2:
-            return "saturated"
-        if clipped_s >= SATURATED_FLAT_S and self.tare is not None:
-            if (np.abs(np.delete(self._counts[-1] - self.tare, c)) < FLAT_COUNTS).all():
+        if clipped_s >= SATURATED_FLAT_S:
+            if clipped_s >= SATURATED_HOLD_S and self._moved.sum() - self._moved[c] >= 2:
                 return "saturated"
-        others_moved = any(now - self._last_change[o] <= WINDOW_S for o in range(CHANNELS) if o != c)
-        if now - self._last_change[c] > WINDOW_S and others_moved:
+            latest = self._ring[(self._count - 1) % self._size]
+            if self.tare is not None and (np.abs(np.delete(latest - self.tare, c)) < FLAT_COUNTS).all():
+                return "saturated"
+        if not changed_lately[c] and changed_lately.sum() > 0:
             return "stuck"
         return self._window_states[c]
 
@@ -130,10 +141,9 @@ class GaugeHealth:
         """stuck (lost bond), noisy and drifting from the recent windows of counts."""
         states = ["ok"] * CHANNELS
         short = int(WINDOW_S * RATE_HZ)
-        if len(self._counts) < short:
+        if self._count < short:
             return states
-        history = np.array(self._counts)  # (N, 6)
-        recent = history[-short:]
+        recent, _ = self._history(short)
         step = np.median(np.abs(np.diff(recent, axis=0)), axis=0)  # (6,) counts per frame
         noise = fourth_difference_noise(recent)  # (6,)
         self._moved = np.ptp(recent, axis=0) > SATURATED_MOVED_SIGMAS * np.maximum(self.noise, 1.0)
@@ -144,12 +154,19 @@ class GaugeHealth:
             if noise[c] > limit[c] and ratio[c] > NOISY_RELATIVE * np.median(others):
                 states[c] = "noisy"
         lost = int(LOST_WINDOW_S * RATE_HZ)
-        if len(history) >= lost and now - self._times[-lost] <= LOST_WINDOW_S * 1.5:
-            spread = np.percentile(history[-lost:], 95, axis=0) - np.percentile(history[-lost:], 5, axis=0)  # (6,)
-            sigmas = spread / np.maximum(self.noise, 1.0)
-            for c in range(CHANNELS):
-                if sigmas[c] < LOST_RANGE_SIGMAS and (np.delete(sigmas, c) > MOVED_SIGMAS).sum() >= 2:
-                    states[c] = "stuck"
+        if now >= self._next_lost_check:
+            self._next_lost_check = now + LOST_CHECK_S
+            self._lost[:] = False
+            if self._count >= lost:
+                window, times = self._history(lost)
+                if now - times[0] <= LOST_WINDOW_S * 1.5:  # no long gap inside
+                    spread = np.subtract(*np.percentile(window, [95, 5], axis=0))  # (6,)
+                    sigmas = spread / np.maximum(self.noise, 1.0)
+                    for c in range(CHANNELS):
+                        moved = (np.delete(sigmas, c) > MOVED_SIGMAS).sum() >= 2
+                        self._lost[c] = sigmas[c] < LOST_RANGE_SIGMAS and moved
+        for c in np.flatnonzero(self._lost):
+            states[c] = "stuck"
         if self.tare is not None:
             away = np.abs(recent - self.tare).max(axis=0)  # (6,)
             for c in range(CHANNELS):

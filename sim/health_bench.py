@@ -101,6 +101,7 @@ def run_benchmark(quick: bool = False) -> dict:
     clean_s = 60.0 if quick else 600.0
     t, x, to, sat = frames(clean_s, 7, [])
     clean = replay(t, x, to, sat, tare)
+    update_us = _update_cost_us(x[:4000], tare)
     flagged = clean != "ok"
     detected = [v for row in table.values() for v in row.values()]
     return {
@@ -111,7 +112,21 @@ def run_benchmark(quick: bool = False) -> dict:
         "fault_free_s": clean_s,
         "fault_free_flagged_frames": int(flagged.any(axis=1).sum()),
         "fault_free_flags_by_state": {s: int((clean == s).sum()) for s in np.unique(clean[flagged])},
+        "update_us_per_frame_median": update_us,
     }
+
+
+def _update_cost_us(counts: np.ndarray, tare: np.ndarray) -> float:
+    """Median µs of one GaugeHealth.update of one frame, as the daemon calls it (window checks included)."""
+    import time
+
+    health = GaugeHealth(tare=tare)
+    times = []
+    for i, row in enumerate(counts):
+        start = time.perf_counter()
+        health.update(row[None, :], [0], [0], i / RATE_HZ)
+        times.append(time.perf_counter() - start)
+    return round(float(np.median(times[400:])) * 1e6, 1)
 
 
 def summary(result: dict) -> str:
@@ -122,6 +137,7 @@ def summary(result: dict) -> str:
     lines.append(
         f"worst {result['worst_detection_s']} s, missed {result['missed']}; false-flag frames in the fault runs "
         f"{result['false_flag_frames_in_fault_runs']}; fault-free {result['fault_free_s']:.0f} s: "
-        f"{result['fault_free_flagged_frames']} flagged frames {result['fault_free_flags_by_state']}"
+        f"{result['fault_free_flagged_frames']} flagged frames {result['fault_free_flags_by_state']}; "
+        f"{result['update_us_per_frame_median']} µs per frame (median)"
     )
     return "\n".join(lines)
