@@ -26,11 +26,13 @@ from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.strain_recorder import StrainLog
+from shapesense.host.gauge_health import fourth_difference_noise
 from shapesense.models.dataset import Dataset
 
 MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
 MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
+NOISE_MIN_SAMPLES = 120  # 1.5 s of the strain stream (±15 % on the estimate) before its noise is kept
 REST_FLAT_MM = 0.2  # a sample this close to flat (every |z|) gives the patch's rest reading
 LIVE_LEAD_S = 5.0  # a frame up to this far ahead of the live strain stream is waited for
 
@@ -52,6 +54,18 @@ def strain_at(log: StrainLog, t: float) -> tuple[np.ndarray | None, str]:
     return (1 - w) * c0 + w * c1, ""
 
 
+def stream_noise(log: StrainLog) -> np.ndarray | None:
+    """Each gauge's white noise (6,) in counts over a strain log of at least 1.5 s at 80/s, the daemon's
+    `noisy` baseline: fourth-difference noise (host/gauge_health.py) of every 0.5 s window, its quietest
+    fifth per gauge; a moving gauge adds timing noise (its HX711 converts at its own moment), a still one
+    does not, and every session holds the patch still now and then."""
+    good = np.asarray(log.counts, np.float64)[np.asarray(log.ok, bool)]
+    if len(good) < NOISE_MIN_SAMPLES:
+        return None
+    windows = [fourth_difference_noise(good[i : i + 40]) for i in range(0, len(good) - 39, 20)]  # (W, 6)
+    return np.percentile(np.array(windows), 20, axis=0)
+
+
 @dataclass
 class Session:
     """A commissioning session folder: rest frame, saved sample chunks, rejection counts."""
@@ -61,6 +75,7 @@ class Session:
     rotation: np.ndarray | None = None  # patch frame -> rig frame, from the rest capture
     rest_counts: np.ndarray | None = None  # (6,) the strain of the flattest sample: the patch's tare
     rest_flatness_mm: float = float("inf")  # that sample's largest |z|
+    noise_counts: np.ndarray | None = None  # (6,) each gauge's white noise in the strain stream (host/gauge_health.py)
     rejected: dict[str, int] = field(default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0})
     counts: list[np.ndarray] = field(default_factory=list)
     points: list[np.ndarray] = field(default_factory=list)
@@ -85,6 +100,7 @@ class Session:
                 flatness if flatness is not None else REST_FLAT_MM if doc.get("rest_counts") else np.inf
             )
             session.rejected.update(doc["rejected"])
+            session.noise_counts = np.asarray(doc["noise_counts"]) if doc.get("noise_counts") else None
         for chunk in sorted(folder.glob("chunk-*.npz")):
             try:
                 with np.load(chunk) as z:
@@ -137,6 +153,7 @@ class Session:
             "rest_counts": None if self.rest_counts is None else self.rest_counts.tolist(),
             "rest_flatness_mm": None if self.rest_counts is None else self.rest_flatness_mm,
             "rejected": self.rejected,
+            "noise_counts": None if self.noise_counts is None else np.round(self.noise_counts, 1).tolist(),
             "samples": self.saved,
         }
         tmp = self.folder / "session.json.tmp"
@@ -223,6 +240,9 @@ def collect(
         session.add(counts, labels, frame.time_s)
         if progress:
             progress(session)
+    noise = stream_noise(log() if live else current)
+    if noise is not None:
+        session.noise_counts = noise
     session.flush()
     if seen == 0:
         raise ValueError("the camera source gave no frames: is the camera connected, or the file readable?")

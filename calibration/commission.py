@@ -34,15 +34,23 @@ DEAD_GAUGE_FRACTION = 0.005
 
 
 def adapt_session(
-    dataset: Dataset, base: Path, out: Path, rest_counts: np.ndarray | None = None, method: str = "auto"
+    dataset: Dataset,
+    base: Path,
+    out: Path,
+    rest_counts: np.ndarray | None = None,
+    method: str = "auto",
+    noise_counts: np.ndarray | None = None,
 ) -> dict:
     """Adapts on the collected samples' training split (80 %), holding out 10 % for verification.
 
     rest_counts: the session's rest reading; inputs are tared with it and the card carries it to the daemon.
+    noise_counts: each gauge's noise in the session's strain stream; the card carries it to the daemon's
+    gauge health (its `noisy` baseline).
     """
     if len(dataset) < 20:
         raise ValueError(f"only {len(dataset)} samples collected; at least 20 are needed to adapt and verify")
-    return adapt_and_save(base, dataset, out, AdaptConfig(method=method, data_ratio=1.0), rest_counts)
+    config = AdaptConfig(method=method, data_ratio=1.0)
+    return adapt_and_save(base, dataset, out, config, rest_counts, noise_counts)
 
 
 def judge(
@@ -172,6 +180,9 @@ def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict,
         t["index"] = int(test_idx[t["index"]])  # the sample's index in the collected dataset
     per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
     gauges = report_plots.gauge_ranges(dataset.strain_counts, adapted.model.card_tare, report_dir / "gauges.png")
+    noise = adapted.model.card.get("noise_counts")
+    for gauge in gauges:  # the session's noise per gauge, when the collection measured it
+        gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"] - 1]), 1)
     coverage = Coverage(len(dataset))
     for points in dataset.points_mm:
         coverage.add(points)

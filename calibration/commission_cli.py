@@ -224,7 +224,7 @@ def run(args: argparse.Namespace) -> int:
             if session.rest_counts is None:
                 print("warning: no flat sample in the session: adapting without a tare", file=sys.stderr)
             report = commission.adapt_session(
-                data, args.base or BASE_MODEL, model_dir, session.rest_counts, args.method
+                data, args.base or BASE_MODEL, model_dir, session.rest_counts, args.method, session.noise_counts
             )
             print(
                 f"adapted on {report['samples']} samples with {report['installed']}"

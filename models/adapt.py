@@ -99,14 +99,20 @@ def tared(counts: np.ndarray, norm: Normalisation, rest_counts: np.ndarray | Non
 
 
 def adapt_and_save(
-    base_dir: Path, data: Dataset, out: Path, cfg: AdaptConfig, rest_counts: np.ndarray | None = None
+    base_dir: Path,
+    data: Dataset,
+    out: Path,
+    cfg: AdaptConfig,
+    rest_counts: np.ndarray | None = None,
+    noise_counts: np.ndarray | None = None,
 ) -> dict:
     """Loads the base, adapts it on the new data, writes out/ (weights, ONNX, card); returns the report.
 
     rest_counts (6,), the patch's reading when flat (commissioning's rest capture), tares every input as
     the daemon does; it goes into the card as `tare_counts`, which the daemon applies to this model.
     With a held-out split, the report also has the from-scratch fits' held-out error (`from_scratch`),
-    which commissioning's verdict compares the installed model with.
+    which commissioning's verdict compares the installed model with. noise_counts (6,), each gauge's noise
+    in commissioning's strain stream, goes into the card as `noise_counts` (the daemon's gauge health).
     """
     t0 = time.perf_counter()
     base = bundle.load(base_dir)
@@ -155,6 +161,7 @@ def adapt_and_save(
             "array_id": data.array_id,
             "base_model_id": base.card.get("model_id"),
             "tare_counts": None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
+            "noise_counts": None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
         },
     )
     bundle.save(out, model, base.norm, card)

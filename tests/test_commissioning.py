@@ -78,6 +78,8 @@ def test_collected_labels_match_the_twins_truth(recording, collected):
     assert max(errors) < 0.3  # mm
     assert data.array_id == "NEWC" and sum(session.rejected.values()) + len(data) == 45
     assert session.rotation is not None and session.rest_counts is not None  # the rest capture, saved
+    noise = builtin_array("c").noise_counts  # the strain stream's noise, measured for the daemon's gauge health
+    assert session.noise_counts is not None and all(0.5 * noise < n < 3 * noise for n in session.noise_counts)
 
 
 def test_adapt_verify_install_and_the_daemon_switches(recording, collected, tmp_path):
@@ -227,6 +229,8 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
     assert (registry / "NEWC" / "model.onnx").exists()
     card = json.loads((registry / "NEWC" / "card.json").read_text())  # tared with the rest capture's reading
     assert np.abs(np.array(card["tare_counts"]) - builtin_array("c").offset_counts).max() < 50_000
+    assert len(card["noise_counts"]) == 6 and all(n > 0 for n in card["noise_counts"])  # for the gauge health
+    assert all(g["noise_counts"] == round(n, 1) for g, n in zip(report["gauges"], card["noise_counts"], strict=True))
 
 
 def test_a_rig_in_the_wrong_units_stops_collection_before_any_sample(recording, tmp_path, capsys):
