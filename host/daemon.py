@@ -74,6 +74,7 @@ CAPABILITIES = (
     "device-connection",
     "request-budget",
     "clock",
+    "gauge-health",
 )
 
 

@@ -41,7 +41,9 @@ def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
         client = LineClient(tmp_path / "run" / "s.sock")
         version = client.receive()
-        assert version["api"] == "1.2" and {"id", "tare-clear", "control-rights"} <= set(version["capabilities"])
+        assert version["api"] == "1.3" and {"id", "tare-clear", "control-rights", "gauge-health"} <= set(
+            version["capabilities"]
+        )
         for bad in (
             b'{"class":"WATCH","rate":NaN}\n',
             b'{"class":"WATCH","rate":Infinity}\n',
