@@ -24,7 +24,7 @@ from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.host.clock_sync import Pinger, clock_reply
 from shapesense.host.frozen_channels import FrozenChannels
-from shapesense.host.gauge_health import DEFAULT_NOISE_COUNTS, GaugeHealth
+from shapesense.host.gauge_health import GaugeHealth
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
 from shapesense.host.shape_message import ALL_OK, shape_line
@@ -127,7 +127,6 @@ class Daemon:
         self.frozen = FrozenChannels()
         self.health = GaugeHealth()
         self._health_json = ALL_OK
-        self._health_model: str | None = None
         self._tare_frames: list[np.ndarray] | None = None
         self._tare_waiters: list[Client] = []
         self._lock = threading.Lock()
@@ -266,11 +265,8 @@ class Daemon:
     def _update_health(self, model, samples: list[p.Sample], counts: np.ndarray, now: float) -> str:
         """Gauge health after this batch (host/gauge_health.py) as SHAPE's JSON list; a DEVICE `health` event
         when a channel's state changes."""
-        if model.model_id != self._health_model:  # this patch's noise, from its commissioning, when the card has it
-            self._health_model = model.model_id
-            noise = model.card.get("noise_counts")
-            self.health.noise = np.full(6, DEFAULT_NOISE_COUNTS) if noise is None else np.asarray(noise, float)
-        self.health.tare = self.tare if self.tare is not None else model.card_tare
+        # this patch's noise (its commissioning's, when the card has it) and the tare in use
+        self.health.set_limits(model.card.get("noise_counts"), self.tare if self.tare is not None else model.card_tare)
         before = list(self.health.states)
         states = self.health.update(counts, [s.timeout_mask for s in samples], [s.saturated_mask for s in samples], now)
         if states != before:

@@ -60,8 +60,7 @@ class GaugeHealth:
     """Per-channel health over the recent frames; `update` once per batch, `states` the current ones."""
 
     def __init__(self, noise_counts: np.ndarray | None = None, tare: np.ndarray | None = None):
-        self.noise = np.full(CHANNELS, DEFAULT_NOISE_COUNTS) if noise_counts is None else np.asarray(noise_counts)
-        self.tare = None if tare is None else np.asarray(tare, np.float64)
+        self.set_limits(noise_counts, tare)
         self.reset()
 
     def reset(self) -> None:
@@ -82,7 +81,9 @@ class GaugeHealth:
 
     def set_limits(self, noise_counts: np.ndarray | None, tare: np.ndarray | None) -> None:
         """New limits (a model or a tare changed): the patch's noise per channel, its tare."""
-        self.noise = np.full(CHANNELS, DEFAULT_NOISE_COUNTS) if noise_counts is None else np.asarray(noise_counts)
+        self.noise = (
+            np.full(CHANNELS, DEFAULT_NOISE_COUNTS) if noise_counts is None else np.asarray(noise_counts, float)
+        )
         self.tare = None if tare is None else np.asarray(tare, np.float64)
 
     def _history(self, frames: int) -> tuple[np.ndarray, np.ndarray]:
