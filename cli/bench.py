@@ -23,6 +23,7 @@ BENCHMARKS = {
     "labelling": "shapesense.calibration.labelling_bench",
     "gauge_health": "shapesense.sim.health_bench",
     "collect_soak": "shapesense.calibration.collect_soak_bench",
+    "degraded_inference": "shapesense.models.degraded_bench",
 }
 
 

@@ -31,6 +31,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("shapesense.models.model_cli:train", "train a base model on a dataset"),
     "adapt": ("shapesense.models.model_cli:adapt", "adapt a base model's decoder to a new patch"),
     "evaluate": ("shapesense.models.model_cli:evaluate", "evaluate a model on a dataset"),
+    "statistics": ("shapesense.models.model_cli:statistics", "write a base model's input statistics into its card"),
 }  # "module" has configure/run; "module:name" has configure_name/run_name
 
 

@@ -27,7 +27,7 @@ from shapesense.host.frozen_channels import FrozenChannels
 from shapesense.host.gauge_health import GaugeHealth
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
-from shapesense.host.shape_message import ALL_OK, shape_line
+from shapesense.host.shape_message import ALL_OK, ALL_USED, shape_line
 from shapesense.host.socket_server import (
     API_VERSION,
     IDLE_TIMEOUT_S,
@@ -75,6 +75,7 @@ CAPABILITIES = (
     "request-budget",
     "clock",
     "gauge-health",
+    "degraded-inference",
 )
 
 
@@ -237,6 +238,11 @@ class Daemon:
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
+        used = tuple(state == "ok" for state in self.health.states)
+        used_json = ALL_USED
+        if not all(used) and model.imputer is not None:  # leave the failing gauges out (host/imputation.py)
+            inputs = model.imputer.fill(inputs, used)
+            used_json = json.dumps([c for c, u in enumerate(used) if u], separators=(",", ":"))
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
@@ -255,6 +261,7 @@ class Daemon:
                 (sample.fresh_mask, sample.timeout_mask, sample.saturated_mask, still),
                 health_json,
                 degraded,
+                used_json,
             )
             for sample, pts, x, still in zip(samples, points, inputs, frozen, strict=True)
         ]
@@ -419,6 +426,7 @@ class Daemon:
                 "path": str(model.path),
                 "kind": model.card.get("kind"),
                 "fallback": not own,
+                "degraded_inference": model.imputer is not None,
             },
             "tare_counts": None if tare is None else np.round(tare, 1).tolist(),
             "tare_source": source,

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from shapesense.host.imputation import ImputationError, InputImputer
 
 CARD_KEY = "shapesense_card"
 
@@ -35,6 +36,7 @@ class LoadedModel:
     scale: np.ndarray
     rest: np.ndarray
     card_tare: np.ndarray | None = None  # the patch's rest reading an adapted model was trained with
+    imputer: InputImputer | None = None  # fills a failing gauge's input (host/imputation.py); None: cannot
 
     @property
     def model_id(self) -> str:
@@ -89,7 +91,11 @@ def load_model(path: Path) -> LoadedModel:
         card_tare = np.asarray(card["tare_counts"], np.float64) if card.get("tare_counts") is not None else None
         if card_tare is not None and card_tare.shape != (6,):
             raise ModelError("the card's tare_counts is not 6 counts")
-        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare)
+        try:
+            imputer = InputImputer.from_card(card)
+        except ImputationError as exc:
+            raise ModelError(f"{onnx_path}: {exc}") from exc
+        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare, imputer)
         probe = model.predict(np.zeros((2, 6), np.float32))
     except ModelError:
         raise

@@ -12,12 +12,13 @@ import json
 import numpy as np
 
 ALL_OK = json.dumps(["ok"] * 6, separators=(",", ":"))
+ALL_USED = json.dumps(list(range(6)), separators=(",", ":"))
 _POINTS = "[" + ",".join(["[%.4f,%.4f,%.4f]"] * 20) + "]"
 _STRAIN = "[" + ",".join(["%.5f"] * 6) + "]"
 _TEMPLATE = (
     '{"class":"SHAPE","seq":%d,"mcu_time_us":%d,"host_time":%.6f,"points":%s,"strain_raw":[%d,%d,%d,%d,%d,%d],'
     '"strain":%s,"patch_id":%s,"model_id":%s,"status":"%s","flags":{"fresh":%d,"timeout":%d,"saturated":%d,"frozen":%d},'
-    '"health":%s,"degraded":%s}\n'
+    '"health":%s,"degraded":%s,"inputs_used":%s}\n'
 )
 
 
@@ -34,9 +35,11 @@ def shape_line(
     flags: tuple[int, int, int, int],
     health_json: str = ALL_OK,
     degraded: bool = False,
+    used_json: str = ALL_USED,
 ) -> bytes:
     """One SHAPE line: points (20, 3) mm, strain (6,) normalised; flags are (fresh, timeout, saturated, frozen);
-    health_json the six channels' health as a JSON list (host/gauge_health.py), degraded whether any is not ok."""
+    health_json the six channels' health as a JSON list (host/gauge_health.py), degraded whether any is not ok;
+    used_json the channels whose readings the model used, as a JSON list (the others were imputed)."""
     finite = bool(np.isfinite(points).all() and np.isfinite(strain).all())
     point_text = _POINTS % tuple(points.ravel().tolist()) if finite else "null"
     strain_text = _STRAIN % tuple(strain.tolist()) if finite else "null"
@@ -55,5 +58,6 @@ def shape_line(
             *flags,
             health_json,
             "true" if degraded else "false",
+            used_json,
         )
     ).encode()

@@ -27,6 +27,9 @@ def describe(message: dict) -> str:
         corners = " ".join(f"{points[i][2]:+6.2f}" for i in (0, 3, 16, 19))
         health = message.get("health") or []
         bad = ", ".join(f"gauge {c} {state}" for c, state in enumerate(health) if state != "ok")
+        used = message.get("inputs_used")
+        if bad and used is not None:
+            bad += " (left out)" if len(used) < 6 else " (still used: the model cannot leave it out)"
         return (
             f"seq {message['seq']:5d} {message['status']:9s} z min {min(z):+6.2f} max {max(z):+6.2f} mm; "
             f"corners 1/4/17/20 {corners} mm [{message['model_id']}]" + (f" DEGRADED: {bad}" if bad else "")

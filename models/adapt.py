@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapesense.host.imputation import STATISTICS_KEY, input_statistics
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt_methods import AUTO_CANDIDATES, METHODS, FinetuneSettings, finetune_decoder, fit_methods
@@ -162,6 +163,7 @@ def adapt_and_save(
             "base_model_id": base.card.get("model_id"),
             "tare_counts": None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
             "noise_counts": None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
+            STATISTICS_KEY: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
         },
     )
     bundle.save(out, model, base.norm, card)

@@ -130,6 +130,20 @@ def save(out: Path, model: nn.Module, norm: Normalisation, card: dict) -> dict:
     return card
 
 
+def update_card(directory: Path, fields: dict) -> dict:
+    """Adds or replaces card fields of a saved model (card.json and the ONNX metadata), graph and weights
+    unchanged, so the model_id stays; returns the new card."""
+    import onnx
+
+    directory = Path(directory)
+    card = {**json.loads((directory / "card.json").read_text()), **fields}
+    proto = onnx.load(str(directory / "model.onnx"))
+    del proto.metadata_props[:]
+    atomic_write(directory / "model.onnx", _with_card(proto.SerializeToString(), card))
+    atomic_write(directory / "card.json", (json.dumps(card, indent=2) + "\n").encode())
+    return card
+
+
 def _with_card(onnx_bytes: bytes, card: dict) -> bytes:
     """The ONNX model with the card in its metadata_props."""
     import onnx

@@ -172,3 +172,35 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
     return 0
+
+
+def configure_statistics(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``shapesense statistics``."""
+    parser.add_argument("--model", type=Path, required=True, help="model directory (card.json, model.onnx)")
+    parser.add_argument("--data", type=Path, required=True, help="the dataset the model was trained on (.npz)")
+    parser.add_argument(
+        "--split-seed", type=int, default=0, help="the training split's seed (the card's training.seed)"
+    )
+
+
+def run_statistics(args: argparse.Namespace) -> int:
+    """Writes a base model's `input_statistics` (degraded inference) from its training split into its card."""
+    from shapesense.host.imputation import STATISTICS_KEY, input_statistics
+    from shapesense.models import bundle
+    from shapesense.models.dataset import Dataset, DatasetError
+    from shapesense.models.normalise import Normalisation, split
+
+    try:
+        data = Dataset.load(args.data)
+        card = json.loads((args.model / "card.json").read_text())
+        if card.get("training_data_sha256") not in (None, data.content_hash()):
+            raise ValueError(f"{args.data} is not the data this model was trained on (training_data_sha256)")
+        norm = Normalisation.from_dict(card["normalisation"])
+        train_idx = split(len(data), args.split_seed)[0]
+        stats = input_statistics(norm.inputs(data.strain_counts[train_idx]), "training samples")
+        card = bundle.update_card(args.model, {STATISTICS_KEY: stats})
+    except (DatasetError, OSError, ValueError, KeyError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{card['model_id']}: input_statistics from {stats['samples']} training samples written to its card")
+    return 0

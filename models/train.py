@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from shapesense.host.imputation import STATISTICS_KEY, input_statistics
 from shapesense.models import bundle
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
@@ -199,7 +200,12 @@ def train(
             data_hash=data.content_hash(),
             base_hash=None,
             metrics=metrics,
-            extra={"training": cfg.to_dict(), "array_id": data.array_id},
+            extra={
+                "training": cfg.to_dict(),
+                "array_id": data.array_id,
+                # a failing gauge's input is filled from the others with these (host/imputation.py)
+                STATISTICS_KEY: input_statistics(norm.inputs(data.strain_counts[train_idx]), "training samples"),
+            },
         )
         card = bundle.save(out, model, norm, card)
     if world > 1:

@@ -41,9 +41,13 @@ def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
         client = LineClient(tmp_path / "run" / "s.sock")
         version = client.receive()
-        assert version["api"] == "1.3" and {"id", "tare-clear", "control-rights", "gauge-health"} <= set(
-            version["capabilities"]
-        )
+        assert version["api"] == "1.4" and {
+            "id",
+            "tare-clear",
+            "control-rights",
+            "gauge-health",
+            "degraded-inference",
+        } <= set(version["capabilities"])
         for bad in (
             b'{"class":"WATCH","rate":NaN}\n',
             b'{"class":"WATCH","rate":Infinity}\n',
@@ -368,7 +372,7 @@ def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tm
         wanted = ["open", "stuck", "ok", "ok", "noisy", "ok"]
         events = []
         late = client.until(lambda m: events.append(m) or (m["class"] == "SHAPE" and m["health"] == wanted), 8.0)
-        assert late["degraded"] is True
+        assert late["degraded"] is True and late["inputs_used"] == [2, 3, 5]  # the failing three left out
         health_events = [m for m in events if m["class"] == "DEVICE" and m["event"] == "health"]
         assert health_events and health_events[-1]["health"] == wanted  # and one per change on the way
         assert {c for m in health_events for c in m["changed"]} == {"0", "1", "4"}
