@@ -83,6 +83,7 @@ class Session:
     saved: int = 0
     next_chunk: int = 0
     warnings: list[str] = field(default_factory=list)  # what opening the folder found wrong (and did about it)
+    excluded_gauges: list[int] = field(default_factory=list)  # left out by the technician (gauge_check.py)
 
     @staticmethod
     def open(folder: Path) -> Session:
@@ -101,6 +102,7 @@ class Session:
             )
             session.rejected.update(doc["rejected"])
             session.noise_counts = np.asarray(doc["noise_counts"]) if doc.get("noise_counts") else None
+            session.excluded_gauges = list(doc.get("excluded_gauges") or [])
         for chunk in sorted(folder.glob("chunk-*.npz")):
             try:
                 with np.load(chunk) as z:
@@ -132,6 +134,13 @@ class Session:
         if len(self.counts) - self.saved >= CHUNK:
             self.flush()
 
+    def discard_since(self, t: float) -> int:
+        """Drops the unsaved samples taken at or after host time t (a gauge failed then); returns how many."""
+        keep = self.saved + sum(1 for time_s in self.times[self.saved :] if time_s < t)
+        dropped = len(self.counts) - keep
+        del self.counts[keep:], self.points[keep:], self.times[keep:]
+        return dropped
+
     def flush(self) -> None:
         """Writes the unsaved samples as a chunk and the session state, both atomically."""
         if len(self.counts) > self.saved:
@@ -155,6 +164,7 @@ class Session:
             "rejected": self.rejected,
             "noise_counts": None if self.noise_counts is None else np.round(self.noise_counts, 1).tolist(),
             "samples": self.saved,
+            "excluded_gauges": self.excluded_gauges,
         }
         tmp = self.folder / "session.json.tmp"
         tmp.write_text(json.dumps(state, indent=1))

@@ -40,17 +40,19 @@ def adapt_session(
     rest_counts: np.ndarray | None = None,
     method: str = "auto",
     noise_counts: np.ndarray | None = None,
+    excluded_gauges: tuple[int, ...] = (),
 ) -> dict:
     """Adapts on the collected samples' training split (80 %), holding out 10 % for verification.
 
     rest_counts: the session's rest reading; inputs are tared with it and the card carries it to the daemon.
     noise_counts: each gauge's noise in the session's strain stream; the card carries it to the daemon's
-    gauge health (its `noisy` baseline).
+    gauge health (its `noisy` baseline). excluded_gauges: channels the technician left out at collection
+    (calibration/gauge_check.py): filled from the others, in the fit and in the daemon.
     """
     if len(dataset) < 20:
         raise ValueError(f"only {len(dataset)} samples collected; at least 20 are needed to adapt and verify")
     config = AdaptConfig(method=method, data_ratio=1.0)
-    return adapt_and_save(base, dataset, out, config, rest_counts, noise_counts)
+    return adapt_and_save(base, dataset, out, config, rest_counts, noise_counts, excluded_gauges)
 
 
 def judge(
@@ -61,6 +63,7 @@ def judge(
     min_family_samples: int = MIN_FAMILY_SAMPLES,
     installed: str | None = None,
     gauge_ranges: list[float] | None = None,
+    excluded: tuple[int, ...] = (),
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
     from-scratch fit's held-out error and, when family_counts are given, min_family_samples of each family.
@@ -68,6 +71,7 @@ def judge(
     installed: the installed method's name; a from-scratch fit that *is* the installed model (auto picked
     it by cross-validation) is not compared with itself. gauge_ranges: each gauge's 1–99 % range of readings
     over the session (counts); a gauge under DEAD_GAUGE_FRACTION of the median range did not follow the patch.
+    excluded: channels (0..5) the technician left out (calibration/gauge_check.py): not judged.
     """
     scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
     reasons = []
@@ -84,9 +88,9 @@ def judge(
             " of them (`shapesense commission collect` with the same --session resumes), then adapt and verify"
         )
     if gauge_ranges:
-        median = float(np.median(gauge_ranges))
+        median = float(np.median([r for g, r in enumerate(gauge_ranges) if g not in excluded] or gauge_ranges))
         for g, spread in enumerate(gauge_ranges):
-            if spread < DEAD_GAUGE_FRACTION * median:
+            if spread < DEAD_GAUGE_FRACTION * median and g not in excluded:
                 reasons.append(
                     f"gauge {g + 1} barely moved over the session ({spread:.0f} counts between its 1st and 99th"
                     f" percentile, the median gauge {median:.0f}): it is stuck, open or unbonded; check its bond"
@@ -134,12 +138,14 @@ def verify(
         min_family_samples,
         adaptation.get("installed"),
         spans,
+        tuple(card.get("excluded_gauges") or ()),
     )
     report = {
         "patch_id": card.get("array_id"),
         "model_id": card["model_id"],
         "verdict": verdict,
         "verdict_reasons": reasons,
+        "excluded_gauges": card.get("excluded_gauges") or [],
         "threshold_mm": max_error_mm,
         "method": adaptation.get("installed", "paper"),
         "selection": adaptation.get("selection"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 STEPS = ("all", "collect", "adapt", "verify", "install")
@@ -44,7 +45,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--base", type=Path, help="base model directory (adapt; default: the shipped one)")
     parser.add_argument("--registry", type=Path, help="the daemon's model registry (install)")
-    parser.add_argument("--force", action="store_true", help="skip the rig check; install even a FAIL verdict")
+    parser.add_argument(
+        "--force", action="store_true", help="skip the rig and gauge checks; install even a FAIL verdict"
+    )
+    parser.add_argument(
+        "--exclude-gauge",
+        type=int,
+        action="append",
+        default=[],
+        metavar="N",
+        help="leave a failing gauge out (channel 0..5, as `shapesense watch` names it; repeatable): it is not"
+        " checked, and its input is filled from the other gauges' (collect, adapt)",
+    )
     parser.add_argument(
         "--max-error-mm", type=float, default=5.0, help="PASS limit on the held-out mean error (the paper's 5 mm)"
     )
@@ -166,9 +178,10 @@ def _recorder(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen steps."""
+    from shapesense.calibration import gauge_check, rig_check
     from shapesense.calibration import ground_truth as gt
-    from shapesense.calibration import rig_check
     from shapesense.calibration.collect import collect
+    from shapesense.calibration.gauge_check import GaugeCheck
     from shapesense.host.run_cli import BASE_MODEL
     from shapesense.models.dataset import Dataset
 
@@ -188,14 +201,37 @@ def run(args: argparse.Namespace) -> int:
                 rig_check.check_rig_file(rig_doc)
             rig = gt.RigGeometry.from_json(rig_doc)
             session = _open(session_dir)
-            recorder = _recorder(args)
-            guide = _Guide(args.samples, args.max_samples)
-            try:
+            check = GaugeCheck(tuple(args.exclude_gauge))
+            if session.saved and session.excluded_gauges != list(check.excluded):
                 print(
-                    "hold the patch flat for the first frames (the rest frame and the rig check), then bend it "
-                    "through every family and level",
+                    f"warning: the session's earlier samples left out gauges {session.excluded_gauges}, now"
+                    f" {list(check.excluded)}: its samples will be adapted with the new choice",
                     file=sys.stderr,
                 )
+            session.excluded_gauges = list(check.excluded)
+            recorder = _recorder(args)
+            recorder.samples.check = None if args.force else check
+            recorder.samples.ignored_mask = sum(1 << c for c in check.excluded)
+            guide = _Guide(args.samples, args.max_samples)
+
+            def enough(s) -> bool:  # a gauge that fails while collecting stops it (gauge_check.py)
+                failed_s = check.first_failure_s()
+                if failed_s is not None:
+                    dropped = s.discard_since(failed_s - gauge_check.DISCARD_S)
+                    print(f"\n{dropped} unsaved samples of the last seconds dropped", file=sys.stderr)
+                    check.raise_if_failing()
+                return guide.enough(s)
+
+            try:
+                print(
+                    "hold the patch flat for the first frames (the rest frame, the rig and gauge checks), then"
+                    " bend it through every family and level",
+                    file=sys.stderr,
+                )
+                if not args.force:
+                    time.sleep(gauge_check.CHECK_S)  # the gauge check's flat hold
+                    check.raise_if_failing()
+                    print(check.summary(), file=sys.stderr)
                 collect(
                     _frames(args, session),
                     recorder.log,
@@ -205,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
                     every=args.every,
                     progress=guide,
                     check_rig=not args.force,
-                    enough=guide.enough,
+                    enough=enough,
                 )
             except KeyboardInterrupt:
                 if len(session.counts) < args.samples:
@@ -223,8 +259,15 @@ def run(args: argparse.Namespace) -> int:
             data.save(session_dir / "collected.npz")
             if session.rest_counts is None:
                 print("warning: no flat sample in the session: adapting without a tare", file=sys.stderr)
+            excluded = tuple(sorted(set(args.exclude_gauge) | set(session.excluded_gauges)))
             report = commission.adapt_session(
-                data, args.base or BASE_MODEL, model_dir, session.rest_counts, args.method, session.noise_counts
+                data,
+                args.base or BASE_MODEL,
+                model_dir,
+                session.rest_counts,
+                args.method,
+                session.noise_counts,
+                excluded,
             )
             print(
                 f"adapted on {report['samples']} samples with {report['installed']}"

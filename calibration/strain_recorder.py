@@ -36,7 +36,7 @@ class StrainLog:
     times_s: np.ndarray
     counts: np.ndarray
     sequence: np.ndarray
-    ok: np.ndarray  # (N,) bool: all channels fresh, none saturated or timed out
+    ok: np.ndarray  # (N,) bool: all channels (but the ignored ones) fresh, none saturated or timed out
     arrival_s: np.ndarray  # host arrival times, for comparison
     mcu_s: np.ndarray  # the firmware's timestamps, unwrapped within each connection, s
     patch_id: str
@@ -52,9 +52,17 @@ class _Samples:
         self._unwrap: dict[int, ClockSync] = {}
         self.mappings: dict[int, ClockMapping] = {}
         self.patch_id = ""
+        self.check = None  # a GaugeCheck (calibration/gauge_check.py) fed every sample, when set
+        self.ignored_mask = 0  # channels left out (excluded gauges): their status does not make a sample bad
 
-    def add(self, connection: int, mcu_us: int, arrival: float, counts, sequence: int, ok: bool) -> None:
-        """One sample of `connection`."""
+    def add(self, connection: int, mcu_us: int, arrival: float, counts, sequence: int, masks: tuple) -> None:
+        """One sample of `connection`; masks: its (fresh, timeout, saturated) channel masks. The sample is good
+        (`ok`) when every channel not ignored is fresh, answered and not saturated."""
+        fresh, timeout, saturated = masks
+        if self.check is not None:
+            self.check.add(counts, timeout, saturated, arrival)
+        used = 0x3F & ~self.ignored_mask
+        ok = fresh & used == used and not (timeout | saturated) & used
         with self._lock:
             unwrap = self._unwrap.get(connection)
             if unwrap is None:  # a new connection (not setdefault: that builds a ClockSync for every sample)
@@ -149,8 +157,8 @@ class StrainRecorder:
 
     def _on_samples(self, samples: list[p.Sample], _wall: float, arrival_mono: float) -> None:
         for s in samples:
-            ok = s.fresh_mask == 0x3F and not s.timeout_mask and not s.saturated_mask
-            self.samples.add(self._connection, s.mcu_time_us, arrival_mono, s.readings, s.sequence, ok)
+            masks = (s.fresh_mask, s.timeout_mask, s.saturated_mask)
+            self.samples.add(self._connection, s.mcu_time_us, arrival_mono, s.readings, s.sequence, masks)
         self._idle()
 
 
@@ -203,8 +211,9 @@ class DaemonStrainRecorder:
 
     def _add(self, message: dict, arrival: float) -> None:
         flags = message["flags"]
-        ok = flags["fresh"] == 0x3F and not flags["timeout"] and not flags["saturated"]
-        self.samples.add(self._connection, message["mcu_time_us"], arrival, message["strain_raw"], message["seq"], ok)
+        masks = (flags["fresh"], flags["timeout"], flags["saturated"])
+        raw, seq = message["strain_raw"], message["seq"]
+        self.samples.add(self._connection, message["mcu_time_us"], arrival, raw, seq, masks)
         if self._connection in self.samples.mappings:
             self.connected.set()  # a patch, a clock mapping and a first sample
 

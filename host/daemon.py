@@ -238,7 +238,7 @@ class Daemon:
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
-        used = tuple(state == "ok" for state in self.health.states)
+        used = tuple(state == "ok" and c not in model.excluded for c, state in enumerate(self.health.states))
         used_json = ALL_USED
         if not all(used) and model.imputer is not None:  # leave the failing gauges out (host/imputation.py)
             inputs = model.imputer.fill(inputs, used)

@@ -27,9 +27,13 @@ def input_statistics(inputs: np.ndarray, source: str) -> dict:
     inputs = np.asarray(inputs, np.float64)
     if inputs.ndim != 2 or inputs.shape[1] != CHANNELS or len(inputs) < 2 * CHANNELS:
         raise ImputationError(f"need at least {2 * CHANNELS} samples of {CHANNELS} inputs, got {inputs.shape}")
+    covariance = np.cov(inputs.T)
+    # a millionth of the mean variance on the diagonal keeps it invertible when a channel is itself filled
+    # from the others (a gauge left out at commissioning)
+    covariance += 1e-6 * np.trace(covariance) / CHANNELS * np.eye(CHANNELS)
     return {
         "mean": inputs.mean(0).round(7).tolist(),
-        "covariance": np.cov(inputs.T).round(9).tolist(),
+        "covariance": covariance.round(9).tolist(),
         "samples": len(inputs),
         "source": source,
     }

@@ -37,6 +37,7 @@ class LoadedModel:
     rest: np.ndarray
     card_tare: np.ndarray | None = None  # the patch's rest reading an adapted model was trained with
     imputer: InputImputer | None = None  # fills a failing gauge's input (host/imputation.py); None: cannot
+    excluded: tuple[int, ...] = ()  # gauges left out at commissioning: always filled from the others
 
     @property
     def model_id(self) -> str:
@@ -44,8 +45,12 @@ class LoadedModel:
         return str(self.card.get("model_id", self.path.name))
 
     def normalise(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
-        """Counts (B, 6) -> model input (B, 6) float32, tared when a tare reading is given."""
-        return ((tared_counts(counts, tare, self.rest) - self.offset) / self.scale).astype(np.float32)
+        """Counts (B, 6) -> model input (B, 6) float32, tared when a tare reading is given; the card's
+        excluded gauges filled from the others."""
+        inputs = ((tared_counts(counts, tare, self.rest) - self.offset) / self.scale).astype(np.float32)
+        if self.excluded:
+            inputs = self.imputer.fill(inputs, tuple(c not in self.excluded for c in range(6)))
+        return inputs
 
     def predict(self, inputs: np.ndarray) -> np.ndarray:
         """Normalised inputs (B, 6) -> points (B, 20, 3) mm."""
@@ -95,7 +100,10 @@ def load_model(path: Path) -> LoadedModel:
             imputer = InputImputer.from_card(card)
         except ImputationError as exc:
             raise ModelError(f"{onnx_path}: {exc}") from exc
-        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare, imputer)
+        excluded = tuple(int(c) for c in card.get("excluded_gauges") or ())
+        if excluded and (imputer is None or not set(excluded) <= set(range(6))):
+            raise ModelError(f"{onnx_path}: the card excludes gauges {list(excluded)} but cannot fill them")
+        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare, imputer, excluded)
         probe = model.predict(np.zeros((2, 6), np.float32))
     except ModelError:
         raise

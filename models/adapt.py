@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from shapesense.host.imputation import STATISTICS_KEY, input_statistics
+from shapesense.host.imputation import STATISTICS_KEY, InputImputer, input_statistics
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt_methods import AUTO_CANDIDATES, METHODS, FinetuneSettings, finetune_decoder, fit_methods
@@ -88,10 +88,24 @@ def from_scratch_held_out(x: np.ndarray, y: np.ndarray, xt: np.ndarray, yt: np.n
     }
 
 
-def predict(model: nn.Module, norm: Normalisation, counts: np.ndarray) -> np.ndarray:
-    """Points (B, 20, 3) mm from counts (B, 6), with torch."""
+def predict(model: nn.Module, norm: Normalisation, counts: np.ndarray, fill=None) -> np.ndarray:
+    """Points (B, 20, 3) mm from counts (B, 6), with torch; fill: a function of the inputs (B, 6), e.g.
+    gauge_filler's."""
+    inputs = norm.inputs(counts)
     with torch.no_grad():
-        return model(torch.from_numpy(norm.inputs(counts))).numpy()
+        return model(torch.from_numpy(fill(inputs) if fill else inputs)).numpy()
+
+
+def gauge_filler(base_card: dict, excluded: tuple[int, ...]):
+    """A function filling the excluded gauges' inputs (B, 6) from the others with the base card's statistics,
+    as the daemon fills them (host/imputation.py); None when no gauge is excluded."""
+    if not excluded:
+        return None
+    imputer = InputImputer.from_card(base_card)
+    if imputer is None:
+        raise ValueError("the base model's card has no input_statistics: it cannot leave a gauge out")
+    used = tuple(c not in excluded for c in range(6))
+    return lambda inputs: imputer.fill(inputs, used)
 
 
 def tared(counts: np.ndarray, norm: Normalisation, rest_counts: np.ndarray | None) -> np.ndarray:
@@ -106,6 +120,7 @@ def adapt_and_save(
     cfg: AdaptConfig,
     rest_counts: np.ndarray | None = None,
     noise_counts: np.ndarray | None = None,
+    excluded_gauges: tuple[int, ...] = (),
 ) -> dict:
     """Loads the base, adapts it on the new data, writes out/ (weights, ONNX, card); returns the report.
 
@@ -114,6 +129,9 @@ def adapt_and_save(
     With a held-out split, the report also has the from-scratch fits' held-out error (`from_scratch`),
     which commissioning's verdict compares the installed model with. noise_counts (6,), each gauge's noise
     in commissioning's strain stream, goes into the card as `noise_counts` (the daemon's gauge health).
+    excluded_gauges: channels left out (a failing gauge the technician excluded): their inputs are filled
+    from the others (gauge_filler) in fitting and evaluation, and the card's `excluded_gauges` tells the
+    daemon to fill them too.
     """
     t0 = time.perf_counter()
     base = bundle.load(base_dir)
@@ -121,20 +139,24 @@ def adapt_and_save(
         raise ValueError(f"{base_dir} is an adapted model ({base.card.get('model_id')}): adapt from a base model")
     adapt_idx, test_idx = choose_samples(data, cfg)
     train, test = data.subset(adapt_idx), data.subset(test_idx)
+    excluded_gauges = tuple(sorted(set(excluded_gauges)))
+    fill = gauge_filler(base.card, excluded_gauges)
     test_counts = tared(test.strain_counts, base.norm, rest_counts)
-    before = metrics_of(predict(base.model, base.norm, test_counts), test.points_mm) if len(test) else None
+    before = metrics_of(predict(base.model, base.norm, test_counts, fill), test.points_mm) if len(test) else None
     untared = None
     if rest_counts is not None and len(test):
-        untared = metrics_of(predict(base.model, base.norm, test.strain_counts), test.points_mm)
+        untared = metrics_of(predict(base.model, base.norm, test.strain_counts, fill), test.points_mm)
     x = base.norm.inputs(tared(train.strain_counts, base.norm, rest_counts))
+    x = fill(x) if fill else x
     y = train.points_mm
     t1 = time.perf_counter()
     model, selection = fit(base.model, x, y, cfg)
     finetune_s = time.perf_counter() - t1
-    after = metrics_of(predict(model, base.norm, test_counts), test.points_mm) if len(test) else None
+    after = metrics_of(predict(model, base.norm, test_counts, fill), test.points_mm) if len(test) else None
     scratch = None
     if len(test):
-        scratch = from_scratch_held_out(x, y, base.norm.inputs(test_counts), test.points_mm)
+        xt = base.norm.inputs(test_counts)
+        scratch = from_scratch_held_out(x, y, fill(xt) if fill else xt, test.points_mm)
     report = {
         "samples": len(train),
         "held_out": len(test),
@@ -149,6 +171,7 @@ def adapt_and_save(
         "config": asdict(cfg),
         "array_id": data.array_id,
         "tared": rest_counts is not None,
+        "excluded_gauges": list(excluded_gauges),
     }
     card = bundle.make_card(
         model,
@@ -164,6 +187,7 @@ def adapt_and_save(
             "tare_counts": None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
             "noise_counts": None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
             STATISTICS_KEY: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
+            "excluded_gauges": list(excluded_gauges),  # always filled from the others (host/inference.py)
         },
     )
     bundle.save(out, model, base.norm, card)

@@ -296,3 +296,67 @@ def test_a_patch_that_unplugs_mid_collection_loses_no_sample(recording, tmp_path
     assert (times < 0.8).sum() >= 5 and (times > 1.4).sum() >= 5  # samples before the unplug and after it
     assert len(Session.open(tmp_path / "s").counts) == len(session.counts)  # all saved
     assert log.patch_id == "NEWC"
+
+
+def test_a_failing_gauge_stops_collection_before_any_sample_unless_it_is_left_out(recording, tmp_path, capsys):
+    from shapesense.host.inference import load_model
+    from shapesense.main import main
+    from shapesense.sim.gauge_faults import GaugeFault
+    from shapesense.sim.virtual_device import Faults
+
+    (tmp_path / "rig.json").write_text(json.dumps(recording["truth"]["rig"]))
+    open_gauge = Faults(gauges=[GaugeFault("open", 3, 0.0)])  # a broken lead from the start
+
+    def collect_with(session, *extra):
+        with VirtualPatch(
+            tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S, faults=open_gauge
+        ) as patch:
+            args = ["commission", "collect", "--port", str(tmp_path / "tty"), "--video", str(recording["video"])]
+            args += ["--video-start", str(patch._t0), "--rig", str(tmp_path / "rig.json"), "--session", str(session)]
+            return main([*args, *extra]), capsys.readouterr().err
+
+    code, err = collect_with(tmp_path / "s1")
+    assert code == 2 and "gauge 3 is open" in err and "--exclude-gauge 3" in err, err
+    assert not list((tmp_path / "s1").glob("chunk-*"))  # refused before any sample
+    code, err = collect_with(tmp_path / "s2", "--exclude-gauge", "3", "--samples", "20")
+    assert code == 0 and "left out: 3" in err, err
+    assert json.loads((tmp_path / "s2" / "session.json").read_text())["excluded_gauges"] == [3]
+    assert len(Session.open(tmp_path / "s2").counts) >= 20  # the open channel does not make samples bad
+    assert main(["commission", "adapt", "--session", str(tmp_path / "s2")]) == 0
+    model = load_model(tmp_path / "s2" / "model")
+    assert model.card["excluded_gauges"] == [3] and model.excluded == (3,)
+    counts = np.array(Session.open(tmp_path / "s2").counts[:10])
+    garbage = counts.copy()
+    garbage[:, 3] += 3e6  # whatever the broken channel reads, the shape is the same
+    np.testing.assert_allclose(model.predict(model.normalise(garbage)), model.predict(model.normalise(counts)))
+
+
+def test_the_gauge_check_flags_a_gauge_that_fails_while_collecting_and_spares_one_left_out(tmp_path):
+    from shapesense.calibration.gauge_check import GaugeCheck, GaugeCheckError
+    from shapesense.sim.gauge_faults import GaugeFault
+    from shapesense.sim.virtual_device import Faults
+
+    stuck = Faults(gauges=[GaugeFault("stuck", 2, 1.5, 2e6), GaugeFault("noise", 5, 0.0, 3e4)])
+    check, spared = GaugeCheck(), GaugeCheck(excluded=(2, 5))
+    with VirtualPatch(tmp_path / "tty", seed=SEED, faults=stuck) as patch:
+        recorder = StrainRecorder(str(tmp_path / "tty")).start()
+        recorder.samples.check = check
+        time.sleep(max(0.0, 3.2 - (time.monotonic() - patch._t0)))
+        recorder.samples.check = spared
+        time.sleep(1.0)
+        recorder.stop()
+    assert set(check.failures) == {2, 5} and check.failures[2][0] == "stuck" and check.failures[5][0] == "noisy"
+    assert 0.0 < check.failures[2][1] - patch._t0 - 1.5 < 1.2  # flagged within about a second
+    with pytest.raises(GaugeCheckError, match="gauge 2 is stuck.*--exclude-gauge 2 --exclude-gauge 5"):
+        check.raise_if_failing()
+    spared.raise_if_failing()  # the same failures, left out: no error
+    assert spared.frames > 50 and "left out: 2, 5" in spared.summary()
+
+
+def test_a_gauge_failure_drops_the_unsaved_samples_since_it_began(tmp_path):
+    session = Session.open(tmp_path / "s")
+    for i in range(60):  # 50 saved as a chunk, 10 not yet
+        session.add(np.zeros(6), np.zeros((20, 3)), float(i))
+    assert session.saved == 50
+    assert session.discard_since(55.0) == 5 and session.times[-1] == 54.0
+    assert session.discard_since(10.0) == 5 and len(session.counts) == 50  # saved samples are kept
