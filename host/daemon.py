@@ -238,11 +238,7 @@ class Daemon:
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
-        used = tuple(state == "ok" and c not in model.excluded for c, state in enumerate(self.health.states))
-        used_json = ALL_USED
-        if not all(used) and model.imputer is not None:  # leave the failing gauges out (host/imputation.py)
-            inputs = model.imputer.fill(inputs, used)
-            used_json = json.dumps([c for c, u in enumerate(used) if u], separators=(",", ":"))
+        used_json = self._leave_out(model, inputs)
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
@@ -268,6 +264,17 @@ class Daemon:
         self.shapes_published += len(lines)
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._publish_lines, lines)
+
+    def _leave_out(self, model, inputs: np.ndarray) -> str:
+        """Fills, in place, the inputs (B, 6) of the channels the model should not use (host/imputation.py):
+        a failing gauge (health not ok) and one excluded at commissioning; returns `inputs_used` as JSON.
+        A clipped reading (a frame's saturated bit) is kept: on the twin, leaving it out is 1.3-11x worse
+        (the model was trained on clipped readings too; `shapesense bench --only degraded_inference`)."""
+        used = tuple(state == "ok" and c not in model.excluded for c, state in enumerate(self.health.states))
+        if all(used) or model.imputer is None:
+            return ALL_USED
+        inputs[:] = model.imputer.fill(inputs, used)
+        return json.dumps([c for c, u in enumerate(used) if u], separators=(",", ":"))
 
     def _update_health(self, model, samples: list[p.Sample], counts: np.ndarray, now: float) -> str:
         """Gauge health after this batch (host/gauge_health.py) as SHAPE's JSON list; a DEVICE `health` event

@@ -63,6 +63,13 @@ def patch_table(params, workdir: Path) -> dict:
             "mean_fill_mm": round(_err(model.predict(mean_fill), test.points_mm), 4),
         }
         row["one" if len(missing) == 1 else "two"][",".join(map(str, missing))] = entry
+    clipped = (test.strain_counts >= 0x7FFFFF) | (test.strain_counts <= -0x800000)  # (B, 6) at the ADC's limit
+    rows = np.flatnonzero(clipped.any(1))
+    row["clipped"] = {"samples": int(len(rows))}
+    if len(rows):  # the daemon leaves a clipped reading out (its saturated bit): with it and without
+        left_out = np.stack([imputer.fill(inputs[i : i + 1], tuple(~clipped[i]))[0] for i in rows])
+        row["clipped"]["used_mm"] = round(_err(model.predict(inputs[rows]), test.points_mm[rows]), 4)
+        row["clipped"]["left_out_mm"] = round(_err(model.predict(left_out), test.points_mm[rows]), 4)
     row["worst_one_ratio"] = max(e["ratio"] for e in row["one"].values())
     row["worst_two_ratio"] = max(e["ratio"] for e in row["two"].values())
     return row
@@ -96,5 +103,12 @@ def summary(result: dict) -> str:
             f"{r['array_id']:>5}  {r['six_mm']:.3f} mm   {ones}   {pair}: {worst['ratio']:.2f}×"
             f"   (mean fill: up to {mean_fill:.2f}×)"
         )
+    for r in result["patches"]:
+        c = r["clipped"]
+        if c["samples"]:
+            lines.append(
+                f"{r['array_id']}: {c['samples']} samples with a clipped gauge: {c['used_mm']:.3f} mm using it,"
+                f" {c['left_out_mm']:.3f} mm leaving it out"
+            )
     lines.append(f"worst one-left-out ratio {result['worst_one_ratio']:.2f}× (target ≤ {result['target_one_ratio']}×)")
     return "\n".join(lines)
