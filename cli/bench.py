@@ -24,6 +24,7 @@ BENCHMARKS = {
     "gauge_health": "shapesense.sim.health_bench",
     "collect_soak": "shapesense.calibration.collect_soak_bench",
     "degraded_inference": "shapesense.models.degraded_bench",
+    "view": "shapesense.view.view_bench",
 }
 
 

@@ -2,7 +2,8 @@
 
 Source: the twin's virtual patch (default) or the real firmware in simavr fed by the twin (`--source
 firmware`). The daemon runs as a real `shapesense run` process on a pty and a Unix socket in a temporary
-folder; this process is the client. `--png FILE` also draws the latest surface as an image.
+folder; this process is the client. `--png FILE` also draws the latest surface as an image; the live 3-D
+view (`shapesense view`, view/README.md) is served too, on `--view` (127.0.0.1:8765), and its URL printed.
 """
 
 from __future__ import annotations
@@ -29,6 +30,33 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--array", default="a", help="the twin's sensor array: a, b, c or d")
     parser.add_argument("--png", type=Path, help="also draw the live surface into this PNG (every 0.5 s)")
     parser.add_argument("--model", type=Path, help="model directory (default: the shipped base model)")
+    parser.add_argument(
+        "--view",
+        default="127.0.0.1:8765",
+        help="also serve the live 3-D view (`shapesense view`) here, HOST:PORT; 'off' for none",
+    )
+
+
+def spawn_view(sock: Path, http: str) -> tuple[subprocess.Popen | None, str]:
+    """Starts `shapesense view` on the demo's daemon; (process, its URL), or (None, why not)."""
+    import threading
+
+    process = subprocess.Popen(
+        [sys.executable, "-m", "shapesense.main", "view", "--socket", str(sock), "--http", http],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    first: list[str] = []
+    reader = threading.Thread(target=lambda: first.append(process.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout=15)
+    line = first[0].strip() if first else ""
+    if line.startswith("view: "):
+        threading.Thread(target=process.stdout.read, daemon=True).start()  # keep its pipe drained
+        return process, line.split()[1]
+    process.kill()
+    return None, line or "it did not start within 15 s"
 
 
 def text_view(shape: dict) -> str:
@@ -108,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
             patch.stop()
             print(f"error: {exc}", file=sys.stderr)
             return 2
+        view = None
+        if args.view != "off":
+            view, url = spawn_view(sock, args.view)
+            print(f"live 3-D view: {url}" if view else f"(no live 3-D view: {url})", flush=True)
         try:
             start = last_view = time.monotonic()
             with ShapeClient(sock, reconnect=False, timeout=5) as client:
@@ -144,6 +176,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"error: lost the daemon: {exc}", file=sys.stderr)
             return 2
         finally:
+            if view is not None:
+                view.terminate()
+                try:
+                    view.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    view.kill()
             daemon.send_signal(signal.SIGTERM)
             try:
                 daemon.wait(timeout=10)

@@ -51,9 +51,37 @@ def test_protocol_command_decodes_a_capture(tmp_path, capsys):
 
 
 def test_demo_runs_patch_daemon_and_client_and_stops(capsys, tmp_path):
+    import json
+    import socket
+    import threading
+    import time
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    seen: dict = {}
+
+    def fetch_view() -> None:  # the live 3-D view the demo serves, fetched while it runs
+        for _ in range(60):
+            try:
+                seen["page"] = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1).read().decode()
+                seen["status"] = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/status").read())
+                if seen["status"]["shapes_forwarded"] > 10:
+                    return
+            except OSError:
+                pass
+            time.sleep(0.1)
+
+    fetcher = threading.Thread(target=fetch_view, daemon=True)
+    fetcher.start()
     png = tmp_path / "shape.png"
-    assert main(["demo", "--seconds", "2.5", "--png", str(png)]) == 0
+    assert main(["demo", "--seconds", "3", "--png", str(png), "--view", f"127.0.0.1:{port}"]) == 0
+    fetcher.join(timeout=5)
     out = capsys.readouterr().out
+    assert f"live 3-D view: http://127.0.0.1:{port}/" in out
+    assert "<canvas" in seen["page"] or "view.js" in seen["page"]
+    assert seen["status"]["daemon"] == "connected" and seen["status"]["shapes_forwarded"] > 10
     assert "patch demo-a: shapes from model base-" in out and "z in mm:" in out
     shapes = int(out.strip().splitlines()[-1].split()[1])
     assert shapes > 100  # 80 shapes/s through the daemon

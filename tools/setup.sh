@@ -5,7 +5,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # The one list of Debian packages the project needs (DEVELOPERS.md repeats it for people).
-APT_PACKAGES=(gcc-avr avr-libc binutils-avr arduino-core-avr simavr libsimavr-dev libelf-dev avrdude nlohmann-json3-dev)
+APT_PACKAGES=(gcc-avr avr-libc binutils-avr arduino-core-avr simavr libsimavr-dev libelf-dev avrdude nlohmann-json3-dev
+    chromium chromium-driver)  # the last two: the browser view's real-browser test (node and npm: tools/build_view.sh)
 
 missing=()
 installed=$(dpkg-query -W -f='${db:Status-Status} ${Package}\n' "${APT_PACKAGES[@]}" 2>/dev/null || true)
@@ -34,9 +35,10 @@ fi
 want=$(sha256sum pyproject.toml | cut -c1-16)
 stamp=.venv/.shapesense-setup
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-    echo "setup: installing shapesense with [train,dev] into .venv"
+    echo "setup: installing shapesense with [train,dev,view] into .venv"
     .venv/bin/python -m pip install -q --upgrade "pip>=24"
-    .venv/bin/python -m pip install -q -e '.[train,dev]'
+    .venv/bin/python -m pip install -q -e '.[train,dev,view]'
     echo "$want" >"$stamp"
 fi
+bash tools/build_view.sh
 echo "setup: ok"
