@@ -25,7 +25,8 @@ import math
 from collections import Counter
 
 import numpy as np
-from shapesense.calibration.ground_truth import SPACING_MM, design_points
+from shapesense.calibration.ground_truth import design_points
+from shapesense.host.point_grid import COLUMNS, CORNERS, ROWS, SPACING_MM
 
 FAMILIES = ("bend_long", "bend_short", "diagonal", "twist", "corner", "multi_corner", "fold", "combined")
 ASKED = FAMILIES[:6]  # the paper's families; folds and combinations are ambiguous by shape alone
@@ -43,13 +44,11 @@ READ_SCALE = {  # grid-read peak curvature / true level-5 curvature, per family 
 }
 FLAT_MM = 0.1  # peak deviation from the fitted plane below this: flat
 LOCAL_RESIDUAL = 0.3  # rms residual of the quadratic fit / rms deviation from the plane
-CORNERS = (0, 3, 16, 19)  # points 1, 4, 17, 20
-_COLS, _ROWS = 5, 4
 
 
 def _grid(z: np.ndarray) -> np.ndarray:
     """z (20,) in the dataset numbering -> (5 columns, 4 rows)."""
-    return z.reshape(_COLS, _ROWS)
+    return z.reshape(COLUMNS, ROWS)
 
 
 def peak_curvature(points: np.ndarray) -> float:

@@ -24,17 +24,15 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from shapesense.host import point_grid
+from shapesense.host.point_grid import ORIGIN
 
 PATTERN = (5, 4)  # inner corners: 5 along the 65 mm side, 4 along the 53 mm side
-SPACING_MM = 12.0
-ORIGIN = 10  # point 11, 0-based
 
 
 def design_points() -> np.ndarray:
     """The flat patch's 20 points in the dataset numbering, relative to point 11 (mm): (20, 3)."""
-    k = np.arange(20)
-    pts = np.stack([(k // 4 - 2) * SPACING_MM, (k % 4 - 1.5) * SPACING_MM, np.zeros(20)], axis=1)
-    return pts - pts[ORIGIN]
+    return point_grid.flat_points()
 
 
 def _opencv_to_dataset() -> np.ndarray:

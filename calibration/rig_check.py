@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapesense.calibration import stereo
-from shapesense.calibration.ground_truth import SPACING_MM
+from shapesense.host.point_grid import SPACING_MM
 
 MAX_SPACING_ERROR = 0.02  # 2 % of the 12 mm spacing
 MAX_FLATNESS_MM = 0.3

@@ -17,6 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from shapesense.host import point_grid
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Adds the subcommand's arguments."""
@@ -63,8 +65,8 @@ def text_view(shape: dict) -> str:
     """The 4 × 5 grid of z values (mm), as the patch lies: columns left to right, rows top to bottom."""
     z = [p[2] for p in shape["points"]]
     rows = []
-    for row in range(4):
-        rows.append("  ".join(f"{z[col * 4 + row]:+6.2f}" for col in range(5)))
+    for row in range(point_grid.ROWS):
+        rows.append("  ".join(f"{z[point_grid.index(col, row)]:+6.2f}" for col in range(point_grid.COLUMNS)))
     return "\n".join(rows)
 
 
@@ -80,9 +82,9 @@ def draw_png(shape: dict, path: Path) -> None:
     def project(p: np.ndarray) -> tuple[int, int]:
         return int(320 + scale * (p[0] + 0.45 * p[1])), int(260 - scale * (0.45 * p[1] + 2.0 * p[2]))
 
-    for col in range(5):
-        for row in range(4):
-            k = col * 4 + row
+    for col in range(point_grid.COLUMNS):
+        for row in range(point_grid.ROWS):
+            k = point_grid.index(col, row)
             for other in ([k + 4] if col < 4 else []) + ([k + 1] if row < 3 else []):
                 cv2.line(image, project(pts[k]), project(pts[other]), (90, 90, 90), 2, cv2.LINE_AA)
     span = max(1.0, float(np.abs(pts[:, 2]).max()))

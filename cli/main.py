@@ -18,11 +18,11 @@ from shapesense import __version__
 COMMANDS: dict[str, tuple[str, str]] = {
     "protocol": (
         "shapesense.host.protocol_cli",
-        "decode a captured byte stream or regenerate protocol files",
+        "decode a captured byte stream (tools/ generates the protocol files: firmware/PROTOCOL.md)",
     ),
     "firmware": ("shapesense.sim.firmware_cli", "run the real firmware in the simavr AVR simulator"),
     "sim": ("shapesense.sim.sim_cli", "the digital twin: simulated datasets and sensor arrays"),
-    "demo": ("shapesense.demo", "the firmware in simavr, read live over a pty"),
+    "demo": ("shapesense.demo", "a virtual patch (or the firmware in simavr), the daemon, text and 3-D views"),
     "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),
     "run": ("shapesense.host.run_cli", "the daemon: read the patch, run its model, serve shapes on a socket"),
     "watch": ("shapesense.host.watch_cli", "print the shapes a running daemon serves"),

@@ -237,7 +237,7 @@ class Daemon:
         degraded = health_json != ALL_OK
         self._collect_tare(counts)
         started = time.perf_counter()
-        inputs = model.normalise(counts, self.tare if self.tare is not None else model.card_tare)
+        inputs = model.normalise(counts, model.tare_in_use(self.tare))
         used_json = self._leave_out(model, inputs)
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
@@ -280,7 +280,7 @@ class Daemon:
         """Gauge health after this batch (host/gauge_health.py) as SHAPE's JSON list; a DEVICE `health` event
         when a channel's state changes."""
         # this patch's noise (its commissioning's, when the card has it) and the tare in use
-        self.health.set_limits(model.card.get("noise_counts"), self.tare if self.tare is not None else model.card_tare)
+        self.health.set_limits(model.card.get("noise_counts"), model.tare_in_use(self.tare))
         before = list(self.health.states)
         states = self.health.update(counts, [s.timeout_mask for s in samples], [s.saturated_mask for s in samples], now)
         if states != before:

@@ -11,7 +11,10 @@ One state per channel, the first that applies, in this order (time to detect in 
   up to 4·10⁶ counts) for up to 2.2 s in 10 minutes, with the others at least 410 000 counts from their
   tares [0.5 s near flat, else 3 s];
 - `stuck`: the same count for 0.5 s while another channel changed (a latched bridge, a frozen chip) [0.5 s];
-  or, over 3 s, a range within 10 σ of its noise while two others moved by more than 200 σ (a lost bond) [3 s];
+  or, over 3 s, a range within 10 σ of its noise while two others moved by more than 200 σ, when it had
+  itself moved that much within the last 30 s (a lost bond: a gauge that followed the patch and stopped;
+  without that memory a patch held flat and then bent one way, which barely strains one gauge, was
+  flagged) [3 s];
 - `noisy`: its noise over the last 0.5 s above 6× its commissioning noise plus a quarter of its median
   frame-to-frame step, and 4× the others' ratio [0.5 s]. The step term is for the HX711s' own clocks:
   each converts at its own moment within the frame, so a moving channel carries timing noise of about
@@ -44,6 +47,7 @@ LONG_WINDOW_S = 5.0
 NOISY_FACTOR, NOISY_RELATIVE, NOISY_STEP_FRACTION = 6.0, 4.0, 0.25
 REST_BAND_COUNTS, DRIFT_LIMIT_COUNTS = 5_000.0, 20_000.0
 LOST_WINDOW_S, LOST_RANGE_SIGMAS, MOVED_SIGMAS = 3.0, 10.0, 200.0
+LOST_MEMORY_S = 30.0  # a lost bond is a gauge that moved (200 σ over 3 s) within this long and stopped
 SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 3.0, 20.0
 SATURATED_FLAT_S, FLAT_COUNTS = 0.5, 150_000.0
 WINDOW_CHECK_S = 0.1
@@ -76,6 +80,7 @@ class GaugeHealth:
         self._window_states = ["ok"] * CHANNELS
         self._lost = np.zeros(CHANNELS, bool)  # the lost-bond check's verdict, refreshed every 0.5 s
         self._moved = np.zeros(CHANNELS, bool)  # channels that moved by more than 20 σ in the last 0.5 s
+        self._last_big_move = np.full(CHANNELS, -np.inf)  # when each last spanned 200 σ over the lost window
         self._next_window_check = self._next_lost_check = -np.inf
         self.states = ["ok"] * CHANNELS
 
@@ -163,9 +168,11 @@ class GaugeHealth:
                 if now - times[0] <= LOST_WINDOW_S * 1.5:  # no long gap inside
                     spread = np.subtract(*np.percentile(window, [95, 5], axis=0))  # (6,)
                     sigmas = spread / np.maximum(self.noise, 1.0)
+                    self._last_big_move[sigmas > MOVED_SIGMAS] = now
                     for c in range(CHANNELS):
                         moved = (np.delete(sigmas, c) > MOVED_SIGMAS).sum() >= 2
-                        self._lost[c] = sigmas[c] < LOST_RANGE_SIGMAS and moved
+                        used_to_move = now - self._last_big_move[c] <= LOST_MEMORY_S
+                        self._lost[c] = sigmas[c] < LOST_RANGE_SIGMAS and moved and used_to_move
         for c in np.flatnonzero(self._lost):
             states[c] = "stuck"
         if self.tare is not None:

@@ -44,6 +44,11 @@ class LoadedModel:
         """The card's model id."""
         return str(self.card.get("model_id", self.path.name))
 
+    def tare_in_use(self, stored: np.ndarray | None) -> np.ndarray | None:
+        """The tare to apply: a stored TARE of the patch, else the card's `tare_counts`, else none (the one
+        definition of the fallback)."""
+        return stored if stored is not None else self.card_tare
+
     def normalise(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
         """Counts (B, 6) -> model input (B, 6) float32, tared when a tare reading is given; the card's
         excluded gauges filled from the others."""

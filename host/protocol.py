@@ -144,11 +144,6 @@ def start_command() -> Command:
     return Command(pc.CMD_START)
 
 
-def stop_command() -> Command:
-    """CMD_STOP: stop streaming samples."""
-    return Command(pc.CMD_STOP)
-
-
 PATCH_ID_CHARACTERS = frozenset(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789._-")
 
 

@@ -5,8 +5,9 @@ Layout (written by the calibration tool, atomically: files are replaced by renam
     REGISTRY/<patch_id>/model.onnx   the patch's model (card embedded; card.json next to it)
     BASE                             the base model (a model directory or .onnx file)
 
-`ModelRegistry.current()` returns the model for the connected patch; `poll()` notices a replaced or new
-file and reloads it; a broken file is reported and the previous model keeps serving.
+`ModelRegistry.select(patch_id)` chooses the connected patch's model (its own, else the base) and
+`.model` is the one serving; `poll()` notices a replaced or new file and reloads it; a broken file is
+reported and the previous model keeps serving.
 """
 
 from __future__ import annotations

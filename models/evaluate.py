@@ -8,14 +8,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from shapesense.host.point_grid import as_grid
 from shapesense.models.dataset import Dataset
-
-ROWS, COLUMNS = 4, 5
 
 
 def curvature_metric(points: np.ndarray) -> np.ndarray:
     """Per shape, the larger of max|C_x| and max|C_y| over interior nodes (the paper's shape metric): (B,)."""
-    grid = points.reshape(len(points), COLUMNS, ROWS, 3)
+    grid = as_grid(points)  # (B, 5 columns, 4 rows, 3)
     cx = np.linalg.norm(grid[:, 2:] - 2 * grid[:, 1:-1] + grid[:, :-2], axis=-1)[:, :, 1:-1]
     cy = np.linalg.norm(grid[:, :, 2:] - 2 * grid[:, :, 1:-1] + grid[:, :, :-2], axis=-1)[:, 1:-1]
     return np.maximum(cx.reshape(len(points), -1).max(1), cy.reshape(len(points), -1).max(1))
@@ -57,7 +56,7 @@ class OnnxModel:
 
     def normalise(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
         """Counts (B, 6) -> the model's input (B, 6) float32, tared as the daemon does (else the card's tare)."""
-        return self.model.normalise(counts, tare if tare is not None else self.model.card_tare)
+        return self.model.normalise(counts, self.model.tare_in_use(tare))
 
     def predict(self, counts: np.ndarray, tare: np.ndarray | None = None) -> np.ndarray:
         """Counts (B, 6) -> points (B, 20, 3) mm."""

@@ -4,10 +4,12 @@ One readable file, nanoGPT style; ModelConfig holds plain values. Shapes: B batc
 nodes, D = d_model. Input: normalised strains (B, S), see models/MODEL.md; output: points in mm relative to
 point 11 (B, N, 3).
 
-Sensors are tokens: each reading scales a learned 128-d direction and adds a learned per-sensor embedding,
-so attention can relate specific gauges (cross-talk, placement) and the decoder's adaptation sees a latent
-that keeps each gauge's identity. The alternative (one 6-vector → one token) leaves attention nothing to
-attend over.
+The encoder's input, by default (`sensor_tokens=False`, the paper's setting and the shipped base), is one
+token: Linear(6, D) of the six readings, so the Transformer's attention has a single token to attend over
+and acts as a deep MLP; the recalibration inner loop of meta-learning (models/meta.py) and the fast
+inference form (models/export.py) rely on it. `sensor_tokens=True` makes each reading a token instead (it
+scales a learned D-dimensional direction plus a per-sensor embedding), so attention can relate specific
+gauges; it is kept as an option, not the default.
 """
 
 from __future__ import annotations
@@ -16,10 +18,11 @@ import math
 from dataclasses import asdict, dataclass
 
 import torch
+from shapesense.host import point_grid
 from torch import nn
 from torch.nn import functional as F
 
-GRID_ROWS, GRID_COLUMNS = 4, 5  # points numbered column by column, 4 per column (models/DATASET.md)
+GRID_ROWS, GRID_COLUMNS = point_grid.ROWS, point_grid.COLUMNS  # column by column, 4 per column (host/point_grid.py)
 
 
 @dataclass

@@ -237,10 +237,6 @@ class SimulatedBoard:
         """Sets the six values the emulated HX711s will convert next."""
         self._send("V " + " ".join(str(int(c)) for c in counts))
 
-    def set_chip_dead(self, chip: int, dead: bool = True) -> None:
-        """Makes one emulated HX711 stop (or resume) answering."""
-        self._send(f"{'DEAD' if dead else 'ALIVE'} {chip}")
-
     def reset(self) -> None:
         """Pulses the board's reset line (as opening the port does on an Arduino)."""
         self._send("RESET")

@@ -31,6 +31,7 @@ EXPECTED = {  # what each kind should be reported as
 VALUES = {"noise": 3000.0, "drift": 40_000.0, "intermittent": 3.0, "bond_loss": 0.5}
 
 
+REST_S = 9.0  # the rest-then-motion runs: held flat this long
 CLOCK_SPREAD = 0.02  # the HX711s' conversion rates, ± (relative, 1 σ): each chip runs on its own clock
 
 
@@ -102,6 +103,20 @@ def run_benchmark(quick: bool = False) -> dict:
     t, x, to, sat = frames(clean_s, 7, [])
     clean = replay(t, x, to, sat, tare)
     update_us = _update_cost_us(x[:4000], tare)
+    # the patch held flat, then moving (a session's start, a wearer who sits still): seeds x arrays
+    after_rest = {}
+    for array_id in "ac":
+        for seed in range(3 if quick else 6):
+            t, x2, to2, sat2 = frames(REST_S + 7.0, seed, [], array_id=array_id, rest_s=REST_S)
+            states = replay(t, x2, to2, sat2, np.asarray(builtin_array(array_id).offset_counts, np.float64))
+            bad = states != "ok"
+            if bad.any():
+                after_rest[f"{array_id}/{seed}"] = {
+                    "frames": int(bad.any(axis=1).sum()),
+                    "first_s_after_rest": round(float(t[np.flatnonzero(bad.any(axis=1))[0]] - REST_S), 3),
+                    "states": sorted({str(v) for v in states[bad]}),
+                    "channels": sorted({int(c) for c in np.argwhere(bad)[:, 1]}),
+                }
     flagged = clean != "ok"
     detected = [v for row in table.values() for v in row.values()]
     return {
@@ -113,6 +128,8 @@ def run_benchmark(quick: bool = False) -> dict:
         "fault_free_flagged_frames": int(flagged.any(axis=1).sum()),
         "fault_free_flags_by_state": {s: int((clean == s).sum()) for s in np.unique(clean[flagged])},
         "update_us_per_frame_median": update_us,
+        "rest_then_motion_runs": 2 * (3 if quick else 6),
+        "rest_then_motion_flags": after_rest,
     }
 
 
@@ -139,5 +156,13 @@ def summary(result: dict) -> str:
         f"{result['false_flag_frames_in_fault_runs']}; fault-free {result['fault_free_s']:.0f} s: "
         f"{result['fault_free_flagged_frames']} flagged frames {result['fault_free_flags_by_state']}; "
         f"{result['update_us_per_frame_median']} µs per frame (median)"
+    )
+    flags = result.get("rest_then_motion_flags", {})
+    lines.append(
+        f"rest then motion: {len(flags)} of {result.get('rest_then_motion_runs')} fault-free runs flagged"
+        + "".join(
+            f"; {k}: {v['states']} on {v['channels']} from {v['first_s_after_rest']} s, {v['frames']} frames"
+            for k, v in flags.items()
+        )
     )
     return "\n".join(lines)

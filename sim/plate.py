@@ -13,14 +13,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from shapesense.host import point_grid
 
 PLATE_LENGTH_MM = 65.0  # s extent
 PLATE_WIDTH_MM = 53.0  # t extent
 PLATE_THICKNESS_MM = 0.6
-GRID_COLUMNS = 5  # along s
-GRID_ROWS = 4  # along t
-GRID_SPACING_MM = 12.0
-ORIGIN_POINT = 11  # 1-based number of the point all coordinates are relative to
+GRID_COLUMNS = point_grid.COLUMNS  # along s (the numbering: host/point_grid.py)
+GRID_ROWS = point_grid.ROWS  # along t
+GRID_SPACING_MM = point_grid.SPACING_MM
+ORIGIN_POINT = point_grid.ORIGIN + 1  # 1-based number of the point all coordinates are relative to
 
 FAMILIES = ("bend_long", "bend_short", "corner", "multi_corner", "diagonal", "twist", "fold", "combined")
 LEVELS = 5  # graded bending levels, as on the paper's bending platform
@@ -32,7 +33,7 @@ def feature_points_flat() -> np.ndarray:
     s = (np.arange(GRID_COLUMNS) - (GRID_COLUMNS - 1) / 2) * GRID_SPACING_MM
     t = (np.arange(GRID_ROWS) - (GRID_ROWS - 1) / 2) * GRID_SPACING_MM
     # point k (0-based) is column k // 4, row k % 4: point 11 is column 2 (centre), row 2 (just off centre)
-    return np.array([[s[k // GRID_ROWS], t[k % GRID_ROWS]] for k in range(GRID_COLUMNS * GRID_ROWS)])
+    return np.array([[s[k // GRID_ROWS], t[k % GRID_ROWS]] for k in range(point_grid.POINTS)])
 
 
 @dataclass(frozen=True)

@@ -241,10 +241,3 @@ def render_pair(
     right = render_view(rig.right, board, mesh, pose, look, rng, seed + 1)
     corners = pose.apply(surface.points(board.corner_positions()))
     return StereoShot(left, right, corners, rig.left.project(corners), rig.right.project(corners))
-
-
-def patch_corner_order() -> np.ndarray:
-    """Index into the 20 feature points (0-based) of each of PATCH_BOARD's corners in OpenCV's order."""
-    flat = plate.feature_points_flat()
-    order = [int(np.argmin(np.linalg.norm(flat - st, axis=1))) for st in PATCH_BOARD.corner_positions()]
-    return np.array(order)

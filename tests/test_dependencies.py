@@ -1,0 +1,52 @@
+"""The packages' dependency direction (README "Layout"), checked on every module's imports."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+# package folder -> the project packages its modules may import (besides its own)
+ALLOWED = {
+    "host": set(),  # the daemon: numpy, pyserial, onnxruntime; nothing of the project above it
+    "view": {"host"},  # a client of the daemon
+    "models": {"host"},
+    "calibration": {"host", "models"},
+    "sim": {"host", "models"},  # the twin speaks the wire protocol and writes the dataset format
+    "cli": {"host", "models", "calibration", "sim", "view"},
+}
+# benchmarks wire the twin to the product: they may import any package
+BENCH_SUFFIX = "_bench.py"
+HEAVY_FOR_HOST = {"torch", "cv2", "matplotlib", "aiohttp"}
+
+
+def _imports(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+    return names
+
+
+def test_every_package_imports_only_the_layers_below_it():
+    wrong = []
+    for folder, allowed in ALLOWED.items():
+        for path in sorted((ROOT / folder).glob("*.py")):
+            if path.name.endswith(BENCH_SUFFIX):
+                continue
+            for name in _imports(path):
+                parts = name.split(".")
+                if parts[0] == "shapesense" and len(parts) > 1 and parts[1] in ALLOWED:
+                    if parts[1] != folder and parts[1] not in allowed:
+                        wrong.append(f"{folder}/{path.name} imports {name}")
+                if folder == "host" and parts[0] in HEAVY_FOR_HOST:
+                    wrong.append(f"host/{path.name} imports {name}")
+    assert not wrong, wrong
+
+
+def test_the_check_sees_a_wrong_import(tmp_path):
+    bad = tmp_path / "x.py"
+    bad.write_text("from shapesense.models.bundle import save\nimport torch\n")
+    assert {"shapesense.models.bundle", "torch"} <= _imports(bad)
