@@ -244,9 +244,8 @@ class VirtualPatch:
             if counts[c] in (0x7FFFFF, -0x800000) and not timeout >> c & 1:
                 saturated |= 1 << c
         fresh = 0x3F & ~timeout
-        sample = p.Sample(
-            self.sequence & 0xFFFF, self._mcu_us(), tuple(int(v) for v in counts), fresh, timeout, saturated
-        )
+        mcu_us = int(t_s * 1e6) & 0xFFFFFFFF  # the board timestamps a sample when it takes it
+        sample = p.Sample(self.sequence & 0xFFFF, mcu_us, tuple(int(v) for v in counts), fresh, timeout, saturated)
         self.sent.append(SentSample(sample.sequence, sample.readings, plate.feature_points(deformation)))
         self.sequence += 1
         return p.encode_frame(sample)
@@ -301,9 +300,12 @@ class VirtualPatch:
                 next_garbage = now + self.faults.garbage_every_s
                 self._send(bytes(self._rng.integers(1, 256, self.faults.garbage_bytes, dtype=np.uint8)))
             if now >= next_sample:
+                # the sample is taken on the board's clock at its tick, however late this thread gets to it
+                # (a starved host thread must not add timing noise the firmware would not have)
+                tick = max(next_sample, now - period)
                 next_sample = max(next_sample + period, now - period)  # keep the rate; no bursts after a stall
                 if self.streaming:
-                    intact = self._send(self._sample(now - self._t0))
+                    intact = self._send(self._sample(tick - self._t0))
                     if self.sent:
                         self.sent[-1] = dataclasses.replace(
                             self.sent[-1], sent_monotonic=time.monotonic(), intact=intact
