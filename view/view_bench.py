@@ -18,16 +18,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from shapesense.sim.daemon_bench import _proc_cpu_s
 
 BASE = Path(__file__).resolve().parents[1] / "models" / "base"
 WINDOW_S = 10.0
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    import os
-
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _free_port() -> int:
@@ -38,14 +32,14 @@ def _free_port() -> int:
 
 def _window(processes: dict[str, int], seconds: float, during=None) -> dict:
     """CPU % of a core of each process over `seconds` (calling during() every 0.1 s, if given)."""
-    before = {k: _cpu_s(pid) for k, pid in processes.items()}
+    before = {k: _proc_cpu_s(pid) for k, pid in processes.items()}
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
         if during:
             during()
         time.sleep(0.1)
     elapsed = time.monotonic() - t0
-    return {k: round(100 * (_cpu_s(pid) - before[k]) / elapsed, 2) for k, pid in processes.items()}
+    return {k: round(100 * (_proc_cpu_s(pid) - before[k]) / elapsed, 2) for k, pid in processes.items()}
 
 
 def run_benchmark(quick: bool = False) -> dict:
