@@ -5,20 +5,24 @@ One state per channel, the first that applies, in this order (time to detect in 
 - `open`: the firmware timed the chip out (timeout bit): dead, unplugged, a broken lead [25 ms, the
   firmware's 2 periods];
 - `intermittent`: 2 or more open spells in the last 5 s; it stays until 5 s pass without one [the second];
-- `saturated`: at the ADC's limit (a short) for 0.5 s while every other channel is within 150 000 counts
-  of its tare (the patch near flat: nothing should clip), or for 3 s while two other channels moved by
-  more than 20 σ over the last 0.5 s. A strong bend clips a gauge too: on the twin's array c (offsets of
-  up to 4·10⁶ counts) for up to 2.2 s in 10 minutes, with the others at least 410 000 counts from their
-  tares [0.5 s near flat, else 3 s];
+- `saturated`: at the ADC's limit (a short) for 0.1 s after jumping there from further than any motion
+  carries a reading in a frame (4× the channel's largest step over the last 5 s, and 200 000 counts);
+  else for 0.5 s while every other channel is within 150 000 counts of its tare (the patch near flat:
+  nothing should clip), or for 3 s while two other channels moved by more than 20 σ over the last 0.5 s.
+  A strong bend clips a gauge too, but it gets there in steps: on the twin's array c (offsets of up to
+  4·10⁶ counts) for up to 2.2 s in 10 minutes, reaching the limit from 300–24 000 counts below it, with
+  the others at least 410 000 counts from their tares [0.1 s after a jump, 0.5 s near flat, else 3 s];
 - `stuck`: the same count for 0.5 s while another channel changed (a latched bridge, a frozen chip) [0.5 s];
   or, over 3 s, a range within 10 σ of its noise while two others moved by more than 200 σ, when it had
   itself moved that much within the last 30 s (a lost bond: a gauge that followed the patch and stopped;
   without that memory a patch held flat and then bent one way, which barely strains one gauge, was
   flagged) [3 s];
-- `noisy`: its noise over the last 0.5 s above 6× its commissioning noise plus a quarter of its median
-  frame-to-frame step, and 4× the others' ratio [0.5 s]. The step term is for the HX711s' own clocks:
-  each converts at its own moment within the frame, so a moving channel carries timing noise of about
-  its step × (jitter / period) (a few ms of 12.5 ms), which a noise burst does not need to beat;
+- `noisy`: its noise over the last 0.5 s above 6× its commissioning noise plus 5 % of its median
+  frame-to-frame step, and 4× the others' ratio [0.3–0.85 s]. The step term is for the HX711s' own
+  clocks: each converts at its own moment within the frame, and a chip slower than the frames repeats
+  a reading now and then, so a moving channel carries timing noise that grows with its step (on the
+  twin's arrays a, c and d in motion: at most a quarter of this limit; a quarter of the step, the
+  earlier term, hid a 3 000-count burst on a fast-moving channel for over a second);
 - `drifting`: with the patch at rest (every other channel within 5 000 counts of its tare over 0.5 s),
   this one more than 20 000 counts from its tare [0.5 s at rest];
 - `ok`: none of these.
@@ -44,12 +48,13 @@ DEFAULT_NOISE_COUNTS = 150.0  # counts rms: an HX711 at 80/s reads about 50; the
 RATE_HZ = 80.0
 WINDOW_S = 0.5
 LONG_WINDOW_S = 5.0
-NOISY_FACTOR, NOISY_RELATIVE, NOISY_STEP_FRACTION = 6.0, 4.0, 0.25
+NOISY_FACTOR, NOISY_RELATIVE, NOISY_STEP_FRACTION = 6.0, 4.0, 0.05
 REST_BAND_COUNTS, DRIFT_LIMIT_COUNTS = 5_000.0, 20_000.0
 LOST_WINDOW_S, LOST_RANGE_SIGMAS, MOVED_SIGMAS = 3.0, 10.0, 200.0
 LOST_MEMORY_S = 30.0  # a lost bond is a gauge that moved (200 σ over 3 s) within this long and stopped
 SATURATED_HOLD_S, SATURATED_MOVED_SIGMAS = 3.0, 20.0
 SATURATED_FLAT_S, FLAT_COUNTS = 0.5, 150_000.0
+SATURATED_JUMP_S, JUMP_STEPS, JUMP_FLOOR_COUNTS = 0.1, 4.0, 200_000.0
 WINDOW_CHECK_S = 0.1
 LOST_CHECK_S = 0.5
 
@@ -74,6 +79,7 @@ class GaugeHealth:
         self._ring_times = np.zeros(self._size)
         self._count = 0  # frames seen since the reset
         self._saturated_since = np.full(CHANNELS, np.inf)
+        self._jumped = np.zeros(CHANNELS, bool)  # the clip spell began with a jump no motion makes (a short)
         self._open_starts: list[collections.deque[float]] = [collections.deque() for _ in range(CHANNELS)]
         self._was_open = np.zeros(CHANNELS, bool)
         self._last_change = np.full(CHANNELS, -np.inf)
@@ -108,6 +114,9 @@ class GaugeHealth:
             self._ring_times[self._count % self._size] = now
             self._count += 1
             is_saturated = (saturated >> bits & 1).astype(bool)
+            for c in np.flatnonzero(is_saturated & ~np.isfinite(self._saturated_since)):
+                self._jumped[c] = self._jumped_onto_the_rail(c)
+            self._jumped[~is_saturated] = False
             self._last_change[is_saturated] = now  # a clipped reading is constant too: that is `saturated`
             self._saturated_since[~is_saturated] = np.inf
             self._saturated_since[is_saturated] = np.minimum(self._saturated_since[is_saturated], now)
@@ -133,6 +142,8 @@ class GaugeHealth:
         if len(self._open_starts[c]) >= 2:
             return "intermittent"
         clipped_s = now - self._saturated_since[c]
+        if clipped_s >= SATURATED_JUMP_S and self._jumped[c]:
+            return "saturated"
         if clipped_s >= SATURATED_FLAT_S:
             if clipped_s >= SATURATED_HOLD_S and self._moved.sum() - self._moved[c] >= 2:
                 return "saturated"
@@ -142,6 +153,19 @@ class GaugeHealth:
         if not changed_lately[c] and changed_lately.sum() > 0:
             return "stuck"
         return self._window_states[c]
+
+    def _jumped_onto_the_rail(self, c: int) -> bool:
+        """Whether channel c's newest reading, the first of a clip spell, jumped there from further than
+        motion carries a reading in a frame: JUMP_STEPS × its largest step of the last 5 s, and at least
+        JUMP_FLOOR_COUNTS. A bend reaches the limit within one step of it (the twin's array c: 300 counts
+        to 24 000 from it in the frame before; steps up to 385 000 counts); a short jumps from anywhere."""
+        frames = min(self._count, self._size)
+        if frames < 3:
+            return False
+        history, _ = self._history(frames)  # the newest row is this frame's
+        previous = history[:-1, c]
+        largest_step = float(np.abs(np.diff(previous)).max())
+        return abs(history[-1, c] - previous[-1]) > max(JUMP_STEPS * largest_step, JUMP_FLOOR_COUNTS)
 
     def _window_checks(self, now: float) -> list[str]:
         """stuck (lost bond), noisy and drifting from the recent windows of counts."""

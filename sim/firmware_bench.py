@@ -1,4 +1,5 @@
-"""Firmware benchmark: flash/RAM use, worst PD_SCK high time, highest gap-free frame rate per backend."""
+"""Firmware benchmark: flash/RAM use, worst PD_SCK high time, highest gap-free frame rate per backend, and a
+10-simulated-minute soak with the six HX711 oscillators spread over ±5 % (no wrong value, no lost frame)."""
 
 from __future__ import annotations
 
@@ -6,11 +7,15 @@ import json
 import subprocess
 import time
 
+import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware_sim import FIRMWARE_DIR, Injection, build, run_for
+from shapesense.sim.firmware_sim import FIRMWARE_DIR, ChipFaults, Injection, build, run_for, start_run
 
 ANALOG_RATES_HZ = [500, 600, 650, 700, 725, 750, 800, 900, 1000]
+SOAK_CLOCK_SPREAD = [-0.05, 0.031, 0.048, -0.012, 0.017, -0.037]  # the chips' rates, relative (real ones: ±5 %)
+SOAK_PHASE_SEED = 7  # the chips' first conversions, uniform over one 80/s period
+SOAK_S = 600.0
 
 
 def _rate(samples: list[p.Sample]) -> float:
@@ -56,9 +61,38 @@ def analog(rate_hz: int, seconds: float) -> dict:
     }
 
 
+def start_soak(seconds: float):
+    """Starts the spread-oscillator soak in the background (it runs beside the other measurements)."""
+    phases = list(np.random.default_rng(SOAK_PHASE_SEED).uniform(0, 12_500, 6))
+    chips = ChipFaults(spread=SOAK_CLOCK_SPREAD, phase_us=phases)
+    return start_run(seconds + 0.5, injections=[Injection.command(0.2, p.start_command())], chips=chips)
+
+
+def soak_figures(running, seconds: float) -> dict:
+    """What the soak's stream shows: wrong values (a reading that is not its chip's next conversion),
+    mis-clocked reads, lost frames, the frame rate against the slowest chip's."""
+    run = running.result(timeout_s=4 * seconds + 120)
+    samples = run.samples()
+    chips = run.stats["chips"]
+    return {
+        "simulated_s": seconds,
+        "frames": len(samples),
+        "wrong_values": len(run.wrong_values()),
+        "busy_edges": sum(c["busy_edges"] for c in chips),
+        "overclocked": sum(c["overclocked"] for c in chips),
+        "frames_lost": p.frames_lost(samples),
+        "bad_frames": run.decoder.stats.bad_frames,
+        "measured_hz": round(_rate(samples), 3),
+        "slowest_chip_hz": round(80 * (1 + min(SOAK_CLOCK_SPREAD)), 3),
+        "all_six_fresh_fraction": round(sum(s.fresh_mask == 0x3F for s in samples) / max(len(samples), 1), 4),
+    }
+
+
 def run_benchmark(quick: bool = False) -> dict:
     """Runs every firmware measurement; returns the figures."""
     build()
+    soak_s = 30.0 if quick else SOAK_S
+    soak = start_soak(soak_s)
     seconds = 3.0 if quick else 10.0
     sweep = [analog(rate, 1.0 if quick else 3.0) for rate in ANALOG_RATES_HZ]
     gap_free = [r for r in sweep if r["gaps"] == 0]
@@ -72,12 +106,13 @@ def run_benchmark(quick: bool = False) -> dict:
         "sample_frame_bytes": len(sample_frame),
         "line_limit_frames_per_s_simavr": round(250000 / 11 / len(sample_frame), 1),
         "line_limit_frames_per_s_8n1": round(250000 / 10 / len(sample_frame), 1),
+        "soak": soak_figures(soak, soak_s),
     }
 
 
 def summary(result: dict) -> str:
     """Human-readable lines for the terminal."""
-    s, h80, h10 = result["size"], result["hx711_80"], result["hx711_10"]
+    s, h80, h10, k = result["size"], result["hx711_80"], result["hx711_10"], result["soak"]
     return "\n".join(
         [
             f"flash {s['flash_bytes']} / {s['flash_budget']} B, static RAM {s['ram_bytes']} / {s['ram_budget']} B",
@@ -87,5 +122,8 @@ def summary(result: dict) -> str:
             f"analog: highest gap-free {result['analog_max_gap_free_hz']} frames/s "
             f"(line limit {result['line_limit_frames_per_s_simavr']}/s in simavr)",
             f"sample frame {result['sample_frame_bytes']} bytes on the wire",
+            f"soak {k['simulated_s']:.0f} simulated s, clocks ±5 %: {k['wrong_values']} wrong values, "
+            f"{k['busy_edges']} mis-clocked reads, {k['frames_lost']} frames lost, {k['measured_hz']} frames/s "
+            f"(slowest chip {k['slowest_chip_hz']})",
         ]
     )

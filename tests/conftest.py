@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-SOAK_TEST = "test_ten_simulated_minutes_with_spread_oscillators_have_no_wrong_value"
+SOAK_TEST = "test_a_simulated_minute_with_spread_oscillators_has_no_wrong_value"
 
 
 @pytest.hookimpl(trylast=True)  # after -m and -k have deselected: a deselected soak never starts

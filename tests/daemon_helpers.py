@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import atexit
 import json
+import shutil
 import socket
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -14,13 +17,23 @@ from shapesense.models.train import preset, train
 from shapesense.sim import dataset_gen
 from shapesense.sim.sensor_array import builtin_array
 
+_TRAINED: dict[int, Path] = {}  # seed -> the model trained for it in this test session
+
 
 def train_tiny_model(out: Path, seed: int = 0) -> Path:
-    """A quickly trained base model (ci preset, 640 twin samples)."""
-    data = dataset_gen.generate(builtin_array("a"), 640, seed=seed + 5)
-    cfg = preset("ci", meta=False)
-    cfg.seed = seed
-    train(data, out, cfg, progress=False)
+    """A quickly trained base model (ci preset, 640 twin samples), copied to `out`.
+
+    Training is deterministic for a seed, so each seed is trained once per test session and copied
+    (ten modules ask for one; each training costs 8-17 s here)."""
+    if seed not in _TRAINED:
+        root = Path(tempfile.mkdtemp(prefix="shapesense-tiny-"))
+        atexit.register(shutil.rmtree, root, True)
+        data = dataset_gen.generate(builtin_array("a"), 640, seed=seed + 5)
+        cfg = preset("ci", meta=False)
+        cfg.seed = seed
+        train(data, root / "model", cfg, progress=False)
+        _TRAINED[seed] = root / "model"
+    shutil.copytree(_TRAINED[seed], out)
     return out
 
 

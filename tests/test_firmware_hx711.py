@@ -10,12 +10,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from shapesense.host import protocol as p
+from shapesense.sim.firmware_bench import SOAK_CLOCK_SPREAD, SOAK_PHASE_SEED
 from shapesense.sim.firmware_sim import ChipFaults, Injection, run_for, start_run
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
-SOAK_S = 600.0
-SOAK_SPREAD = [-0.05, 0.031, 0.048, -0.012, 0.017, -0.037]  # within ±5 %, as real HX711 oscillators
+# One simulated minute: the closest pair of these clocks (−5 % and −3.7 %) beats once a second, so every
+# phase of every pair against the others and the firmware's loop comes round about 60 times. The 10-minute
+# soak is `shapesense bench --only firmware` (sim/firmware_bench.py `soak`).
+SOAK_S = 60.0
+SOAK_SPREAD = SOAK_CLOCK_SPREAD  # within ±5 %, as real HX711 oscillators
 
 
 def _rate(samples: list) -> float:
@@ -30,8 +34,8 @@ def _clean_reads(run) -> None:
 
 
 def start_soak():
-    """Ten simulated minutes with the six oscillators spread over ±5 % (tests/conftest.py starts it early)."""
-    phases = list(np.random.default_rng(7).uniform(0, 12_500, 6))
+    """A simulated minute with the six oscillators spread over ±5 % (tests/conftest.py starts it early)."""
+    phases = list(np.random.default_rng(SOAK_PHASE_SEED).uniform(0, 12_500, 6))
     return start_run(SOAK_S + 0.5, injections=[START], chips=ChipFaults(spread=SOAK_SPREAD, phase_us=phases))
 
 
@@ -99,8 +103,8 @@ def test_line_faults_are_flagged_within_100_ms_and_cleared_when_the_chip_recover
     assert p.frames_lost(samples) == 0
 
 
-def test_ten_simulated_minutes_with_spread_oscillators_have_no_wrong_value(soak):
-    run = soak.result(timeout_s=1200)
+def test_a_simulated_minute_with_spread_oscillators_has_no_wrong_value(soak):
+    run = soak.result(timeout_s=600)
     samples = run.samples()
     assert samples[-1].mcu_time_us - samples[0].mcu_time_us >= SOAK_S * 1e6
     assert not run.wrong_values()

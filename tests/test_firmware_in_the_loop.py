@@ -17,8 +17,9 @@ START = Injection.command(0.2, p.start_command())
 
 @pytest.fixture(scope="module")
 def long_run():
-    """60 simulated seconds at 80 samples/s, with a HELLO request at the end."""
-    return run_for(61.0, injections=[START, Injection.command(60.5, p.hello_command())])
+    """30 simulated seconds at 80 samples/s, with a HELLO request at the end. Longer runs: the soak of
+    tests/test_firmware_hx711.py and `shapesense bench --only firmware` (10 simulated minutes)."""
+    return run_for(31.0, injections=[START, Injection.command(30.5, p.hello_command())])
 
 
 def test_values_come_back_bit_exact(long_run):
@@ -26,14 +27,14 @@ def test_values_come_back_bit_exact(long_run):
     for chip in range(6):
         shifted_out = [v for _, c, v in long_run.readouts if c == chip]
         streamed = [s.readings[chip] for s in samples if s.fresh_mask & (1 << chip)]
-        assert len(streamed) > 4000
+        assert len(streamed) > 2000
         start = shifted_out.index(streamed[0])
         assert streamed == shifted_out[start : start + len(streamed)], f"chip {chip}"
 
 
-def test_no_sequence_gaps_over_sixty_seconds(long_run):
+def test_no_sequence_gaps_over_thirty_seconds(long_run):
     samples = long_run.samples()
-    assert samples[-1].mcu_time_us - samples[0].mcu_time_us >= 60e6
+    assert samples[-1].mcu_time_us - samples[0].mcu_time_us >= 30e6
     assert p.frames_lost(samples) == 0
     assert long_run.decoder.stats.bad_frames == 0
     assert all(s.fresh_mask == 0x3F and s.timeout_mask == 0 for s in samples)

@@ -55,8 +55,8 @@ def test_the_noise_estimate_ignores_smooth_motion_and_finds_white_noise():
     [
         ("open", None, {"open"}, 0.05),
         ("stuck", None, {"stuck"}, 0.6),
-        ("saturated", None, {"saturated"}, 3.1),
-        ("noise", 3000.0, {"noisy"}, 0.6),
+        ("saturated", None, {"saturated"}, 0.2),  # a jump onto the limit: a bend gets there in steps
+        ("noise", 3000.0, {"noisy"}, 1.0),
         ("intermittent", 3.0, {"intermittent", "open"}, 1.0),
         ("bond_loss", 0.5, {"stuck"}, 8.0),
     ],
@@ -94,3 +94,14 @@ def test_a_healthy_patch_in_realistic_motion_raises_no_flag():
     states = health_bench.replay(t, x, to, sat, tare)
     assert sat.any()  # array c clips in its strongest bends, and that alone is not a failing gauge
     assert (states == "ok").all(), {s: int((states == s).sum()) for s in np.unique(states)}
+
+
+def test_a_noise_burst_on_a_fast_moving_gauge_is_seen_within_a_second():
+    tare = np.asarray(builtin_array("c").offset_counts, float)
+    for channel in (2, 3, 5):  # the gauges moving most in these runs (steps of 40 000-200 000 counts a frame)
+        burst = GaugeFault("noise", channel, 8.0, 3000.0)
+        t, x, to, sat = health_bench.frames(9.5, 40 + channel, [burst])
+        states = health_bench.replay(t, x, to, sat, tare)
+        hits = np.flatnonzero((t >= 8.0) & (states[:, channel] == "noisy"))
+        assert len(hits) and t[hits[0]] - 8.0 <= 1.0, channel
+        assert (states[t < 8.0] == "ok").all()
