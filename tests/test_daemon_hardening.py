@@ -379,3 +379,41 @@ def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tm
         assert {c for m in health_events for c in m["changed"]} == {"0", "1", "4"}
         client.send({"class": "INFO"})
         assert client.until(lambda m: m["class"] == "INFO")["health"] == wanted
+
+
+@pytest.mark.parametrize(
+    ("faults", "rest_s", "wanted", "within_s"),
+    [
+        # in motion: a short, a loose contact and a glue letting go (the slowest to see: it must fade first)
+        (
+            ["saturated:2@1", "intermittent:3@1=4", "bond_loss:5@1=0.5"],
+            0.0,
+            "ok ok saturated intermittent ok stuck",
+            12,
+        ),
+        # a bridge heating with the patch at rest, after the wearer tared it (drift is judged against the tare)
+        (["drift:4@3=40000"], 12.0, "ok ok ok ok drifting ok", 8),
+    ],
+)
+def test_every_other_gauge_failure_through_the_virtual_device(tmp_path, base, faults, rest_s, wanted, within_s):
+    from shapesense.sim.gauge_faults import GaugeFault
+    from shapesense.sim.virtual_device import Faults
+
+    gauges = [GaugeFault.parse(text) for text in faults]
+    wanted = wanted.split()
+    failing = {f.channel for f in gauges}
+    patch = VirtualPatch(tmp_path / "tty", faults=Faults(gauges=gauges), seed=4, rest_s=rest_s, patch_id="P9")
+    with patch, DaemonThread(config(tmp_path, base)):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH", "enable": True})
+        early = _shapes(client, 40)  # the first half second: healthy
+        assert all(m["health"] == ["ok"] * 6 for m in early[5:])
+        if rest_s:
+            client.send({"class": "TARE"})
+            client.until(lambda m: m["class"] == "TARE" and m["status"] == "done", 5)
+        events = []
+        late = client.until(lambda m: events.append(m) or (m["class"] == "SHAPE" and m["health"] == wanted), within_s)
+    assert late["degraded"] is True and late["inputs_used"] == [c for c in range(6) if c not in failing]
+    health_events = [m for m in events if m["class"] == "DEVICE" and m["event"] == "health"]
+    assert health_events and health_events[-1]["health"] == wanted
+    assert {int(c) for m in health_events for c in m["changed"]} == failing  # no healthy gauge was flagged
