@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
+from shapesense.models.light_adam import LightAdam
 from shapesense.models.network import ShapeNet, shape_loss
 from torch import nn
 
@@ -42,7 +43,7 @@ def _input_recalibration(base: ShapeNet, x, y, steps: int, lr: float, full_matri
 
     for p in base.parameters():
         p.requires_grad_(False)
-    optimiser = torch.optim.Adam([matrix, offset], lr=lr)
+    optimiser = LightAdam([matrix, offset], lr=lr)  # torch.optim.Adam's steps without its 3 s import
     for _ in range(steps):
         optimiser.zero_grad()
         loss = shape_loss(base(mapped(xt)), yt)
@@ -85,7 +86,7 @@ def small_mlp(x: np.ndarray, y: np.ndarray, steps: int = 600, lr: float = 3e-3, 
         nn.Linear(x.shape[1], 64), nn.GELU(), nn.Linear(64, 64), nn.GELU(), nn.Linear(64, y.shape[1] * 3)
     )
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
-    optimiser = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=1e-4)
+    optimiser = LightAdam(list(net.parameters()), lr=lr, weight_decay=1e-4)
 
     def forward(inputs: torch.Tensor) -> torch.Tensor:
         return net(inputs).view(len(inputs), -1, 3) * scale + mean
