@@ -3,9 +3,14 @@
 
 from __future__ import annotations
 
+import atexit
 import json
 import shutil
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +23,6 @@ from shapesense.calibration.strain_recorder import StrainRecorder
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
 from shapesense.models.dataset import Dataset
-from shapesense.sim import stereo_capture
 from shapesense.sim.sensor_array import builtin_array
 from shapesense.sim.virtual_device import VirtualPatch
 
@@ -27,12 +31,44 @@ SECONDS = 3.0
 REST_S = 0.6  # held flat first, as the technician is told to (the rest capture)
 
 
+class RenderedVideo:
+    """The session video, rendered by a background process into its own folder (removed at exit)."""
+
+    def __init__(self):
+        self.folder = Path(tempfile.mkdtemp(prefix="shapesense-video-"))
+        atexit.register(shutil.rmtree, self.folder, True)
+        code = (
+            "import sys; from pathlib import Path; from shapesense.sim import stereo_capture; "
+            f"stereo_capture.write_video(Path(sys.argv[1]), {SECONDS}, fps=30, motion_seed={SEED + 2}, rest_s={REST_S})"
+        )
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", code, str(self.folder / "session")], stderr=subprocess.PIPE, text=True
+        )
+        atexit.register(self.process.kill)
+
+    def truth_path(self) -> Path:
+        """Waits for the rendering; the truth file (its records and the video's name)."""
+        _, err = self.process.communicate(timeout=900)
+        assert self.process.returncode == 0, err
+        return self.folder / "session.json"
+
+
+def start_video() -> RenderedVideo:
+    """Starts rendering the session video (tests/conftest.py calls this at collection)."""
+    return RenderedVideo()
+
+
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
+def recording(tmp_path_factory, request):
     """A rendered session video and the virtual patch's strain stream over the same motion."""
+    from conftest import VIDEO_KEY
+
     root = tmp_path_factory.mktemp("commission")
-    truth_path = stereo_capture.write_video(root / "session", SECONDS, fps=30, motion_seed=SEED + 2, rest_s=REST_S)
-    truth = json.loads(truth_path.read_text())
+    video = request.config.stash.get(VIDEO_KEY, None) or start_video()
+    truth_path = video.truth_path()
+    for produced in video.folder.iterdir():
+        shutil.copy(produced, root / produced.name)
+    truth = json.loads((root / truth_path.name).read_text())
     patch = VirtualPatch(
         root / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", history=10000, rest_s=REST_S
     )

@@ -9,17 +9,25 @@ import pytest
 import serial
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for
+from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for, start_run
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
 
 
+def start_long_run():
+    """30 simulated seconds at 80 samples/s, with a HELLO request at the end, in the background
+    (tests/conftest.py starts it at collection). Longer runs: the soak of tests/test_firmware_hx711.py and
+    `shapesense bench --only firmware` (10 simulated minutes)."""
+    return start_run(31.0, injections=[START, Injection.command(30.5, p.hello_command())])
+
+
 @pytest.fixture(scope="module")
-def long_run():
-    """30 simulated seconds at 80 samples/s, with a HELLO request at the end. Longer runs: the soak of
-    tests/test_firmware_hx711.py and `shapesense bench --only firmware` (10 simulated minutes)."""
-    return run_for(31.0, injections=[START, Injection.command(30.5, p.hello_command())])
+def long_run(request):
+    """The long run's stream."""
+    from conftest import LONG_RUN_KEY
+
+    return (request.config.stash.get(LONG_RUN_KEY, None) or start_long_run()).result(timeout_s=600)
 
 
 def test_values_come_back_bit_exact(long_run):
