@@ -184,19 +184,7 @@ Message = Hello | Sample | Ack | ErrorReply | Pong | Command
 _HELLO = struct.Struct("<BBBBIBBHBB16s")
 _SAMPLE_HEAD = struct.Struct("<HI")
 _PONG = struct.Struct("<QI")
-FIXED_PAYLOAD_BYTES = {
-    pc.MSG_HELLO: pc.HELLO_PAYLOAD_BYTES,
-    pc.MSG_SAMPLE: pc.SAMPLE_PAYLOAD_BYTES,
-    pc.MSG_ACK: 1,
-    pc.MSG_ERROR: 2,
-    pc.MSG_PONG: pc.PONG_PAYLOAD_BYTES,
-    pc.CMD_HELLO: 0,
-    pc.CMD_START: 0,
-    pc.CMD_STOP: 0,
-    pc.CMD_SET_ANALOG_RATE: 3,
-    pc.CMD_PING: 8,
-    pc.CMD_SET_BACKEND: 1,
-}
+FIXED_PAYLOAD_BYTES = pc.FIXED_PAYLOAD_BYTES  # generated from PROTOCOL.md's message headings
 
 
 def frames_lost(samples: list[Sample]) -> int:

@@ -41,6 +41,33 @@ ANALOG_RATE_MAX_HZ = 1000  # highest analog frame rate accepted (the UART carrie
 ANALOG_RATE_DEFAULT_HZ = 500  # analog frame rate until set
 ANALOG_OVERSAMPLING_MAX = 64  # most conversions averaged per channel and frame
 CHANNEL_TIMEOUT_PERIODS = 2  # a chip silent this many sample periods is timed out, no longer waited for
-SAMPLE_PAYLOAD_BYTES = 27  # MSG_SAMPLE payload length
-HELLO_PAYLOAD_BYTES = 30  # MSG_HELLO payload length
-PONG_PAYLOAD_BYTES = 12  # MSG_PONG payload length
+ADC_MAX_COUNTS = 0x7FFFFF  # the HX711's positive limit: a reading here is saturated
+ADC_MIN_COUNTS = -0x800000  # the HX711's negative limit: a reading here is saturated
+
+# payload_lengths
+MSG_HELLO_PAYLOAD_BYTES = 30  # MSG_HELLO payload length
+MSG_SAMPLE_PAYLOAD_BYTES = 27  # MSG_SAMPLE payload length
+MSG_ACK_PAYLOAD_BYTES = 1  # MSG_ACK payload length
+MSG_ERROR_PAYLOAD_BYTES = 2  # MSG_ERROR payload length
+MSG_PONG_PAYLOAD_BYTES = 12  # MSG_PONG payload length
+CMD_HELLO_PAYLOAD_BYTES = 0  # CMD_HELLO payload length
+CMD_START_PAYLOAD_BYTES = 0  # CMD_START payload length
+CMD_STOP_PAYLOAD_BYTES = 0  # CMD_STOP payload length
+CMD_SET_ANALOG_RATE_PAYLOAD_BYTES = 3  # CMD_SET_ANALOG_RATE payload length
+CMD_PING_PAYLOAD_BYTES = 8  # CMD_PING payload length
+CMD_SET_BACKEND_PAYLOAD_BYTES = 1  # CMD_SET_BACKEND payload length
+
+# type -> payload length, for every message with a fixed length
+FIXED_PAYLOAD_BYTES = {
+    MSG_HELLO: MSG_HELLO_PAYLOAD_BYTES,
+    MSG_SAMPLE: MSG_SAMPLE_PAYLOAD_BYTES,
+    MSG_ACK: MSG_ACK_PAYLOAD_BYTES,
+    MSG_ERROR: MSG_ERROR_PAYLOAD_BYTES,
+    MSG_PONG: MSG_PONG_PAYLOAD_BYTES,
+    CMD_HELLO: CMD_HELLO_PAYLOAD_BYTES,
+    CMD_START: CMD_START_PAYLOAD_BYTES,
+    CMD_STOP: CMD_STOP_PAYLOAD_BYTES,
+    CMD_SET_ANALOG_RATE: CMD_SET_ANALOG_RATE_PAYLOAD_BYTES,
+    CMD_PING: CMD_PING_PAYLOAD_BYTES,
+    CMD_SET_BACKEND: CMD_SET_BACKEND_PAYLOAD_BYTES,
+}

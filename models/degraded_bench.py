@@ -15,6 +15,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from shapesense.host import protocol_constants as pc
 from shapesense.host.imputation import InputImputer
 from shapesense.host.inference import load_model
 from shapesense.models.adaptation_bench import cached_dataset
@@ -63,7 +64,8 @@ def patch_table(params, workdir: Path) -> dict:
             "mean_fill_mm": round(_err(model.predict(mean_fill), test.points_mm), 4),
         }
         row["one" if len(missing) == 1 else "two"][",".join(map(str, missing))] = entry
-    clipped = (test.strain_counts >= 0x7FFFFF) | (test.strain_counts <= -0x800000)  # (B, 6) at the ADC's limit
+    counts = test.strain_counts
+    clipped = (counts >= pc.ADC_MAX_COUNTS) | (counts <= pc.ADC_MIN_COUNTS)  # (B, 6) at the ADC's limit
     rows = np.flatnonzero(clipped.any(1))
     row["clipped"] = {"samples": int(len(rows))}
     if len(rows):  # the daemon leaves a clipped reading out (its saturated bit): with it and without

@@ -18,9 +18,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from shapesense.host import protocol_constants as pc
 
 KINDS = ("open", "stuck", "saturated", "noise", "drift", "intermittent", "bond_loss")
-ADC_MAX = 0x7FFFFF
+ADC_MAX = pc.ADC_MAX_COUNTS
 OPEN_GLITCH_S = 0.04  # how long one dropout of an intermittent contact lasts
 
 
@@ -102,7 +103,7 @@ class FaultState:
             elif fault.kind == "bond_loss":
                 fade = np.exp(-since / (fault.value or 2.0))
                 counts[c] = self.offsets[c] + (counts[c] - self.offsets[c]) * fade
-        counts = np.clip(np.rint(counts), -ADC_MAX - 1, ADC_MAX)
+        counts = np.clip(np.rint(counts), pc.ADC_MIN_COUNTS, pc.ADC_MAX_COUNTS)
         if self._last_read is None:
             self._last_read = counts.copy()
         timed_out = np.array([timeout >> c & 1 for c in range(6)], bool)

@@ -11,6 +11,7 @@ start whose state for that channel is not `ok`; a flag on another channel, or be
 from __future__ import annotations
 
 import numpy as np
+from shapesense.host import protocol_constants as pc
 from shapesense.host.gauge_health import GaugeHealth
 from shapesense.sim.gauge_faults import KINDS, FaultState, GaugeFault
 from shapesense.sim.sensor_array import Electronics, builtin_array, gauge_strains
@@ -63,7 +64,11 @@ def frames(seconds: float, seed: int, faults: list[GaugeFault], array_id: str = 
     held = (1 - w) * exact[low, np.arange(6)] + w * exact[high, np.arange(6)]  # (N, 6)
     for i, t in enumerate(times):
         counts[i], timeouts[i] = state.apply(t, held[i])
-        saturated[i] = sum(1 << c for c in range(6) if abs(counts[i, c]) >= 0x7FFFFF and not timeouts[i] >> c & 1)
+        saturated[i] = sum(
+            1 << c
+            for c in range(6)
+            if counts[i, c] in (pc.ADC_MAX_COUNTS, pc.ADC_MIN_COUNTS) and not timeouts[i] >> c & 1
+        )
     return times, counts, timeouts, saturated
 
 

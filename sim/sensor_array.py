@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from shapesense.host import protocol_constants as pc
 from shapesense.sim import plate
 
 CHANNELS = 6
@@ -162,4 +163,4 @@ class Electronics:
         self.drift = drift[-1]
         ideal = (strains * self._gain) @ self._mix.T * COUNTS_PER_STRAIN
         noisy = ideal + self._offset + drift + self.rng.normal(0, self.params.noise_counts, (n, CHANNELS))
-        return np.clip(np.rint(noisy), -HX711_FULL_SCALE, HX711_FULL_SCALE - 1).astype(np.int32)
+        return np.clip(np.rint(noisy), pc.ADC_MIN_COUNTS, pc.ADC_MAX_COUNTS).astype(np.int32)

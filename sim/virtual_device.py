@@ -238,10 +238,10 @@ class VirtualPatch:
             self._frozen = int(counts[c]) if self._frozen is None else self._frozen
             counts[c] = self._frozen
         if self.faults.saturated_channel is not None:
-            counts[self.faults.saturated_channel] = 0x7FFFFF
+            counts[self.faults.saturated_channel] = pc.ADC_MAX_COUNTS
         counts, timeout = self._gauge_faults.apply(t_s, counts)
         for c in range(pc.CHANNELS):
-            if counts[c] in (0x7FFFFF, -0x800000) and not timeout >> c & 1:
+            if counts[c] in (pc.ADC_MAX_COUNTS, pc.ADC_MIN_COUNTS) and not timeout >> c & 1:
                 saturated |= 1 << c
         fresh = 0x3F & ~timeout
         mcu_us = int(t_s * 1e6) & 0xFFFFFFFF  # the board timestamps a sample when it takes it

@@ -119,3 +119,17 @@ def test_patch_id_command_rejects_bad_ids():
 def test_frames_lost_counts_gaps_across_the_wrap():
     seqs = [65533, 65534, 0, 1, 4]
     assert p.frames_lost([p.Sample(s, 0, (0,) * 6) for s in seqs]) == 1 + 2
+
+
+def test_every_message_type_has_vectors_and_every_fixed_length_comes_from_the_spec():
+    types = {
+        name: value for name, value in vars(pc).items() if name.startswith(("MSG_", "CMD_")) and "_BYTES" not in name
+    }
+    covered = {case["type"] for case in VECTORS["frames"]} | {case["type"] for case in VECTORS["commands"]}
+    assert {name for name, value in types.items() if value not in covered} == set()  # tools/make_vectors.py
+    # every type but the bounded SET_PATCH_ID has its length from its PROTOCOL.md heading
+    assert set(pc.FIXED_PAYLOAD_BYTES) == set(types.values()) - {pc.CMD_SET_PATCH_ID}
+    spec = (ROOT / "firmware" / "PROTOCOL.md").read_text()
+    assert f"### MSG_SAMPLE (0x02), {pc.MSG_SAMPLE_PAYLOAD_BYTES}-byte payload" in spec
+    for case in VECTORS["frames"]:
+        assert len(bytes.fromhex(case["payload"])) == pc.FIXED_PAYLOAD_BYTES[case["type"]], case["name"]

@@ -1,6 +1,10 @@
 #!/usr/bin/env python3
 """Generates the protocol constants for C++ and Python from firmware/PROTOCOL.md (the one spec).
 
+Constants come from its ``<!-- constants: NAME -->`` tables; each message's payload length from its
+section heading (``### MSG_SAMPLE (0x02), 27-byte payload``, ``...: empty payload``), as
+``MSG_SAMPLE_PAYLOAD_BYTES`` and, in Python, the ``FIXED_PAYLOAD_BYTES`` map from type to length.
+
 Usage: gen_protocol.py          write both files
        gen_protocol.py --check  exit 1 when a generated file is out of date
 """
@@ -31,6 +35,30 @@ def parse_constants(text: str) -> list[tuple[str, list[tuple[str, str, str]]]]:
     return tables
 
 
+HEADING = re.compile(r"^### (.+?)(?:: (empty) payload|, (\d+)-byte payload|, \d+ to \d+-byte payload)$", re.M)
+NAMED = re.compile(r"(\w+) \((0x[0-9A-Fa-f]+)\)")
+
+
+def parse_payload_lengths(text: str, tables) -> list[tuple[str, str, str]]:
+    """(NAME_PAYLOAD_BYTES, length, meaning) for every message section with a fixed payload length; each
+    heading's type id must match the message table's."""
+    ids = {name: int(value, 0) for _, rows in tables for name, value, _ in rows}
+    rows = []
+    for match in HEADING.finditer(text):
+        named = NAMED.findall(match.group(1))
+        if not named:
+            continue
+        for name, value in named:
+            if ids.get(name) != int(value, 0):
+                raise ValueError(
+                    f"PROTOCOL.md: heading {match.group(0)!r} gives {name} {value}, its table {ids.get(name)}"
+                )
+            if match.group(2) or match.group(3):
+                length = "0" if match.group(2) else match.group(3)
+                rows.append((f"{name}_PAYLOAD_BYTES", length, f"{name} payload length"))
+    return rows
+
+
 def render_header(tables) -> str:
     """C++ header text with one constexpr per constant."""
     out = [f"// {BANNER}", "#pragma once", "#include <stdint.h>", "", "namespace protocol {"]
@@ -38,7 +66,8 @@ def render_header(tables) -> str:
         out.append(f"\n// {table}")
         for name, value, meaning in rows:
             number = int(value, 0)
-            ctype = "uint32_t" if number > 0xFFFF else "uint16_t" if number > 0xFF else "uint8_t"
+            wide = "int32_t" if -(2**31) <= number < 2**31 else "uint32_t"  # signed: compares with readings
+            ctype = wide if number < 0 or number > 0xFFFF else "uint16_t" if number > 0xFF else "uint8_t"
             out.append(f"constexpr {ctype} {name} = {value};  // {meaning}")
     out.append("\n}  // namespace protocol\n")
     return "\n".join(out)
@@ -52,11 +81,19 @@ def render_python(tables) -> str:
         for name, value, meaning in rows:
             out.append(f"{name} = {value}  # {meaning}")
         out.append("")
+    lengths = [name for table, rows in tables if table == "payload_lengths" for name, _, _ in rows]
+    out.append("# type -> payload length, for every message with a fixed length")
+    out.append("FIXED_PAYLOAD_BYTES = {")
+    out += [f"    {name.removesuffix('_PAYLOAD_BYTES')}: {name}," for name in lengths]
+    out.append("}")
+    out.append("")
     return "\n".join(out)
 
 
 def main() -> int:
-    tables = parse_constants(SPEC.read_text())
+    text = SPEC.read_text()
+    tables = parse_constants(text)
+    tables.append(("payload_lengths", parse_payload_lengths(text, tables)))
     wanted = {HEADER: render_header(tables), PYTHON: render_python(tables)}
     if "--check" in sys.argv:
         stale = [str(p.relative_to(ROOT)) for p, text in wanted.items() if not p.exists() or p.read_text() != text]

@@ -283,7 +283,7 @@ static void poll_hx711() {
     for (uint8_t c = 0; c < CHANNELS; ++c) {
         if (!((ready & ~stuck_mask) & (1 << c))) continue;
         last_fresh_us[c] = now;  // the chip answers
-        if (readings[c] == 0x7FFFFFL || readings[c] == -0x800000L) saturated |= static_cast<uint8_t>(1 << c);
+        if (readings[c] == ADC_MAX_COUNTS || readings[c] == ADC_MIN_COUNTS) saturated |= static_cast<uint8_t>(1 << c);
     }
     for (uint8_t c = 0; c < CHANNELS; ++c) {  // what is not fresh repeats the last good reading
         if ((ready & ~fresh) & (1 << c)) readings[c] = good_readings[c];

@@ -68,7 +68,7 @@ static void put_u32(uint8_t* p, uint32_t v) {
 }
 
 uint8_t encode_sample(const SampleFields& s, uint8_t* out) {
-    uint8_t p[SAMPLE_PAYLOAD_BYTES];
+    uint8_t p[MSG_SAMPLE_PAYLOAD_BYTES];
     put_u16(p, s.sequence);
     put_u32(p + 2, s.mcu_time_us);
     for (uint8_t c = 0; c < CHANNELS; ++c) {
@@ -84,7 +84,7 @@ uint8_t encode_sample(const SampleFields& s, uint8_t* out) {
 }
 
 uint8_t encode_hello(const HelloFields& h, uint8_t* out) {
-    uint8_t p[HELLO_PAYLOAD_BYTES];
+    uint8_t p[MSG_HELLO_PAYLOAD_BYTES];
     p[0] = PROTOCOL_VERSION;
     p[1] = h.firmware_version[0];
     p[2] = h.firmware_version[1];
@@ -107,7 +107,7 @@ uint8_t encode_error(uint8_t code, uint8_t command, uint8_t* out) {
 }
 
 uint8_t encode_pong(const uint8_t host_time[8], uint32_t mcu_time_us, uint8_t* out) {
-    uint8_t p[PONG_PAYLOAD_BYTES];
+    uint8_t p[MSG_PONG_PAYLOAD_BYTES];
     memcpy(p, host_time, 8);
     put_u32(p + 8, mcu_time_us);
     return encode_frame(MSG_PONG, p, sizeof p, out);
@@ -159,20 +159,20 @@ uint8_t validate_command(const Command& c) {
         case CMD_HELLO:
         case CMD_START:
         case CMD_STOP:
-            return c.length == 0 ? 0 : ERR_BAD_LENGTH;
+            return c.length == CMD_HELLO_PAYLOAD_BYTES ? 0 : ERR_BAD_LENGTH;  // HELLO, START, STOP: empty
         case CMD_SET_PATCH_ID:
             if (c.length < 1 || c.length > PATCH_ID_BYTES) return ERR_BAD_LENGTH;
             return valid_patch_id(c.payload, c.length) ? 0 : ERR_BAD_VALUE;
         case CMD_SET_ANALOG_RATE: {
-            if (c.length != 3) return ERR_BAD_LENGTH;
+            if (c.length != CMD_SET_ANALOG_RATE_PAYLOAD_BYTES) return ERR_BAD_LENGTH;
             uint16_t rate = static_cast<uint16_t>(c.payload[0] | (c.payload[1] << 8));
             if (rate < ANALOG_RATE_MIN_HZ || rate > ANALOG_RATE_MAX_HZ) return ERR_BAD_VALUE;
             return c.payload[2] <= ANALOG_OVERSAMPLING_MAX ? 0 : ERR_BAD_VALUE;
         }
         case CMD_PING:
-            return c.length == 8 ? 0 : ERR_BAD_LENGTH;
+            return c.length == CMD_PING_PAYLOAD_BYTES ? 0 : ERR_BAD_LENGTH;
         case CMD_SET_BACKEND:
-            if (c.length != 1) return ERR_BAD_LENGTH;
+            if (c.length != CMD_SET_BACKEND_PAYLOAD_BYTES) return ERR_BAD_LENGTH;
             return c.payload[0] <= BACKEND_ANALOG ? 0 : ERR_BAD_VALUE;
         default:
             return ERR_UNKNOWN_COMMAND;

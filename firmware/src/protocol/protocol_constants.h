@@ -6,7 +6,7 @@ namespace protocol {
 
 // link
 constexpr uint8_t PROTOCOL_VERSION = 1;  // bumped on any incompatible change; the host refuses another version
-constexpr uint32_t BAUD_RATE = 250000;  // UART speed, bits/s (exact at 16 MHz: UBRR 7 with U2X)
+constexpr int32_t BAUD_RATE = 250000;  // UART speed, bits/s (exact at 16 MHz: UBRR 7 with U2X)
 constexpr uint8_t FRAME_DELIMITER = 0;  // byte that ends every frame
 constexpr uint8_t MAX_FRAME_BYTES = 64;  // largest decoded frame: type + payload + CRC
 constexpr uint8_t MAX_PAYLOAD_BYTES = 61;  // largest payload
@@ -45,8 +45,20 @@ constexpr uint16_t ANALOG_RATE_MAX_HZ = 1000;  // highest analog frame rate acce
 constexpr uint16_t ANALOG_RATE_DEFAULT_HZ = 500;  // analog frame rate until set
 constexpr uint8_t ANALOG_OVERSAMPLING_MAX = 64;  // most conversions averaged per channel and frame
 constexpr uint8_t CHANNEL_TIMEOUT_PERIODS = 2;  // a chip silent this many sample periods is timed out, no longer waited for
-constexpr uint8_t SAMPLE_PAYLOAD_BYTES = 27;  // MSG_SAMPLE payload length
-constexpr uint8_t HELLO_PAYLOAD_BYTES = 30;  // MSG_HELLO payload length
-constexpr uint8_t PONG_PAYLOAD_BYTES = 12;  // MSG_PONG payload length
+constexpr int32_t ADC_MAX_COUNTS = 0x7FFFFF;  // the HX711's positive limit: a reading here is saturated
+constexpr int32_t ADC_MIN_COUNTS = -0x800000;  // the HX711's negative limit: a reading here is saturated
+
+// payload_lengths
+constexpr uint8_t MSG_HELLO_PAYLOAD_BYTES = 30;  // MSG_HELLO payload length
+constexpr uint8_t MSG_SAMPLE_PAYLOAD_BYTES = 27;  // MSG_SAMPLE payload length
+constexpr uint8_t MSG_ACK_PAYLOAD_BYTES = 1;  // MSG_ACK payload length
+constexpr uint8_t MSG_ERROR_PAYLOAD_BYTES = 2;  // MSG_ERROR payload length
+constexpr uint8_t MSG_PONG_PAYLOAD_BYTES = 12;  // MSG_PONG payload length
+constexpr uint8_t CMD_HELLO_PAYLOAD_BYTES = 0;  // CMD_HELLO payload length
+constexpr uint8_t CMD_START_PAYLOAD_BYTES = 0;  // CMD_START payload length
+constexpr uint8_t CMD_STOP_PAYLOAD_BYTES = 0;  // CMD_STOP payload length
+constexpr uint8_t CMD_SET_ANALOG_RATE_PAYLOAD_BYTES = 3;  // CMD_SET_ANALOG_RATE payload length
+constexpr uint8_t CMD_PING_PAYLOAD_BYTES = 8;  // CMD_PING payload length
+constexpr uint8_t CMD_SET_BACKEND_PAYLOAD_BYTES = 1;  // CMD_SET_BACKEND payload length
 
 }  // namespace protocol
