@@ -17,7 +17,8 @@ test: setup
 	$(MAKE) -C firmware test
 	$(PY) -m pytest
 
-## test-fast: the edit loop: Python tests without the firmware simulations or the slow ones, stop at the first failure.
+## test-fast: the edit loop (about a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
+## rendering, real-time daemon runs, the browser), stop at the first failure.
 test-fast: setup
 	$(PY) -m pytest -x -q -m "not firmware and not slow"
 

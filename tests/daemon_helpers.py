@@ -17,6 +17,7 @@ from shapesense.models.train import preset, train
 from shapesense.sim import dataset_gen
 from shapesense.sim.sensor_array import builtin_array
 
+SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
 _TRAINED: dict[int, Path] = {}  # seed -> the model trained for it in this test session
 
 
@@ -34,6 +35,12 @@ def train_tiny_model(out: Path, seed: int = 0) -> Path:
         train(data, root / "model", cfg, progress=False)
         _TRAINED[seed] = root / "model"
     shutil.copytree(_TRAINED[seed], out)
+    return out
+
+
+def shipped_base_copy(out: Path) -> Path:
+    """A copy of the shipped base model (for tests that need a model, not a particular one)."""
+    shutil.copytree(SHIPPED_BASE, out)
     return out
 
 

@@ -39,6 +39,7 @@ def _error(pred: np.ndarray, truth: np.ndarray) -> float:
     return metrics_of(pred, truth)["mean_distance_mm"]
 
 
+@pytest.mark.slow  # training or fitting: not in make test-fast
 def test_every_method_beats_the_unadapted_base_on_a_strongly_different_patch(base, patch_c):
     x, y = _xy(base, patch_c)
     xa, ya, xt, yt = x[:170], y[:170], x[200:], y[200:]
@@ -72,6 +73,7 @@ def test_recalibration_recovers_a_known_input_distortion(base):
     assert np.abs(recovered - mix).max() < 0.05
 
 
+@pytest.mark.slow  # training or fitting: not in make test-fast
 def test_cross_validation_picks_a_from_scratch_fit_when_the_base_has_nothing_to_offer(base):
     rng = np.random.default_rng(0)
     x = rng.normal(0, 1, (120, 6)).astype(np.float32)
@@ -84,6 +86,7 @@ def test_cross_validation_picks_a_from_scratch_fit_when_the_base_has_nothing_to_
     assert _error(predict(module, x), y) < 0.05
 
 
+@pytest.mark.slow  # training or fitting: not in make test-fast
 def test_cross_validation_picks_the_recalibration_when_the_patch_is_the_base_behind_a_matrix(base):
     rng = np.random.default_rng(1)
     x_true = rng.normal(0, 1, (150, 6)).astype(np.float32)
@@ -109,6 +112,7 @@ def test_auto_needs_enough_samples(base, patch_c):
         select_and_fit(base.model, x[:6], y[:6])
 
 
+@pytest.mark.slow  # training or fitting: not in make test-fast
 @pytest.mark.parametrize("method", ["auto", "recal+residual", "mlp", "ridge", "paper"])
 def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, patch_c, tmp_path):
     report = adapt_and_save(BASE, patch_c, tmp_path / "m", AdaptConfig(method=method, samples=170))
@@ -128,6 +132,7 @@ def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, 
     assert abs(_error(onnx.predict(patch_c.strain_counts), patch_c.points_mm) - evaluated) < 0.15
 
 
+@pytest.mark.slow  # training or fitting: not in make test-fast
 def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, tmp_path, capsys):
     data = tmp_path / "c.npz"
     patch_c.save(data)
@@ -181,6 +186,7 @@ def test_sim_cli_writes_random_array_parameters_and_datasets(tmp_path):
     assert main(["sim", "array"]) == 2
 
 
+@pytest.mark.slow  # training or fitting: not in make test-fast
 def test_the_verdict_fails_when_a_from_scratch_fit_beats_the_adapted_model(patch_c, tmp_path):
     from shapesense.calibration import commission
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from shapesense.main import COMMANDS, main
 
 BIN = Path(sys.executable).parent
@@ -31,6 +32,7 @@ def test_help_does_not_import_torch_or_opencv():
     assert out.split() == ["False", "False"]
 
 
+@pytest.mark.slow
 def test_bench_writes_its_figures_as_json(tmp_path):
     import json
 
@@ -50,6 +52,7 @@ def test_protocol_command_decodes_a_capture(tmp_path, capsys):
     assert '"class": "Sample"' in out.out and '"framing_errors": 1' in out.err
 
 
+@pytest.mark.slow
 def test_demo_runs_patch_daemon_and_client_and_stops(capsys, tmp_path):
     import json
     import socket
@@ -88,6 +91,7 @@ def test_demo_runs_patch_daemon_and_client_and_stops(capsys, tmp_path):
     assert png.stat().st_size > 1000
 
 
+@pytest.mark.firmware
 def test_demo_can_use_the_firmware_in_simavr(capsys):
     assert main(["demo", "--seconds", "2", "--source", "firmware"]) == 0
     out = capsys.readouterr().out

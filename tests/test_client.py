@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from daemon_helpers import DaemonThread, train_tiny_model
+from daemon_helpers import DaemonThread, shipped_base_copy
 from shapesense.host.client import AsyncShapeClient, ShapeClient
 from shapesense.host.daemon import DaemonConfig
 from shapesense.sim.virtual_device import VirtualPatch
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
-    return train_tiny_model(tmp_path_factory.mktemp("m") / "base")
+    return shipped_base_copy(tmp_path_factory.mktemp("models") / "base")  # any model will do: no training
 
 
 def test_sync_client_watches_and_reconnects_after_a_daemon_restart(tmp_path, base):

@@ -48,6 +48,7 @@ def fits_under_a_concurrent_writer(sync) -> int:
     return failures
 
 
+@pytest.mark.slow
 def test_the_fit_never_sees_half_added_round_trips():
     assert fits_under_a_concurrent_writer(ClockSync()) == 0
     assert fits_under_a_concurrent_writer(ClockSync(window=300)) == 0

@@ -26,6 +26,8 @@ from shapesense.models.dataset import Dataset
 from shapesense.sim.sensor_array import builtin_array
 from shapesense.sim.virtual_device import VirtualPatch
 
+pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
+
 SEED = 7
 SECONDS = 3.0
 REST_S = 0.6  # held flat first, as the technician is told to (the rest capture)

@@ -18,6 +18,8 @@ from shapesense.host.daemon import DaemonConfig
 from shapesense.host.inference import load_model
 from shapesense.sim.virtual_device import Faults, VirtualPatch
 
+pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
+
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory) -> dict[str, Path]:

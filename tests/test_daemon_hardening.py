@@ -16,15 +16,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_helpers import DaemonThread, LineClient, train_tiny_model
+from daemon_helpers import DaemonThread, LineClient, shipped_base_copy
 from daemon_helpers import shapes as _shapes
 from shapesense.host.daemon import Daemon, DaemonConfig
 from shapesense.sim.virtual_device import VirtualPatch
 
+pytestmark = pytest.mark.slow  # real-time daemon runs: not in make test-fast
+
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
-    return train_tiny_model(tmp_path_factory.mktemp("models") / "base", 0)
+    return shipped_base_copy(tmp_path_factory.mktemp("models") / "base")  # any model will do: no training
 
 
 def config(tmp_path: Path, base: Path, **options) -> DaemonConfig:

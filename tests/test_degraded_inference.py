@@ -58,6 +58,7 @@ def test_a_card_with_unusable_statistics_is_refused_and_one_without_loads_withou
     assert load_model(model_dir).imputer is None
 
 
+@pytest.mark.slow
 def test_the_daemon_leaves_a_stuck_gauge_out_and_its_shapes_stay_near_the_truth(tmp_path):
     norm = json.loads((SHIPPED_BASE / "card.json").read_text())["normalisation"]
     latched = norm["input_rest_counts"][2] + 2.0 * norm["input_scale_counts"][2]  # latched at a large reading

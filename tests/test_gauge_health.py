@@ -88,6 +88,7 @@ def test_a_drifting_gauge_is_seen_with_the_patch_at_rest():
     assert all(health.update(x[i : i + 1], [0], [0], float(ti))[4] == "ok" for i, ti in enumerate(t))
 
 
+@pytest.mark.slow
 def test_a_healthy_patch_in_realistic_motion_raises_no_flag():
     tare = np.asarray(builtin_array("c").offset_counts, float)
     t, x, to, sat = health_bench.frames(40.0, 7, [])
@@ -96,6 +97,7 @@ def test_a_healthy_patch_in_realistic_motion_raises_no_flag():
     assert (states == "ok").all(), {s: int((states == s).sum()) for s in np.unique(states)}
 
 
+@pytest.mark.slow
 def test_a_noise_burst_on_a_fast_moving_gauge_is_seen_within_a_second():
     tare = np.asarray(builtin_array("c").offset_counts, float)
     for channel in (2, 3, 5):  # the gauges moving most in these runs (steps of 40 000-200 000 counts a frame)

@@ -30,6 +30,7 @@ def test_numbering_follows_the_dataset_whatever_the_patch_orientation(spin_deg):
     assert found is not None and np.abs(found - truth).max() < 0.3  # px, point by point
 
 
+@pytest.mark.slow
 def test_labels_match_the_renderers_truth_within_a_fifth_of_a_millimetre():
     rng = np.random.default_rng(11)
     errors = []
@@ -56,6 +57,7 @@ def test_a_view_without_the_patch_gives_none():
     assert gt.measure(GEOMETRY, blank, blank) is None
 
 
+@pytest.mark.slow
 def test_the_fast_path_labels_rendered_views_as_the_exhaustive_detector_does():
     rng = np.random.default_rng(5)
     pose = patch_pose(rng)
@@ -72,6 +74,7 @@ def test_the_fast_path_labels_rendered_views_as_the_exhaustive_detector_does():
             assert nearest.max() < 0.15  # px: the same corners, refined as well
 
 
+@pytest.mark.slow
 def test_the_fast_path_finds_the_same_corners_on_real_camera_images():
     folder = shared_pairs()
     medians = []

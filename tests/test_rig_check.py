@@ -61,6 +61,7 @@ def test_a_poor_rig_file_is_refused_with_its_reason(flat_capture, change, reason
         rig_check.check_rig_file(doc)
 
 
+@pytest.mark.slow
 def test_an_image_folder_is_a_camera_source_with_its_times(tmp_path):
     write_patch_views(tmp_path, 3, seed=5)
     frames = list(image_folder(tmp_path, start_host_s=100.0, fps=10.0))

@@ -59,6 +59,7 @@ def test_real_opencv_pairs_reach_the_rms_bound(tmp_path):
     assert 3.0 < np.linalg.norm(rig["T"]) < 3.7  # the sample rig's baseline, in squares
 
 
+@pytest.mark.slow
 def test_twin_rig_is_recovered(twin_views, tmp_path):
     rig_path = tmp_path / "rig.json"
     assert main(["calibrate", "stereo", "--folder", str(twin_views), "--square", "10", "--out", str(rig_path)]) == 0
@@ -70,6 +71,7 @@ def test_twin_rig_is_recovered(twin_views, tmp_path):
     assert np.abs(np.array(rig["R"]) - np.array(truth["R"])).max() < 2e-3
 
 
+@pytest.mark.slow
 def test_a_side_by_side_video_is_a_source(twin_views, tmp_path):
     video = tmp_path / "calib.mkv"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 5, (2560, 720), isColor=False)
@@ -86,6 +88,7 @@ def test_a_side_by_side_video_is_a_source(twin_views, tmp_path):
     assert json.loads(rig_path.read_text())["stereo_rms"] < 0.1
 
 
+@pytest.mark.slow
 def test_poor_calibrations_are_refused_with_the_reason(twin_views, tmp_path, capsys):
     few = [str(twin_views / f"left{k:02d}.png") for k in (1, 2, 3)]
     few_r = [p.replace("left", "right") for p in few]

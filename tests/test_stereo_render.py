@@ -35,6 +35,7 @@ def test_rendered_surface_puts_the_checker_corners_at_the_labelled_points():
         assert np.abs((points - points[plate.ORIGIN_POINT - 1]) - plate.feature_points(d)).max() < 1e-9
 
 
+@pytest.mark.slow
 def test_patch_corners_are_found_in_both_views_and_match_the_truth():
     rng = np.random.default_rng(21)
     found, errors = 0, []
@@ -72,6 +73,7 @@ def test_ground_truth_triangulates_back_to_the_3d_corners():
     assert np.abs(points - shot.corners_rig_mm).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_calibrating_on_rendered_boards_recovers_the_lens():
     rng = np.random.default_rng(8)
     object_points = np.hstack([renderer.CALIBRATION_BOARD.corner_positions(), np.zeros((54, 1))]).astype(np.float32)
@@ -100,6 +102,7 @@ def test_calibrating_on_rendered_boards_recovers_the_lens():
     assert abs(dist[0, 0] - RIG.left.dist[0]) < 0.03
 
 
+@pytest.mark.slow
 def test_side_by_side_video_has_timestamps_and_truth(tmp_path):
     truth_path = stereo_capture.write_video(tmp_path / "session", seconds=0.3, fps=30, motion_seed=5)
     doc = json.loads(truth_path.read_text())
@@ -125,6 +128,7 @@ def test_side_by_side_video_has_timestamps_and_truth(tmp_path):
     assert matched_error(corners.reshape(-1, 2), np.array(doc["records"][4]["corners_right_px"]), (5, 4)) < 0.3
 
 
+@pytest.mark.slow
 def test_views_command_writes_pairs_and_truth(tmp_path):
     out = tmp_path / "calib"
     run = subprocess.run(

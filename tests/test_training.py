@@ -19,6 +19,8 @@ from shapesense.models.train import learning_rate, preset, train
 from shapesense.sim import dataset_gen
 from shapesense.sim.sensor_array import builtin_array
 
+pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
+
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory) -> dict[str, Path]:
