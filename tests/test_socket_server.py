@@ -1,0 +1,127 @@
+"""The socket server (host/socket_server.py) alone, with its own command handler and plain socket clients:
+VERSION first, strict JSON in, request ids, a failing handler, the client limit, shapes to watchers only."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+from pathlib import Path
+
+import pytest
+from shapesense.host.socket_server import ShapeServer, encode, parse_request
+
+
+class ServerThread:
+    """A ShapeServer on its own event loop in a thread, answering PING and WATCH (and failing on BOOM)."""
+
+    def __init__(self, path: Path, **options):
+        self.path, self.loop, self.ready = path, asyncio.new_event_loop(), threading.Event()
+        self.server = ShapeServer(self._handle, {"class": "VERSION", "api": "test"}, **options)
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _handle(self, client, request: dict) -> dict | None:
+        if request["class"] == "PING":
+            return {"class": "PONG"}
+        if request["class"] == "WATCH":
+            client.watching = bool(request.get("enable"))
+            return {"class": "WATCH", "enable": client.watching}
+        if request["class"] == "BOOM":
+            raise RuntimeError("the handler broke")
+        return None
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self.loop)
+        self.loop.run_until_complete(self.server.start(self.path))
+        self.ready.set()
+        self.loop.run_forever()
+
+    def call(self, fn, *args) -> None:
+        """Runs fn(*args) on the server's loop."""
+        self.loop.call_soon_threadsafe(fn, *args)
+
+    def __enter__(self) -> ServerThread:
+        self.thread.start()
+        assert self.ready.wait(5)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        asyncio.run_coroutine_threadsafe(self.server.close(), self.loop).result(5)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(5)
+
+
+class Plain:
+    """A plain blocking client: bytes out, JSON lines in."""
+
+    def __init__(self, path: Path):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(5)
+        self.sock.connect(str(path))
+        self.file = self.sock.makefile("rb")
+
+    def ask(self, raw: bytes) -> dict:
+        self.sock.sendall(raw)
+        return self.line()
+
+    def line(self) -> dict:
+        return json.loads(self.file.readline())
+
+
+def test_version_first_then_replies_with_their_ids_and_errors_that_keep_the_connection(tmp_path):
+    with ServerThread(tmp_path / "s.sock"):
+        client = Plain(tmp_path / "s.sock")
+        assert client.line() == {"class": "VERSION", "api": "test"}
+        assert client.ask(b'{"class": "PING", "id": 7}\n') == {"class": "PONG", "id": 7}
+        assert client.ask(b'{"class": "PING", "id": "a"}\n')["id"] == "a"
+        for bad, says in [
+            (b"{not json\n", "malformed JSON"),
+            (b'{"class": "PING", "x": NaN}\n', "malformed JSON"),  # strict JSON: no NaN
+            (b"[1, 2]\n", 'with a "class"'),
+            (b'{"class": "PING", "id": true}\n', '"id" is a string'),
+            (b'{"class": "NOPE"}\n', "unknown command 'NOPE'"),
+            (b'{"class": "BOOM"}\n', "BOOM failed: the handler broke"),
+            (b"\xff\xfe\n", "malformed JSON"),
+        ]:
+            reply = client.ask(bad)
+            assert reply["class"] == "ERROR" and says in reply["message"], (bad, reply)
+        assert client.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # still connected
+
+
+def test_shapes_and_events_go_to_watchers_only(tmp_path):
+    with ServerThread(tmp_path / "s.sock") as server:
+        watcher, other = Plain(tmp_path / "s.sock"), Plain(tmp_path / "s.sock")
+        watcher.line(), other.line()
+        assert watcher.ask(b'{"class": "WATCH", "enable": true}\n')["enable"] is True
+        server.call(server.server.publish_event, {"class": "DEVICE", "event": "test"})
+        server.call(server.server.publish_shape, encode({"class": "SHAPE", "seq": 1}))
+        assert watcher.line() == {"class": "DEVICE", "event": "test"}
+        assert watcher.line()["seq"] == 1
+        assert other.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # nothing was queued for it before
+
+
+def test_clients_beyond_the_limit_are_told_and_closed(tmp_path):
+    with ServerThread(tmp_path / "s.sock", max_clients=2):
+        first, second = Plain(tmp_path / "s.sock"), Plain(tmp_path / "s.sock")
+        assert first.line()["class"] == "VERSION" and second.line()["class"] == "VERSION"
+        third = Plain(tmp_path / "s.sock")
+        reply = third.line()
+        assert reply["class"] == "ERROR" and "too many clients (2)" in reply["message"]
+        assert third.file.readline() == b""  # closed
+        assert first.ask(b'{"class": "PING"}\n') == {"class": "PONG"}
+
+
+def test_the_socket_file_is_group_only_and_removed_on_close(tmp_path):
+    path = tmp_path / "run" / "s.sock"
+    with ServerThread(path):
+        assert path.stat().st_mode & 0o777 == 0o660
+    assert not path.exists()
+
+
+def test_requests_parse_strictly():
+    assert parse_request(b'{"class": "X", "n": 12}') == {"class": "X", "n": 12}
+    deep = b"[" * 30000 + b"]" * 30000  # nested deeper than the parser recurses, within the 64 KiB line limit
+    for bad in (b'{"a": Infinity}', b'{"a": 1' + b"0" * 30 + b"}", deep):
+        with pytest.raises(ValueError):
+            parse_request(bad)
