@@ -27,7 +27,7 @@ from shapesense.host.frozen_channels import FrozenChannels
 from shapesense.host.gauge_health import GaugeHealth
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
-from shapesense.host.shape_message import ALL_OK, ALL_USED, shape_line
+from shapesense.host.shape_message import ALL_OK, ALL_USED, ShapeContext, shape_line
 from shapesense.host.socket_server import (
     API_VERSION,
     IDLE_TIMEOUT_S,
@@ -79,21 +79,6 @@ CAPABILITIES = (
 )
 
 
-def _status(sample: p.Sample, frozen: int = 0) -> str:
-    """Per-frame status word: ok, or the first problem (firmware/PROTOCOL.md, "Status masks")."""
-    if sample.timeout_mask & sample.saturated_mask:
-        return "stuck_low"
-    if sample.timeout_mask:
-        return "timeout"
-    if sample.saturated_mask:
-        return "saturated"
-    if frozen:
-        return "frozen"
-    if sample.fresh_mask != (1 << pc.CHANNELS) - 1:
-        return "stale"
-    return "ok"
-
-
 class Daemon:
     """One patch, one model registry, one socket server."""
 
@@ -131,7 +116,7 @@ class Daemon:
         self._tare_frames: list[np.ndarray] | None = None
         self._tare_waiters: list[Client] = []
         self._lock = threading.Lock()
-        self._next_poll = 0.0
+        self._registry_lock = threading.Lock()  # the link thread selects on connect; the reload timer polls
         self.started = time.time()
         self.last_error: str | None = None
 
@@ -158,7 +143,9 @@ class Daemon:
             self._stopped.set()
         worker = threading.Thread(target=self._link_thread, name="patch-link", daemon=True)
         worker.start()
+        reloads = asyncio.create_task(self._reload_models())
         await self._stopped.wait()
+        reloads.cancel()
         await asyncio.get_running_loop().run_in_executor(None, worker.join, 3.0)
         await self.server.close()
         log.info("stopped")
@@ -179,12 +166,21 @@ class Daemon:
             self.stop()
 
     def _idle(self) -> None:
-        """Between reads: pings for the clock mapping, picks up installed or replaced models."""
+        """Between reads: pings for the clock mapping."""
         self.pinger.poll(self.link.connected)
-        now = time.monotonic()
-        if now >= self._next_poll:
-            self._next_poll = now + MODEL_POLL_S
-            self._model_events(self.registry.poll())
+
+    async def _reload_models(self) -> None:
+        """Picks up installed or replaced models every MODEL_POLL_S, on its own timer: whether or not a patch
+        streams, and never inside the serial loop (a load runs in a worker thread, not on the event loop)."""
+        while True:
+            await asyncio.sleep(MODEL_POLL_S)
+            await asyncio.get_running_loop().run_in_executor(None, self._select_model, None)
+
+    def _select_model(self, patch_id: str | None) -> None:
+        """Switches to a connected patch's model (patch_id), or reloads what changed (None); tells clients."""
+        with self._registry_lock:
+            events = self.registry.poll() if patch_id is None else self.registry.select(patch_id)
+        self._model_events(events)
 
     # ------------------------------------------------------------ pipeline (worker thread)
 
@@ -206,10 +202,10 @@ class Daemon:
                 log.error("%s", message)
                 self._to_clients({"class": "DEVICE", "event": "error", "message": message})
                 self.tare = None
-                self._model_events(self.registry.select(""))
+                self._select_model("")
                 return
             self.tare = self._load_tare(details["patch_id"])
-            self._model_events(self.registry.select(details["patch_id"]))
+            self._select_model(details["patch_id"])
         elif kind == "disconnected":
             log.warning("patch disconnected from %s", details["port"])
         else:
@@ -234,7 +230,6 @@ class Daemon:
         counts = np.array([s.readings for s in samples], np.float64)  # (B, 6)
         frozen = self.frozen.update(counts, arrival_mono)  # (B,) masks
         health_json = self._update_health(model, samples, counts, arrival_mono)
-        degraded = health_json != ALL_OK
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, model.tare_in_use(self.tare))
@@ -242,23 +237,9 @@ class Daemon:
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
-        model_id = model.model_id
+        context = ShapeContext(arrival_wall, patch_id, model.model_id, health_json, used_json)
         lines = [
-            shape_line(
-                sample.sequence,
-                sample.mcu_time_us,
-                arrival_wall,
-                pts,
-                sample.readings,
-                x,
-                patch_id,
-                model_id,
-                _status(sample, still),
-                (sample.fresh_mask, sample.timeout_mask, sample.saturated_mask, still),
-                health_json,
-                degraded,
-                used_json,
-            )
+            shape_line(sample, pts, x, still, context)
             for sample, pts, x, still in zip(samples, points, inputs, frozen, strict=True)
         ]
         self.shapes_published += len(lines)

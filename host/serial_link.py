@@ -95,7 +95,7 @@ class PatchLink:
         self._pending.append(frame)
 
     def run(self, should_stop: Callable[[], bool], idle: Callable[[], None] = lambda: None) -> None:
-        """Connects and streams until should_stop(); `idle` runs between reads (model reloads and the like)."""
+        """Connects and streams until should_stop(); `idle` runs between reads (the daemon's clock pings)."""
         backoff = 0.05
         while not should_stop():
             port = self.port_arg or find_port()

@@ -8,8 +8,11 @@ is sent with `points: null` and status `invalid` rather than as invalid JSON.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
+from shapesense.host import protocol as p
+from shapesense.host import protocol_constants as pc
 
 ALL_OK = json.dumps(["ok"] * 6, separators=(",", ":"))
 ALL_USED = json.dumps(list(range(6)), separators=(",", ":"))
@@ -22,42 +25,64 @@ _TEMPLATE = (
 )
 
 
-def shape_line(
-    seq: int,
-    mcu_time_us: int,
-    host_time: float,
-    points: np.ndarray,
-    strain_raw: tuple[int, ...],
-    strain: np.ndarray,
-    patch_id: str,
-    model_id: str,
-    status: str,
-    flags: tuple[int, int, int, int],
-    health_json: str = ALL_OK,
-    degraded: bool = False,
-    used_json: str = ALL_USED,
-) -> bytes:
-    """One SHAPE line: points (20, 3) mm, strain (6,) normalised; flags are (fresh, timeout, saturated, frozen);
-    health_json the six channels' health as a JSON list (host/gauge_health.py), degraded whether any is not ok;
-    used_json the channels whose readings the model used, as a JSON list (the others were imputed)."""
+@dataclass(frozen=True)
+class ShapeContext:
+    """What every SHAPE of one batch of frames shares: arrival time, patch, model and gauge health
+    (`health_json` the six channels' states as a JSON list, host/gauge_health.py; `used_json` the channels
+    whose readings the model used, the others filled from them, host/imputation.py)."""
+
+    host_time: float
+    patch_id: str
+    model_id: str
+    health_json: str = ALL_OK
+    used_json: str = ALL_USED
+
+    @property
+    def degraded(self) -> bool:
+        """Whether any gauge is not ok."""
+        return self.health_json != ALL_OK
+
+
+def frame_status(sample: p.Sample, frozen: int = 0) -> str:
+    """Per-frame status word: ok, or the first problem (firmware/PROTOCOL.md, "Status masks"; `invalid`,
+    for non-finite model output, is decided by shape_line)."""
+    if sample.timeout_mask & sample.saturated_mask:
+        return "stuck_low"
+    if sample.timeout_mask:
+        return "timeout"
+    if sample.saturated_mask:
+        return "saturated"
+    if frozen:
+        return "frozen"
+    if sample.fresh_mask != (1 << pc.CHANNELS) - 1:
+        return "stale"
+    return "ok"
+
+
+def shape_line(sample: p.Sample, points: np.ndarray, strain: np.ndarray, frozen: int, context: ShapeContext) -> bytes:
+    """One SHAPE line for one frame: points (20, 3) mm and strain (6,) normalised from the model, `frozen` the
+    frame's mask of channels that stopped changing (host/frozen_channels.py)."""
     finite = bool(np.isfinite(points).all() and np.isfinite(strain).all())
     point_text = _POINTS % tuple(points.ravel().tolist()) if finite else "null"
     strain_text = _STRAIN % tuple(strain.tolist()) if finite else "null"
     return (
         _TEMPLATE
         % (
-            seq,
-            mcu_time_us,
-            host_time,
+            sample.sequence,
+            sample.mcu_time_us,
+            context.host_time,
             point_text,
-            *strain_raw,
+            *sample.readings,
             strain_text,
-            json.dumps(patch_id),
-            json.dumps(model_id),
-            status if finite else "invalid",
-            *flags,
-            health_json,
-            "true" if degraded else "false",
-            used_json,
+            json.dumps(context.patch_id),
+            json.dumps(context.model_id),
+            frame_status(sample, frozen) if finite else "invalid",
+            sample.fresh_mask,
+            sample.timeout_mask,
+            sample.saturated_mask,
+            frozen,
+            context.health_json,
+            "true" if context.degraded else "false",
+            context.used_json,
         )
     ).encode()

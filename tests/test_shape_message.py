@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from shapesense.host.shape_message import shape_line
+from shapesense.host.protocol import Sample
+from shapesense.host.shape_message import ShapeContext, frame_status, shape_line
 
 
 def _line(points: np.ndarray, strain: np.ndarray) -> dict:
-    raw = shape_line(
-        7, 123456, 1765500000.25, points, (1, -2, 3, -4, 5, -6), strain, 'pa"tch', "base-x", "ok", (63, 0, 1, 4)
-    )
+    sample = Sample(7, 123456, (1, -2, 3, -4, 5, -6), 63, 0, 1)
+    raw = shape_line(sample, points, strain, 4, ShapeContext(1765500000.25, 'pa"tch', "base-x"))
     assert raw.endswith(b"\n") and raw.count(b"\n") == 1
     return json.loads(raw)
 
@@ -27,7 +27,8 @@ def test_a_shape_line_carries_every_field_at_its_precision():
     assert np.abs(np.array(msg["strain"]) - strain).max() <= 5.1e-6
     assert msg["strain_raw"] == [1, -2, 3, -4, 5, -6]
     assert msg["patch_id"] == 'pa"tch' and msg["model_id"] == "base-x"  # strings are JSON-escaped
-    assert msg["status"] == "ok" and msg["flags"] == {"fresh": 63, "timeout": 0, "saturated": 1, "frozen": 4}
+    assert msg["status"] == "saturated" and msg["flags"] == {"fresh": 63, "timeout": 0, "saturated": 1, "frozen": 4}
+    assert msg["health"] == ["ok"] * 6 and msg["degraded"] is False and msg["inputs_used"] == list(range(6))
 
 
 def test_non_finite_model_output_is_sent_as_null_points_and_status_invalid():
@@ -38,16 +39,22 @@ def test_non_finite_model_output_is_sent_as_null_points_and_status_invalid():
 
 
 def test_the_frame_status_names_a_line_stuck_low_before_a_timeout():
-    from shapesense.host.daemon import _status
-    from shapesense.host.protocol import Sample
-
     def status(fresh: int, timeout: int, saturated: int) -> str:
-        return _status(Sample(0, 0, (0,) * 6, fresh, timeout, saturated))
+        return frame_status(Sample(0, 0, (0,) * 6, fresh, timeout, saturated))
 
     assert status(0x3F, 0, 0) == "ok" and status(0x3F, 0, 1) == "saturated" and status(0x3E, 0, 0) == "stale"
     assert status(0x3B, 1 << 2, 0) == "timeout"
     assert status(0x2F, 1 << 4, 1 << 4) == "stuck_low"  # firmware/PROTOCOL.md, "Status masks"
     assert status(0x2B, (1 << 4) | (1 << 2), 1 << 4) == "stuck_low"
+    assert frame_status(Sample(0, 0, (0,) * 6, 0x3F, 0, 0), frozen=1 << 3) == "frozen"
+
+
+def test_a_degraded_shape_says_so_and_names_the_inputs_used():
+    health = '["ok","stuck","ok","ok","ok","ok"]'
+    context = ShapeContext(1.0, "P", "m", health, "[0,2,3,4,5]")
+    raw = shape_line(Sample(1, 2, (0,) * 6, 63, 0, 0), np.zeros((20, 3)), np.zeros(6), 0, context)
+    msg = json.loads(raw)
+    assert msg["degraded"] is True and msg["health"][1] == "stuck" and msg["inputs_used"] == [0, 2, 3, 4, 5]
 
 
 def test_a_channel_that_stops_changing_while_the_others_move_is_frozen_after_half_a_second():
