@@ -33,7 +33,6 @@ from shapesense.host.socket_server import (
     IDLE_TIMEOUT_S,
     MAX_CLIENTS,
     REQUEST_RATE,
-    SHAPE_FIELDS,
     Client,
     ShapeServer,
     encode,
@@ -62,7 +61,6 @@ class DaemonConfig:
     request_rate: float = REQUEST_RATE  # requests per second per client (bursts of a tenth of it)
 
 
-MAX_WATCH_RATE = 1000.0
 CAPABILITIES = (
     "id",
     "tare-clear",
@@ -331,27 +329,8 @@ class Daemon:
     # ------------------------------------------------------------ commands (event-loop thread)
 
     def _command(self, client: Client, request: dict) -> dict | None:
-        """WATCH, INFO, TARE, STATS, CLOCK; None for an unknown class."""
+        """INFO, TARE, STATS, CLOCK (WATCH is the socket server's); None for an unknown class."""
         kind = request["class"]
-        if kind == "WATCH":
-            enable = request.get("enable", True)
-            rate = request.get("rate")
-            rate_ok = rate is None or (
-                isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= MAX_WATCH_RATE
-            )
-            fields = request.get("fields")
-            fields_ok = fields is None or (
-                isinstance(fields, list) and fields and all(isinstance(f, str) and f in SHAPE_FIELDS for f in fields)
-            )
-            if not isinstance(enable, bool) or not rate_ok or not fields_ok:
-                return error(
-                    f'WATCH takes "enable": true/false, an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
-                    f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
-                )
-            client.watching = enable
-            client.rate, client.tokens, client.last_offer = (float(rate) if rate else None), 1.0, time.monotonic()
-            client.fields = tuple(fields) if fields else None
-            return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields}
         if kind == "INFO":
             return self._info()
         if kind == "STATS":

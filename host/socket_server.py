@@ -36,6 +36,7 @@ MAX_INT_DIGITS = 18
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
+MAX_WATCH_RATE = 1000.0  # shapes per second a WATCH may ask for
 REQUEST_RATE = 2000.0  # requests per second per client, on average; bursts of REQUEST_RATE / 10
 SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 SHAPE lines in the kernel beyond the 16 queued
 
@@ -126,6 +127,27 @@ class Client:
         self.closed = False  # set when the sender stopped: the connection is gone
         sock = writer.get_extra_info("socket")
         self.fd = sock.fileno() if sock is not None else -1  # the connection, non-blocking (asyncio's)
+
+    def watch(self, request: dict) -> dict:
+        """A WATCH request: starts or stops this client's shapes and events, at a rate and with fields."""
+        enable = request.get("enable", True)
+        rate = request.get("rate")
+        rate_ok = rate is None or (
+            isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= MAX_WATCH_RATE
+        )
+        fields = request.get("fields")
+        fields_ok = fields is None or (
+            isinstance(fields, list) and fields and all(isinstance(f, str) and f in SHAPE_FIELDS for f in fields)
+        )
+        if not isinstance(enable, bool) or not rate_ok or not fields_ok:
+            return error(
+                f'WATCH takes "enable": true/false, an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
+                f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
+            )
+        self.watching = enable
+        self.rate, self.tokens, self.last_offer = (float(rate) if rate else None), 1.0, time.monotonic()
+        self.fields = tuple(fields) if fields else None
+        return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields}
 
     def offer_shape(self, line: bytes, now: float) -> None:
         """Queues a shape if watching and not rate-limited; a full queue drops its oldest shape."""
@@ -220,7 +242,8 @@ class Client:
 
 
 class ShapeServer:
-    """Accepts clients, answers their commands through `handle_command`, fans out shapes and events."""
+    """Accepts clients, answers WATCH itself and the other commands through `handle_command`, fans out shapes
+    and events to the watching clients."""
 
     def __init__(
         self,
@@ -359,7 +382,7 @@ class ShapeServer:
         ):
             return error(f'"id" is a string of at most {MAX_ID_CHARS} characters or an integer')
         try:
-            reply = self.handle_command(client, request)
+            reply = client.watch(request) if request["class"] == "WATCH" else self.handle_command(client, request)
         except Exception as exc:  # a bug in one command must not take the daemon down
             log.exception("command %s failed", request.get("class"))
             reply = error(f"{request['class'][:40]} failed: {exc}")

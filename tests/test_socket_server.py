@@ -14,7 +14,7 @@ from shapesense.host.socket_server import ShapeServer, encode, parse_request
 
 
 class ServerThread:
-    """A ShapeServer on its own event loop in a thread, answering PING and WATCH (and failing on BOOM)."""
+    """A ShapeServer on its own event loop in a thread; its handler answers PING (and fails on BOOM)."""
 
     def __init__(self, path: Path, **options):
         self.path, self.loop, self.ready = path, asyncio.new_event_loop(), threading.Event()
@@ -24,9 +24,7 @@ class ServerThread:
     def _handle(self, client, request: dict) -> dict | None:
         if request["class"] == "PING":
             return {"class": "PONG"}
-        if request["class"] == "WATCH":
-            client.watching = bool(request.get("enable"))
-            return {"class": "WATCH", "enable": client.watching}
+        assert request["class"] != "WATCH"  # the server's own
         if request["class"] == "BOOM":
             raise RuntimeError("the handler broke")
         return None
@@ -87,6 +85,23 @@ def test_version_first_then_replies_with_their_ids_and_errors_that_keep_the_conn
             reply = client.ask(bad)
             assert reply["class"] == "ERROR" and says in reply["message"], (bad, reply)
         assert client.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # still connected
+
+
+def test_watch_is_answered_by_the_server_and_checked(tmp_path):
+    with ServerThread(tmp_path / "s.sock"):
+        client = Plain(tmp_path / "s.sock")
+        client.line()
+        reply = client.ask(b'{"class": "WATCH", "rate": 10, "fields": ["seq", "points"], "id": 3}\n')
+        assert reply == {"class": "WATCH", "enable": True, "rate": 10, "fields": ["seq", "points"], "id": 3}
+        for bad in (
+            b'{"class": "WATCH", "rate": 0}',
+            b'{"class": "WATCH", "rate": true}',
+            b'{"class": "WATCH", "fields": ["nope"]}',
+            b'{"class": "WATCH", "enable": "yes"}',
+            b'{"class": "WATCH", "rate": 1e9}',
+        ):
+            reply = client.ask(bad + b"\n")
+            assert reply["class"] == "ERROR" and "WATCH takes" in reply["message"], bad
 
 
 def test_shapes_and_events_go_to_watchers_only(tmp_path):
