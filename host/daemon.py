@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from shapesense.host import model_card as mc
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.host.clock_sync import Pinger, clock_reply
@@ -259,7 +260,7 @@ class Daemon:
         """Gauge health after this batch (host/gauge_health.py) as SHAPE's JSON list; a DEVICE `health` event
         when a channel's state changes."""
         # this patch's noise (its commissioning's, when the card has it) and the tare in use
-        self.health.set_limits(model.card.get("noise_counts"), model.tare_in_use(self.tare))
+        self.health.set_limits(model.card.get(mc.NOISE_COUNTS), model.tare_in_use(self.tare))
         before = list(self.health.states)
         states = self.health.update(counts, [s.timeout_mask for s in samples], [s.saturated_mask for s in samples], now)
         if states != before:

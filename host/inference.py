@@ -15,9 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from shapesense.host import model_card as mc
 from shapesense.host.imputation import ImputationError, InputImputer
-
-CARD_KEY = "shapesense_card"
 
 
 class ModelError(ValueError):
@@ -42,7 +41,7 @@ class LoadedModel:
     @property
     def model_id(self) -> str:
         """The card's model id."""
-        return str(self.card.get("model_id", self.path.name))
+        return str(self.card.get(mc.MODEL_ID, self.path.name))
 
     def tare_in_use(self, stored: np.ndarray | None) -> np.ndarray | None:
         """The tare to apply: a stored TARE of the patch, else the card's `tare_counts`, else none (the one
@@ -59,7 +58,7 @@ class LoadedModel:
 
     def predict(self, inputs: np.ndarray) -> np.ndarray:
         """Normalised inputs (B, 6) -> points (B, 20, 3) mm."""
-        return self.session.run(None, {"strain": np.ascontiguousarray(inputs, np.float32)})[0]
+        return self.session.run(None, {mc.INPUT_NAME: np.ascontiguousarray(inputs, np.float32)})[0]
 
 
 def tared_counts(counts: np.ndarray, tare: np.ndarray | None, rest: np.ndarray) -> np.ndarray:
@@ -90,22 +89,23 @@ def load_model(path: Path) -> LoadedModel:
         options.log_severity_level = 3
         session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
         meta = session.get_modelmeta().custom_metadata_map
-        if CARD_KEY in meta:
-            card = json.loads(meta[CARD_KEY])
+        if mc.CARD_METADATA_KEY in meta:
+            card = json.loads(meta[mc.CARD_METADATA_KEY])
         else:
             card = json.loads((onnx_path.parent / "card.json").read_text())
-        norm = card["normalisation"]
-        offset = np.asarray(norm["input_offset_counts"], np.float64)
-        scale = np.asarray(norm["input_scale_counts"], np.float64)
-        rest = np.asarray(norm.get("input_rest_counts", norm["input_offset_counts"]), np.float64)
-        card_tare = np.asarray(card["tare_counts"], np.float64) if card.get("tare_counts") is not None else None
+        norm = card[mc.NORMALISATION]
+        offset = np.asarray(norm[mc.INPUT_OFFSET], np.float64)
+        scale = np.asarray(norm[mc.INPUT_SCALE], np.float64)
+        rest = np.asarray(mc.rest_counts(norm), np.float64)
+        tare = card.get(mc.TARE_COUNTS)
+        card_tare = None if tare is None else np.asarray(tare, np.float64)
         if card_tare is not None and card_tare.shape != (6,):
             raise ModelError("the card's tare_counts is not 6 counts")
         try:
             imputer = InputImputer.from_card(card)
         except ImputationError as exc:
             raise ModelError(f"{onnx_path}: {exc}") from exc
-        excluded = tuple(int(c) for c in card.get("excluded_gauges") or ())
+        excluded = tuple(int(c) for c in card.get(mc.EXCLUDED_GAUGES) or ())
         if excluded and (imputer is None or not set(excluded) <= set(range(6))):
             raise ModelError(f"{onnx_path}: the card excludes gauges {list(excluded)} but cannot fill them")
         model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare, imputer, excluded)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapesense.host import model_card as mc
 from shapesense.host.imputation import STATISTICS_KEY, InputImputer, input_statistics
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
@@ -184,10 +185,10 @@ def adapt_and_save(
         extra={
             "array_id": data.array_id,
             "base_model_id": base.card.get("model_id"),
-            "tare_counts": None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
-            "noise_counts": None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
+            mc.TARE_COUNTS: None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
+            mc.NOISE_COUNTS: None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
             STATISTICS_KEY: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
-            "excluded_gauges": list(excluded_gauges),  # always filled from the others (host/inference.py)
+            mc.EXCLUDED_GAUGES: list(excluded_gauges),  # always filled from the others (host/inference.py)
         },
     )
     bundle.save(out, model, base.norm, card)

@@ -16,8 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from shapesense.host import model_card as mc
+from shapesense.host.model_card import INPUT_NAME, OUTPUT_NAME
 from shapesense.models import adapters
-from shapesense.models.export import INPUT_NAME, OUTPUT_NAME, export_onnx
+from shapesense.models.export import export_onnx
 from shapesense.models.network import ModelConfig, ShapeNet
 from shapesense.models.normalise import Normalisation
 from torch import nn
@@ -94,7 +96,7 @@ def make_card(
             "units": "mm",
             "meaning": "feature points 1..20, x y z, relative to point 11",
         },
-        "normalisation": norm.to_dict(),
+        mc.NORMALISATION: norm.to_dict(),
         "protocol_version": PROTOCOL_VERSION,
         "config": cfg.to_dict(),
         "training_data_sha256": data_hash,
@@ -122,7 +124,7 @@ def save(out: Path, model: nn.Module, norm: Normalisation, card: dict) -> dict:
     card = dict(card)
     card["weights_sha256"] = hashlib.sha256(tmp_pt.read_bytes()).hexdigest()
     card["onnx_sha256"] = hashlib.sha256(onnx_bytes).hexdigest()  # of the graph without the card
-    card["model_id"] = f"{card['kind']}-{card['onnx_sha256'][:12]}"
+    card[mc.MODEL_ID] = f"{card['kind']}-{card['onnx_sha256'][:12]}"
     onnx_bytes = _with_card(onnx_bytes, card)
     os.replace(tmp_pt, out / "model.pt")
     atomic_write(out / "model.onnx", onnx_bytes)
@@ -150,7 +152,7 @@ def _with_card(onnx_bytes: bytes, card: dict) -> bytes:
 
     proto = onnx.load_from_string(onnx_bytes)
     entry = proto.metadata_props.add()
-    entry.key, entry.value = "shapesense_card", json.dumps(card)
+    entry.key, entry.value = mc.CARD_METADATA_KEY, json.dumps(card)
     return proto.SerializeToString()
 
 

@@ -22,11 +22,11 @@ import io
 import warnings
 
 import torch
+from shapesense.host.model_card import INPUT_NAME, OUTPUT_NAME
 from shapesense.models.network import Decoder, GraphAttention, ShapeNet
 from torch import nn
 from torch.nn import functional as F
 
-INPUT_NAME, OUTPUT_NAME = "strain", "points"
 OPSET = 17
 
 

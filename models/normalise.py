@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from shapesense.host import model_card as mc
 from shapesense.models.dataset import Dataset
 
 
@@ -41,22 +42,22 @@ class Normalisation:
     def to_dict(self) -> dict:
         """JSON-ready values."""
         return {
-            "input_offset_counts": self.offset.tolist(),
-            "input_scale_counts": self.scale.tolist(),
-            "output_mean_mm": self.out_mean.tolist(),
-            "output_scale_mm": self.out_scale,
-            "input_rest_counts": (self.rest if self.rest is not None else self.offset).tolist(),
+            mc.INPUT_OFFSET: self.offset.tolist(),
+            mc.INPUT_SCALE: self.scale.tolist(),
+            mc.OUTPUT_MEAN: self.out_mean.tolist(),
+            mc.OUTPUT_SCALE: self.out_scale,
+            mc.INPUT_REST: (self.rest if self.rest is not None else self.offset).tolist(),
         }
 
     @staticmethod
     def from_dict(d: dict) -> Normalisation:
         """Inverse of to_dict."""
         return Normalisation(
-            np.asarray(d["input_offset_counts"], np.float64),
-            np.asarray(d["input_scale_counts"], np.float64),
-            np.asarray(d["output_mean_mm"], np.float64),
-            float(d["output_scale_mm"]),
-            np.asarray(d.get("input_rest_counts", d["input_offset_counts"]), np.float64),
+            np.asarray(d[mc.INPUT_OFFSET], np.float64),
+            np.asarray(d[mc.INPUT_SCALE], np.float64),
+            np.asarray(d[mc.OUTPUT_MEAN], np.float64),
+            float(d[mc.OUTPUT_SCALE]),
+            np.asarray(mc.rest_counts(d), np.float64),
         )
 
 

@@ -1,0 +1,22 @@
+"""The model card's contract: what the models that write a card (models/bundle.py, models/adapt.py) and the
+daemon that reads it (host/inference.py) must agree on. Meaning of every key: models/MODEL.md, "Model
+directory and card". Owned here, by the host, the lowest layer that reads it."""
+
+from __future__ import annotations
+
+CARD_METADATA_KEY = "shapesense_card"  # the ONNX metadata entry holding the card (a bare .onnx describes itself)
+INPUT_NAME, OUTPUT_NAME = "strain", "points"  # the graph's input (B, 6) float32 and output (B, 20, 3) mm
+
+MODEL_ID = "model_id"
+NORMALISATION = "normalisation"
+INPUT_OFFSET, INPUT_SCALE, INPUT_REST = "input_offset_counts", "input_scale_counts", "input_rest_counts"
+OUTPUT_MEAN, OUTPUT_SCALE = "output_mean_mm", "output_scale_mm"
+TARE_COUNTS = "tare_counts"  # an adapted model's rest reading of its patch (commissioning's rest capture)
+NOISE_COUNTS = "noise_counts"  # each gauge's noise in commissioning's stream (the daemon's gauge health)
+EXCLUDED_GAUGES = "excluded_gauges"  # channels always filled from the others (host/imputation.py)
+
+
+def rest_counts(normalisation: dict) -> list[float]:
+    """The training data's rest reading (what a tared input is moved onto): `input_rest_counts`, or for a
+    card written before it existed, the input offset (the training data's mean reading)."""
+    return normalisation.get(INPUT_REST, normalisation[INPUT_OFFSET])
