@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from shapesense.calibration import rig_file
 from shapesense.host import point_grid
 from shapesense.host.point_grid import ORIGIN
 
@@ -143,7 +144,7 @@ class RigGeometry:
     @staticmethod
     def from_json(d: dict) -> RigGeometry:
         """From a rig file's (or a truth file's rig) dictionary."""
-        return RigGeometry(*(np.asarray(d[k], np.float64) for k in ("K1", "D1", "K2", "D2", "R", "T")))
+        return RigGeometry(*rig_file.geometry(d))
 
 
 def triangulate(rig: RigGeometry, left_px: np.ndarray, right_px: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from shapesense.calibration import stereo
+from shapesense.calibration import rig_file, stereo
 from shapesense.host.point_grid import SPACING_MM
 
 MAX_SPACING_ERROR = 0.02  # 2 % of the 12 mm spacing
@@ -49,7 +49,7 @@ class RestCheck:
 
 def check_rig_file(doc: dict) -> None:
     """Raises RigCheckError when rig.json lacks geometry or failed the stereo calibration's gates."""
-    missing = [k for k in ("K1", "D1", "K2", "D2", "R", "T") if k not in doc]
+    missing = rig_file.missing_geometry(doc)
     if missing:
         raise RigCheckError(f"the rig file lacks {', '.join(missing)}: run `shapesense calibrate stereo`")
     rms = doc.get("stereo_rms")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from shapesense.calibration import rig_file
 from shapesense.calibration.ground_truth import refine_corners
 
 MIN_PAIRS = 6
@@ -49,29 +50,23 @@ class StereoCalibration:
 
     def to_json(self) -> str:
         """The rig file's contents."""
+        geometry = {"K1": self.K1, "D1": self.D1, "K2": self.K2, "D2": self.D2, "R": self.R, "T": self.T}
         return json.dumps(
-            {
-                "format": "shapesense-stereo-rig",
-                "version": 1,
-                "image_size": list(self.image_size),
-                "K1": self.K1.tolist(),
-                "D1": self.D1.ravel().tolist(),
-                "K2": self.K2.tolist(),
-                "D2": self.D2.ravel().tolist(),
-                "R": self.R.tolist(),
-                "T": self.T.ravel().tolist(),
-                "units": f"chessboard square = {self.square}",
-                "rms_left_px": self.rms_left,
-                "rms_right_px": self.rms_right,
-                "stereo_rms": self.stereo_rms,
-                "coverage_left": self.coverage_left,
-                "coverage_right": self.coverage_right,
-                "epipolar_error_px": self.epipolar_error_px,
-                "baseline": float(np.linalg.norm(self.T)),
-                "pairs_used": self.pairs_used,
-                "pairs_rejected": self.pairs_rejected,
-                "forced_despite": self.problems,
-            },
+            rig_file.rig_document(
+                self.image_size,
+                geometry,
+                f"chessboard square = {self.square}",
+                self.stereo_rms,
+                rms_left_px=self.rms_left,
+                rms_right_px=self.rms_right,
+                coverage_left=self.coverage_left,
+                coverage_right=self.coverage_right,
+                epipolar_error_px=self.epipolar_error_px,
+                baseline=float(np.linalg.norm(self.T)),
+                pairs_used=self.pairs_used,
+                pairs_rejected=self.pairs_rejected,
+                forced_despite=self.problems,
+            ),
             indent=2,
         )
 

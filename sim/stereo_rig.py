@@ -60,20 +60,12 @@ class StereoRig:
 
     def to_json(self) -> str:
         """The rig as JSON with OpenCV's names (K1, D1, K2, D2, R, T in mm)."""
-        return json.dumps(
-            {
-                "image_size": list(self.left.size),
-                "K1": self.left.K.tolist(),
-                "D1": self.left.dist.tolist(),
-                "K2": self.right.K.tolist(),
-                "D2": self.right.dist.tolist(),
-                "R": self.right.R.tolist(),
-                "T": self.right.T.tolist(),
-                "units": "mm",
-                "stereo_rms": 0.0,  # the twin's own geometry: exact, so it passes commissioning's rig check
-            },
-            indent=2,
-        )
+        from shapesense.calibration.rig_file import rig_document
+
+        left, right = self.left, self.right
+        geometry = {"K1": left.K, "D1": left.dist, "K2": right.K, "D2": right.dist, "R": right.R, "T": right.T}
+        # stereo_rms 0: the twin's own geometry is exact, so it passes commissioning's rig check
+        return json.dumps(rig_document(left.size, geometry, "mm", 0.0), indent=2)
 
     def save(self, path: Path) -> None:
         """Writes the rig's JSON."""

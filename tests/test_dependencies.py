@@ -12,7 +12,7 @@ ALLOWED = {
     "view": {"host"},  # a client of the daemon
     "models": {"host"},
     "calibration": {"host", "models"},
-    "sim": {"host", "models"},  # the twin speaks the wire protocol and writes the dataset format
+    "sim": {"host", "models", "calibration"},  # the twin speaks the wire protocol, writes datasets and rig files
     "cli": {"host", "models", "calibration", "sim", "view"},
 }
 # benchmarks wire the twin to the product: they may import any package
