@@ -11,7 +11,7 @@ works on real and simulated sessions:
   differences over 12 mm spans read a family's peak curvature low by a factor (READ_SCALE: a hand bend's
   curvature varies along it, a corner's fold falls between grid points, a twist is held to 0.6 of a
   bend's curvature). The factors are the medians on the twin's generated shapes, which
-  tests/test_coverage.py re-measures. Shapes within 0.1 mm of flat are `flat`, level 0.
+  tests/calibration/test_coverage.py re-measures. Shapes within 0.1 mm of flat are `flat`, level 0.
 - localised or global: a quadratic surface z ≈ c + g·p + ½ pᵀHp is fitted; when it leaves more than
   LOCAL_RESIDUAL of the shape unexplained the shape is a corner lift (one lifted corner), a multi-corner
   lift (two or more corners, not a whole edge) or a fold (a lifted strip).

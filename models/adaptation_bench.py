@@ -39,7 +39,7 @@ SAMPLES = (50, 170, 510)
 HELD_OUT = 1000
 RANDOM_ARRAYS = 20
 # Label noise of the stereo rig on the twin: labels from a rendered MJPG video match the truth within 0.3 mm
-# per point (calibration/README.md, tests/test_commissioning.py); taken as 3 σ of the point distance,
+# per point (calibration/README.md, tests/calibration/test_commissioning.py); taken as 3 σ of the point distance,
 # σ ≈ 0.06 mm per coordinate (a 3-D Gaussian's distance has mean 1.6 σ: 0.1 mm mean point error).
 LABEL_NOISE_MM = 0.06
 

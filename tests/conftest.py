@@ -1,9 +1,9 @@
 """Session set-up: work that only waits for the CPU starts in the background as soon as its tests are
 collected, and runs beside the other tests on the second core:
 
-- the firmware soak (tests/test_firmware_hx711.py), whose test runs last;
-- the firmware-in-the-loop tests' 30-simulated-second run (tests/test_firmware_in_the_loop.py);
-- the commissioning tests' rendered session video (tests/test_commissioning.py), about a minute of
+- the firmware soak (tests/firmware/test_firmware_hx711.py), whose test runs last;
+- the firmware-in-the-loop tests' 30-simulated-second run (tests/firmware/test_firmware_in_the_loop.py);
+- the commissioning tests' rendered session video (tests/calibration/test_commissioning.py), about a minute of
   rendering, ready by the time those tests start.
 """
 
@@ -20,6 +20,8 @@ LONG_RUN_KEY = pytest.StashKey[object]()
 @pytest.hookimpl(trylast=True)  # after -m and -k have deselected: deselected tests start nothing
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list) -> None:
     """Moves the soak's test to the end and starts the background work of the selected tests now."""
+    if config.option.collectonly:
+        return
     if any(item.module.__name__ == "test_commissioning" for item in items):
         from test_commissioning import start_video
 

@@ -19,8 +19,8 @@ from shapesense.view.view_cli import parse_http, serve
 
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 
-SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
-ARTEFACTS = Path(__file__).resolve().parents[1] / "build" / "test-artifacts"
+SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
+ARTEFACTS = Path(__file__).resolve().parents[2] / "build" / "test-artifacts"
 REST_S = 9.0  # the patch is held flat this long (the "still" check), then moves
 
 

@@ -12,7 +12,7 @@ from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 from shapesense.sim.virtual_device import Faults, VirtualPatch
 
-VECTORS = json.loads((Path(__file__).resolve().parents[1] / "firmware" / "protocol_vectors.json").read_text())
+VECTORS = json.loads((Path(__file__).resolve().parents[2] / "firmware" / "protocol_vectors.json").read_text())
 
 
 def read_for(port: serial.Serial, decoder: p.FrameDecoder, seconds: float) -> list:

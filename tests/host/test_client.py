@@ -16,7 +16,7 @@ from shapesense.host.client import AsyncShapeClient, ShapeClient
 from shapesense.host.daemon import DaemonConfig
 from shapesense.sim.virtual_device import VirtualPatch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

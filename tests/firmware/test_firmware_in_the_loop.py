@@ -17,7 +17,7 @@ START = Injection.command(0.2, p.start_command())
 
 def start_long_run():
     """30 simulated seconds at 80 samples/s, with a HELLO request at the end, in the background
-    (tests/conftest.py starts it at collection). Longer runs: the soak of tests/test_firmware_hx711.py and
+    (tests/conftest.py starts it at collection). Longer runs: the soak of tests/firmware/test_firmware_hx711.py and
     `shapesense bench --only firmware` (10 simulated minutes)."""
     return start_run(31.0, injections=[START, Injection.command(30.5, p.hello_command())])
 

@@ -18,7 +18,7 @@ from shapesense.models.selection import cross_validate, fold_of, parse_blend, se
 from shapesense.sim import dataset_gen
 from shapesense.sim.sensor_array import builtin_array, random_array
 
-BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+BASE = Path(__file__).resolve().parents[2] / "models" / "base"
 
 
 @pytest.fixture(scope="module")

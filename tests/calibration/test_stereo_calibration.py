@@ -12,7 +12,7 @@ import pytest
 from shapesense.main import main
 from shapesense.sim import stereo_capture
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opencv-stereo"
+SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "opencv-stereo"
 
 
 def shared_pairs() -> Path:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 
-SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
 
 
 def _registry(tmp_path: Path) -> ModelRegistry:

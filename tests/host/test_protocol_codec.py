@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 VECTORS = json.loads((ROOT / "firmware" / "protocol_vectors.json").read_text())
 
 

@@ -15,7 +15,7 @@ from shapesense.models.export import export_onnx
 from shapesense.models.meta import MetaConfig, first_trainable_stage, meta_gradients, trainable_names, virtual_tasks
 from shapesense.models.network import ModelConfig, ShapeNet, curvature_term, grid_adjacency, shape_loss
 
-SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "base"
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from shapesense.models import bundle
 from shapesense.sim.gauge_faults import GaugeFault
 from shapesense.sim.virtual_device import Faults, VirtualPatch
 
-SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
 
 
 def test_the_fill_is_the_gaussian_conditional_mean_and_leaves_used_channels_alone():
