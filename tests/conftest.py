@@ -17,23 +17,33 @@ VIDEO_KEY = pytest.StashKey[object]()
 LONG_RUN_KEY = pytest.StashKey[object]()
 
 
+BACKGROUND_MODULES = ("test_firmware_in_the_loop", "test_commissioning")  # run late: their work runs meanwhile
+
+
 @pytest.hookimpl(trylast=True)  # after -m and -k have deselected: deselected tests start nothing
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list) -> None:
-    """Moves the soak's test to the end and starts the background work of the selected tests now."""
+    """Starts the background work of the selected tests now, and orders the tests so that it overlaps
+    the others: the modules that wait for it after the rest, the soak's test last."""
+
+    def rank(item) -> int:
+        if item.name == SOAK_TEST:
+            return len(BACKGROUND_MODULES) + 1
+        name = item.module.__name__
+        return BACKGROUND_MODULES.index(name) + 1 if name in BACKGROUND_MODULES else 0
+
+    items.sort(key=rank)  # stable: the order within each group stays
     if config.option.collectonly:
         return
-    if any(item.module.__name__ == "test_commissioning" for item in items):
+    modules = {item.module.__name__ for item in items}
+    if "test_commissioning" in modules:
         from test_commissioning import start_video
 
         config.stash[VIDEO_KEY] = start_video()
-    if any(item.module.__name__ == "test_firmware_in_the_loop" for item in items):
+    if "test_firmware_in_the_loop" in modules:
         from test_firmware_in_the_loop import start_long_run
 
         config.stash[LONG_RUN_KEY] = start_long_run()
-    soak = [item for item in items if item.name == SOAK_TEST]
-    if not soak:
-        return
-    items[:] = [item for item in items if item.name != SOAK_TEST] + soak
-    from test_firmware_hx711 import start_soak
+    if any(item.name == SOAK_TEST for item in items):
+        from test_firmware_hx711 import start_soak
 
-    config.stash[SOAK_KEY] = start_soak()
+        config.stash[SOAK_KEY] = start_soak()
