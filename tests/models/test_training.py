@@ -207,7 +207,7 @@ def test_linear_recalibration_undoes_cross_talk_that_per_channel_gains_cannot(ba
 
     model = bundle.load(base).model.eval()
     rng = np.random.default_rng(3)
-    x_true = rng.normal(0, 1, (256, 6)).astype(np.float32)
+    x_true = rng.normal(0, 1, (96, 6)).astype(np.float32)  # 42 parameters: 96 samples pin them (and cost a third)
     with torch.no_grad():
         y = model(torch.from_numpy(x_true)).numpy()  # what the base says for the reference patch
     mix = np.eye(6) + 0.25 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))  # another patch's cross-talk
