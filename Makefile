@@ -54,6 +54,7 @@ bench: setup
 base-model: setup
 	$(BIN)/shapesense sim dataset --array a --samples 12850 --seed 1 --out build/data/a.npz
 	$(BIN)/shapesense train --data build/data/a.npz --out build/base --preset paper
+	$(BIN)/shapesense sim jig-reference --base build/base
 	rm -f build/base/checkpoint.pt && rm -rf models/base && cp -r build/base models/base
 
 clean:

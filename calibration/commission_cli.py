@@ -67,6 +67,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="PASS needs this many collected samples of each family asked for (0: no coverage rule)",
     )
     parser.add_argument(
+        "--jig",
+        nargs="?",
+        type=Path,
+        const=Path(""),
+        metavar="JIG.json",
+        help="camera-free: press the patch onto the printed jig's formers instead (calibration/JIG.md; default"
+        " the shipped calibration/jig.json); collect guides former by former, adapt fits the input map",
+    )
+    parser.add_argument("--presses", type=int, help="presses per former with --jig (default: the jig's, 3)")
+    parser.add_argument(
+        "--redo", type=int, action="append", default=[], metavar="FORMER", help="with --jig: press this former again"
+    )
+    parser.add_argument(
         "--method",
         default="auto",
         choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
@@ -185,6 +198,8 @@ def run(args: argparse.Namespace) -> int:
     from shapesense.host.run_cli import BASE_MODEL
     from shapesense.models.dataset import Dataset
 
+    if args.jig is not None:
+        return _run_jig(args)
     steps = STEPS[1:] if args.step == "all" else (args.step,)
     if set(steps) - {"collect"}:  # torch and matplotlib: 4 s to import here, which a collection need not wait for
         from shapesense.calibration import commission
@@ -302,5 +317,71 @@ def run(args: argparse.Namespace) -> int:
         return 2
     except KeyboardInterrupt:
         print(f"\ninterrupted: what was collected is saved in {session_dir}; run again to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _run_jig(args: argparse.Namespace) -> int:
+    """The jig flow's steps (calibration/jig_commission.py): collect (guided presses), adapt, verify, install."""
+    from shapesense.calibration import commission, jig_commission
+    from shapesense.calibration.jig import Jig
+    from shapesense.calibration.jig_session import JigSession
+    from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.models import bundle
+
+    steps = STEPS[1:] if args.step == "all" else (args.step,)
+    model_dir, report_dir = args.session / "model", args.session / "report"
+    base_dir = args.base or BASE_MODEL
+    try:
+        jig = Jig.load(args.jig or None)
+        session = JigSession.open(args.session)
+        for former in args.redo:
+            print(f"former {former}: {session.drop(jig.former(former).id)} presses dropped", file=sys.stderr)
+        if "collect" in steps:
+            presses = args.presses or jig.presses
+            plan = session.plan(jig, presses)
+            if session.former_ids:
+                print(f"resuming: {len(session.former_ids)} presses already in {args.session}", file=sys.stderr)
+            print(
+                f"{len(plan)} presses on {len(jig.formers)} formers, about {jig.session_s(presses) / 60:.1f} min",
+                file=sys.stderr,
+            )
+            if plan:
+                recorder = _recorder(args)
+                try:
+                    jig_commission.guide(
+                        session, jig, recorder, bundle.load(base_dir), presses, jig_commission.say_to_stderr
+                    )
+                finally:
+                    recorder.stop()
+        if "adapt" in steps:
+            report = jig_commission.adapt(session, jig, base_dir, model_dir)
+            print(
+                f"adapted on {report['presses']} presses with {report['installed']} ({report['selection']['why']}):"
+                f" base {report['before']['mean_distance_mm']:.2f} mm on the formers' shapes, left-out error"
+                f" {report['after']['mean_distance_mm']:.2f} mm"
+            )
+        if "verify" in steps:
+            report = jig_commission.verify(model_dir, report_dir, args.max_error_mm)
+            print(
+                f"{report['verdict']}: left-out error {report['after']['mean_distance_mm']:.2f} mm (limit"
+                f" {report['threshold_mm']} mm; from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm);"
+                f" report: {report_dir / 'report.json'}"
+            )
+            for reason in report["verdict_reasons"]:
+                print(f"  {reason}")
+            if report["verdict"] != "PASS" and args.step == "verify":
+                return 1
+        if "install" in steps:
+            if not args.registry:
+                raise ValueError("install needs --registry")
+            report = json.loads((report_dir / "report.json").read_text())
+            path = commission.install(model_dir, args.registry, report["patch_id"] or "", report, args.force)
+            print(f"installed {path}; a running daemon switches to it")
+    except (ValueError, OSError, TimeoutError, KeyError) as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the accepted presses are saved in {args.session}; run again to resume", file=sys.stderr)
         return 130
     return 0

@@ -78,6 +78,18 @@ def _term(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.n
         first = a * sp * sig  # dw/du_mm
         second = a * (sig**2 + sp * dsig)
         return (w, first * c, first * d, second * c * c, second * c * d, second * d * d)
+    if kind == "arc":  # a circular arc of curvature a on u1 < u < u2, straight beyond: a patch pressed on a former
+        phi, u1, u2 = params
+        c, d = np.cos(phi), np.sin(phi)
+        u = c * s + d * t
+        if a == 0.0:
+            return (z, z, z, z, z, z)
+        inside = np.clip(u, u1, u2)
+        theta = a * (inside - np.clip(0.0, u1, u2))  # tangent angle, 0 at the plate centre
+        w = (1 - np.cos(theta)) / a + (u - inside) * np.sin(theta)  # exactly the arc: slope sin θ, so |p'| = 1
+        wu = np.sin(theta)
+        wuu = np.where((u > u1) & (u < u2), a * np.cos(theta), 0.0)
+        return (w, wu * c, wu * d, wuu * c * c, wuu * c * d, wuu * d * d)
     if kind == "twist":  # w = a s t
         return (a * s * t, a * t + z, a * s + z, z, z + a, z)
     raise ValueError(f"unknown deflection term {kind!r}")

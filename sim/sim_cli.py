@@ -34,6 +34,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
     dev.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (a rehearsal's rest)")
     dev.add_argument(
+        "--jig-technician",
+        action="store_true",
+        help="instead of random bending, press the patch onto the jig's formers as `shapesense commission --jig`"
+        " guides (every former, the jig's presses, hold and move times), starting after --rest-s",
+    )
+    dev.add_argument(
         "--fault",
         action="append",
         default=[],
@@ -53,6 +59,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     video.add_argument("--codec", choices=("mjpg", "ffv1"), default="mjpg")
     video.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (as the device's)")
     video.add_argument("--out", type=Path, required=True, help="video file (suffix set by the codec)")
+    ref = sub.add_parser(
+        "jig-reference", help="record the reference patch (array a) on every jig former into a base model's card"
+    )
+    ref.add_argument("--base", type=Path, required=True, help="base model directory (its card is updated)")
+    ref.add_argument("--presses", type=int, help="presses per former (default: the jig's)")
+    ref.add_argument("--seed", type=int, default=20)
+    ref.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig.json)")
     ap = sub.add_parser("array", help="write an array's parameters as JSON (built-in or random), to edit or reuse")
     ap.add_argument("array_id", nargs="?", help="a, b, c or d")
     ap.add_argument("--random", type=int, metavar="SEED", help="a random array drawn with this seed instead")
@@ -64,6 +77,16 @@ def run(args: argparse.Namespace) -> int:
     """Runs the chosen action."""
     if args.action in ("views", "video"):
         return _run_render(args)
+    if args.action == "jig-reference":
+        from shapesense.sim.jig_twin import record_reference
+
+        try:
+            doc = record_reference(args.base, args.jig, args.presses, args.seed)
+        except (ValueError, OSError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"{args.base}: reference recording of {len(doc['former_ids'])} presses written into its card")
+        return 0
     from shapesense.sim import dataset_gen
     from shapesense.sim.sensor_array import ArrayParams, builtin_array, random_array
 
@@ -136,6 +159,15 @@ def _run_device(args: argparse.Namespace, params) -> int:
         args.saturate_channel,
         [GaugeFault.parse(text) for text in args.fault],
     )
+    motion = None
+    if args.jig_technician:
+        import numpy as np
+        from shapesense.calibration.jig import Jig
+        from shapesense.sim.jig_twin import JigTechnician, press_schedule
+
+        jig = Jig.load()
+        schedule = press_schedule(jig, jig.presses, np.random.default_rng(args.seed + 7))
+        motion = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=args.rest_s)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     with VirtualPatch(
@@ -146,6 +178,7 @@ def _run_device(args: argparse.Namespace, params) -> int:
         patch_id=args.patch_id,
         faults=faults,
         rest_s=args.rest_s,
+        motion=motion,
     ) as patch:
         print(f"virtual patch (array {params.array_id}) on {args.link} -> {args.link.resolve()}", flush=True)
         print(rehearsal_hint(patch._t0, args.seed, args.rest_s, args.link), flush=True)

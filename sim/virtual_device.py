@@ -91,6 +91,7 @@ class VirtualPatch:
         history: int = 4096,
         protocol_version: int = pc.PROTOCOL_VERSION,  # another value plays an out-of-date firmware
         rest_s: float = 0.0,  # held flat this long before the motion starts (a commissioning rehearsal)
+        motion=None,  # what the patch does: anything with at(t_s) -> Deformation (default: random bending)
     ):
         self.link = Path(link)
         self.protocol_version = protocol_version
@@ -103,7 +104,7 @@ class VirtualPatch:
         self.sequence = 0
         self._rng = np.random.default_rng(seed)
         self._electronics = Electronics(self.array, np.random.default_rng(seed + 1))
-        self._motion = DeformationSequence(np.random.default_rng(seed + 2), rest_s=rest_s)
+        self._motion = motion or DeformationSequence(np.random.default_rng(seed + 2), rest_s=rest_s)
         self._rx = b""
         self._master = self._slave = -1
         self._plugged = threading.Event()

@@ -1,0 +1,158 @@
+"""Jig commissioning's fit: from presses on the formers to an adapted model, with no camera.
+
+Two things are known about every press: the reference patch's readings on the same former (recorded once
+with the base model, `jig_reference` in its card) and the former's shape (calibration/jig.py). Candidates:
+
+| candidate | what is fitted |
+|---|---|
+| `map` | a 6 × 6 + offset least-squares map of this patch's tared, normalised readings onto the reference's |
+|       | (ridge towards the identity), then the frozen base: no shape labels at all |
+| `map+shape` | the map, refined by Levenberg–Marquardt through the frozen base against the formers' shapes |
+|             | (models/recalibration.py, the `recal` method of `shapesense adapt`) |
+| `ridge` | from scratch: a quadratic ridge on the formers' shapes (what a sceptic fits first; the verdict's rule) |
+
+Leaving one former out at a time (all its presses) scores each candidate on shapes it never saw; the best
+is installed, and its left-out error is the verification.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from shapesense.calibration.jig import Jig, pressed_points
+from shapesense.host.inference import tared_counts
+
+REFERENCE_KEY = "jig_reference"  # in the base model's card
+MAP_RIDGE = 1e-3  # pull of the map towards the identity, relative to the presses' input variance
+CANDIDATES = ("map", "map+shape")
+
+
+@dataclass
+class Presses:
+    """A session's accepted presses: which former (P,) and the mean counts of each hold (P, 6)."""
+
+    former_ids: np.ndarray
+    counts: np.ndarray
+
+    def rest(self, jig: Jig) -> np.ndarray:
+        """The patch's rest reading: the mean of its presses on the flat former (6,)."""
+        flat = self.former_ids == jig.flat_former.id
+        if not flat.any():
+            raise ValueError(f"no press on the flat former ({jig.flat_former.name}): the session has no tare")
+        return self.counts[flat].mean(axis=0)
+
+    def to_dict(self) -> dict:
+        """JSON-ready values."""
+        return {"former_ids": self.former_ids.tolist(), "counts": np.round(self.counts, 1).tolist()}
+
+    @staticmethod
+    def from_dict(doc: dict) -> Presses:
+        """Inverse of to_dict."""
+        return Presses(np.asarray(doc["former_ids"], int), np.asarray(doc["counts"], np.float64).reshape(-1, 6))
+
+
+def reference_inputs(card: dict, jig: Jig, norm) -> dict[int, np.ndarray]:
+    """The reference patch's mean normalised, tared input (6,) on each former, from the base model's card."""
+    doc = card.get(REFERENCE_KEY)
+    if not doc:
+        raise ValueError(
+            "the base model's card has no jig reference recording: record one with `shapesense jig reference`"
+        )
+    if doc.get("jig") != jig.fingerprint():
+        raise ValueError(
+            f"the base model's jig reference was recorded on another jig (fingerprint {doc.get('jig')}, this jig"
+            f" {jig.fingerprint()}): record it again on this one"
+        )
+    ref = Presses.from_dict(doc)
+    rest = ref.rest(jig)
+    x = norm.inputs(tared_counts(ref.counts, rest, norm.rest))
+    return {int(k): x[ref.former_ids == k].mean(axis=0) for k in np.unique(ref.former_ids)}
+
+
+def fit_map(x_new: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A (6, 6), b (6,)) minimising |A x_new + b − x_ref|² + λ|A − I|² over presses (P, 6) each."""
+    features = np.concatenate([x_new, np.ones((len(x_new), 1))], axis=1)  # (P, 7)
+    penalty = MAP_RIDGE * len(x_new) * max(float(x_new.var(axis=0).mean()), 1e-6) * np.eye(7)
+    penalty[6, 6] = 0.0
+    prior = np.concatenate([np.eye(6), np.zeros((1, 6))])  # (7, 6): the identity map
+    weights = np.linalg.solve(features.T @ features + penalty, features.T @ x_ref + penalty @ prior)  # (7, 6)
+    return weights[:6].T, weights[6]
+
+
+class JigFit:
+    """Fits the candidates on a session's presses and scores them by leaving formers out."""
+
+    def __init__(self, base, jig: Jig, presses: Presses):
+        from shapesense.models.adapt_methods import _frozen_copy
+        from shapesense.models.adapters import NetworkAdapter
+
+        self.base, self.jig, self.presses = base, jig, presses
+        self.rest = presses.rest(jig)
+        self.x = base.norm.inputs(tared_counts(presses.counts, self.rest, base.norm.rest))  # (P, 6)
+        self.y = np.stack([pressed_points(jig.former(int(k)), jig.patch_mm[2]) for k in presses.former_ids])
+        ref = reference_inputs(base.card, jig, base.norm)
+        missing = sorted({int(k) for k in presses.former_ids} - set(ref))
+        if missing:
+            raise ValueError(f"the reference recording has no presses on former(s) {missing}")
+        self.x_ref = np.stack([ref[int(k)] for k in presses.former_ids])  # (P, 6)
+        self.adapter = NetworkAdapter(_frozen_copy(base.model))
+
+    def fit(self, candidate: str, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray] | object:
+        """The candidate fitted on the presses `keep` (bool (P,)): (A, b) for the map candidates, else a module."""
+        import torch
+        from shapesense.models.recalibration import fit_recalibration
+
+        a, b = fit_map(self.x[keep], self.x_ref[keep])
+        if candidate == "map":
+            return a, b
+        if candidate == "map+shape":
+            start = (torch.from_numpy(a.astype(np.float32)), torch.from_numpy(b.astype(np.float32)))
+            a2, b2 = fit_recalibration(self.adapter.form, self.x[keep], self.y[keep], start=start)
+            return a2.numpy(), b2.numpy()
+        if candidate == "ridge":
+            from shapesense.models import baselines
+
+            return baselines.ridge(self.x[keep], self.y[keep])
+        raise ValueError(f"unknown jig candidate {candidate!r}")
+
+    def predict(self, fitted, x: np.ndarray) -> np.ndarray:
+        """Points (B, 20, 3) mm for normalised inputs x (B, 6) of a fitted candidate."""
+        import torch
+
+        if callable(fitted):
+            return np.asarray(fitted(x))
+        a, b = fitted
+        with torch.no_grad():
+            return self.adapter.form(torch.from_numpy((x @ a.T + b).astype(np.float32))).numpy()
+
+    def left_out_errors(self, candidate: str) -> dict[int, float]:
+        """Per former: the mean point error (mm) on its presses when fitted without them."""
+        errors = {}
+        for k in np.unique(self.presses.former_ids):
+            out = self.presses.former_ids == k
+            fitted = self.fit(candidate, ~out)
+            pred = self.predict(fitted, self.x[out])
+            errors[int(k)] = float(np.linalg.norm(pred - self.y[out], axis=-1).mean())
+        return errors
+
+    def base_errors(self) -> dict[int, float]:
+        """Per former: the frozen base's error on its presses, tared (what the patch got before)."""
+        pred = self.predict((np.eye(6), np.zeros(6)), self.x)
+        distance = np.linalg.norm(pred - self.y, axis=-1).mean(axis=1)
+        return {
+            int(k): float(distance[self.presses.former_ids == k].mean()) for k in np.unique(self.presses.former_ids)
+        }
+
+    def module(self, fitted):
+        """The installable module (models/adapters.py) of a fitted map candidate."""
+        import copy
+
+        import torch
+
+        a, b = fitted
+        module = copy.deepcopy(self.adapter)
+        with torch.no_grad():
+            module.recal_matrix.copy_(torch.from_numpy(np.asarray(a, np.float32)))
+            module.recal_offset.copy_(torch.from_numpy(np.asarray(b, np.float32)))
+        return module
