@@ -24,7 +24,9 @@ STEADY_WINDOW_S = 0.25
 STEADY_RANGE_COUNTS = 3000.0  # HX711 noise is ~60 counts rms; a press loads the gauges by 10⁵–10⁷
 STEADY_FRACTION = 0.75  # of the jig's hold time: the guide asks for 2 s, a press counts after 1.5 s steady
 MOVED_COUNTS = 30000.0  # the patch left the last press (lifted) when a reading is this far from it
-NOT_PRESSED_RATIO = 0.25  # of the reference patch's strain on the former: a patch lying on it, not pressed
+NOT_PRESSED_RATIO = (
+    0.5  # of the reference patch's strain on the former: lying on it, not pressed (twin: ≥ 0.64 pressed)
+)
 PATTERN_COSINE = 0.75  # a pressed patch's strain pattern matches the reference's on its former (twin: > 0.85)
 MAP_CHECK_FORMERS = 6  # with this many bent formers accepted, a press is also checked through the map so far
 MAP_CHECK_MM = 1.5  # ... and rejected when it misses its former by more and another fits better

@@ -22,6 +22,7 @@ BENCHMARKS = {
     "meta_recal": "shapesense.models.meta_recal_bench",
     "labelling": "shapesense.calibration.labelling_bench",
     "gauge_health": "shapesense.sim.health_bench",
+    "jig_commissioning": "shapesense.sim.jig_bench",
     "collect_soak": "shapesense.calibration.collect_soak_bench",
     "degraded_inference": "shapesense.models.degraded_bench",
     "view": "shapesense.view.view_bench",

@@ -1,0 +1,177 @@
+"""The bending jig: former geometry, the twin's presses, STL files, press detection and checks, the map fit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from shapesense.calibration import jig_session as js
+from shapesense.calibration.jig import Jig, pressed_points, profile, surface_height
+from shapesense.calibration.jig_fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
+from shapesense.host.inference import tared_counts
+from shapesense.models import bundle
+from shapesense.sim import dataset_gen, plate
+from shapesense.sim.jig_twin import Placement, press_schedule, pressed_deformation, record_presses
+from shapesense.sim.sensor_array import random_array
+
+from daemon_helpers import SHIPPED_BASE
+
+JIG = Jig.load()
+
+
+def test_the_shipped_jig_has_twelve_formers_one_flat_and_a_session_under_five_minutes():
+    assert len(JIG.formers) <= 12 and JIG.presses <= 3 and JIG.flat_former.id == 1
+    assert JIG.session_s() < 300
+
+
+def test_the_twin_presses_a_patch_into_exactly_the_formers_shape():
+    for former in JIG.formers:
+        twin = plate.feature_points(pressed_deformation(former, Placement()))
+        assert np.abs(twin - pressed_points(former)).max() < 1e-3, former.name
+
+
+def test_a_pressed_patch_keeps_its_lengths_and_lies_on_the_surface():
+    thickness = JIG.patch_mm[2]
+    u = np.linspace(-30, 30, 601)
+    for former in JIG.formers:
+        x, z = profile(former, u, thickness)
+        assert np.allclose(np.hypot(np.diff(x), np.diff(z)), np.diff(u), atol=1e-6)  # inextensible
+        theta = np.arctan2(np.gradient(z, u), np.gradient(x, u))
+        bottom_x, bottom_z = x + thickness / 2 * np.sin(theta), z - thickness / 2 * np.cos(theta) + thickness / 2
+        phi = np.deg2rad(former.direction_deg)
+        height = surface_height(former, bottom_x * np.cos(phi), bottom_x * np.sin(phi))
+        assert np.abs(height - bottom_z)[5:-5].max() < 2e-3, former.name  # the gauge face on the surface
+
+
+def test_placement_error_matters_where_the_curvature_changes_and_rotation_everywhere():
+    edge, cylinder = JIG.former(8), JIG.former(2)
+    shifted = Placement(offset_mm=(1.0, 0.0))
+    assert np.abs(plate.feature_points(pressed_deformation(edge, shifted)) - pressed_points(edge)).max() > 0.05
+    assert np.abs(plate.feature_points(pressed_deformation(cylinder, shifted)) - pressed_points(cylinder)).max() < 1e-3
+    turned = plate.feature_points(pressed_deformation(cylinder, Placement(rotation_deg=2.0)))
+    assert np.abs(turned - pressed_points(cylinder)).max() > 0.05
+
+
+def test_stl_files_are_closed_solids_whose_recess_is_the_formers_surface(tmp_path):
+    from shapesense.calibration.jig_stl import file_name, recess_half_size
+    from shapesense.main import main
+    from stl import mesh
+
+    assert main(["jig", "stl", "--out", str(tmp_path)]) == 0
+    paths = sorted(tmp_path.glob("*.stl"))
+    assert [p.name for p in paths] == [file_name(f) for f in JIG.formers]
+    hx, hy = recess_half_size(JIG)
+    for path, former in zip(paths, JIG.formers, strict=True):
+        solid = mesh.Mesh.from_file(str(path))
+        if former.id in (2, 8):  # the exact edge check takes seconds per file: a cylinder and an edge former
+            assert solid.is_closed(exact=True), path.name
+        v0, v1, v2 = solid.vectors[:, 0], solid.vectors[:, 1], solid.vectors[:, 2]
+        assert np.einsum("ij,ij->i", v0, np.cross(v1, v2)).sum() / 6 > 1000  # mm³, positive: outward normals
+        v = solid.vectors.reshape(-1, 3)
+        floor = (np.abs(v[:, 0]) < hx - 0.1) & (np.abs(v[:, 1]) < hy - 0.1) & (v[:, 2] > v[:, 2].min() + 0.1)
+        assert floor.sum() > 10000
+        assert np.abs(v[floor, 2] - surface_height(former, v[floor, 0], v[floor, 1])).max() < 1e-4
+        rim = (np.abs(v[:, 0]) > hx + 0.1) & (v[:, 2] > v[:, 2].min() + 0.1)
+        rim_height = v[rim, 2] - surface_height(former, v[rim, 0], v[rim, 1])
+        assert np.allclose(rim_height, JIG.rim_height_mm, atol=1e-4)
+
+
+def _stream(holds: list[tuple[float, np.ndarray]], rate: float = 80.0, seed: int = 0):
+    """Readings: each (seconds, level) held with 60-count noise, joined by 0.5 s ramps."""
+    rng = np.random.default_rng(seed)
+    t, out, level = 0.0, [], holds[0][1]
+    for seconds, target in holds:
+        for a in np.linspace(0, 1, int(0.5 * rate)):
+            out.append((t, level + a * (target - level) + rng.normal(0, 60, 6)))
+            t += 1 / rate
+        for _ in range(int(seconds * rate)):
+            out.append((t, target + rng.normal(0, 60, 6)))
+            t += 1 / rate
+        level = target
+    return out
+
+
+def test_the_press_detector_finds_each_steady_hold_once_and_ignores_short_ones():
+    a, b = np.full(6, 1e5), np.full(6, -4e6)
+    presses = []
+    detector = js.PressDetector(hold_s=2.0)
+    for t, counts in _stream([(2.0, a), (1.0, b), (2.0, a), (2.5, b), (2.5, b)]):
+        press = detector.add(t, counts)
+        if press is not None:
+            presses.append((round(t, 1), press))
+    assert len(presses) == 3  # the 1 s touch is too short; b held twice without a lift is one press
+    assert np.abs(presses[0][1] - a).max() < 100 and np.abs(presses[2][1] - b).max() < 100
+
+
+def _session_inputs(array, schedule, seed=9):
+    base = bundle.load(SHIPPED_BASE)
+    counts = record_presses(array, schedule, seed)
+    x = base.norm.inputs(tared_counts(counts, counts[0], base.norm.rest))
+    return base, x
+
+
+def test_check_press_accepts_pressed_presses_and_names_what_is_wrong_with_the_others():
+    base = bundle.load(SHIPPED_BASE)
+    reference = reference_inputs(base.card, JIG, base.norm)
+    rng = np.random.default_rng(1)
+    array = random_array(31, 1.4)
+    bent = [f for f in JIG.formers if not f.flat]
+    schedule = [(JIG.flat_former, Placement())] + [(f, Placement.draw(rng, JIG.tolerance)) for f in bent]
+    schedule += [(JIG.former(2), Placement.draw(rng, JIG.tolerance, upside_down=True))]
+    schedule += [(JIG.former(4), Placement(conformity=0.3))]
+    _, x = _session_inputs(array, schedule)
+    for i, (former, _) in enumerate(schedule[1 : 1 + len(bent)], start=1):
+        assert js.check_press(JIG, former.id, x[i], x[0], reference, []) is None, former.name
+    assert js.check_press(JIG, 4, x[2], x[0], reference, []).startswith("wrong former?")  # long instead of short
+    assert js.check_press(JIG, 2, x[-2], x[0], reference, []).startswith("upside down?")
+    assert js.check_press(JIG, 4, x[-1], x[0], reference, []).startswith("not pressed")
+
+
+def test_a_press_at_the_adc_limit_is_saturated():
+    from shapesense.host.protocol_constants import ADC_MAX_COUNTS
+
+    assert js.saturated_channels(np.array([0, ADC_MAX_COUNTS, 5, -3, 0, 0])) == [1]
+    assert js.saturated_channels(np.zeros(6)) == []
+
+
+def test_the_map_from_presses_alone_beats_the_tared_base_on_every_family():
+    base = bundle.load(SHIPPED_BASE)
+    array = random_array(41, 1.6)  # a patch the project never tuned to
+    schedule = press_schedule(JIG, 3, np.random.default_rng(5))
+    counts = record_presses(array, schedule, 3)
+    keep = [i for i, c in enumerate(counts) if not js.saturated_channels(c)]
+    presses = Presses(np.array([schedule[i][0].id for i in keep]), counts[keep])
+    fit = JigFit(base, JIG, presses)
+    a_b = fit.fit("map", np.ones(len(keep), bool))
+    data = dataset_gen.generate(array, 600, seed=8)
+    x = base.norm.inputs(tared_counts(data.strain_counts, fit.rest, base.norm.rest))
+    mapped = np.linalg.norm(fit.predict(a_b, x) - data.points_mm, axis=-1).mean()
+    tared = np.linalg.norm(fit.predict((np.eye(6), np.zeros(6)), x) - data.points_mm, axis=-1).mean()
+    assert mapped < 0.8 * tared and mapped < 0.35, (mapped, tared)
+
+
+def test_a_reference_recorded_on_another_jig_is_refused():
+    base = bundle.load(SHIPPED_BASE)
+    assert base.card[REFERENCE_KEY]["jig"] == JIG.fingerprint()  # the shipped base matches the shipped jig
+    doc = dict(base.card[REFERENCE_KEY], jig="0" * 16)
+    with pytest.raises(ValueError, match="another jig"):
+        reference_inputs({REFERENCE_KEY: doc}, JIG, base.norm)
+    with pytest.raises(ValueError, match="no jig reference"):
+        reference_inputs({}, JIG, base.norm)
+
+
+def test_a_session_saves_every_press_and_resumes_where_it_stopped(tmp_path):
+    session = js.JigSession.open(tmp_path)
+    assert session.plan(JIG, 2)[:3] == [1, 1, 2]
+    session.add(1, np.arange(6.0))
+    session.add(1, np.arange(6.0))
+    session.skip(3, "gauge 2 reads the ADC's limit")
+    again = js.JigSession.open(tmp_path)
+    assert again.former_ids == [1, 1] and again.skipped == [3]
+    assert 1 not in again.plan(JIG, 2) and 3 not in again.plan(JIG, 2) and len(again.plan(JIG, 2)) == 20
+    assert json.loads(json.dumps(again.presses().to_dict()))["former_ids"] == [1, 1]
+    assert again.drop(1) == 2 and js.JigSession.open(tmp_path).plan(JIG, 2)[:2] == [1, 1]
+    (tmp_path / js.SESSION_FILE).write_text("{not json")
+    with pytest.raises(ValueError, match="damaged"):
+        js.JigSession.open(tmp_path)

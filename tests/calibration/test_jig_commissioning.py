@@ -1,0 +1,53 @@
+"""`shapesense commission --jig` end to end: a twin patch pressed onto the formers, through the running daemon."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from shapesense.calibration.jig import JIG_FILE, Jig
+from shapesense.host.daemon import DaemonConfig
+from shapesense.models.evaluate import OnnxModel
+from shapesense.sim import dataset_gen
+from shapesense.sim.jig_twin import JigTechnician, Placement, press_schedule
+from shapesense.sim.sensor_array import random_array
+from shapesense.sim.virtual_device import VirtualPatch
+
+from daemon_helpers import DaemonThread, shipped_base_copy
+
+
+@pytest.mark.slow
+def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_accurate_model(tmp_path, capsys):
+    from shapesense.main import main
+
+    doc = json.loads(JIG_FILE.read_text())
+    doc.update(hold_s=1.2, move_s=1.0, presses=1)  # the shipped jig's formers at a test's pace
+    (tmp_path / "jig.json").write_text(json.dumps(doc))
+    jig = Jig.load(tmp_path / "jig.json")
+    rng = np.random.default_rng(3)
+    schedule = press_schedule(jig, 1, rng)
+    schedule.insert(1, (jig.former(2), Placement.draw(rng, jig.tolerance, upside_down=True)))  # then the right way
+    schedule.insert(5, (jig.former(5), Placement(conformity=0.3)))  # laid on, not pressed; then pressed
+    technician = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=1.5)
+    array = random_array(7, 1.2)  # a patch the project never tuned to
+    base, sock, registry = shipped_base_copy(tmp_path / "base"), tmp_path / "s.sock", tmp_path / "registry"
+    with (
+        VirtualPatch(tmp_path / "tty", array=array, seed=4, patch_id="JIG7", motion=technician),
+        DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)),
+    ):
+        args = ["commission", "--jig", str(tmp_path / "jig.json"), "--session", str(tmp_path / "session")]
+        code = main([*args, "--socket", str(sock), "--base", str(base), "--registry", str(registry)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "place the patch on former 12" in err and "hold 1.2 s" in err  # the guidance
+    report = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
+    reasons = [r["reason"] for r in report["rejected"]]
+    assert len(reasons) == 2 and reasons[0].startswith("upside down?") and reasons[1].startswith("not pressed")
+    assert report["verdict"] == "PASS" and report["presses"] == len(jig.formers) and report["flow"] == "jig"
+    installed = OnnxModel(registry / "JIG7")  # what the daemon now runs, with the session's flat press as tare
+    data = dataset_gen.generate(array, 600, seed=77)  # every family, with the twin's truth
+    after = np.linalg.norm(installed.predict(data.strain_counts) - data.points_mm, axis=-1).mean()
+    tared = OnnxModel(base).predict(data.strain_counts, installed.model.card_tare)
+    before = np.linalg.norm(tared - data.points_mm, axis=-1).mean()
+    assert after < 0.85 * before and after < 0.35, (after, before)
