@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from daemon_helpers import SHIPPED_BASE
 from shapesense.calibration import jig_session as js
 from shapesense.calibration.jig import Jig, pressed_points, profile, surface_height
 from shapesense.calibration.jig_fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
@@ -14,8 +15,6 @@ from shapesense.models import bundle
 from shapesense.sim import dataset_gen, plate
 from shapesense.sim.jig_twin import Placement, press_schedule, pressed_deformation, record_presses
 from shapesense.sim.sensor_array import random_array
-
-from daemon_helpers import SHIPPED_BASE
 
 JIG = Jig.load()
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from daemon_helpers import DaemonThread, shipped_base_copy
 from shapesense.calibration.jig import JIG_FILE, Jig
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.evaluate import OnnxModel
@@ -13,8 +14,6 @@ from shapesense.sim import dataset_gen
 from shapesense.sim.jig_twin import JigTechnician, Placement, press_schedule
 from shapesense.sim.sensor_array import random_array
 from shapesense.sim.virtual_device import VirtualPatch
-
-from daemon_helpers import DaemonThread, shipped_base_copy
 
 
 @pytest.mark.slow
