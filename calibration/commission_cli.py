@@ -80,6 +80,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--redo", type=int, action="append", default=[], metavar="FORMER", help="with --jig: press this former again"
     )
     parser.add_argument(
+        "--record-reference",
+        action="store_true",
+        help="with --jig: this is the reference patch (the base model's own): its presses become the base's jig"
+        " reference recording (--base), instead of an adapted model",
+    )
+    parser.add_argument(
         "--method",
         default="auto",
         choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
@@ -349,11 +355,16 @@ def _run_jig(args: argparse.Namespace) -> int:
             if plan:
                 recorder = _recorder(args)
                 try:
-                    jig_commission.guide(
-                        session, jig, recorder, bundle.load(base_dir), presses, jig_commission.say_to_stderr
-                    )
+                    say, check = jig_commission.say_to_stderr, not args.record_reference
+                    jig_commission.guide(session, jig, recorder, bundle.load(base_dir), presses, say, check)
                 finally:
                     recorder.stop()
+        if args.record_reference:
+            if args.base is None:
+                raise ValueError("--record-reference writes into a base model's card: name it with --base")
+            doc = jig_commission.record_reference(session, jig, base_dir)
+            print(f"{base_dir}: jig reference of {len(doc['former_ids'])} presses written into its card")
+            return 0
         if "adapt" in steps:
             report = jig_commission.adapt(session, jig, base_dir, model_dir)
             print(

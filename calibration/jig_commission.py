@@ -24,15 +24,16 @@ CONSISTENT_FLOOR_MM = 1.0  # a former's left-out error under this never fails th
 PRESS_TIMEOUT_S = 120.0  # waiting this long for one press stops the session (it resumes)
 
 
-def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print) -> JigSession:
+def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print, check: bool = True) -> JigSession:
     """Guides the technician through the presses still to do, reading the recorder's strain stream.
 
     recorder: a (Daemon)StrainRecorder already started; base: the base model's bundle (its card holds the
-    reference recording). Each accepted press is saved at once; TimeoutError when no press comes.
+    reference recording). check=False: no reference to check against (recording the reference patch
+    itself; saturation is still caught). Each accepted press is saved at once; TimeoutError when no press comes.
     """
     from shapesense.models.export import InferenceForm
 
-    reference = reference_inputs(base.card, jig, base.norm)
+    reference = reference_inputs(base.card, jig, base.norm) if check else None
     form = InferenceForm(base.model.eval())
     plan = session.plan(jig, presses)
     total = len(session.former_ids) + len(plan)
@@ -67,7 +68,7 @@ def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print
             continue
         if rails:
             raise ValueError(f"gauge {rails} reads the ADC's limit with the patch flat: check its bridge and leads")
-        reason = _check(session, jig, former.id, press, reference, base, form)
+        reason = _check(session, jig, former.id, press, reference, base, form) if check else None
         if reason:
             session.reject(former.id, reason)
             say(f"  rejected: {reason}; lift the patch and press again")
@@ -147,6 +148,21 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
     bundle.save(out, module, base.norm, card)
     report["total_s"] = time.perf_counter() - t0
     return report
+
+
+def record_reference(session: JigSession, jig: Jig, base_dir: Path) -> dict:
+    """Writes the session's presses (the reference patch's, the one the base was trained on) into the base
+    model's card as its jig reference recording, with the jig's fingerprint."""
+    from shapesense.calibration.jig_fit import REFERENCE_KEY
+    from shapesense.models import bundle
+
+    presses = session.presses()
+    missing = sorted({f.id for f in jig.formers} - set(presses.former_ids.tolist()))
+    if missing:
+        raise ValueError(f"the reference recording needs a press on every former; none on {missing}")
+    doc = presses.to_dict() | {"source": f"patch {session.patch_id or '?'} on the jig", "jig": jig.fingerprint()}
+    bundle.update_card(base_dir, {REFERENCE_KEY: doc})
+    return doc
 
 
 def _presses_hash(presses) -> str:

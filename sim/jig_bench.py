@@ -18,6 +18,7 @@ import numpy as np
 
 PRESSES = (1, 2, 5)
 TOLERANCES = ((0.5, 1.0), (1.0, 2.0), (2.0, 5.0))
+MAIN = "jig_3x_tol_1mm_2deg"  # the targets' setting: 3 presses per former at the jig's 1 mm / 2°
 
 
 def _patches(quick: bool) -> list:
@@ -89,15 +90,19 @@ def run_benchmark(quick: bool = False) -> dict:
                 0
             ]
         rows.append(row)
+        print(
+            f"  {array.array_id}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items() if isinstance(v, float)),
+            flush=True,
+        )
     keys = [k for k in rows[0] if k != "array" and not k.endswith("winner")]
     medians = {k: round(statistics.median(r[k] for r in rows), 4) for k in keys}
-    ratio = [r["jig_3x"] / r["camera_auto_510"] for r in rows]
-    below_paper = all(r["jig_3x"] < r["camera_paper_170"] for r in rows)
+    ratio = [r[MAIN] / r["camera_auto_510"] for r in rows]
+    below_paper = all(r[MAIN] < r["camera_paper_170"] for r in rows)
     return {
         "patches": len(rows),
         "rows": rows,
         "median_mm": medians,
-        "jig_3x_to_camera_auto": {"median": round(statistics.median(ratio), 3), "worst": round(max(ratio), 3)},
+        "jig_to_camera_auto": {"median": round(statistics.median(ratio), 3), "worst": round(max(ratio), 3)},
         "targets": {"median_ratio_max": 1.2, "below_paper_170_on_every_array": True},
         "met": {"median_ratio": statistics.median(ratio) <= 1.2, "below_paper_170_on_every_array": below_paper},
         "session_s": jig.session_s(),
@@ -111,8 +116,9 @@ def summary(result: dict) -> str:
     m = result["median_mm"]
     lines = [f"{result['patches']} patches, {result['formers']} formers, session {result['session_s']:.0f} s:"]
     lines += [f"  {k}: {v:.3f} mm (median)" for k, v in m.items()]
-    r = result["jig_3x_to_camera_auto"]
+    r = result["jig_to_camera_auto"]
     lines.append(
-        f"  jig (3 presses) / camera auto: median {r['median']}, worst {r['worst']} (target ≤ 1.2); met {result['met']}"
+        f"  jig (3 presses, 1 mm / 2°) / camera auto: median {r['median']}, worst {r['worst']} (target ≤ 1.2);"
+        f" met {result['met']}"
     )
     return "\n".join(lines)

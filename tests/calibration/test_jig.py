@@ -174,3 +174,23 @@ def test_a_session_saves_every_press_and_resumes_where_it_stopped(tmp_path):
     (tmp_path / js.SESSION_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="damaged"):
         js.JigSession.open(tmp_path)
+
+
+def test_a_reference_patchs_session_becomes_the_base_cards_reference_recording(tmp_path):
+    from daemon_helpers import shipped_base_copy
+    from shapesense.calibration.jig_commission import record_reference
+    from shapesense.sim.sensor_array import builtin_array
+
+    base_dir = shipped_base_copy(tmp_path / "base")
+    session = js.JigSession.open(tmp_path / "session")
+    schedule = press_schedule(JIG, 1, np.random.default_rng(2))
+    for (former, _), counts in zip(schedule, record_presses(builtin_array("a"), schedule, 4), strict=True):
+        session.add(former.id, counts)
+    session.drop(12)
+    with pytest.raises(ValueError, match="every former"):
+        record_reference(session, JIG, base_dir)
+    session.add(12, record_presses(builtin_array("a"), schedule[-1:], 5)[0])
+    record_reference(session, JIG, base_dir)
+    card = bundle.load(base_dir).card
+    assert card[REFERENCE_KEY]["jig"] == JIG.fingerprint() and len(card[REFERENCE_KEY]["former_ids"]) == 12
+    assert len(reference_inputs(card, JIG, bundle.load(base_dir).norm)) == 12
