@@ -11,21 +11,21 @@ from pathlib import Path
 
 # name -> module with run_benchmark(quick) -> dict and summary(dict) -> str
 BENCHMARKS = {
-    "firmware": "shapesense.sim.firmware_bench",
-    "twin": "shapesense.sim.twin_bench",
-    "daemon": "shapesense.sim.daemon_bench",
-    "daemon_soak": "shapesense.sim.daemon_soak_bench",
-    "model_runtime": "shapesense.models.runtime_bench",
-    "paper_table": "shapesense.models.paper_bench",
-    "adaptation": "shapesense.models.adaptation_bench",
-    "adaptation_timing": "shapesense.models.adaptation_timing_bench",
-    "meta_recal": "shapesense.models.meta_recal_bench",
-    "labelling": "shapesense.calibration.labelling_bench",
-    "gauge_health": "shapesense.sim.health_bench",
-    "jig_commissioning": "shapesense.sim.jig_bench",
-    "collect_soak": "shapesense.calibration.collect_soak_bench",
-    "degraded_inference": "shapesense.models.degraded_bench",
-    "view": "shapesense.view.view_bench",
+    "firmware": "shapesense.benchmarks.firmware",
+    "twin": "shapesense.benchmarks.twin",
+    "daemon": "shapesense.benchmarks.daemon",
+    "daemon_soak": "shapesense.benchmarks.daemon_soak",
+    "model_runtime": "shapesense.benchmarks.model_runtime",
+    "paper_table": "shapesense.benchmarks.paper_table",
+    "adaptation": "shapesense.benchmarks.adaptation",
+    "adaptation_timing": "shapesense.benchmarks.adaptation_timing",
+    "meta_recal": "shapesense.benchmarks.meta_recal",
+    "labelling": "shapesense.benchmarks.labelling",
+    "gauge_health": "shapesense.benchmarks.gauge_health",
+    "jig_commissioning": "shapesense.benchmarks.jig_commissioning",
+    "collect_soak": "shapesense.benchmarks.collect_soak",
+    "degraded_inference": "shapesense.benchmarks.degraded_inference",
+    "view": "shapesense.benchmarks.view",
 }
 
 

@@ -13,10 +13,9 @@ ALLOWED = {
     "models": {"host"},
     "calibration": {"host", "models"},
     "sim": {"host", "models", "calibration"},  # the twin speaks the wire protocol, writes datasets and rig files
-    "cli": {"host", "models", "calibration", "sim", "view"},
+    "benchmarks": {"host", "models", "calibration", "sim", "view"},  # they wire the twin to the product
+    "cli": {"host", "models", "calibration", "sim", "view", "benchmarks"},
 }
-# benchmarks wire the twin to the product: they may import any package
-BENCH_SUFFIX = "_bench.py"
 HEAVY_FOR_HOST = {"torch", "cv2", "matplotlib", "aiohttp"}
 
 
@@ -34,8 +33,6 @@ def test_every_package_imports_only_the_layers_below_it():
     wrong = []
     for folder, allowed in ALLOWED.items():
         for path in sorted((ROOT / folder).glob("*.py")):
-            if path.name.endswith(BENCH_SUFFIX):
-                continue
             for name in _imports(path):
                 parts = name.split(".")
                 if parts[0] == "shapesense" and len(parts) > 1 and parts[1] in ALLOWED:

@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from shapesense.benchmarks.firmware import SOAK_CLOCK_SPREAD, SOAK_PHASE_SEED
 from shapesense.host import protocol as p
-from shapesense.sim.firmware_bench import SOAK_CLOCK_SPREAD, SOAK_PHASE_SEED
 from shapesense.sim.firmware_sim import ChipFaults, Injection, run_for, start_run
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
 # One simulated minute: the closest pair of these clocks (−5 % and −3.7 %) beats once a second, so every
 # phase of every pair against the others and the firmware's loop comes round about 60 times. The 10-minute
-# soak is `shapesense bench --only firmware` (sim/firmware_bench.py `soak`).
+# soak is `shapesense bench --only firmware` (benchmarks/firmware.py `soak`).
 SOAK_S = 60.0
 SOAK_SPREAD = SOAK_CLOCK_SPREAD  # within ±5 %, as real HX711 oscillators
 

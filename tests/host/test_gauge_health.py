@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from shapesense.benchmarks import gauge_health
 from shapesense.host.gauge_health import GaugeHealth, fourth_difference_noise
-from shapesense.sim import health_bench
 from shapesense.sim.gauge_faults import ADC_MAX, FaultState, GaugeFault
 from shapesense.sim.sensor_array import builtin_array
 
@@ -63,8 +63,8 @@ def test_the_noise_estimate_ignores_smooth_motion_and_finds_white_noise():
 )
 def test_the_daemons_health_flags_each_failure_on_the_twin_in_time(kind, value, expected, within_s):
     tare = np.asarray(builtin_array("c").offset_counts, float)
-    t, x, to, sat = health_bench.frames(3.0 + within_s + 0.5, 40, [GaugeFault(kind, 2, 3.0, value)])
-    states = health_bench.replay(t, x, to, sat, tare)
+    t, x, to, sat = gauge_health.frames(3.0 + within_s + 0.5, 40, [GaugeFault(kind, 2, 3.0, value)])
+    states = gauge_health.replay(t, x, to, sat, tare)
     assert (states[t < 3.0] == "ok").all()  # nothing before the fault
     hits = np.flatnonzero((t >= 3.0) & np.isin(states[:, 2], list(expected)))
     assert len(hits) and t[hits[0]] - 3.0 <= within_s
@@ -73,15 +73,15 @@ def test_the_daemons_health_flags_each_failure_on_the_twin_in_time(kind, value, 
 
 def test_a_shorted_gauge_on_a_flat_patch_is_seen_at_once():
     tare = np.asarray(builtin_array("c").offset_counts, float)
-    t, x, to, sat = health_bench.frames(4.0, 42, [GaugeFault("saturated", 1, 2.0)], rest_s=4.0)
-    states = health_bench.replay(t, x, to, sat, tare)
+    t, x, to, sat = gauge_health.frames(4.0, 42, [GaugeFault("saturated", 1, 2.0)], rest_s=4.0)
+    states = gauge_health.replay(t, x, to, sat, tare)
     assert (states[t < 2.0] == "ok").all() and (states[t > 2.55, 1] == "saturated").all()
 
 
 def test_a_drifting_gauge_is_seen_with_the_patch_at_rest():
     tare = np.asarray(builtin_array("c").offset_counts, float)
-    t, x, to, sat = health_bench.frames(5.0, 41, [GaugeFault("drift", 4, 2.0, 4e4)], rest_s=5.0)
-    states = health_bench.replay(t, x, to, sat, tare)
+    t, x, to, sat = gauge_health.frames(5.0, 41, [GaugeFault("drift", 4, 2.0, 4e4)], rest_s=5.0)
+    states = gauge_health.replay(t, x, to, sat, tare)
     assert (states[t < 2.0] == "ok").all()
     assert (states[t > 3.2, 4] == "drifting").all()
     health = GaugeHealth()  # no tare known: drift cannot be told, and nothing is flagged for it
@@ -91,8 +91,8 @@ def test_a_drifting_gauge_is_seen_with_the_patch_at_rest():
 @pytest.mark.slow
 def test_a_healthy_patch_in_realistic_motion_raises_no_flag():
     tare = np.asarray(builtin_array("c").offset_counts, float)
-    t, x, to, sat = health_bench.frames(40.0, 7, [])
-    states = health_bench.replay(t, x, to, sat, tare)
+    t, x, to, sat = gauge_health.frames(40.0, 7, [])
+    states = gauge_health.replay(t, x, to, sat, tare)
     assert sat.any()  # array c clips in its strongest bends, and that alone is not a failing gauge
     assert (states == "ok").all(), {s: int((states == s).sum()) for s in np.unique(states)}
 
@@ -102,8 +102,8 @@ def test_a_noise_burst_on_a_fast_moving_gauge_is_seen_within_a_second():
     tare = np.asarray(builtin_array("c").offset_counts, float)
     for channel in (2, 3, 5):  # the gauges moving most in these runs (steps of 40 000-200 000 counts a frame)
         burst = GaugeFault("noise", channel, 8.0, 3000.0)
-        t, x, to, sat = health_bench.frames(9.5, 40 + channel, [burst])
-        states = health_bench.replay(t, x, to, sat, tare)
+        t, x, to, sat = gauge_health.frames(9.5, 40 + channel, [burst])
+        states = gauge_health.replay(t, x, to, sat, tare)
         hits = np.flatnonzero((t >= 8.0) & (states[:, channel] == "noisy"))
         assert len(hits) and t[hits[0]] - 8.0 <= 1.0, channel
         assert (states[t < 8.0] == "ok").all()

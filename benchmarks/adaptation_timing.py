@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import json
 
+from shapesense.benchmarks.adaptation import SHIPPED, _timing
 from shapesense.models import bundle
-from shapesense.models.adaptation_bench import SHIPPED, _timing
 
 TARGETS_S = {"winner_fit_median_s": 1.0, "auto_median_s": 3.0, "adapt_command_median_s": 6.0}
 

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from shapesense.sim.daemon_bench import _proc_cpu_s
+from shapesense.benchmarks.daemon import _proc_cpu_s
 
 BASE = Path(__file__).resolve().parents[1] / "models" / "base"
 WINDOW_S = 10.0

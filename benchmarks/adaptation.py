@@ -34,7 +34,7 @@ from shapesense.models.dataset import Dataset
 from shapesense.models.selection import parse_blend, select_and_fit
 
 CACHE = Path("bench/cache")
-SHIPPED = Path(__file__).resolve().parent / "base"
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
 SAMPLES = (50, 170, 510)
 HELD_OUT = 1000
 RANDOM_ARRAYS = 20
@@ -72,12 +72,12 @@ def _err(pred: np.ndarray, truth: np.ndarray) -> float:
 
 def _no_meta_base(quick: bool) -> bundle.Bundle | None:
     """The no-meta base of the paper table (same data and preset as the shipped base), trained once and cached."""
-    from shapesense.models import paper_bench
+    from shapesense.benchmarks import paper_table
     from shapesense.models.network import ModelConfig
 
-    volumes = paper_bench.QUICK_DATA if quick else paper_bench.DATA
-    data_a = paper_bench._dataset("a", *volumes["a"])
-    return paper_bench._model("no-meta", data_a, "ci" if quick else "paper", False, ModelConfig())
+    volumes = paper_table.QUICK_DATA if quick else paper_table.DATA
+    data_a = paper_table._dataset("a", *volumes["a"])
+    return paper_table._model("no-meta", data_a, "ci" if quick else "paper", False, ModelConfig())
 
 
 def _case(base, no_meta, x, y, xt, yt, noisy: bool) -> dict:

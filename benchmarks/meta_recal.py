@@ -5,7 +5,7 @@ batches; the paper's 25 × 15 with the recalibration inner loop would take about
 meta-learning with the paper's decoder inner loop, and with the recalibration inner loop
 (`--meta-inner recal`: a 6 × 6 + offset recalibration plus the decoder subset, what `recal+*` adapt).
 Each is then adapted with `recal+residual`, `recal` and `auto` on 170 samples of b, c, d and 6 random
-patches (untared, 1000 held-out samples each, as in adaptation_bench). Models are cached in bench/cache.
+patches (untared, 1000 held-out samples each, as in benchmarks/adaptation.py). Models are cached in bench/cache.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import json
 
 import numpy as np
 import torch
-from shapesense.models import adaptation_bench as ab
-from shapesense.models import paper_bench
+from shapesense.benchmarks import adaptation as ab
+from shapesense.benchmarks import paper_table
 from shapesense.models.adapt_methods import fit_methods, predict
 from shapesense.models.network import ModelConfig
 from shapesense.models.selection import select_and_fit
@@ -34,7 +34,7 @@ def _base(inner: str | None, data_a) -> object:
         cfg.meta.inner = inner
     key = hashlib.sha256(json.dumps([data_a.content_hash(), cfg.to_dict(), ModelConfig().to_dict()]).encode())
     key = key.hexdigest()[:12]
-    out = paper_bench.CACHE / "models" / f"quick-{inner or 'nometa'}-{key}"
+    out = paper_table.CACHE / "models" / f"quick-{inner or 'nometa'}-{key}"
     if not (out / "card.json").exists():
         print(f"   training the quick base, inner loop {inner} ...", flush=True)
         train(data_a, out, cfg, ModelConfig(), resume=True, progress=False)
@@ -46,7 +46,7 @@ def _base(inner: str | None, data_a) -> object:
 def run_benchmark(quick: bool = False) -> dict:
     """Trains (or loads) the three bases and adapts each on every patch."""
     torch.backends.mha.set_fastpath_enabled(False)
-    data_a = paper_bench._dataset("a", *(paper_bench.QUICK_DATA if quick else {"a": (6400, 1)})["a"])
+    data_a = paper_table._dataset("a", *(paper_table.QUICK_DATA if quick else {"a": (6400, 1)})["a"])
     bases = {name: _base(inner, data_a) for name, inner in VARIANTS.items()}
     from shapesense.sim.sensor_array import builtin_array
 

@@ -68,9 +68,9 @@ def _camera_errors(base, data, held) -> dict:
 
 def run_benchmark(quick: bool = False) -> dict:
     """Per patch and setting: jig and camera errors; medians and the targets."""
+    from shapesense.benchmarks.adaptation import SHIPPED, cached_dataset
     from shapesense.calibration.jig import Jig
     from shapesense.models import bundle
-    from shapesense.models.adaptation_bench import SHIPPED, cached_dataset
 
     base, jig = bundle.load(SHIPPED), Jig.load()
     rows = []

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from shapesense.models.evaluate import OnnxModel
 
-SHIPPED = Path(__file__).resolve().parent / "base"
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
 
 
 def run_benchmark(quick: bool = False) -> dict:

@@ -21,8 +21,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from shapesense.benchmarks.daemon import BASE_MODEL, _DeviceProcess, _proc_cpu_s, _request, _rss_mb, watching_socket
 from shapesense.host.run_cli import spawn_daemon
-from shapesense.sim.daemon_bench import BASE_MODEL, _DeviceProcess, _proc_cpu_s, _request, _rss_mb, watching_socket
 
 CLIENTS = 100
 RECORDING = 10

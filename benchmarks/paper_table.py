@@ -26,7 +26,7 @@ from shapesense.models.normalise import split
 from shapesense.models.train import preset, train
 
 CACHE = Path("bench/cache")
-SHIPPED = Path(__file__).resolve().parent / "base"
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
 DATA = {"a": (12850, 1), "b": (6400, 2), "c": (2125, 3), "d": (3063, 4)}  # samples, seed
 QUICK_DATA = {"a": (1500, 1), "b": (800, 2), "c": (500, 3), "d": (500, 4)}
 PAPER = {
@@ -42,7 +42,7 @@ PAPER = {
 
 def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
     """A twin dataset of a built-in array, cached on disk."""
-    from shapesense.models.adaptation_bench import cached_dataset
+    from shapesense.benchmarks.adaptation import cached_dataset
     from shapesense.sim.sensor_array import builtin_array
 
     return cached_dataset(builtin_array(array_id), samples, seed)

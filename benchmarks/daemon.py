@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from shapesense.host.run_cli import spawn_daemon
 
-BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", Path(__file__).resolve().parent.parent / "models" / "base"))
+BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", Path(__file__).resolve().parents[1] / "models" / "base"))
 SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
 
 

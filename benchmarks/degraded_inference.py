@@ -15,12 +15,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from shapesense.benchmarks.adaptation import cached_dataset
 from shapesense.host import protocol_constants as pc
 from shapesense.host.imputation import InputImputer
 from shapesense.host.inference import load_model
-from shapesense.models.adaptation_bench import cached_dataset
 
-BASE = Path(__file__).resolve().parent / "base"
+BASE = Path(__file__).resolve().parents[1] / "models" / "base"
 ADAPT_SAMPLES = 510
 HELD_OUT = 1500
 
