@@ -6,7 +6,7 @@ with the base model, `jig_reference` in its card) and the former's shape (calibr
 | candidate | what is fitted |
 |---|---|
 | `map` | a 6 × 6 + offset least-squares map of this patch's tared, normalised readings onto the reference's |
-|       | (ridge towards the identity), then the frozen base: no shape labels at all |
+|       | (ridge towards per-channel gains), then the frozen base: no shape labels at all |
 | `map+shape` | the map, refined by Levenberg–Marquardt through the frozen base against the formers' shapes |
 |             | (models/recalibration.py, the `recal` method of `shapesense adapt`) |
 | `ridge` | from scratch: a quadratic ridge on the formers' shapes (what a sceptic fits first; the verdict's rule) |
@@ -24,7 +24,7 @@ from shapesense.calibration.jig import Jig, pressed_points
 from shapesense.host.inference import tared_counts
 
 REFERENCE_KEY = "jig_reference"  # in the base model's card
-MAP_RIDGE = 1e-3  # pull of the map towards the identity, relative to the presses' input variance
+MAP_RIDGE = 1e-2  # pull of the map towards the per-channel gains, relative to the presses' input variance
 CANDIDATES = ("map", "map+shape")
 
 
@@ -71,11 +71,18 @@ def reference_inputs(card: dict, jig: Jig, norm) -> dict[int, np.ndarray]:
 
 
 def fit_map(x_new: np.ndarray, x_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(A (6, 6), b (6,)) minimising |A x_new + b − x_ref|² + λ|A − I|² over presses (P, 6) each."""
+    """(A (6, 6), b (6,)) minimising |A x_new + b − x_ref|² + λ|A − D|² over presses (P, 6) each.
+
+    D is the diagonal map of per-channel gains fitted first (each channel on its own): a patch differs from
+    the reference mostly in its gauges' gains, so where the presses leave directions undetermined (formers
+    skipped for saturation) the map falls back on the gains rather than on the identity.
+    """
+    centred, centred_ref = x_new - x_new.mean(axis=0), x_ref - x_ref.mean(axis=0)
+    gains = (centred * centred_ref).sum(axis=0) / np.maximum((centred**2).sum(axis=0), 1e-9)  # (6,)
     features = np.concatenate([x_new, np.ones((len(x_new), 1))], axis=1)  # (P, 7)
     penalty = MAP_RIDGE * len(x_new) * max(float(x_new.var(axis=0).mean()), 1e-6) * np.eye(7)
     penalty[6, 6] = 0.0
-    prior = np.concatenate([np.eye(6), np.zeros((1, 6))])  # (7, 6): the identity map
+    prior = np.concatenate([np.diag(gains), np.zeros((1, 6))])  # (7, 6)
     weights = np.linalg.solve(features.T @ features + penalty, features.T @ x_ref + penalty @ prior)  # (7, 6)
     return weights[:6].T, weights[6]
 
