@@ -1,0 +1,72 @@
+"""``shapesense commission --jig``: camera-free commissioning's steps (calibration/JIG.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def run_jig(args: argparse.Namespace) -> int:
+    """The jig flow's steps (calibration/jig_commission.py): collect (guided presses), adapt, verify, install."""
+    from shapesense.calibration import jig_commission
+    from shapesense.calibration.commission_cli import STEPS, _recorder, install_step, verdict_ok
+    from shapesense.calibration.jig import Jig
+    from shapesense.calibration.jig_session import JigSession
+    from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.models import bundle
+
+    steps = STEPS[1:] if args.step == "all" else (args.step,)
+    model_dir, report_dir = args.session / "model", args.session / "report"
+    base_dir = args.base or BASE_MODEL
+    try:
+        jig = Jig.load(args.jig or None)
+        session = JigSession.open(args.session)
+        for former in args.redo:
+            print(f"former {former}: {session.drop(jig.former(former).id)} presses dropped", file=sys.stderr)
+        if "collect" in steps:
+            presses = args.presses or jig.presses
+            plan = session.plan(jig, presses)
+            if session.former_ids:
+                print(f"resuming: {len(session.former_ids)} presses already in {args.session}", file=sys.stderr)
+            print(
+                f"{len(plan)} presses on {len(jig.formers)} formers, about {jig.session_s(presses) / 60:.1f} min",
+                file=sys.stderr,
+            )
+            if plan:
+                recorder = _recorder(args)
+                try:
+                    say, check = jig_commission.say_to_stderr, not args.record_reference
+                    jig_commission.guide(session, jig, recorder, bundle.load(base_dir), presses, say, check)
+                finally:
+                    recorder.stop()
+        if args.record_reference:
+            if args.base is None:
+                raise ValueError("--record-reference writes into a base model's card: name it with --base")
+            doc = jig_commission.record_reference(session, jig, base_dir)
+            print(f"{base_dir}: jig reference of {len(doc['former_ids'])} presses written into its card")
+            return 0
+        if "adapt" in steps:
+            report = jig_commission.adapt(session, jig, base_dir, model_dir)
+            print(
+                f"adapted on {report['presses']} presses with {report['installed']} ({report['selection']['why']}):"
+                f" base {report['before']['mean_distance_mm']:.2f} mm on the formers' shapes, left-out error"
+                f" {report['after']['mean_distance_mm']:.2f} mm"
+            )
+        if "verify" in steps:
+            report = jig_commission.verify(model_dir, report_dir, args.max_error_mm)
+            print(
+                f"{report['verdict']}: left-out error {report['after']['mean_distance_mm']:.2f} mm (limit"
+                f" {report['threshold_mm']} mm; from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm);"
+                f" report: {report_dir / 'report.json'}"
+            )
+            if not verdict_ok(report, args.step):
+                return 1
+        if "install" in steps:
+            install_step(args, model_dir, report_dir)
+    except (ValueError, OSError, TimeoutError, KeyError) as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: the accepted presses are saved in {args.session}; run again to resume", file=sys.stderr)
+        return 130
+    return 0
