@@ -171,8 +171,10 @@ def _presses_hash(presses) -> str:
     return hashlib.sha256(json.dumps(presses.to_dict()).encode()).hexdigest()
 
 
-def verify(model_dir: Path, report_dir: Path, max_error_mm: float) -> dict:
-    """The verdict on the left-out formers (commission.judge plus the consistency rule); writes report.json."""
+def verify(model_dir: Path, report_dir: Path, max_error_mm: float, jig: Jig) -> dict:
+    """The verdict on the left-out formers (commission.judge plus the consistency rule); writes report.json and
+    report.html."""
+    from shapesense.calibration import jig_report_html
     from shapesense.calibration.commission import judge
 
     card = json.loads((Path(model_dir) / "card.json").read_text())
@@ -210,6 +212,7 @@ def verify(model_dir: Path, report_dir: Path, max_error_mm: float) -> dict:
     tmp = report_dir / "report.json.tmp"
     tmp.write_text(json.dumps(report, indent=2) + "\n")
     tmp.replace(report_dir / "report.json")
+    jig_report_html.write(report, report_dir, jig)
     return report
 
 

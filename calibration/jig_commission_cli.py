@@ -53,11 +53,11 @@ def run_jig(args: argparse.Namespace) -> int:
                 f" {report['after']['mean_distance_mm']:.2f} mm"
             )
         if "verify" in steps:
-            report = jig_commission.verify(model_dir, report_dir, args.max_error_mm)
+            report = jig_commission.verify(model_dir, report_dir, args.max_error_mm, jig)
             print(
                 f"{report['verdict']}: left-out error {report['after']['mean_distance_mm']:.2f} mm (limit"
                 f" {report['threshold_mm']} mm; from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm);"
-                f" report: {report_dir / 'report.json'}"
+                f" report: {report_dir / 'report.html'}"
             )
             if not verdict_ok(report, args.step):
                 return 1

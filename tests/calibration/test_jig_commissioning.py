@@ -44,6 +44,8 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     reasons = [r["reason"] for r in report["rejected"]]
     assert len(reasons) == 2 and reasons[0].startswith("upside down?") and reasons[1].startswith("not pressed")
     assert report["verdict"] == "PASS" and report["presses"] == len(jig.formers) and report["flow"] == "jig"
+    page = (tmp_path / "session" / "report" / "report.html").read_text()
+    assert "verdict PASS" in page and "upside down?" in page and "edge +long R80" in page
     installed = OnnxModel(registry / "JIG7")  # what the daemon now runs, with the session's flat press as tare
     data = dataset_gen.generate(array, 600, seed=77)  # every family, with the twin's truth
     after = np.linalg.norm(installed.predict(data.strain_counts) - data.points_mm, axis=-1).mean()

@@ -1,0 +1,59 @@
+"""report.html of a jig session: the verdict, what to do on a FAIL, each former's error and the rejected presses.
+
+Everything shown is read from the jig flow's report.json (calibration/jig_commission.py `verify`).
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+from shapesense.calibration.jig import Jig
+from shapesense.calibration.report_html import _STYLE
+
+
+def write(report: dict, report_dir: Path, jig: Jig) -> Path:
+    """Writes report_dir/report.html; returns its path."""
+    e = html.escape
+    after, before = report["after"], report["before"]
+    left_out = report["selection"]["left_out_mm"]
+    parts = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>Jig commissioning {e(str(report['patch_id']))}"
+        f"</title><style>{_STYLE}</style></head><body>",
+        f"<h1>Patch {e(str(report['patch_id']))}: <span class='verdict {e(report['verdict'])}'>verdict"
+        f" {e(report['verdict'])}</span></h1>",
+        "<p>Camera-free commissioning on the printed jig (calibration/JIG.md). Errors are mean point distances"
+        " to each former's shape; the adapted model's are measured with that former left out of the fit.</p>",
+        "<table>",
+        f"<tr><th>left-out error</th><td><b>{after['mean_distance_mm']:.3f} mm</b> ({e(report['method'])},"
+        f" {e(report['selection']['why'])})</td></tr>",
+        f"<tr><th>PASS limit</th><td>{report['threshold_mm']:g} mm, and better than a from-scratch ridge on the"
+        f" presses ({report['from_scratch_mm']['ridge']:.3f} mm)</td></tr>",
+        f"<tr><th>presses</th><td>{report['presses']} accepted, {len(report['rejected'])} rejected</td></tr>",
+        f"<tr><th>model id</th><td>{e(str(report['model_id']))}</td></tr>",
+        "</table>",
+    ]
+    if report["verdict_reasons"]:
+        parts.append("<h2>What to do</h2><ul>" + "".join(f"<li>{e(r)}</li>" for r in report["verdict_reasons"]))
+        parts.append("</ul>")
+    parts.append("<h2>Each former</h2><table><tr><th>former</th><th>base, tared (mm)</th>")
+    parts.append("".join(f"<th>{e(c)}, left out (mm)</th>" for c in left_out) + "</tr>")
+    for former_id in sorted(after["per_former"], key=int):
+        name = jig.former(int(former_id)).name
+        cells = "".join(
+            f"<td class='n'>{v['per_former'].get(former_id, float('nan')):.3f}</td>" for v in left_out.values()
+        )
+        parts.append(
+            f"<tr><td>{int(former_id)}: {e(name)}</td><td class='n'>{before['per_former'][former_id]:.3f}</td>{cells}</tr>"
+        )
+    parts.append("</table>")
+    if report["rejected"]:
+        parts.append("<h2>Rejected presses</h2><table><tr><th>former</th><th>why</th></tr>")
+        parts += [f"<tr><td>{r['former_id']}</td><td>{e(r['reason'])}</td></tr>" for r in report["rejected"]]
+        parts.append("</table>")
+    parts.append("</body></html>\n")
+    path = Path(report_dir) / "report.html"
+    tmp = path.with_suffix(".html.tmp")
+    tmp.write_text("".join(parts))
+    tmp.replace(path)
+    return path
