@@ -43,9 +43,8 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
         cells = "".join(
             f"<td class='n'>{v['per_former'].get(former_id, float('nan')):.3f}</td>" for v in left_out.values()
         )
-        parts.append(
-            f"<tr><td>{int(former_id)}: {e(name)}</td><td class='n'>{before['per_former'][former_id]:.3f}</td>{cells}</tr>"
-        )
+        base = before["per_former"][former_id]
+        parts.append(f"<tr><td>{int(former_id)}: {e(name)}</td><td class='n'>{base:.3f}</td>{cells}</tr>")
     parts.append("</table>")
     if report["rejected"]:
         parts.append("<h2>Rejected presses</h2><table><tr><th>former</th><th>why</th></tr>")
