@@ -181,7 +181,16 @@ def _run_device(args: argparse.Namespace, params) -> int:
         motion=motion,
     ) as patch:
         print(f"virtual patch (array {params.array_id}) on {args.link} -> {args.link.resolve()}", flush=True)
-        print(rehearsal_hint(patch._t0, args.seed, args.rest_s, args.link), flush=True)
+        if motion is None:
+            print(rehearsal_hint(patch._t0, args.seed, args.rest_s, args.link), flush=True)
+        else:
+            print(
+                f"a jig technician: flat for {args.rest_s:g} s, then {len(motion.schedule)} presses (hold"
+                f" {motion.hold_s:g} s, move {motion.move_s:g} s) until {motion.end_s:.0f} s; start `shapesense"
+                f" commission --jig --session DIR --port {args.link}` (or --socket through a daemon) within the"
+                f" first {args.rest_s:g} s",
+                flush=True,
+            )
         try:
             while not stop:
                 time.sleep(0.1)
