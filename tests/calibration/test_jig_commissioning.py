@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -33,10 +34,15 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     base, sock, registry = shipped_base_copy(tmp_path / "base"), tmp_path / "s.sock", tmp_path / "registry"
     with (
         VirtualPatch(tmp_path / "tty", array=array, seed=4, patch_id="JIG7", motion=technician),
-        DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)),
+        DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)) as daemon,
     ):
         args = ["commission", "--jig", str(tmp_path / "jig.json"), "--session", str(tmp_path / "session")]
         code = main([*args, "--socket", str(sock), "--base", str(base), "--registry", str(registry)])
+        installed_id = json.loads((registry / "JIG7" / "card.json").read_text())["model_id"] if code == 0 else None
+        deadline = time.monotonic() + 10
+        while daemon.registry.model.model_id != installed_id and time.monotonic() < deadline:
+            time.sleep(0.1)
+        served_id = daemon.registry.model.model_id  # the running daemon switched to the installed model
     err = capsys.readouterr().err
     assert code == 0, err
     assert "place the patch on former 12" in err and "hold 1.2 s" in err  # the guidance
@@ -44,6 +50,7 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     reasons = [r["reason"] for r in report["rejected"]]
     assert len(reasons) == 2 and reasons[0].startswith("upside down?") and reasons[1].startswith("not pressed")
     assert report["verdict"] == "PASS" and report["presses"] == len(jig.formers) and report["flow"] == "jig"
+    assert served_id == installed_id == report["model_id"]
     page = (tmp_path / "session" / "report" / "report.html").read_text()
     assert "verdict PASS" in page and "upside down?" in page and "edge +long R80" in page
     installed = OnnxModel(registry / "JIG7")  # what the daemon now runs, with the session's flat press as tare
