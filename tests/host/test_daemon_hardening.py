@@ -366,12 +366,13 @@ def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tm
     from shapesense.sim.gauge_faults import GaugeFault
     from shapesense.sim.virtual_device import Faults
 
-    faults = Faults(gauges=[GaugeFault("open", 0, 1.0), GaugeFault("stuck", 1, 1.0), GaugeFault("noise", 4, 1.0, 5e4)])
+    faults = Faults(gauges=[GaugeFault("open", 0, 2.0), GaugeFault("stuck", 1, 2.0), GaugeFault("noise", 4, 2.0, 5e4)])
     with VirtualPatch(tmp_path / "tty", faults=faults, seed=3), DaemonThread(config(tmp_path, base)):
         client = _client(tmp_path)
         client.send({"class": "WATCH", "enable": True})
-        early = _shapes(client, 40)  # the first half second: healthy
-        assert all(m["health"] == ["ok"] * 6 and m["degraded"] is False for m in early[5:])
+        early = _shapes(client, 40)  # healthy until the failures start at 2 s on the patch's clock (its MCU time)
+        healthy = [m for m in early[5:] if m["mcu_time_us"] < 2_000_000]
+        assert all(m["health"] == ["ok"] * 6 and m["degraded"] is False for m in healthy)
         wanted = ["open", "stuck", "ok", "ok", "noisy", "ok"]
         events = []
         late = client.until(lambda m: events.append(m) or (m["class"] == "SHAPE" and m["health"] == wanted), 8.0)
@@ -388,7 +389,7 @@ def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tm
     [
         # in motion: a short, a loose contact and a glue letting go (the slowest to see: it must fade first)
         (
-            ["saturated:2@1", "intermittent:3@1=4", "bond_loss:5@1=0.5"],
+            ["saturated:2@2", "intermittent:3@2=4", "bond_loss:5@2=0.5"],
             0.0,
             "ok ok saturated intermittent ok stuck",
             12,
@@ -408,8 +409,9 @@ def test_every_other_gauge_failure_through_the_virtual_device(tmp_path, base, fa
     with patch, DaemonThread(config(tmp_path, base)):
         client = _client(tmp_path)
         client.send({"class": "WATCH", "enable": True})
-        early = _shapes(client, 40)  # the first half second: healthy
-        assert all(m["health"] == ["ok"] * 6 for m in early[5:])
+        early = _shapes(client, 40)  # healthy until the first failure starts (on the patch's clock: its MCU time)
+        first_us = min(f.start_s for f in gauges) * 1e6
+        assert all(m["health"] == ["ok"] * 6 for m in early[5:] if m["mcu_time_us"] < first_us)
         if rest_s:
             client.send({"class": "TARE"})
             client.until(lambda m: m["class"] == "TARE" and m["status"] == "done", 5)
