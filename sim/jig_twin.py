@@ -110,15 +110,6 @@ class JigTechnician:
             return plate.Blend.of(self._flat, self._shapes[k], 0.5 - 0.5 * np.cos(np.pi * (phase - half) / half))
         return self._shapes[k].deformation  # held: the press itself (one term: mapped isometrically)
 
-    def held_at(self, t_s: float) -> int | None:
-        """The index in the schedule of the press held at t_s, None while moving."""
-        since = t_s - self.start_s
-        period = self.hold_s + self.move_s
-        k = int(since // period) if since >= 0 else -1
-        if 0 <= k < len(self._shapes) and since - k * period >= self.move_s:
-            return k
-        return None
-
 
 def record_presses(
     params, schedule: list, seed: int, hold_s: float = 2.0, move_s: float = 4.0, rate_hz: float = 80.0
