@@ -269,8 +269,8 @@ class ShapeServer:
             socket_path = Path(socket_path)
             _clear_stale_socket(socket_path)
             socket_path.parent.mkdir(parents=True, exist_ok=True)
-            server = await asyncio.start_unix_server(self._serve, path=str(socket_path), limit=MAX_LINE)
-            os.chmod(socket_path, 0o660)
+            sock = _listening_unix_socket(socket_path)
+            server = await asyncio.start_unix_server(self._serve, sock=sock, limit=MAX_LINE)
             self.socket_path = socket_path
             self.servers.append(server)
         if tcp_port is not None:
@@ -435,6 +435,31 @@ async def _discard_line(reader: asyncio.StreamReader) -> None:
             return
         except asyncio.LimitOverrunError as exc:
             await reader.readexactly(exc.consumed)
+
+
+def _listening_unix_socket(path: Path) -> socket.socket:
+    """A Unix socket listening at `path` (mode 0660) that appears there only once it accepts connections.
+
+    Bound and listening under a staging name in the same folder, then renamed into place: a client that
+    waits for the file and connects at once (as apps and the tests do) never meets a bound socket that
+    is not listening yet (ECONNREFUSED).
+    """
+    staging = path.with_name(f".{os.getpid()}.sock~")
+    if len(os.fsencode(staging)) >= 108 or len(os.fsencode(path)) >= 108:
+        raise OSError(f"socket path {path} is too long for a Unix socket (at most 107 bytes with its staging name)")
+    staging.unlink(missing_ok=True)
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.bind(str(staging))
+        os.chmod(staging, 0o660)
+        sock.listen(MAX_CLIENTS)
+        os.replace(staging, path)
+    except BaseException:
+        sock.close()
+        staging.unlink(missing_ok=True)
+        raise
+    sock.setblocking(False)
+    return sock
 
 
 def _clear_stale_socket(path: Path) -> None:

@@ -140,3 +140,32 @@ def test_requests_parse_strictly():
     for bad in (b'{"a": Infinity}', b'{"a": 1' + b"0" * 30 + b"}", deep):
         with pytest.raises(ValueError):
             parse_request(bad)
+
+
+def test_the_socket_file_appears_only_once_it_accepts_connections(tmp_path, monkeypatch):
+    # a client that waits for the file and connects at once must never be refused (it was: bind, then listen)
+    path = tmp_path / "s.sock"
+    seen_at_bind = []
+    real_bind = socket.socket.bind
+
+    def bind_and_probe(self, address):
+        real_bind(self, address)
+        if self.family == socket.AF_UNIX:
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                probe.connect(str(path))
+                seen_at_bind.append("accepted")
+            except FileNotFoundError:
+                seen_at_bind.append("absent")
+            except ConnectionRefusedError:
+                seen_at_bind.append("refused")
+            finally:
+                probe.close()
+
+    monkeypatch.setattr(socket.socket, "bind", bind_and_probe)
+    with ServerThread(path):
+        assert seen_at_bind == ["absent"]  # right after the bind the final path does not exist yet
+        assert oct(path.stat().st_mode & 0o777) == oct(0o660)
+        client = Plain(path)
+        assert client.line()["class"] == "VERSION"
+    assert not path.exists() and not list(tmp_path.glob(".*sock~"))
