@@ -46,7 +46,7 @@ LABEL_NOISE_MM = 0.06
 
 def patches(quick: bool) -> list:
     """ArrayParams of b, c, d and the random arrays (6 in a quick run)."""
-    from shapesense.sim.sensor_array import builtin_array, random_array
+    from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
     count = 6 if quick else RANDOM_ARRAYS
     severities = np.linspace(0.6, 2.0, count)
@@ -108,7 +108,7 @@ def run_benchmark(quick: bool = False) -> dict:
     torch.backends.mha.set_fastpath_enabled(False)
     base = bundle.load(SHIPPED)
     no_meta = _no_meta_base(quick)
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     fresh_a = cached_dataset(builtin_array("a"), 1500, 99)
     base_a = _err(predict(base.model, base.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
@@ -189,7 +189,7 @@ def _count(items) -> dict:
 
 def _timing(base: bundle.Bundle, quick: bool, repeats: int | None = None) -> dict:
     """Median times on 510 samples of c: the winner's fit alone, auto (cross-validation and fit), adapt end to end."""
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     data = cached_dataset(builtin_array("c"), 510 + HELD_OUT, 501)
     x, y = base.norm.inputs(data.strain_counts[:510]), data.points_mm[:510]

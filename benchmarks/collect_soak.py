@@ -37,8 +37,8 @@ LABEL_LIMIT_MM = 0.5  # a label farther than this from the renderer's truth is c
 
 def _render_part(args: tuple) -> str:
     """Renders frames `numbers` of the soak video into `path` (a worker process); returns the truth path."""
-    from shapesense.sim import stereo_capture
-    from shapesense.sim.stereo_rig import default_rig
+    from shapesense.sim.render import stereo_capture
+    from shapesense.sim.render.stereo_rig import default_rig
 
     path, seconds, numbers = args
     rig = default_rig(*CAMERA[:2], focal_px=CAMERA[2])
@@ -51,8 +51,8 @@ def _render_part(args: tuple) -> str:
 
 def soak_video(frames: int) -> Path:
     """The cached soak video's truth file (rendered in two processes and joined when missing)."""
-    from shapesense.sim import stereo_capture
     from shapesense.sim.dataset_gen import PHYSICS_VERSION
+    from shapesense.sim.render import stereo_capture
 
     folder = CACHE / f"f{frames}-s{SEED}-r{REST_S}-{CAMERA[0]}x{CAMERA[1]}-p{PHYSICS_VERSION}"
     truth = folder / "soak.json"
@@ -74,8 +74,8 @@ def run_benchmark(quick: bool = False) -> dict:
     """Collects from the whole video with `interruptions` SIGINTs in between; the counts, crashes and label errors."""
     from shapesense.calibration.collect import Session
     from shapesense.host.run_cli import BASE_MODEL, spawn_daemon
-    from shapesense.sim.sensor_array import builtin_array
-    from shapesense.sim.virtual_device import VirtualPatch
+    from shapesense.sim.devices.virtual_device import VirtualPatch
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     target = 150 if quick else 2000
     interruptions = 2 if quick else 6

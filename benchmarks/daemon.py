@@ -27,10 +27,10 @@ SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames
 
 
 class _DeviceProcess:
-    """The virtual patch in a child process (shapesense.sim.bench_device), asked over a pipe."""
+    """The virtual patch in a child process (shapesense.sim.devices.bench_device), asked over a pipe."""
 
     def __init__(self, link: Path, rate: float, history: int, faulty: bool = False):
-        args = [sys.executable, "-m", "shapesense.sim.bench_device", str(link), str(rate), str(history)]
+        args = [sys.executable, "-m", "shapesense.sim.devices.bench_device", str(link), str(rate), str(history)]
         args += ["faulty"] if faulty else []
         self.process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         if self.process.stdout.readline().strip() != "ready":

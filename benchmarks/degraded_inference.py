@@ -79,7 +79,7 @@ def patch_table(params, workdir: Path) -> dict:
 
 def run_benchmark(quick: bool = False) -> dict:
     """The per-gauge tables of a, b, c, d and random arrays (a and c in a quick run)."""
-    from shapesense.sim.sensor_array import builtin_array, random_array
+    from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
     arrays = [builtin_array("a"), builtin_array("c")]
     if not quick:

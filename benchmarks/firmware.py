@@ -10,7 +10,7 @@ import time
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware_sim import FIRMWARE_DIR, ChipFaults, Injection, build, run_for, start_run
+from shapesense.sim.firmware.board import FIRMWARE_DIR, ChipFaults, Injection, build, run_for, start_run
 
 ANALOG_RATES_HZ = [500, 600, 650, 700, 725, 750, 800, 900, 1000]
 SOAK_CLOCK_SPREAD = [-0.05, 0.031, 0.048, -0.012, 0.017, -0.037]  # the chips' rates, relative (real ones: ±5 %)

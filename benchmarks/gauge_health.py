@@ -2,7 +2,7 @@
 and how often it flags a healthy patch.
 
 The twin's frames are made offline, as the virtual device makes them (DeformationSequence motion, the
-array's electronics at 80 frames/s, sim/gauge_faults.py), and fed to GaugeHealth in batches of one with
+array's electronics at 80 frames/s, sim/physics/gauge_faults.py), and fed to GaugeHealth in batches of one with
 their own times: the daemon's path without the pty, so a 10-minute run takes about a minute. Per fault
 kind and channel: the fault starts at 8 s of realistic motion; detection time is the first frame from its
 start whose state for that channel is not `ok`; a flag on another channel, or before the start, is false.
@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 from shapesense.host import protocol_constants as pc
 from shapesense.host.gauge_health import GaugeHealth
-from shapesense.sim.gauge_faults import KINDS, FaultState, GaugeFault
-from shapesense.sim.sensor_array import Electronics, builtin_array, gauge_strains
-from shapesense.sim.virtual_device import DeformationSequence
+from shapesense.sim.physics.gauge_faults import KINDS, FaultState, GaugeFault
+from shapesense.sim.physics.motion import DeformationSequence
+from shapesense.sim.physics.sensor_array import Electronics, builtin_array, gauge_strains
 
 RATE_HZ = 80.0
 FAULT_AT_S = 8.0

@@ -22,7 +22,7 @@ MAIN = "jig_3x_tol_1mm_2deg"  # the targets' setting: 3 presses per former at th
 
 
 def _patches(quick: bool) -> list:
-    from shapesense.sim.sensor_array import builtin_array, random_array
+    from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
     count = 3 if quick else 12
     severities = np.linspace(0.6, 2.0, count)
@@ -34,7 +34,7 @@ def _jig_error(base, jig, array, presses: int, tolerance: dict, seed: int, x_cou
     from shapesense.calibration.jig_fit import CANDIDATES, JigFit, Presses
     from shapesense.calibration.jig_session import saturated_channels
     from shapesense.host.inference import tared_counts
-    from shapesense.sim.jig_twin import press_schedule, record_presses
+    from shapesense.sim.physics.jig import press_schedule, record_presses
 
     schedule = press_schedule(jig, presses, np.random.default_rng(seed), tolerance)
     counts = record_presses(array, schedule, seed + 1, jig.hold_s, jig.move_s)

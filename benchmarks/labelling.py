@@ -25,11 +25,11 @@ from shapesense.calibration import ground_truth as gt
 from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.collect import Session, collect
 from shapesense.calibration.strain_recorder import StrainLog
-from shapesense.sim import plate
-from shapesense.sim.renderer import PATCH_BOARD, Look, patch_surface, render_pair
-from shapesense.sim.sensor_array import Electronics, builtin_array, gauge_strains
-from shapesense.sim.stereo_rig import default_rig, patch_pose
-from shapesense.sim.virtual_device import DeformationSequence
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.motion import DeformationSequence
+from shapesense.sim.physics.sensor_array import Electronics, builtin_array, gauge_strains
+from shapesense.sim.render.renderer import PATCH_BOARD, Look, patch_surface, render_pair
+from shapesense.sim.render.stereo_rig import default_rig, patch_pose
 
 PAIRS_PER_S = 15.0  # every second frame of a 30 fps camera
 STRAIN_HZ = 80.0

@@ -48,7 +48,7 @@ def run_benchmark(quick: bool = False) -> dict:
     torch.backends.mha.set_fastpath_enabled(False)
     data_a = paper_table._dataset("a", *(paper_table.QUICK_DATA if quick else {"a": (6400, 1)})["a"])
     bases = {name: _base(inner, data_a) for name, inner in VARIANTS.items()}
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     fresh_a = ab.cached_dataset(builtin_array("a"), 1500, 99)
     patches = ab.patches(True)[: 5 if quick else 9]

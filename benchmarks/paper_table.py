@@ -43,7 +43,7 @@ PAPER = {
 def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
     """A twin dataset of a built-in array, cached on disk."""
     from shapesense.benchmarks.adaptation import cached_dataset
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     return cached_dataset(builtin_array(array_id), samples, seed)
 

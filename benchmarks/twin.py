@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 from shapesense.sim import dataset_gen
-from shapesense.sim.sensor_array import builtin_array
+from shapesense.sim.physics.sensor_array import builtin_array
 
 VOLUMES = {"a": 12850, "b": 6400, "c": 1700, "d": 2450}  # paper: a 12 850; b about half; c, d adapt with 170 / 245
 

@@ -45,7 +45,7 @@ def _window(processes: dict[str, int], seconds: float, during=None) -> dict:
 def run_benchmark(quick: bool = False) -> dict:
     """The view server's CPU with and without a page, and what headless Chromium's page observed."""
     from shapesense.host.run_cli import spawn_daemon
-    from shapesense.sim.virtual_device import VirtualPatch
+    from shapesense.sim.devices.virtual_device import VirtualPatch
     from shapesense.view.browser import headless_chromium, page_state
 
     seconds = 4.0 if quick else WINDOW_S

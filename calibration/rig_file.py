@@ -1,5 +1,5 @@
 """rig.json, the stereo rig's file: written by `shapesense calibrate stereo` (calibration/stereo.py) and by the
-twin for its own rig (sim/stereo_rig.py), read by commissioning (ground_truth.RigGeometry, rig_check).
+twin for its own rig (sim/render/stereo_rig.py), read by commissioning (ground_truth.RigGeometry, rig_check).
 Fields: OpenCV's names, K1 D1 K2 D2 (intrinsics, distortion), R T (the right camera from the left), in the
 units of `units`; `stereo_rms` (px) and the calibration's other quality figures where measured."""
 

@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     """Runs the demo until Ctrl-C or --seconds."""
     from shapesense.host.client import ShapeClient
     from shapesense.host.run_cli import BASE_MODEL, spawn_daemon
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     model = args.model or BASE_MODEL
     if not (Path(model) / "model.onnx").exists() and not str(model).endswith(".onnx"):
@@ -122,12 +122,12 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="shapesense-demo-") as tmp:
         link, sock = Path(tmp) / "ttyPATCH", Path(tmp) / "shapesense.sock"
         if args.source == "firmware":
-            from shapesense.sim.firmware_patch import FirmwarePatch
+            from shapesense.sim.firmware.patch import FirmwarePatch
 
             print("building and starting the firmware in simavr ...", flush=True)
             patch = FirmwarePatch(link, array=builtin_array(args.array))
         else:
-            from shapesense.sim.virtual_device import VirtualPatch
+            from shapesense.sim.devices.virtual_device import VirtualPatch
 
             patch = VirtualPatch(link, array=builtin_array(args.array), patch_id=f"demo-{args.array}")
         patch.start()

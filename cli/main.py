@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "shapesense.host.protocol_cli",
         "decode a captured byte stream (tools/ generates the protocol files: firmware/PROTOCOL.md)",
     ),
-    "firmware": ("shapesense.sim.firmware_cli", "run the real firmware in the simavr AVR simulator"),
+    "firmware": ("shapesense.sim.firmware.cli", "run the real firmware in the simavr AVR simulator"),
     "sim": ("shapesense.sim.sim_cli", "the digital twin: simulated datasets and sensor arrays"),
     "demo": ("shapesense.demo", "a virtual patch (or the firmware in simavr), the daemon, text and 3-D views"),
     "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),

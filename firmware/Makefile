@@ -77,9 +77,12 @@ test: $(BUILD)/test_codec
 
 harness: $(BUILD)/simavr_harness
 
-$(BUILD)/simavr_harness: sim/simavr_harness.c sim/hx711_model.c sim/hx711_model.h
+# the simulated board (the real ELF in simavr, six emulated HX711s) lives with its Python driver in ../sim/firmware
+SIM := ../sim/firmware
+
+$(BUILD)/simavr_harness: $(SIM)/simavr_harness.c $(SIM)/hx711_model.c $(SIM)/hx711_model.h
 	@mkdir -p $(BUILD)
-	gcc -std=gnu11 -O2 -Wall -Wextra -I/usr/include/simavr -o $@ sim/simavr_harness.c sim/hx711_model.c -lsimavr -lelf -lutil -lm
+	gcc -std=gnu11 -O2 -Wall -Wextra -I/usr/include/simavr -o $@ $(SIM)/simavr_harness.c $(SIM)/hx711_model.c -lsimavr -lelf -lutil -lm
 
 flash: $(HEX)
 	avrdude -p $(MCU) -c arduino -P $(PORT) -b 115200 -D -U flash:w:$(HEX):i

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 from shapesense.models.dataset import Dataset
-from shapesense.sim import plate
-from shapesense.sim.sensor_array import ArrayParams, Electronics, gauge_strains
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, gauge_strains
 
 SAMPLE_PERIOD_S = 1 / 80  # HX711 at 80 samples/s
 # Bumped whenever the twin's physics changes what a seed generates (caches of generated data key on it).
@@ -18,7 +18,7 @@ def generate(
 ) -> Dataset:
     """`samples` labelled samples of array `params`; the same seed gives the same dataset.
 
-    faults: GaugeFaults (sim/gauge_faults.py) applied along the samples' timestamps; a timed-out channel
+    faults: GaugeFaults (sim/physics/gauge_faults.py) applied along the samples' timestamps; a timed-out channel
     repeats its last reading, as the firmware's frames do, and the metadata lists the faults.
     """
     rng = np.random.default_rng(seed)
@@ -39,7 +39,7 @@ def generate(
         points[i] = plate.feature_points(deformation)
     counts = electronics.counts(strains, SAMPLE_PERIOD_S)
     if faults:
-        from shapesense.sim.gauge_faults import FaultState
+        from shapesense.sim.physics.gauge_faults import FaultState
 
         state = FaultState(faults, params.offset_counts, np.random.default_rng(seed + 2_000_003))
         counts = np.array([state.apply(i * SAMPLE_PERIOD_S, row)[0] for i, row in enumerate(counts)])

@@ -45,7 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KIND:CH@START[=VALUE][/DURATION]",
         help="a gauge failure from START s on (repeatable): open, stuck, saturated, noise, drift, intermittent,"
-        " bond_loss (sim/gauge_faults.py), e.g. stuck:2@10 or noise:4@5=20000/3",
+        " bond_loss (sim/physics/gauge_faults.py), e.g. stuck:2@10 or noise:4@5=20000/3",
     )
     views = sub.add_parser("views", help="render stereo pairs with ground truth (PNG + truth.json)")
     views.add_argument("--board", choices=("patch", "calibration"), default="patch")
@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     if args.action in ("views", "video"):
         return _run_render(args)
     if args.action == "jig-reference":
-        from shapesense.sim.jig_twin import record_reference
+        from shapesense.sim.physics.jig import record_reference
 
         try:
             doc = record_reference(args.base, args.jig, args.presses, args.seed)
@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.base}: reference recording of {len(doc['former_ids'])} presses written into its card")
         return 0
     from shapesense.sim import dataset_gen
-    from shapesense.sim.sensor_array import ArrayParams, builtin_array, random_array
+    from shapesense.sim.physics.sensor_array import ArrayParams, builtin_array, random_array
 
     try:
         if args.action == "array":
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_render(args: argparse.Namespace) -> int:
     """Renders stereo views or a video with the twin's rig."""
-    from shapesense.sim import stereo_capture
+    from shapesense.sim.render import stereo_capture
 
     start = time.perf_counter()
     try:
@@ -147,8 +147,8 @@ def _run_device(args: argparse.Namespace, params) -> int:
     """Serves the virtual patch until SIGINT/SIGTERM."""
     import signal
 
-    from shapesense.sim.gauge_faults import GaugeFault
-    from shapesense.sim.virtual_device import Faults, VirtualPatch
+    from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
+    from shapesense.sim.physics.gauge_faults import GaugeFault
 
     faults = Faults(
         args.corrupt_rate,
@@ -163,7 +163,7 @@ def _run_device(args: argparse.Namespace, params) -> int:
     if args.jig_technician:
         import numpy as np
         from shapesense.calibration.jig import Jig
-        from shapesense.sim.jig_twin import JigTechnician, press_schedule
+        from shapesense.sim.physics.jig import JigTechnician, press_schedule
 
         jig = Jig.load()
         schedule = press_schedule(jig, jig.presses, np.random.default_rng(args.seed + 7))

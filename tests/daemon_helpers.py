@@ -15,7 +15,7 @@ from pathlib import Path
 from shapesense.host.daemon import Daemon, DaemonConfig
 from shapesense.models.train import preset, train
 from shapesense.sim import dataset_gen
-from shapesense.sim.sensor_array import builtin_array
+from shapesense.sim.physics.sensor_array import builtin_array
 
 SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
 _TRAINED: dict[int, Path] = {}  # seed -> the model trained for it in this test session

@@ -32,15 +32,34 @@ def _imports(path: Path) -> set[str]:
 def test_every_package_imports_only_the_layers_below_it():
     wrong = []
     for folder, allowed in ALLOWED.items():
-        for path in sorted((ROOT / folder).glob("*.py")):
+        for path in sorted((ROOT / folder).rglob("*.py")):  # sub-packages included (sim/physics, ...)
+            where = path.relative_to(ROOT)
             for name in _imports(path):
                 parts = name.split(".")
                 if parts[0] == "shapesense" and len(parts) > 1 and parts[1] in ALLOWED:
                     if parts[1] != folder and parts[1] not in allowed:
-                        wrong.append(f"{folder}/{path.name} imports {name}")
+                        wrong.append(f"{where} imports {name}")
                 if folder == "host" and parts[0] in HEAVY_FOR_HOST:
-                    wrong.append(f"host/{path.name} imports {name}")
+                    wrong.append(f"{where} imports {name}")
     assert not wrong, wrong
+
+
+# sim's sub-packages (sim/README.md): the physics below everything, then the devices, the simulated board
+# and the renderer, each on the physics alone; the top-level modules (datasets, command line) use any
+SIM_ALLOWED = {"physics": set(), "devices": {"physics"}, "firmware": {"physics"}, "render": {"physics"}}
+
+
+def test_the_twins_parts_import_only_its_physics():
+    wrong = []
+    for part, allowed in SIM_ALLOWED.items():
+        for path in sorted((ROOT / "sim" / part).rglob("*.py")):
+            for name in _imports(path):
+                parts = name.split(".")
+                if parts[:2] == ["shapesense", "sim"] and len(parts) > 2 and parts[2] in SIM_ALLOWED:
+                    if parts[2] != part and parts[2] not in allowed:
+                        wrong.append(f"{path.relative_to(ROOT)} imports {name}")
+    assert not wrong, wrong
+    assert sorted(p.name for p in (ROOT / "sim").iterdir() if (p / "__init__.py").exists()) == sorted(SIM_ALLOWED)
 
 
 def test_the_check_sees_a_wrong_import(tmp_path):

@@ -23,8 +23,8 @@ from shapesense.calibration.strain_recorder import StrainRecorder
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
 from shapesense.models.dataset import Dataset
-from shapesense.sim.sensor_array import builtin_array
-from shapesense.sim.virtual_device import VirtualPatch
+from shapesense.sim.devices.virtual_device import VirtualPatch
+from shapesense.sim.physics.sensor_array import builtin_array
 
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 
@@ -40,7 +40,7 @@ class RenderedVideo:
         self.folder = Path(tempfile.mkdtemp(prefix="shapesense-video-"))
         atexit.register(shutil.rmtree, self.folder, True)
         code = (
-            "import sys; from pathlib import Path; from shapesense.sim import stereo_capture; "
+            "import sys; from pathlib import Path; from shapesense.sim.render import stereo_capture; "
             f"stereo_capture.write_video(Path(sys.argv[1]), {SECONDS}, fps=30, motion_seed={SEED + 2}, rest_s={REST_S})"
         )
         self.process = subprocess.Popen(
@@ -339,8 +339,8 @@ def test_a_patch_that_unplugs_mid_collection_loses_no_sample(recording, tmp_path
 def test_a_failing_gauge_stops_collection_before_any_sample_unless_it_is_left_out(recording, tmp_path, capsys):
     from shapesense.host.inference import load_model
     from shapesense.main import main
-    from shapesense.sim.gauge_faults import GaugeFault
-    from shapesense.sim.virtual_device import Faults
+    from shapesense.sim.devices.virtual_device import Faults
+    from shapesense.sim.physics.gauge_faults import GaugeFault
 
     (tmp_path / "rig.json").write_text(json.dumps(recording["truth"]["rig"]))
     open_gauge = Faults(gauges=[GaugeFault("open", 3, 0.0)])  # a broken lead from the start
@@ -371,8 +371,8 @@ def test_a_failing_gauge_stops_collection_before_any_sample_unless_it_is_left_ou
 
 def test_the_gauge_check_flags_a_gauge_that_fails_while_collecting_and_spares_one_left_out(tmp_path):
     from shapesense.calibration.gauge_check import GaugeCheck, GaugeCheckError
-    from shapesense.sim.gauge_faults import GaugeFault
-    from shapesense.sim.virtual_device import Faults
+    from shapesense.sim.devices.virtual_device import Faults
+    from shapesense.sim.physics.gauge_faults import GaugeFault
 
     stuck = Faults(gauges=[GaugeFault("stuck", 2, 1.5, 2e6), GaugeFault("noise", 5, 0.0, 3e4)])
     check, spared = GaugeCheck(), GaugeCheck(excluded=(2, 5))

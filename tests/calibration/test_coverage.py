@@ -15,7 +15,7 @@ from shapesense.calibration.coverage import (
     level_of,
     peak_curvature,
 )
-from shapesense.sim import plate
+from shapesense.sim.physics import plate
 
 
 def _shapes(family: str, count: int, seed: int) -> list[tuple[np.ndarray, int]]:

@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 from shapesense.calibration import ground_truth as gt
-from shapesense.sim import plate, renderer
-from shapesense.sim.stereo_rig import default_rig, facing_pose, patch_pose
+from shapesense.sim.physics import plate
+from shapesense.sim.render import renderer
+from shapesense.sim.render.stereo_rig import default_rig, facing_pose, patch_pose
 from test_stereo_calibration import shared_pairs
 
 RIG = default_rig()

@@ -12,9 +12,10 @@ from shapesense.calibration.jig import Jig, pressed_points, profile, surface_hei
 from shapesense.calibration.jig_fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
 from shapesense.host.inference import tared_counts
 from shapesense.models import bundle
-from shapesense.sim import dataset_gen, plate
-from shapesense.sim.jig_twin import Placement, press_schedule, pressed_deformation, record_presses
-from shapesense.sim.sensor_array import random_array
+from shapesense.sim import dataset_gen
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.jig import Placement, press_schedule, pressed_deformation, record_presses
+from shapesense.sim.physics.sensor_array import random_array
 
 JIG = Jig.load()
 
@@ -179,7 +180,7 @@ def test_a_session_saves_every_press_and_resumes_where_it_stopped(tmp_path):
 def test_a_reference_patchs_session_becomes_the_base_cards_reference_recording(tmp_path):
     from daemon_helpers import shipped_base_copy
     from shapesense.calibration.jig_commission import record_reference
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     base_dir = shipped_base_copy(tmp_path / "base")
     session = js.JigSession.open(tmp_path / "session")

@@ -12,9 +12,9 @@ from shapesense.calibration.jig import JIG_FILE, Jig
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.evaluate import OnnxModel
 from shapesense.sim import dataset_gen
-from shapesense.sim.jig_twin import JigTechnician, Placement, press_schedule
-from shapesense.sim.sensor_array import random_array
-from shapesense.sim.virtual_device import VirtualPatch
+from shapesense.sim.devices.virtual_device import VirtualPatch
+from shapesense.sim.physics.jig import JigTechnician, Placement, press_schedule
+from shapesense.sim.physics.sensor_array import random_array
 
 
 @pytest.mark.slow

@@ -10,10 +10,10 @@ import pytest
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import image_folder, side_by_side_video
-from shapesense.sim import plate
-from shapesense.sim.renderer import PATCH_BOARD, Look, patch_surface, render_pair
-from shapesense.sim.stereo_capture import write_patch_views
-from shapesense.sim.stereo_rig import default_rig, patch_pose
+from shapesense.sim.physics import plate
+from shapesense.sim.render.renderer import PATCH_BOARD, Look, patch_surface, render_pair
+from shapesense.sim.render.stereo_capture import write_patch_views
+from shapesense.sim.render.stereo_rig import default_rig, patch_pose
 
 
 @pytest.fixture(scope="module")

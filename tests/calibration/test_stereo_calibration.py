@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 from shapesense.main import main
-from shapesense.sim import stereo_capture
+from shapesense.sim.render import stereo_capture
 
 SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "opencv-stereo"
 

@@ -45,7 +45,7 @@ def test_the_sketch_folder_builds_as_the_arduino_ide_builds_it_and_runs(tmp_path
     sys.path.insert(0, str(FIRMWARE.parent / "tools"))
     import arduino_sketch
     from shapesense.host import protocol as p
-    from shapesense.sim.firmware_sim import Injection, run_for
+    from shapesense.sim.firmware.board import Injection, run_for
 
     report = arduino_sketch.build(FIRMWARE, tmp_path)  # firmware/firmware.ino + src/, the core's own recipes
     assert 0 < report["flash_bytes"] < 16384 and 0 < report["ram_bytes"] < 1024

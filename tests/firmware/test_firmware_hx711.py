@@ -1,4 +1,4 @@
-"""The real firmware against HX711 emulations with the imperfections of real chips (firmware/sim/hx711_model.h):
+"""The real firmware against HX711 emulations with the imperfections of real chips (sim/firmware/hx711_model.h):
 each chip on its own oscillator, clocking a converting chip spoils its next value, line faults mid-stream.
 
 Every fresh reading must be a new conversion of its chip, in order (`SimRun.wrong_values`), and every read
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from shapesense.benchmarks.firmware import SOAK_CLOCK_SPREAD, SOAK_PHASE_SEED
 from shapesense.host import protocol as p
-from shapesense.sim.firmware_sim import ChipFaults, Injection, run_for, start_run
+from shapesense.sim.firmware.board import ChipFaults, Injection, run_for, start_run
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())

@@ -9,7 +9,7 @@ import pytest
 import serial
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for, start_run
+from shapesense.sim.firmware.board import Injection, SimulatedBoard, run_for, start_run
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
@@ -241,7 +241,7 @@ def test_pyserial_talks_to_the_simulated_board_on_a_pty(tmp_path):
 
 
 def test_firmware_patch_streams_the_twins_counts(tmp_path):
-    from shapesense.sim.firmware_patch import FirmwarePatch
+    from shapesense.sim.firmware.patch import FirmwarePatch
 
     link = tmp_path / "ttyFW"
     with FirmwarePatch(link, seed=3) as patch, serial.Serial(str(link), pc.BAUD_RATE, timeout=0.05) as port:
@@ -264,7 +264,7 @@ def test_firmware_patch_streams_the_twins_counts(tmp_path):
 
 @pytest.mark.parametrize("bootloader", [False, True], ids=["bare", "optiboot"])
 def test_reset_cause_is_power_on_then_reset_pin_also_behind_debians_optiboot(bootloader):
-    from shapesense.sim.firmware_sim import OPTIBOOT_HEX
+    from shapesense.sim.firmware.board import OPTIBOOT_HEX
 
     if bootloader and not OPTIBOOT_HEX.exists():
         pytest.skip("Debian's arduino-core-avr (optiboot_atmega328.hex) is not installed")

@@ -14,7 +14,7 @@ import pytest
 from daemon_helpers import DaemonThread, shipped_base_copy
 from shapesense.host.client import AsyncShapeClient, ShapeClient
 from shapesense.host.daemon import DaemonConfig
-from shapesense.sim.virtual_device import VirtualPatch
+from shapesense.sim.devices.virtual_device import VirtualPatch
 
 ROOT = Path(__file__).resolve().parents[2]
 

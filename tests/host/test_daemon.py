@@ -16,7 +16,7 @@ import pytest
 from daemon_helpers import DaemonThread, LineClient, shapes, train_tiny_model
 from shapesense.host.daemon import DaemonConfig
 from shapesense.host.inference import load_model
-from shapesense.sim.virtual_device import Faults, VirtualPatch
+from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
 
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 
@@ -256,7 +256,7 @@ def test_an_adapted_model_runs_with_its_cards_tare_until_the_patch_is_tared(tmp_
     from shapesense.models.adapt import AdaptConfig, adapt_and_save
     from shapesense.models.evaluate import OnnxModel
     from shapesense.sim import dataset_gen
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     data = dataset_gen.generate(builtin_array("c"), 300, seed=3)
     rest = data.strain_counts[data.level == 0].mean(axis=0)  # commissioning's rest capture

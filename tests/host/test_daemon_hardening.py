@@ -19,7 +19,7 @@ import pytest
 from daemon_helpers import DaemonThread, LineClient, shipped_base_copy
 from daemon_helpers import shapes as _shapes
 from shapesense.host.daemon import Daemon, DaemonConfig
-from shapesense.sim.virtual_device import VirtualPatch
+from shapesense.sim.devices.virtual_device import VirtualPatch
 
 pytestmark = pytest.mark.slow  # real-time daemon runs: not in make test-fast
 
@@ -295,7 +295,7 @@ def test_a_failing_link_stops_the_daemon_with_a_failure_status(tmp_path, base):
 
 
 def test_a_frozen_gauge_is_reported_in_status_and_flags(tmp_path, base):
-    from shapesense.sim.virtual_device import Faults
+    from shapesense.sim.devices.virtual_device import Faults
 
     with VirtualPatch(tmp_path / "tty", faults=Faults(frozen_channel=2)), DaemonThread(config(tmp_path, base)):
         client = _client(tmp_path)
@@ -363,8 +363,8 @@ def test_clock_maps_the_firmwares_time_to_the_host_clock_per_connection(tmp_path
 
 
 def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tmp_path, base):
-    from shapesense.sim.gauge_faults import GaugeFault
-    from shapesense.sim.virtual_device import Faults
+    from shapesense.sim.devices.virtual_device import Faults
+    from shapesense.sim.physics.gauge_faults import GaugeFault
 
     faults = Faults(gauges=[GaugeFault("open", 0, 2.0), GaugeFault("stuck", 1, 2.0), GaugeFault("noise", 4, 2.0, 5e4)])
     with VirtualPatch(tmp_path / "tty", faults=faults, seed=3), DaemonThread(config(tmp_path, base)):
@@ -399,8 +399,8 @@ def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tm
     ],
 )
 def test_every_other_gauge_failure_through_the_virtual_device(tmp_path, base, faults, rest_s, wanted, within_s):
-    from shapesense.sim.gauge_faults import GaugeFault
-    from shapesense.sim.virtual_device import Faults
+    from shapesense.sim.devices.virtual_device import Faults
+    from shapesense.sim.physics.gauge_faults import GaugeFault
 
     gauges = [GaugeFault.parse(text) for text in faults]
     wanted = wanted.split()

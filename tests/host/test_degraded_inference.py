@@ -14,8 +14,8 @@ from shapesense.host.daemon import DaemonConfig
 from shapesense.host.imputation import ImputationError, InputImputer, input_statistics
 from shapesense.host.inference import ModelError, load_model
 from shapesense.models import bundle
-from shapesense.sim.gauge_faults import GaugeFault
-from shapesense.sim.virtual_device import Faults, VirtualPatch
+from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
+from shapesense.sim.physics.gauge_faults import GaugeFault
 
 SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
 

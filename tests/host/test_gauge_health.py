@@ -1,4 +1,5 @@
-"""Gauge failures on the twin (sim/gauge_faults.py) and the daemon's health per channel (host/gauge_health.py)."""
+"""Gauge failures on the twin (sim/physics/gauge_faults.py) and the daemon's health per channel
+(host/gauge_health.py)."""
 
 from __future__ import annotations
 
@@ -6,8 +7,8 @@ import numpy as np
 import pytest
 from shapesense.benchmarks import gauge_health
 from shapesense.host.gauge_health import GaugeHealth, fourth_difference_noise
-from shapesense.sim.gauge_faults import ADC_MAX, FaultState, GaugeFault
-from shapesense.sim.sensor_array import builtin_array
+from shapesense.sim.physics.gauge_faults import ADC_MAX, FaultState, GaugeFault
+from shapesense.sim.physics.sensor_array import builtin_array
 
 OFFSETS = np.array([1e5, -2e5, 3e5, 0.0, 5e4, -5e4])
 

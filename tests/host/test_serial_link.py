@@ -8,7 +8,7 @@ import time
 
 import pytest
 from shapesense.host.serial_link import PatchLink
-from shapesense.sim.virtual_device import Faults, VirtualPatch
+from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
 
 pytestmark = pytest.mark.slow  # real-time runs of the virtual patch: not in make test-fast
 

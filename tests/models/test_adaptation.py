@@ -16,7 +16,7 @@ from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import OnnxModel, metrics_of
 from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
 from shapesense.sim import dataset_gen
-from shapesense.sim.sensor_array import builtin_array, random_array
+from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
 BASE = Path(__file__).resolve().parents[2] / "models" / "base"
 

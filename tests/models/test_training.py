@@ -17,7 +17,7 @@ from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples,
 from shapesense.models.dataset import Dataset
 from shapesense.models.train import learning_rate, preset, train
 from shapesense.sim import dataset_gen
-from shapesense.sim.sensor_array import builtin_array
+from shapesense.sim.physics.sensor_array import builtin_array
 
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 

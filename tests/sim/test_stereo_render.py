@@ -9,9 +9,10 @@ import sys
 import cv2
 import numpy as np
 import pytest
-from shapesense.sim import plate, renderer, stereo_capture
-from shapesense.sim.stereo_rig import calibration_pose, default_rig, patch_pose
-from shapesense.sim.virtual_device import DeformationSequence
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.motion import DeformationSequence
+from shapesense.sim.render import renderer, stereo_capture
+from shapesense.sim.render.stereo_rig import calibration_pose, default_rig, patch_pose
 
 RIG = default_rig()
 SB_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from shapesense.models.dataset import Dataset, DatasetError
-from shapesense.sim import dataset_gen, plate
-from shapesense.sim.sensor_array import ArrayParams, Electronics, builtin_array, gauge_layout, gauge_strains
+from shapesense.sim import dataset_gen
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, builtin_array, gauge_layout, gauge_strains
 
 REFERENCE = ArrayParams()  # the ideal layout, no variations
 

@@ -10,7 +10,7 @@ import pytest
 import serial
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.virtual_device import Faults, VirtualPatch
+from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
 
 VECTORS = json.loads((Path(__file__).resolve().parents[2] / "firmware" / "protocol_vectors.json").read_text())
 

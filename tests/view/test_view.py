@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from daemon_helpers import DaemonThread, LineClient
 from shapesense.host.daemon import DaemonConfig
-from shapesense.sim.virtual_device import VirtualPatch
+from shapesense.sim.devices.virtual_device import VirtualPatch
 from shapesense.view.browser import headless_chromium, page_state
 from shapesense.view.view_cli import parse_http, serve
 

@@ -1,6 +1,6 @@
 """The twin's bending jig: a patch pressed onto a former (calibration/jig.py), placed as a technician places it.
 
-A press is the former's arc band seen from the patch (a plate `arc` term, sim/plate.py), moved by the
+A press is the former's arc band seen from the patch (a plate `arc` term, sim/physics/plate.py), moved by the
 press's placement error: the patch is rotated by α and offset by o within the jig's tolerance, so in its own
 frame the arc runs along φ − α and its band starts n·o earlier. Contact is imperfect: the pressed patch
 follows the arc at 98–100 % of its curvature (a thin plate springs back a little between the press points)
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapesense.calibration.jig import Former, Jig
-from shapesense.sim import plate
+from shapesense.sim.physics import plate
 
 EDGE_LIFT_MM = 6.0  # the patch's ends leave the former over up to this length from each edge
 CONFORMITY = (0.98, 1.0)  # fraction of the former's curvature a pressed patch follows
@@ -117,7 +117,7 @@ def record_presses(
     """What the session records for each scheduled press on array `params`: the mean counts (P, 6) of the
     readings of its hold's second half (the guide averages once the patch has settled), with the array's
     noise and drift running through the whole session."""
-    from shapesense.sim.sensor_array import Electronics, gauge_strains
+    from shapesense.sim.physics.sensor_array import Electronics, gauge_strains
 
     electronics = Electronics(params, np.random.default_rng(seed))
     frames = max(int(hold_s * rate_hz), 2)
@@ -135,7 +135,7 @@ def record_reference(base_dir, jig_path=None, presses: int | None = None, seed: 
     each with its own placement error, and writes the recording into the base model's card."""
     from shapesense.calibration.jig_fit import REFERENCE_KEY, Presses
     from shapesense.models import bundle
-    from shapesense.sim.sensor_array import builtin_array
+    from shapesense.sim.physics.sensor_array import builtin_array
 
     jig = Jig.load(jig_path)
     schedule = press_schedule(jig, presses or jig.presses, np.random.default_rng(seed))

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from shapesense.sim import plate
-from shapesense.sim.stereo_rig import Camera, Pose, StereoRig
+from shapesense.sim.physics import plate
+from shapesense.sim.render.stereo_rig import Camera, Pose, StereoRig
 
 MESH_STEP_MM = 0.5
 NEWTON_STEPS = 4

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.host import protocol_constants as pc
-from shapesense.sim import plate
+from shapesense.sim.physics import plate
 
 CHANNELS = 6
 GAUGE_LENGTH_MM = 10.7

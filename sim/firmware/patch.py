@@ -15,10 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from shapesense.sim import plate
-from shapesense.sim.firmware_sim import SimulatedBoard
-from shapesense.sim.sensor_array import ArrayParams, Electronics, builtin_array, gauge_strains
-from shapesense.sim.virtual_device import DeformationSequence
+from shapesense.sim.firmware.board import SimulatedBoard
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.motion import DeformationSequence
+from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, builtin_array, gauge_strains
 
 FEED_PERIOD_S = 0.004  # faster than the fastest HX711 conversion (80 Hz = 12.5 ms)
 

@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim import plate
-from shapesense.sim.gauge_faults import FaultState, GaugeFault
-from shapesense.sim.sensor_array import ArrayParams, Electronics, builtin_array, gauge_strains
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.gauge_faults import FaultState, GaugeFault
+from shapesense.sim.physics.motion import DeformationSequence
+from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, builtin_array, gauge_strains
 
 FIRMWARE_VERSION = (0, 1, 0)
 BUILD_ID = 0x7717_0001  # marks the Python twin (the real firmware reports its source hash)
@@ -40,29 +41,9 @@ class Faults:
     garbage_bytes: int = 40
     frozen_channel: int | None = None  # this channel repeats its first reading
     saturated_channel: int | None = None  # this channel reads the ADC's positive limit
-    gauges: list[GaugeFault] = field(default_factory=list)  # gauge failures from chosen times (sim/gauge_faults.py)
-
-
-class DeformationSequence:
-    """A smooth random sequence: blends from one random deformation to the next over `hold_s` seconds.
-
-    rest_s: held flat this long first (what a technician does for the rest capture of commissioning)."""
-
-    def __init__(self, rng: np.random.Generator, hold_s: float = 1.5, rest_s: float = 0.0):
-        self.rng = rng
-        self.hold_s = hold_s
-        self._from, self._to = plate.FieldCache(plate.FLAT), plate.FieldCache(plate.random_deformation(rng))
-        self._start = rest_s
-
-    def at(self, t_s: float) -> plate.Deformation:
-        """The deformation at time t_s (calls must not go back in time)."""
-        if t_s < self._start:
-            return plate.Blend.of(self._from, self._to, 0.0)
-        while t_s - self._start >= self.hold_s:
-            self._from, self._to = self._to, plate.FieldCache(plate.random_deformation(self.rng))
-            self._start += self.hold_s
-        a = 0.5 - 0.5 * np.cos(np.pi * (t_s - self._start) / self.hold_s)  # eased blend
-        return plate.Blend.of(self._from, self._to, a)
+    gauges: list[GaugeFault] = field(
+        default_factory=list
+    )  # gauge failures from chosen times (sim/physics/gauge_faults.py)
 
 
 @dataclass(frozen=True)

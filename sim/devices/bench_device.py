@@ -1,4 +1,4 @@
-"""The daemon benchmark's virtual patch, in a process of its own (``python -m shapesense.sim.bench_device``).
+"""The daemon benchmark's virtual patch, in a process of its own (``python -m shapesense.sim.devices.bench_device``).
 
 Usage: bench_device LINK RATE_HZ HISTORY [faulty]. Prints "ready", then answers one line per request on
 stdin: "sequence" → frames sent so far; "sent" → JSON [[sequence, monotonic time of the frame's last
@@ -13,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from shapesense.sim.virtual_device import Faults, VirtualPatch
+from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
 
 
 def main(argv: list[str]) -> int:

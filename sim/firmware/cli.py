@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     """Runs the chosen action."""
     from shapesense.host import protocol as p
     from shapesense.host import protocol_constants as pc
-    from shapesense.sim.firmware_sim import Injection, SimulatedBoard, run_for
+    from shapesense.sim.firmware.board import Injection, SimulatedBoard, run_for
 
     if args.action == "pty":
         with SimulatedBoard(args.link, rate_hz=args.rate, eeprom=args.eeprom):

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from shapesense.sim import plate
-from shapesense.sim.renderer import (
+from shapesense.sim.physics import plate
+from shapesense.sim.physics.motion import DeformationSequence
+from shapesense.sim.render.renderer import (
     CALIBRATION_BOARD,
     PATCH_BOARD,
     Look,
@@ -23,8 +24,7 @@ from shapesense.sim.renderer import (
     patch_surface,
     render_pair,
 )
-from shapesense.sim.stereo_rig import StereoRig, calibration_pose, default_rig, patch_pose
-from shapesense.sim.virtual_device import DeformationSequence
+from shapesense.sim.render.stereo_rig import StereoRig, calibration_pose, default_rig, patch_pose
 from tqdm import tqdm
 
 VIDEO_CODECS = {"mjpg": ("MJPG", ".avi"), "ffv1": ("FFV1", ".mkv")}  # camera-like (lossy) or lossless

@@ -1,4 +1,4 @@
-"""Runs the real firmware ELF in simavr through the C harness (firmware/sim/simavr_harness.c).
+"""Runs the real firmware ELF in simavr through the C harness (sim/firmware/simavr_harness.c).
 
 Two ways: ``run_for`` simulates a fixed time and returns the captured bytes (fast, for tests and
 benchmarks); ``SimulatedBoard`` bridges the UART to a pseudo-terminal at real-time pace, so that
@@ -16,7 +16,7 @@ from pathlib import Path
 
 from shapesense.host import protocol
 
-FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
+FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
 ELF = FIRMWARE_DIR / "build" / "shapesense.elf"
 OPTIBOOT_HEX = Path("/usr/share/arduino/hardware/arduino/avr/bootloaders/optiboot/optiboot_atmega328.hex")  # Debian
 HARNESS = FIRMWARE_DIR / "build" / "simavr_harness"

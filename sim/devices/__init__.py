@@ -1,0 +1,1 @@
+"""Virtual devices: the wire protocol on a pty, fed by the twin."""
