@@ -4,6 +4,10 @@ BIN    := $(VENV)/bin
 PY     := $(BIN)/python
 PORT   ?= /dev/ttyACM0
 
+# Python caches compiled bytecode (and pytest its assertion rewrites) in __pycache__ even where the environment
+# says not to: without it every test session and every `shapesense` subprocess recompiles the project (~5 s a session).
+unexport PYTHONDONTWRITEBYTECODE
+
 .PHONY: setup test test-fast test-python test-firmware lint format firmware flash demo bench base-model clean help
 
 help:
@@ -17,10 +21,10 @@ test: setup
 	$(MAKE) -C firmware test
 	$(PY) -m pytest
 
-## test-fast: the edit loop (about a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
-## rendering, real-time daemon runs, the browser), stop at the first failure.
+## test-fast: the edit loop (under a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
+## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist), stop at the first failure.
 test-fast: setup
-	$(PY) -m pytest -x -q -m "not firmware and not slow"
+	$(PY) -m pytest -x -q -n 2 --dist worksteal -m "not firmware and not slow"
 
 ## test-python / test-firmware: the two halves of `make test`.
 test-python: setup

@@ -53,6 +53,30 @@ def test_placement_error_matters_where_the_curvature_changes_and_rotation_everyw
     assert np.abs(turned - pressed_points(cylinder)).max() > 0.05
 
 
+def _closed_and_oriented(vectors: np.ndarray) -> bool:
+    """Triangles (T, 3, 3) form closed, consistently oriented surfaces: every directed edge once, its reverse once.
+
+    (numpy-stl's `is_closed(exact=True)` checks the same in Python loops: seconds per file.)"""
+    q = np.rint(vectors.reshape(-1, 3).astype(np.float64) * 1e4).astype(np.int64) + (1 << 20)  # 0.1 µm grid
+    assert q.min() >= 0 and q.max() < 1 << 21  # within ±104 mm: three coordinates fit one int64 key
+    _, ids = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_inverse=True)
+    triangles = ids.reshape(-1, 3)
+    a, b = triangles.ravel(), np.roll(triangles, -1, axis=1).ravel()  # directed edges a -> b
+    n = int(ids.max()) + 1
+    edges, counts = np.unique(a * n + b, return_counts=True)
+    return bool((a != b).all() and (counts == 1).all() and np.array_equal(np.sort(b * n + a), edges))
+
+
+def test_the_closed_solid_check_sees_a_hole_and_a_flipped_triangle():
+    corners = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
+    outward = [(0, 2, 1), (0, 3, 2), (4, 5, 6), (4, 6, 7), (0, 1, 5), (0, 5, 4)]  # bottom, top, front
+    outward += [(2, 3, 7), (2, 7, 6), (0, 4, 7), (0, 7, 3), (1, 2, 6), (1, 6, 5)]  # back, left, right
+    cube = corners[np.array(outward)]  # (12, 3, 3)
+    assert _closed_and_oriented(cube)
+    assert not _closed_and_oriented(cube[:-1])  # a hole
+    assert not _closed_and_oriented(np.concatenate([cube[:-1], cube[-1:, ::-1]]))  # one triangle flipped
+
+
 def test_stl_files_are_closed_solids_whose_recess_is_the_formers_surface(tmp_path):
     from shapesense.calibration.jig_stl import file_name, recess_half_size
     from shapesense.main import main
@@ -64,8 +88,7 @@ def test_stl_files_are_closed_solids_whose_recess_is_the_formers_surface(tmp_pat
     hx, hy = recess_half_size(JIG)
     for path, former in zip(paths, JIG.formers, strict=True):
         solid = mesh.Mesh.from_file(str(path))
-        if former.id in (2, 8):  # the exact edge check takes seconds per file: a cylinder and an edge former
-            assert solid.is_closed(exact=True), path.name
+        assert _closed_and_oriented(solid.vectors), path.name
         v0, v1, v2 = solid.vectors[:, 0], solid.vectors[:, 1], solid.vectors[:, 2]
         assert np.einsum("ij,ij->i", v0, np.cross(v1, v2)).sum() / 6 > 1000  # mm³, positive: outward normals
         v = solid.vectors.reshape(-1, 3)
