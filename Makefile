@@ -22,9 +22,10 @@ test: setup
 	$(PY) -m pytest
 
 ## test-fast: the edit loop (under a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
-## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist), stop at the first failure.
+## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist; one torch thread per worker: two
+## workers of two threads each on two cores ran torch many times slower), stop at the first failure.
 test-fast: setup
-	$(PY) -m pytest -x -q -n 2 --dist worksteal -m "not firmware and not slow"
+	OMP_NUM_THREADS=1 $(PY) -m pytest -x -q -n 2 --dist worksteal -m "not firmware and not slow"
 
 ## test-python / test-firmware: the two halves of `make test`.
 test-python: setup

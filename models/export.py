@@ -77,13 +77,18 @@ class InferenceForm(nn.Module):
         latent_part = latent @ gat1.weight  # (B, H·F): l W
         scores = (node_part @ scorer).unsqueeze(0) + (latent_part @ scorer).unsqueeze(1)  # (B, N, 2H)
         alpha = attention(scores, heads, gat1.mask)  # (B, H, N_i, N_j)
-        spread = alpha @ node_part.view(nodes, heads, width).transpose(0, 1)  # (B, H, N, F): α (E W)
-        h = spread.transpose(1, 2).reshape(-1, nodes, heads * width) + (latent_part + gat1.bias).unsqueeze(1)
-        h = F.elu(h)  # (B, N, H1·D): the input of stage gat2
+        # α (E W) of every head in one product, already in (B, N, H·F) order: each node's attention rows of
+        # all heads side by side (B·N, H·N) times the heads' E W on a block diagonal (H·N, H·F); no per-sample
+        # copy of E W and no transpose of the (B, N, H·F) result. Then in place: bias, latent part, ELU.
+        per_head = node_part.view(nodes, heads, width).transpose(0, 1)  # (H, N, F)
+        blocks = per_head.unsqueeze(2) * torch.eye(heads, dtype=per_head.dtype).view(heads, 1, heads, 1)
+        rows = alpha.permute(0, 2, 1, 3).reshape(-1, heads * nodes)  # (B·N, H·N)
+        h = (rows @ blocks.reshape(heads * nodes, heads * width)).view(-1, nodes, heads * width)
+        h = F.elu(h.add_((latent_part + gat1.bias).unsqueeze(1)), inplace=True)  # (B, N, H1·D): gat2's input
         if stop == after_gat1:
             return h
         if isinstance(dec.gat2, GraphAttention) and stop is None:
-            h = F.elu(graph_attention(dec.gat2, h) + dec.gat2.bias)  # (B, N, H2·D)
+            h = F.elu(graph_attention(dec.gat2, h).add_(dec.gat2.bias), inplace=True)  # (B, N, H2·D)
             return dec.head(h) * self.model.out_scale + self.model.out_mean
         for stage in Decoder.STAGES[after_gat1:stop]:
             h = dec.run_stage(stage, h)
