@@ -1,4 +1,4 @@
-"""The real firmware ELF in simavr, against emulated HX711 chips and ADC inputs (firmware/sim)."""
+"""The real firmware ELF in simavr, against emulated HX711 chips and ADC inputs (sim/firmware)."""
 
 from __future__ import annotations
 
