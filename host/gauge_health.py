@@ -18,7 +18,8 @@ One state per channel, the first that applies, in this order (time to detect in 
   without that memory a patch held flat and then bent one way, which barely strains one gauge, was
   flagged) [3 s];
 - `noisy`: its noise over the last 0.5 s above 6× its commissioning noise plus 5 % of its median
-  frame-to-frame step, and 4× the others' ratio [0.3–0.85 s]. The step term is for the HX711s' own
+  frame-to-frame step, and 4× the others' ratio (the median over the channels whose reading changes: a held
+  one, open or latched, reads no noise at all) [0.3–0.85 s]. The step term is for the HX711s' own
   clocks: each converts at its own moment within the frame, and a chip slower than the frames repeats
   a reading now and then, so a moving channel carries timing noise that grows with its step (on the
   twin's arrays a, c and d in motion: at most a quarter of this limit; a quarter of the step, the
@@ -179,9 +180,11 @@ class GaugeHealth:
         self._moved = np.ptp(recent, axis=0) > SATURATED_MOVED_SIGMAS * np.maximum(self.noise, 1.0)
         ratio = noise / np.maximum(self.noise, 1.0)
         limit = NOISY_FACTOR * np.maximum(self.noise, 1.0) + NOISY_STEP_FRACTION * step  # (6,)
+        live = np.ptp(recent, axis=0) > 0  # (6,) a channel whose reading is held (open, latched) is no reference
         for c in range(CHANNELS):
-            others = np.delete(ratio, c)
-            if noise[c] > limit[c] and ratio[c] > NOISY_RELATIVE * np.median(others):
+            others = np.delete(ratio, c)[np.delete(live, c)]
+            reference = float(np.median(others)) if len(others) else 0.0
+            if noise[c] > limit[c] and ratio[c] > NOISY_RELATIVE * reference:
                 states[c] = "noisy"
         lost = int(LOST_WINDOW_S * RATE_HZ)
         if now >= self._next_lost_check:

@@ -29,6 +29,7 @@ from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, builti
 
 FIRMWARE_VERSION = (0, 1, 0)
 BUILD_ID = 0x7717_0001  # marks the Python twin (the real firmware reports its source hash)
+MAX_CATCH_UP_S = 0.25  # a stall of the device's thread longer than this skips the ticks beyond it
 
 
 @dataclass
@@ -282,10 +283,15 @@ class VirtualPatch:
                 next_garbage = now + self.faults.garbage_every_s
                 self._send(bytes(self._rng.integers(1, 256, self.faults.garbage_bytes, dtype=np.uint8)))
             if now >= next_sample:
-                # the sample is taken on the board's clock at its tick, however late this thread gets to it
-                # (a starved host thread must not add timing noise the firmware would not have)
-                tick = max(next_sample, now - period)
-                next_sample = max(next_sample + period, now - period)  # keep the rate; no bursts after a stall
+                # The board samples at every tick of its own clock, however late this thread gets to it: a
+                # starved thread must not add timing noise the firmware would not have (skipping to the present
+                # put a stall's motion into one frame: the gauge health saw it as noise). The ticks it missed go
+                # out now, back to back, as a board's frames queued in the link arrive after a host stall; past
+                # MAX_CATCH_UP_S of them the clock jumps to the present (frames that never existed).
+                if now - next_sample > MAX_CATCH_UP_S:
+                    next_sample = now - period
+                tick = next_sample
+                next_sample += period
                 if self.streaming:
                     intact = self._send(self._sample(tick - self._t0))
                     if self.sent:

@@ -79,6 +79,25 @@ def test_a_shorted_gauge_on_a_flat_patch_is_seen_at_once():
     assert (states[t < 2.0] == "ok").all() and (states[t > 2.55, 1] == "saturated").all()
 
 
+def test_a_held_channel_is_no_reference_for_the_others_noise():
+    # a flat patch whose gauges read white noise of 1, 3 and 4 times the default σ, gauge 1 at 8 times, and
+    # gauges 2 and 3 open (their last reading held): 8 is far below 4 × the live gauges' median (3) and far
+    # above 4 × the median with the two held gauges' zeros among them (1)
+    rng = np.random.default_rng(3)
+    held = (1 << 2) | (1 << 3)
+
+    def final_states(sigmas: list[float]) -> list[str]:
+        counts = 1e5 + rng.normal(0, 1, (80, 6)) * np.asarray(sigmas) * 150.0  # (80, 6): a second at 80/s
+        counts[:, 2:4] = counts[0, 2:4]
+        health = GaugeHealth()
+        for i in range(len(counts)):
+            states = health.update(counts[i : i + 1], [held], [0], i / 80.0)
+        return states
+
+    assert final_states([1, 8, 0, 0, 3, 4]) == ["ok", "ok", "open", "open", "ok", "ok"]
+    assert final_states([1, 25, 0, 0, 3, 4])[1] == "noisy"  # 25 times: noisy against the live gauges too
+
+
 def test_a_drifting_gauge_is_seen_with_the_patch_at_rest():
     tare = np.asarray(builtin_array("c").offset_counts, float)
     t, x, to, sat = gauge_health.frames(5.0, 41, [GaugeFault("drift", 4, 2.0, 4e4)], rest_s=5.0)

@@ -44,6 +44,29 @@ def test_hello_and_samples_match_the_twin(link):
     assert len({s.readings for s in samples}) > 50  # the shape keeps moving
 
 
+def test_a_stalled_device_thread_still_samples_at_every_tick_of_the_boards_clock(link):
+    # a starved thread (the twin shares the CPU with the host) must not skip the board's ticks: the frames it
+    # missed go out late, back to back, each with its own tick's time (a real board never skips one)
+    with VirtualPatch(link, seed=3) as patch, serial.Serial(str(link), timeout=0.05) as port:
+        real_sample = patch._sample
+        stalls = iter([0.15, 0.1])
+
+        def stalling(t_s: float) -> bytes:
+            if len(patch.sent) in (20, 45):
+                time.sleep(next(stalls))
+            return real_sample(t_s)
+
+        patch._sample = stalling
+        decoder = p.FrameDecoder()
+        port.write(p.encode_frame(p.start_command()))
+        samples = [m for m in read_for(port, decoder, 1.2) if isinstance(m, p.Sample)]
+    assert len(samples) > 60
+    ticks = [s.mcu_time_us for s in samples]
+    steps = {b - a for a, b in zip(ticks, ticks[1:], strict=False)}
+    assert steps <= {12_499, 12_500, 12_501}, sorted(steps)  # 80 frames/s on the board's clock, stall or not
+    assert [s.sequence for s in samples] == list(range(samples[0].sequence, samples[0].sequence + len(samples)))
+
+
 def test_commands_are_answered_as_the_firmware_answers_them(link):
     with VirtualPatch(link) as _, serial.Serial(str(link), timeout=0.05) as port:
         decoder = p.FrameDecoder()
