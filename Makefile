@@ -17,9 +17,12 @@ setup:
 	@bash tools/setup.sh
 
 ## test: everything: Python tests (incl. firmware-in-the-loop in simavr) and the firmware's native tests.
+## One torch thread per process: the tests' own background work (tests/conftest.py) and the subprocesses they
+## start hold the other core for much of the run, and two threads that wait on a busy core spin (an MLP fit ran
+## 6 times slower here with two threads beside one busy process than with one).
 test: setup
 	$(MAKE) -C firmware test
-	$(PY) -m pytest
+	OMP_NUM_THREADS=1 $(PY) -m pytest
 
 ## test-fast: the edit loop (under a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
 ## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist; one torch thread per worker: two
