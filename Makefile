@@ -16,27 +16,29 @@ help:
 setup:
 	@bash tools/setup.sh
 
+# Every test target runs pytest with one torch thread per process: the tests' own background work
+# (tests/conftest.py), the subprocesses they start and test-fast's second worker hold the other core, and two
+# threads that wait on a busy core spin (an MLP fit ran 6 times slower here with two threads beside one busy
+# process than with one).
+PYTEST := OMP_NUM_THREADS=1 $(PY) -m pytest
+
 ## test: everything: Python tests (incl. firmware-in-the-loop in simavr) and the firmware's native tests.
-## One torch thread per process: the tests' own background work (tests/conftest.py) and the subprocesses they
-## start hold the other core for much of the run, and two threads that wait on a busy core spin (an MLP fit ran
-## 6 times slower here with two threads beside one busy process than with one).
 test: setup
 	$(MAKE) -C firmware test
-	OMP_NUM_THREADS=1 $(PY) -m pytest
+	$(PYTEST)
 
 ## test-fast: the edit loop (under a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
-## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist; one torch thread per worker: two
-## workers of two threads each on two cores ran torch many times slower), stop at the first failure.
+## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist), stop at the first failure.
 test-fast: setup
-	OMP_NUM_THREADS=1 $(PY) -m pytest -x -q -n 2 --dist worksteal -m "not firmware and not slow"
+	$(PYTEST) -x -q -n 2 --dist worksteal -m "not firmware and not slow"
 
 ## test-python / test-firmware: the two halves of `make test`.
 test-python: setup
-	$(PY) -m pytest -m "not firmware"
+	$(PYTEST) -m "not firmware"
 
 test-firmware: setup
 	$(MAKE) -C firmware test
-	$(PY) -m pytest -m firmware
+	$(PYTEST) -m firmware
 
 lint: setup
 	$(BIN)/ruff check .

@@ -42,9 +42,8 @@ class Faults:
     garbage_bytes: int = 40
     frozen_channel: int | None = None  # this channel repeats its first reading
     saturated_channel: int | None = None  # this channel reads the ADC's positive limit
-    gauges: list[GaugeFault] = field(
-        default_factory=list
-    )  # gauge failures from chosen times (sim/physics/gauge_faults.py)
+    # gauge failures from chosen times (sim/physics/gauge_faults.py)
+    gauges: list[GaugeFault] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
