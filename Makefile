@@ -21,11 +21,17 @@ setup:
 # threads that wait on a busy core spin (an MLP fit ran 6 times slower here with two threads beside one busy
 # process than with one).
 PYTEST := OMP_NUM_THREADS=1 $(PY) -m pytest
+# `make test` runs the files on pytest-xdist workers, one file per worker at a time (module fixtures and the
+# files' background work stay in one process), longest files first (tests/conftest.py, LONGEST_FIRST). One more
+# worker than cores: the tests wait on real-time streams, simavr and renderers a third of the time (2 cores
+# here: pytest 4:39 with 3 workers, 5:34 with 2, 8:30 serially, 2026-12-19).
+TEST_WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
+PARALLEL := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 ## test: everything: Python tests (incl. firmware-in-the-loop in simavr) and the firmware's native tests.
 test: setup
 	$(MAKE) -C firmware test
-	$(PYTEST)
+	$(PYTEST) $(PARALLEL)
 
 ## test-fast: the edit loop (under a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
 ## rendering, real-time daemon runs, the browser), on both cores (pytest-xdist), stop at the first failure.
@@ -34,11 +40,11 @@ test-fast: setup
 
 ## test-python / test-firmware: the two halves of `make test`.
 test-python: setup
-	$(PYTEST) -m "not firmware"
+	$(PYTEST) $(PARALLEL) -m "not firmware"
 
 test-firmware: setup
 	$(MAKE) -C firmware test
-	$(PYTEST) -m firmware
+	$(PYTEST) $(PARALLEL) -m firmware
 
 lint: setup
 	$(BIN)/ruff check .

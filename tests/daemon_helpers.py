@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import asyncio
-import atexit
+import fcntl
 import json
+import os
 import shutil
 import socket
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -18,23 +18,28 @@ from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array
 
 SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
-_TRAINED: dict[int, Path] = {}  # seed -> the model trained for it in this test session
+RUN_FOLDER_ENV = "SHAPESENSE_TEST_RUN_FOLDER"  # made by tests/conftest.py, shared by a run's xdist workers
 
 
 def train_tiny_model(out: Path, seed: int = 0) -> Path:
     """A quickly trained base model (ci preset, 640 twin samples), copied to `out`.
 
-    Training is deterministic for a seed, so each seed is trained once per test session and copied
-    (ten modules ask for one; each training costs 8-17 s here)."""
-    if seed not in _TRAINED:
-        root = Path(tempfile.mkdtemp(prefix="shapesense-tiny-"))
-        atexit.register(shutil.rmtree, root, True)
-        data = dataset_gen.generate(builtin_array("a"), 640, seed=seed + 5)
-        cfg = preset("ci", meta=False)
-        cfg.seed = seed
-        train(data, root / "model", cfg, progress=False)
-        _TRAINED[seed] = root / "model"
-    shutil.copytree(_TRAINED[seed], out)
+    Training is deterministic for a seed, so each seed is trained once per test run, by whichever process
+    (xdist worker) asks first, into the run's shared folder; the others wait on its lock and copy it (ten
+    modules ask for one; each training costs 8-17 s here)."""
+    root = Path(os.environ[RUN_FOLDER_ENV]) / f"tiny-model-seed{seed}"
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with open(root.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not (root / "model").is_dir():
+            data = dataset_gen.generate(builtin_array("a"), 640, seed=seed + 5)
+            cfg = preset("ci", meta=False)
+            cfg.seed = seed
+            staging = root.with_name(root.name + ".partial")
+            shutil.rmtree(staging, ignore_errors=True)
+            train(data, staging / "model", cfg, progress=False)
+            staging.rename(root)  # whole or absent: an interrupted training leaves only the .partial
+    shutil.copytree(root / "model", out)
     return out
 
 

@@ -218,7 +218,8 @@ def test_linear_recalibration_undoes_cross_talk_that_per_channel_gains_cannot(ba
 
     with torch.no_grad():
         untouched = float(np.linalg.norm(model(torch.from_numpy(x_seen)).numpy() - y, axis=-1).mean())
-    linear = error(baselines.linear_recalibration(model, x_seen, y))
-    affine = error(baselines.affine_recalibration(model, x_seen, y))
+    # 100 steps at 0.05 reach what the benchmark's 300 at 0.02 reach here (both fits), in a third of the time
+    linear = error(baselines.linear_recalibration(model, x_seen, y, steps=100, lr=0.05))
+    affine = error(baselines.affine_recalibration(model, x_seen, y, steps=100, lr=0.05))
     assert linear < 0.2 * untouched and linear < 0.5 * affine
     assert all(p.requires_grad for p in model.parameters())  # the base is left trainable, unchanged in use
