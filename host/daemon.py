@@ -243,7 +243,7 @@ class Daemon:
         ]
         self.shapes_published += len(lines)
         if self.loop is not None:
-            self.loop.call_soon_threadsafe(self._publish_lines, lines)
+            self.loop.call_soon_threadsafe(self._publish_lines, lines, [s.mcu_time_us for s in samples])
 
     def _leave_out(self, model, inputs: np.ndarray) -> str:
         """Fills, in place, the inputs (B, 6) of the channels the model should not use (host/imputation.py):
@@ -270,9 +270,9 @@ class Daemon:
             log.warning("gauge health %s", ", ".join(f"{c}: {s}" for c, s in changed.items()))
         return self._health_json
 
-    def _publish_lines(self, lines: list[bytes]) -> None:
-        for line in lines:
-            self.server.publish_shape(line)
+    def _publish_lines(self, lines: list[bytes], frame_times_us: list[int]) -> None:
+        for line, frame_time_us in zip(lines, frame_times_us, strict=True):
+            self.server.publish_shape(line, frame_time_us)
 
     def _to_clients(self, obj: dict) -> None:
         if self.loop is not None:

@@ -116,7 +116,7 @@ class Client:
         self.rate: float | None = None  # shapes per second, a token bucket on the frame stream
         self.fields: tuple[str, ...] | None = None  # WATCH "fields": a compact SHAPE with just these
         self.tokens = 1.0
-        self.last_offer = 0.0
+        self.last_frame_us: int | None = None  # the patch clock's time of the last shape offered
         self.shapes: collections.deque[bytes] = collections.deque(maxlen=QUEUE_SHAPES)
         self.events: collections.deque[bytes] = collections.deque()
         self.dropped = 0
@@ -145,17 +145,23 @@ class Client:
                 f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
             )
         self.watching = enable
-        self.rate, self.tokens, self.last_offer = (float(rate) if rate else None), 1.0, time.monotonic()
+        self.rate, self.tokens, self.last_frame_us = (float(rate) if rate else None), 1.0, None
         self.fields = tuple(fields) if fields else None
         return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields}
 
-    def offer_shape(self, line: bytes, now: float) -> None:
-        """Queues a shape if watching and not rate-limited; a full queue drops its oldest shape."""
+    def offer_shape(self, line: bytes, frame_time_us: int) -> None:
+        """Queues a shape if watching and not rate-limited; a full queue drops its oldest shape.
+
+        frame_time_us: the frame's `mcu_time_us`. The rate's token bucket runs on the patch's clock, not on
+        when frames reach the host: a USB adapter, a busy host or a device catching up delivers frames in
+        bursts, and a bucket on arrival times would let only 2 of a burst through (a rate of 60 got 52/s)."""
         if not self.watching:
             return
         if self.rate:  # one token per shape, rate tokens a second: exact on average, at most 2 in a burst
-            self.tokens = min(2.0, self.tokens + (now - self.last_offer) * self.rate)
-            self.last_offer = now
+            if self.last_frame_us is not None:
+                step_us = (frame_time_us - self.last_frame_us + 2**31) % 2**32 - 2**31  # the 32-bit clock wraps
+                self.tokens = min(2.0, self.tokens + max(step_us, 0) * 1e-6 * self.rate)  # < 0: the patch restarted
+            self.last_frame_us = frame_time_us
             if self.tokens < 1.0:
                 return
             self.tokens -= 1.0
@@ -300,11 +306,11 @@ class ShapeServer:
         if self.socket_path is not None:
             self.socket_path.unlink(missing_ok=True)
 
-    def publish_shape(self, line: bytes) -> None:
-        """Fans one encoded SHAPE line out to every watching client (event-loop thread)."""
-        now = time.monotonic()
+    def publish_shape(self, line: bytes, frame_time_us: int) -> None:
+        """Fans one encoded SHAPE line, of the frame taken at `frame_time_us` on the patch's clock, out to
+        every watching client (event-loop thread)."""
         for client in self.clients:
-            client.offer_shape(line, now)
+            client.offer_shape(line, frame_time_us)
 
     def publish_event(self, obj: dict) -> None:
         """Sends an event object to every watching client."""

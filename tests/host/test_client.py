@@ -7,7 +7,6 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -55,7 +54,7 @@ def test_async_client_receives_shapes(tmp_path, base):
         got = []
         async for message in client.watch(rate=20):
             if message["class"] == "SHAPE":
-                got.append((time.monotonic(), message))
+                got.append(message)
                 if len(got) == 6:
                     break
         await client.close()
@@ -64,8 +63,8 @@ def test_async_client_receives_shapes(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
         got = asyncio.run(asyncio.wait_for(watch_three(), 10))
     assert len(got) == 6
-    span = got[-1][0] - got[0][0]
-    assert span > 5 / 20 * 0.8  # the 20/s rate limit spaced them (the patch sends 80/s)
+    frames = got[-1]["seq"] - got[0]["seq"]
+    assert frames >= 5 * 4 * 0.8  # the 20/s rate limit spaced them on the patch's clock (it sends 80/s: every 4th)
 
 
 def test_watch_command_prints_shapes_and_json(tmp_path, base):

@@ -9,6 +9,7 @@ import socket
 import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 from shapesense.host.socket_server import ShapeServer, encode, parse_request
 
@@ -110,10 +111,44 @@ def test_shapes_and_events_go_to_watchers_only(tmp_path):
         watcher.line(), other.line()
         assert watcher.ask(b'{"class": "WATCH", "enable": true}\n')["enable"] is True
         server.call(server.server.publish_event, {"class": "DEVICE", "event": "test"})
-        server.call(server.server.publish_shape, encode({"class": "SHAPE", "seq": 1}))
+        server.call(server.server.publish_shape, encode({"class": "SHAPE", "seq": 1}), 0)
         assert watcher.line() == {"class": "DEVICE", "event": "test"}
         assert watcher.line()["seq"] == 1
         assert other.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # nothing was queued for it before
+
+
+def _bursts(server: ServerThread, client: Plain, frames: int, first_us: int, burst: int = 8) -> list[int]:
+    """`frames` SHAPEs 12 500 µs apart on the patch's clock (80/s), published `burst` at one host instant
+    (100 ms of frames: a stalled host or adapter), each burst read before the next; the seqs received."""
+    seqs: list[int] = []
+
+    def publish(start: int) -> None:
+        for i in range(start, min(start + burst, frames)):
+            t_us = (first_us + i * 12_500) % 2**32
+            server.server.publish_shape(encode({"class": "SHAPE", "seq": i}), t_us)
+        server.server.publish_event({"class": "DEVICE", "event": "burst sent"})
+
+    for start in range(0, frames, burst):
+        server.call(publish, start)
+        while (message := client.line())["class"] != "DEVICE":
+            assert "drops" not in message
+            seqs.append(message["seq"])
+    return seqs
+
+
+def test_a_watch_rate_counts_the_patchs_frames_even_when_they_arrive_in_bursts(tmp_path):
+    # A USB adapter, a busy host or a device catching up hands the daemon frames in bursts; the rate is of the
+    # patch's frames (its clock), so 60/s of an 80/s stream is 3 of every 4 frames however they arrive
+    # (a bucket on arrival times passed 1 of each burst). Across the 32-bit clock's wrap too.
+    with ServerThread(tmp_path / "s.sock") as server:
+        client = Plain(tmp_path / "s.sock")
+        client.line()
+        assert client.ask(b'{"class": "WATCH", "rate": 60}\n')["rate"] == 60
+        seqs = _bursts(server, client, 160, first_us=2**32 - 1_000_000)  # 2 s; the clock wraps after 0.08 s
+        assert len(seqs) == pytest.approx(120, abs=2)
+        assert set(np.diff(seqs).tolist()) <= {1, 2}  # evenly spread: never two frames skipped in a row
+        assert client.ask(b'{"class": "WATCH", "rate": 10}\n')["rate"] == 10
+        assert len(_bursts(server, client, 160, first_us=0)) == pytest.approx(20, abs=2)  # a restarted patch
 
 
 def test_clients_beyond_the_limit_are_told_and_closed(tmp_path):
