@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt_methods import METHODS, fit_methods, predict
 from shapesense.models.adapt_methods import fit_ridge as fit_ridge_loo
@@ -34,7 +35,7 @@ from shapesense.models.dataset import Dataset
 from shapesense.models.selection import parse_blend, select_and_fit
 
 CACHE = Path("bench/cache")
-SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED = SHIPPED_BASE_MODEL
 SAMPLES = (50, 170, 510)
 HELD_OUT = 1000
 RANDOM_ARRAYS = 20

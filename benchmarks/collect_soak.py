@@ -73,7 +73,8 @@ def soak_video(frames: int) -> Path:
 def run_benchmark(quick: bool = False) -> dict:
     """Collects from the whole video with `interruptions` SIGINTs in between; the counts, crashes and label errors."""
     from shapesense.calibration.collect import Session
-    from shapesense.host.run_cli import BASE_MODEL, spawn_daemon
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
+    from shapesense.host.run_cli import spawn_daemon
     from shapesense.sim.devices.virtual_device import VirtualPatch
     from shapesense.sim.physics.sensor_array import builtin_array
 
@@ -93,7 +94,7 @@ def run_benchmark(quick: bool = False) -> dict:
         (tmp / "rig.json").write_text(json.dumps(truth["rig"]))
         session_dir, sock = tmp / "session", tmp / "d.sock"
         with VirtualPatch(tmp / "tty", array=builtin_array("c"), seed=SEED, patch_id="SOAK", rest_s=REST_S) as patch:
-            daemon = spawn_daemon(tmp / "tty", sock, BASE_MODEL, tmp / "state", tmp / "daemon.log")
+            daemon = spawn_daemon(tmp / "tty", sock, SHIPPED_BASE_MODEL, tmp / "state", tmp / "daemon.log")
             video_end = patch._t0 + frames / FPS
             command = [sys.executable, "-m", "shapesense", "commission", "collect", "--socket", str(sock)]
             command += ["--video", str(video), "--video-start", str(patch._t0), "--rig", str(tmp / "rig.json")]

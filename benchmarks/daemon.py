@@ -20,9 +20,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.host.run_cli import spawn_daemon
 
-BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", Path(__file__).resolve().parents[1] / "models" / "base"))
+BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", SHIPPED_BASE_MODEL))
 SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
 
 

@@ -19,8 +19,9 @@ from shapesense.benchmarks.adaptation import cached_dataset
 from shapesense.host import protocol_constants as pc
 from shapesense.host.imputation import InputImputer
 from shapesense.host.inference import load_model
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 
-BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+BASE = SHIPPED_BASE_MODEL
 ADAPT_SAMPLES = 510
 HELD_OUT = 1500
 

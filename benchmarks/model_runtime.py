@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models.evaluate import OnnxModel
 
-SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED = SHIPPED_BASE_MODEL
 
 
 def run_benchmark(quick: bool = False) -> dict:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune, tared
 from shapesense.models.dataset import Dataset
@@ -26,7 +27,7 @@ from shapesense.models.normalise import split
 from shapesense.models.train import preset, train
 
 CACHE = Path("bench/cache")
-SHIPPED = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED = SHIPPED_BASE_MODEL
 DATA = {"a": (12850, 1), "b": (6400, 2), "c": (2125, 3), "d": (3063, 4)}  # samples, seed
 QUICK_DATA = {"a": (1500, 1), "b": (800, 2), "c": (500, 3), "d": (500, 4)}
 PAPER = {

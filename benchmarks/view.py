@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.benchmarks.daemon import _proc_cpu_s
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 
-BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+BASE = SHIPPED_BASE_MODEL
 WINDOW_S = 10.0
 
 

@@ -201,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
     from shapesense.calibration import ground_truth as gt
     from shapesense.calibration.collect import collect
     from shapesense.calibration.gauge_check import GaugeCheck
-    from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models.dataset import Dataset
 
     if args.jig is not None:
@@ -285,7 +285,7 @@ def run(args: argparse.Namespace) -> int:
             excluded = tuple(sorted(set(args.exclude_gauge) | set(session.excluded_gauges)))
             report = commission.adapt_session(
                 data,
-                args.base or BASE_MODEL,
+                args.base or SHIPPED_BASE_MODEL,
                 model_dir,
                 session.rest_counts,
                 args.method,
@@ -301,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
             collected = session_dir / "collected.npz"
             data = Dataset.load(collected) if collected.exists() else None
             report = commission.verify(
-                model_dir, report_dir, data, args.base or BASE_MODEL, args.max_error_mm, args.min_family_samples
+                model_dir, report_dir, data, args.base or SHIPPED_BASE_MODEL, args.max_error_mm, args.min_family_samples
             )
             print(
                 f"{report['verdict']}: mean error {report['before']['mean_distance_mm']:.2f} mm before (what the"

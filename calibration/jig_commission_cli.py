@@ -12,12 +12,12 @@ def run_jig(args: argparse.Namespace) -> int:
     from shapesense.calibration.commission_cli import STEPS, _recorder, install_step, verdict_ok
     from shapesense.calibration.jig import Jig
     from shapesense.calibration.jig_session import JigSession
-    from shapesense.host.run_cli import BASE_MODEL
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models import bundle
 
     steps = STEPS[1:] if args.step == "all" else (args.step,)
     model_dir, report_dir = args.session / "model", args.session / "report"
-    base_dir = args.base or BASE_MODEL
+    base_dir = args.base or SHIPPED_BASE_MODEL
     try:
         jig = Jig.load(args.jig or None)
         session = JigSession.open(args.session)

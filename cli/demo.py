@@ -112,10 +112,11 @@ def draw_png(shape: dict, path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     """Runs the demo until Ctrl-C or --seconds."""
     from shapesense.host.client import ShapeClient
-    from shapesense.host.run_cli import BASE_MODEL, spawn_daemon
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
+    from shapesense.host.run_cli import spawn_daemon
     from shapesense.sim.physics.sensor_array import builtin_array
 
-    model = args.model or BASE_MODEL
+    model = args.model or SHIPPED_BASE_MODEL
     if not (Path(model) / "model.onnx").exists() and not str(model).endswith(".onnx"):
         print(f"error: no model at {model} (make base-model builds the shipped one)", file=sys.stderr)
         return 2

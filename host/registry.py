@@ -21,6 +21,8 @@ from shapesense.host.protocol import valid_patch_id
 
 log = logging.getLogger("shapesense.registry")
 
+SHIPPED_BASE_MODEL = Path(__file__).resolve().parents[1] / "models" / "base"  # the package's base model (the default)
+
 
 def safe_patch_id(patch_id: str) -> bool:
     """Whether a patch id from the device may name a file: the firmware's rule (protocol.valid_patch_id)."""

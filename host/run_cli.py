@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-BASE_MODEL = Path(__file__).resolve().parent.parent / "models" / "base"  # the shipped base model
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 
 
 def spawn_daemon(
@@ -69,7 +69,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--request-rate", type=float, default=2000.0, help="requests per second per client, beyond it they wait"
     )
-    parser.add_argument("--base-model", type=Path, default=BASE_MODEL, help="fallback model directory or .onnx")
+    parser.add_argument("--base-model", type=Path, default=SHIPPED_BASE_MODEL, help="fallback model directory or .onnx")
     parser.add_argument("--registry", type=Path, help="model registry: one directory per patch id")
     parser.add_argument("--state-dir", type=Path, help="where tares are stored (default: next to the socket)")
     parser.add_argument("--log-json", action="store_true", help="one JSON object per log line")

@@ -13,11 +13,12 @@ import time
 from pathlib import Path
 
 from shapesense.host.daemon import Daemon, DaemonConfig
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models.train import preset, train
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array
 
-SHIPPED_BASE = Path(__file__).resolve().parents[1] / "models" / "base"
+SHIPPED_BASE = SHIPPED_BASE_MODEL
 RUN_FOLDER_ENV = "SHAPESENSE_TEST_RUN_FOLDER"  # made by tests/conftest.py, shared by a run's xdist workers
 
 

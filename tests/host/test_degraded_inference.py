@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,11 +12,12 @@ from daemon_helpers import shapes as _shapes
 from shapesense.host.daemon import DaemonConfig
 from shapesense.host.imputation import ImputationError, InputImputer, input_statistics
 from shapesense.host.inference import ModelError, load_model
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
 from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
 from shapesense.sim.physics.gauge_faults import GaugeFault
 
-SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
+SHIPPED_BASE = SHIPPED_BASE_MODEL
 
 
 def test_the_fill_is_the_gaussian_conditional_mean_and_leaves_used_channels_alone():

@@ -6,9 +6,9 @@ import os
 import shutil
 from pathlib import Path
 
-from shapesense.host.registry import ModelRegistry, safe_patch_id
+from shapesense.host.registry import SHIPPED_BASE_MODEL, ModelRegistry, safe_patch_id
 
-SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
+SHIPPED_BASE = SHIPPED_BASE_MODEL
 
 
 def _registry(tmp_path: Path) -> ModelRegistry:

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.main import main
 from shapesense.models import bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
@@ -18,7 +18,7 @@ from shapesense.models.selection import cross_validate, fold_of, parse_blend, se
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
-BASE = Path(__file__).resolve().parents[2] / "models" / "base"
+BASE = SHIPPED_BASE_MODEL
 
 
 @pytest.fixture(scope="module")

@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
 from shapesense.models.evaluate import OnnxModel, curvature_metric
 from shapesense.models.export import export_onnx
 from shapesense.models.meta import MetaConfig, first_trainable_stage, meta_gradients, trainable_names, virtual_tasks
 from shapesense.models.network import ModelConfig, ShapeNet, curvature_term, grid_adjacency, shape_loss
 
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "base"
+SHIPPED = SHIPPED_BASE_MODEL
 
 
 @pytest.fixture(scope="module")

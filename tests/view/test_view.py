@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 from daemon_helpers import DaemonThread, LineClient
 from shapesense.host.daemon import DaemonConfig
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.sim.devices.virtual_device import VirtualPatch
 from shapesense.view.browser import headless_chromium, page_state
 from shapesense.view.view_cli import parse_http, serve
 
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 
-SHIPPED_BASE = Path(__file__).resolve().parents[2] / "models" / "base"
+SHIPPED_BASE = SHIPPED_BASE_MODEL
 ARTEFACTS = Path(__file__).resolve().parents[2] / "build" / "test-artifacts"
 REST_S = 9.0  # the patch is held flat this long (the "still" check), then moves
 
