@@ -30,7 +30,7 @@ PARALLEL := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 ## test: everything: Python tests (incl. firmware-in-the-loop in simavr) and the firmware's native tests.
 test: setup
-	$(MAKE) -C firmware test
+	$(MAKE) -C firmware test all harness
 	$(PYTEST) $(PARALLEL)
 
 ## test-fast: the edit loop (under a minute): Python tests without simavr (`firmware`) or `slow` ones (training, fitting,
@@ -43,7 +43,7 @@ test-python: setup
 	$(PYTEST) $(PARALLEL) -m "not firmware"
 
 test-firmware: setup
-	$(MAKE) -C firmware test
+	$(MAKE) -C firmware test all harness
 	$(PYTEST) $(PARALLEL) -m firmware
 
 lint: setup

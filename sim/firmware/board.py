@@ -7,6 +7,7 @@ pyserial talks to the simulated board as to a real one.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import subprocess
 import tempfile
@@ -23,8 +24,18 @@ HARNESS = FIRMWARE_DIR / "build" / "simavr_harness"
 
 
 def build() -> None:
-    """Builds the firmware and the harness (make is incremental: a no-op when up to date)."""
-    result = subprocess.run(["make", "-s", "-C", str(FIRMWARE_DIR), "all", "harness"], capture_output=True, text=True)
+    """Builds the firmware and the harness (make is incremental: a no-op when up to date).
+
+    One build at a time across processes (a lock file in the build folder): two simulations started at once
+    (test workers, two demos) would otherwise compile into the same files and one could load the other's
+    half-written ELF."""
+    build_dir = FIRMWARE_DIR / "build"
+    build_dir.mkdir(exist_ok=True)
+    with open(build_dir / ".build.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        result = subprocess.run(
+            ["make", "-s", "-C", str(FIRMWARE_DIR), "all", "harness"], capture_output=True, text=True
+        )
     if result.returncode:
         raise RuntimeError(f"firmware build failed:\n{result.stdout}\n{result.stderr}")
 

@@ -14,6 +14,9 @@ FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 
 
 def test_size_within_budget():
+    from shapesense.sim.firmware import board
+
+    board.build()  # under the build lock: another test worker may be building the same files
     out = subprocess.run(["make", "-s", "-C", FIRMWARE, "size"], check=True, capture_output=True, text=True).stdout
     report = json.loads(out.strip().splitlines()[-1])
     assert 0 < report["flash_bytes"] < 16384
