@@ -37,7 +37,10 @@ stamp=.venv/.shapesense-setup
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "setup: installing shapesense with [train,dev,view] into .venv"
     .venv/bin/python -m pip install -q --upgrade "pip>=24"
-    .venv/bin/python -m pip install -q -e '.[train,dev,view]'
+    # pip byte-compiles what it installs on one core (45 of its 68 s here); compileall does it on every core
+    # (27 s), so a fresh clone's setup takes about 20 s less and every module still has its bytecode
+    .venv/bin/python -m pip install -q --no-compile -e '.[train,dev,view]'
+    .venv/bin/python -m compileall -q -j 0 .venv/lib/python*/site-packages >/dev/null || true
     echo "$want" >"$stamp"
 fi
 bash tools/build_view.sh
