@@ -31,7 +31,7 @@ RUN_FOLDER_KEY = pytest.StashKey[str]()
 
 BACKGROUND_MODULES = ("test_firmware_in_the_loop", "test_commissioning")  # run late: their work runs meanwhile
 # Under xdist, files are handed out in this order, longest first (seconds here, 2026-12-19, in brackets), then
-# the rest: the longest-first rule keeps the two workers' loads even, and the files with background work start
+# the rest: the longest-first rule keeps the workers' loads even, and the files with background work start
 # early. A file missing here only runs later; the order changes no result.
 LONGEST_FIRST = (
     "test_commissioning",  # [94, with the video]
