@@ -270,7 +270,10 @@ class ShapeServer:
         self._count = 0
 
     async def start(self, socket_path: Path | None, tcp_port: int | None = None, tcp_host: str = "127.0.0.1") -> None:
-        """Listens on the Unix socket (stale files removed) and optionally on TCP."""
+        """Listens optionally on TCP, then on the Unix socket (stale files removed): its file appears last, once
+        every listener accepts, so an app (or a test) that waits for the file finds the TCP port open too."""
+        if tcp_port is not None:
+            self.servers.append(await asyncio.start_server(self._serve, tcp_host, tcp_port, limit=MAX_LINE))
         if socket_path is not None:
             socket_path = Path(socket_path)
             _clear_stale_socket(socket_path)
@@ -279,8 +282,6 @@ class ShapeServer:
             server = await asyncio.start_unix_server(self._serve, sock=sock, limit=MAX_LINE)
             self.socket_path = socket_path
             self.servers.append(server)
-        if tcp_port is not None:
-            self.servers.append(await asyncio.start_server(self._serve, tcp_host, tcp_port, limit=MAX_LINE))
 
     def tcp_port(self) -> int | None:
         """The bound TCP port (useful with port 0)."""

@@ -7,6 +7,7 @@ import asyncio
 import json
 import socket
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -204,3 +205,34 @@ def test_the_socket_file_appears_only_once_it_accepts_connections(tmp_path, monk
         client = Plain(path)
         assert client.line()["class"] == "VERSION"
     assert not path.exists() and not list(tmp_path.glob(".*sock~"))
+
+
+def test_the_tcp_port_accepts_once_the_socket_file_appears(tmp_path, monkeypatch):
+    # apps and tests wait for the socket file and connect at once, over TCP too (a loaded run was refused:
+    # the file appeared before the TCP listener started); here TCP's start is slowed to widen that window
+    path = tmp_path / "s.sock"
+    real_start_server = asyncio.start_server
+
+    async def slow_start_server(*args, **kwargs):
+        await asyncio.sleep(0.3)
+        return await real_start_server(*args, **kwargs)
+
+    monkeypatch.setattr(asyncio, "start_server", slow_start_server)
+    server = ShapeServer(lambda client, request: None, {"class": "VERSION", "api": "test"})
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, daemon=True)
+    thread.start()
+    started = asyncio.run_coroutine_threadsafe(server.start(path, tcp_port=0), loop)
+    try:
+        while not path.exists():
+            assert not started.done() or started.exception() is None
+            time.sleep(0.001)
+        port = server.tcp_port()  # read the moment the file exists
+        assert port is not None
+        with socket.create_connection(("127.0.0.1", port), timeout=5) as tcp:
+            assert json.loads(tcp.makefile("rb").readline())["class"] == "VERSION"
+        started.result(5)
+    finally:
+        asyncio.run_coroutine_threadsafe(server.close(), loop).result(5)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(5)
