@@ -35,7 +35,6 @@ from shapesense.models.dataset import Dataset
 from shapesense.models.selection import parse_blend, select_and_fit
 
 CACHE = Path("bench/cache")
-SHIPPED = SHIPPED_BASE_MODEL
 SAMPLES = (50, 170, 510)
 HELD_OUT = 1000
 RANDOM_ARRAYS = 20
@@ -107,7 +106,7 @@ def _case(base, no_meta, x, y, xt, yt, noisy: bool) -> dict:
 def run_benchmark(quick: bool = False) -> dict:
     """Runs every case; returns the figures (and writes the plot)."""
     torch.backends.mha.set_fastpath_enabled(False)
-    base = bundle.load(SHIPPED)
+    base = bundle.load(SHIPPED_BASE_MODEL)
     no_meta = _no_meta_base(quick)
     from shapesense.sim.physics.sensor_array import builtin_array
 
@@ -213,8 +212,8 @@ def _timing(base: bundle.Bundle, quick: bool, repeats: int | None = None) -> dic
         for i in range(repeats):
             t = time.perf_counter()
             subprocess.run(
-                [sys.executable, "-m", "shapesense", "adapt", "--base", str(SHIPPED), "--data", str(path), "--all"]
-                + ["--out", str(Path(tmp) / f"out{i}")],
+                [sys.executable, "-m", "shapesense", "adapt", "--base", str(SHIPPED_BASE_MODEL), "--data", str(path)]
+                + ["--all", "--out", str(Path(tmp) / f"out{i}")],
                 check=True,
                 capture_output=True,
             )

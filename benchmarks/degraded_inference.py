@@ -21,7 +21,6 @@ from shapesense.host.imputation import InputImputer
 from shapesense.host.inference import load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 
-BASE = SHIPPED_BASE_MODEL
 ADAPT_SAMPLES = 510
 HELD_OUT = 1500
 
@@ -36,11 +35,11 @@ def _served_model(params, data, workdir: Path):
 
     held_out = data.subset(np.arange(ADAPT_SAMPLES, len(data)))
     if params.array_id == "a":
-        return load_model(BASE), None, held_out
+        return load_model(SHIPPED_BASE_MODEL), None, held_out
     first = data.subset(np.arange(ADAPT_SAMPLES))
     rest = data.strain_counts[data.level == 0].mean(0)  # the patch's flat reading (commissioning's rest capture)
     out = workdir / params.array_id
-    adapt_and_save(BASE, first, out, AdaptConfig(use_all=True), rest_counts=rest)
+    adapt_and_save(SHIPPED_BASE_MODEL, first, out, AdaptConfig(use_all=True), rest_counts=rest)
     model = load_model(out)
     return model, model.card_tare, held_out
 

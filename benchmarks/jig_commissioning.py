@@ -68,11 +68,12 @@ def _camera_errors(base, data, held) -> dict:
 
 def run_benchmark(quick: bool = False) -> dict:
     """Per patch and setting: jig and camera errors; medians and the targets."""
-    from shapesense.benchmarks.adaptation import SHIPPED, cached_dataset
+    from shapesense.benchmarks.adaptation import cached_dataset
     from shapesense.calibration.jig import Jig
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models import bundle
 
-    base, jig = bundle.load(SHIPPED), Jig.load()
+    base, jig = bundle.load(SHIPPED_BASE_MODEL), Jig.load()
     rows = []
     t0 = time.perf_counter()
     for i, array in enumerate(_patches(quick)):

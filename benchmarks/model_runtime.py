@@ -8,8 +8,6 @@ import numpy as np
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models.evaluate import OnnxModel
 
-SHIPPED = SHIPPED_BASE_MODEL
-
 
 def run_benchmark(quick: bool = False) -> dict:
     """Single-sample onnxruntime latency (1 thread), batched throughput, export time, torch parity."""
@@ -17,7 +15,7 @@ def run_benchmark(quick: bool = False) -> dict:
     from shapesense.models import bundle
     from shapesense.models.export import export_onnx
 
-    source = SHIPPED if (SHIPPED / "model.onnx").exists() else None
+    source = SHIPPED_BASE_MODEL if (SHIPPED_BASE_MODEL / "model.onnx").exists() else None
     if source is None:
         raise RuntimeError("no shipped base model in models/base (make base-model)")
     onnx_model = OnnxModel(source)

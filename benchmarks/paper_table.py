@@ -27,7 +27,6 @@ from shapesense.models.normalise import split
 from shapesense.models.train import preset, train
 
 CACHE = Path("bench/cache")
-SHIPPED = SHIPPED_BASE_MODEL
 DATA = {"a": (12850, 1), "b": (6400, 2), "c": (2125, 3), "d": (3063, 4)}  # samples, seed
 QUICK_DATA = {"a": (1500, 1), "b": (800, 2), "c": (500, 3), "d": (500, 4)}
 PAPER = {
@@ -53,10 +52,10 @@ def _model(name: str, data: Dataset, preset_name: str, meta: bool, model_cfg: Mo
     """A trained model (bundle), cached by data hash and settings; the shipped base when it matches."""
     cfg = preset(preset_name, meta=meta)
     cfg.curvature_weight = lam
-    if name == "meta" and preset_name == "paper" and (SHIPPED / "card.json").exists():
-        card = json.loads((SHIPPED / "card.json").read_text())
+    if name == "meta" and preset_name == "paper" and (SHIPPED_BASE_MODEL / "card.json").exists():
+        card = json.loads((SHIPPED_BASE_MODEL / "card.json").read_text())
         if card.get("training_data_sha256") == data.content_hash():
-            return bundle.load(SHIPPED)
+            return bundle.load(SHIPPED_BASE_MODEL)
     key = hashlib.sha256(json.dumps([data.content_hash(), cfg.to_dict(), model_cfg.to_dict()]).encode()).hexdigest()
     out = CACHE / "models" / f"{name}-{key[:12]}"
     if not (out / "card.json").exists():
@@ -191,7 +190,7 @@ def _timing(base: bundle.Bundle, data: Dataset, quick: bool) -> dict:
         finetune(model, xt, yt, cfg)
         tune.append(time.perf_counter() - t)
     total = []
-    base_dir = SHIPPED if base.card.get("model_id") == _card_id(SHIPPED) else None
+    base_dir = SHIPPED_BASE_MODEL if base.card.get("model_id") == _card_id(SHIPPED_BASE_MODEL) else None
     with tempfile.TemporaryDirectory() as tmp:
         source = base_dir or Path(tmp) / "base"
         if base_dir is None:

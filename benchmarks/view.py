@@ -21,7 +21,6 @@ import numpy as np
 from shapesense.benchmarks.daemon import _proc_cpu_s
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 
-BASE = SHIPPED_BASE_MODEL
 WINDOW_S = 10.0
 
 
@@ -53,7 +52,7 @@ def run_benchmark(quick: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="shapesense-view-bench-") as tmp:
         tmp = Path(tmp)
         patch = VirtualPatch(tmp / "tty", seed=3, patch_id="BENCH").start()
-        daemon = spawn_daemon(tmp / "tty", tmp / "s.sock", BASE, tmp, log=tmp / "daemon.log")
+        daemon = spawn_daemon(tmp / "tty", tmp / "s.sock", SHIPPED_BASE_MODEL, tmp, log=tmp / "daemon.log")
         port = _free_port()
         view = subprocess.Popen(
             [sys.executable, "-m", "shapesense.main", "view", "--socket", str(tmp / "s.sock"), "--http",

@@ -12,14 +12,12 @@ import threading
 import time
 from pathlib import Path
 
+from conftest import RUN_FOLDER_ENV  # the run's folder, made by tests/conftest.py, shared by its workers
 from shapesense.host.daemon import Daemon, DaemonConfig
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models.train import preset, train
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array
-
-SHIPPED_BASE = SHIPPED_BASE_MODEL
-RUN_FOLDER_ENV = "SHAPESENSE_TEST_RUN_FOLDER"  # made by tests/conftest.py, shared by a run's xdist workers
 
 
 def train_tiny_model(out: Path, seed: int = 0) -> Path:
@@ -46,7 +44,7 @@ def train_tiny_model(out: Path, seed: int = 0) -> Path:
 
 def shipped_base_copy(out: Path) -> Path:
     """A copy of the shipped base model (for tests that need a model, not a particular one)."""
-    shutil.copytree(SHIPPED_BASE, out)
+    shutil.copytree(SHIPPED_BASE_MODEL, out)
     return out
 
 

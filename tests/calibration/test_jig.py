@@ -6,11 +6,11 @@ import json
 
 import numpy as np
 import pytest
-from daemon_helpers import SHIPPED_BASE
 from shapesense.calibration import jig_session as js
 from shapesense.calibration.jig import Jig, pressed_points, profile, surface_height
 from shapesense.calibration.jig_fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
 from shapesense.host.inference import tared_counts
+from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics import plate
@@ -128,14 +128,14 @@ def test_the_press_detector_finds_each_steady_hold_once_and_ignores_short_ones()
 
 
 def _session_inputs(array, schedule, seed=9):
-    base = bundle.load(SHIPPED_BASE)
+    base = bundle.load(SHIPPED_BASE_MODEL)
     counts = record_presses(array, schedule, seed)
     x = base.norm.inputs(tared_counts(counts, counts[0], base.norm.rest))
     return base, x
 
 
 def test_check_press_accepts_pressed_presses_and_names_what_is_wrong_with_the_others():
-    base = bundle.load(SHIPPED_BASE)
+    base = bundle.load(SHIPPED_BASE_MODEL)
     reference = reference_inputs(base.card, JIG, base.norm)
     rng = np.random.default_rng(1)
     array = random_array(31, 1.4)
@@ -159,7 +159,7 @@ def test_a_press_at_the_adc_limit_is_saturated():
 
 
 def test_the_map_from_presses_alone_beats_the_tared_base_on_every_family():
-    base = bundle.load(SHIPPED_BASE)
+    base = bundle.load(SHIPPED_BASE_MODEL)
     array = random_array(41, 1.6)  # a patch the project never tuned to
     schedule = press_schedule(JIG, 3, np.random.default_rng(5))
     counts = record_presses(array, schedule, 3)
@@ -175,7 +175,7 @@ def test_the_map_from_presses_alone_beats_the_tared_base_on_every_family():
 
 
 def test_a_reference_recorded_on_another_jig_is_refused():
-    base = bundle.load(SHIPPED_BASE)
+    base = bundle.load(SHIPPED_BASE_MODEL)
     assert base.card[REFERENCE_KEY]["jig"] == JIG.fingerprint()  # the shipped base matches the shipped jig
     doc = dict(base.card[REFERENCE_KEY], jig="0" * 16)
     with pytest.raises(ValueError, match="another jig"):

@@ -17,8 +17,6 @@ from shapesense.models import bundle
 from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
 from shapesense.sim.physics.gauge_faults import GaugeFault
 
-SHIPPED_BASE = SHIPPED_BASE_MODEL
-
 
 def test_the_fill_is_the_gaussian_conditional_mean_and_leaves_used_channels_alone():
     rng = np.random.default_rng(0)
@@ -44,7 +42,7 @@ def test_a_card_with_unusable_statistics_is_refused_and_one_without_loads_withou
     with pytest.raises(ImputationError):
         input_statistics(np.zeros((5, 6)), "too few")
     model_dir = tmp_path / "m"
-    shutil.copytree(SHIPPED_BASE, model_dir)
+    shutil.copytree(SHIPPED_BASE_MODEL, model_dir)
     assert load_model(model_dir).imputer is not None  # the shipped base carries its training statistics
     card = json.loads((model_dir / "card.json").read_text())
     bundle.update_card(
@@ -60,10 +58,10 @@ def test_a_card_with_unusable_statistics_is_refused_and_one_without_loads_withou
 
 @pytest.mark.slow
 def test_the_daemon_leaves_a_stuck_gauge_out_and_its_shapes_stay_near_the_truth(tmp_path):
-    norm = json.loads((SHIPPED_BASE / "card.json").read_text())["normalisation"]
+    norm = json.loads((SHIPPED_BASE_MODEL / "card.json").read_text())["normalisation"]
     latched = norm["input_rest_counts"][2] + 2.0 * norm["input_scale_counts"][2]  # latched at a large reading
     stuck = GaugeFault("stuck", 2, 1.0, latched)
-    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "run" / "s.sock", SHIPPED_BASE, None, tmp_path / "state")
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "run" / "s.sock", SHIPPED_BASE_MODEL, None, tmp_path / "state")
     with VirtualPatch(tmp_path / "tty", faults=Faults(gauges=[stuck]), seed=5) as patch, DaemonThread(cfg):
         client = LineClient(tmp_path / "run" / "s.sock")
         client.send({"class": "WATCH", "enable": True})
@@ -76,7 +74,7 @@ def test_the_daemon_leaves_a_stuck_gauge_out_and_its_shapes_stay_near_the_truth(
         sent = {s.sequence: s for s in patch.sent}
     assert info["model"]["degraded_inference"] is True
     assert len(degraded) == 400 and all(m["degraded"] and m["inputs_used"] == [0, 1, 3, 4, 5] for m in degraded)
-    model = load_model(SHIPPED_BASE)
+    model = load_model(SHIPPED_BASE_MODEL)
     truth = np.array([sent[m["seq"]].points_mm for m in degraded])  # (400, 20, 3)
     served = np.array([m["points"] for m in degraded])
     served_error = np.linalg.norm(served - truth, axis=-1).mean()

@@ -8,18 +8,16 @@ from pathlib import Path
 
 from shapesense.host.registry import SHIPPED_BASE_MODEL, ModelRegistry, safe_patch_id
 
-SHIPPED_BASE = SHIPPED_BASE_MODEL
-
 
 def _registry(tmp_path: Path) -> ModelRegistry:
-    shutil.copytree(SHIPPED_BASE, tmp_path / "base")
+    shutil.copytree(SHIPPED_BASE_MODEL, tmp_path / "base")
     (tmp_path / "registry").mkdir()
     return ModelRegistry(tmp_path / "registry", tmp_path / "base")
 
 
 def _install(tmp_path: Path, patch_id: str) -> Path:
     """A patch's own model: the registry's layout, REGISTRY/<id>/model.onnx."""
-    shutil.copytree(SHIPPED_BASE, tmp_path / "registry" / patch_id)
+    shutil.copytree(SHIPPED_BASE_MODEL, tmp_path / "registry" / patch_id)
     return tmp_path / "registry" / patch_id / "model.onnx"
 
 

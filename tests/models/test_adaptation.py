@@ -18,12 +18,10 @@ from shapesense.models.selection import cross_validate, fold_of, parse_blend, se
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
-BASE = SHIPPED_BASE_MODEL
-
 
 @pytest.fixture(scope="module")
 def base() -> bundle.Bundle:
-    return bundle.load(BASE)
+    return bundle.load(SHIPPED_BASE_MODEL)
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +113,7 @@ def test_auto_needs_enough_samples(base, patch_c):
 @pytest.mark.slow  # training or fitting: not in make test-fast
 @pytest.mark.parametrize("method", ["auto", "recal+residual", "mlp", "ridge", "paper"])
 def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, patch_c, tmp_path):
-    report = adapt_and_save(BASE, patch_c, tmp_path / "m", AdaptConfig(method=method, samples=170))
+    report = adapt_and_save(SHIPPED_BASE_MODEL, patch_c, tmp_path / "m", AdaptConfig(method=method, samples=170))
     loaded = bundle.load(tmp_path / "m")  # rebuilt from model.pt's adapter spec
     onnx = OnnxModel(tmp_path / "m")  # the daemon's runtime
     counts = patch_c.strain_counts[:1000]
@@ -136,7 +134,7 @@ def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, 
 def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, tmp_path, capsys):
     data = tmp_path / "c.npz"
     patch_c.save(data)
-    common = ["adapt", "--base", str(BASE), "--data", str(data)]
+    common = ["adapt", "--base", str(SHIPPED_BASE_MODEL), "--data", str(data)]
     assert main([*common, "--samples", "170", "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     assert "held-out mean distance" in out and "best from-scratch fit" in out
@@ -161,7 +159,19 @@ def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, 
     assert main([*common, "--samples", "60", "--candidates", "recal,bogus", "--out", str(tmp_path / "t")]) == 2
     assert "bogus" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # argparse: an unknown method is a usage error
-        main(["adapt", "--base", str(BASE), "--data", str(data), "--out", str(tmp_path / "p"), "--method", "x"])
+        main(
+            [
+                "adapt",
+                "--base",
+                str(SHIPPED_BASE_MODEL),
+                "--data",
+                str(data),
+                "--out",
+                str(tmp_path / "p"),
+                "--method",
+                "x",
+            ]
+        )
 
 
 def test_random_arrays_are_reproducible_and_scale_with_severity():
@@ -191,14 +201,16 @@ def test_the_verdict_fails_when_a_from_scratch_fit_beats_the_adapted_model(patch
     from shapesense.calibration import commission
 
     paper = tmp_path / "paper"
-    adapt_and_save(BASE, patch_c, paper, AdaptConfig(method="paper", data_ratio=1.0))  # c: 0.6 mm, ridge 0.3 mm
+    adapt_and_save(
+        SHIPPED_BASE_MODEL, patch_c, paper, AdaptConfig(method="paper", data_ratio=1.0)
+    )  # c: 0.6 mm, ridge 0.3 mm
     report = commission.verify(paper, tmp_path / "r1")
     assert report["verdict"] == "FAIL" and report["after"]["mean_distance_mm"] < 5.0
     assert any("not better than a" in r for r in report["verdict_reasons"])
     with pytest.raises(ValueError, match="not installed"):
         commission.install(paper, tmp_path / "registry", "P1", report)
     auto = tmp_path / "auto"
-    adapt_and_save(BASE, patch_c, auto, AdaptConfig(data_ratio=1.0))
+    adapt_and_save(SHIPPED_BASE_MODEL, patch_c, auto, AdaptConfig(data_ratio=1.0))
     assert commission.verify(auto, tmp_path / "r2")["verdict"] == "PASS"
     strict = commission.verify(auto, tmp_path / "r3", max_error_mm=0.05)  # a technician's tighter limit
     assert strict["verdict"] == "FAIL" and strict["threshold_mm"] == 0.05

@@ -15,8 +15,6 @@ from shapesense.models.export import export_onnx
 from shapesense.models.meta import MetaConfig, first_trainable_stage, meta_gradients, trainable_names, virtual_tasks
 from shapesense.models.network import ModelConfig, ShapeNet, curvature_term, grid_adjacency, shape_loss
 
-SHIPPED = SHIPPED_BASE_MODEL
-
 
 @pytest.fixture(scope="module")
 def model() -> ShapeNet:
@@ -144,17 +142,17 @@ def test_one_token_attention_is_folded_out_of_the_exported_graph(model):
     assert ops.count("Shape") <= 1 and len(computing) < 110  # no per-call shape arithmetic
 
 
-@pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="no shipped base model")
+@pytest.mark.skipif(not (SHIPPED_BASE_MODEL / "model.onnx").exists(), reason="no shipped base model")
 def test_shipped_onnx_matches_shipped_weights_and_card():
-    shipped = bundle.load(SHIPPED)
-    card = json.loads((SHIPPED / "card.json").read_text())
+    shipped = bundle.load(SHIPPED_BASE_MODEL)
+    card = json.loads((SHIPPED_BASE_MODEL / "card.json").read_text())
     assert card["kind"] == "base" and card["output"]["units"] == "mm" and card["protocol_version"] >= 1
-    assert card["weights_sha256"] == bundle.file_sha256(SHIPPED / "model.pt")
-    onnx_model = OnnxModel(SHIPPED)
+    assert card["weights_sha256"] == bundle.file_sha256(SHIPPED_BASE_MODEL / "model.pt")
+    onnx_model = OnnxModel(SHIPPED_BASE_MODEL)
     assert onnx_model.card["model_id"] == card["model_id"]  # the card travels inside the ONNX file too
     counts = np.random.default_rng(3).normal(0, 2e6, (1000, 6))
     with torch.no_grad():
         ref = shipped.model(torch.from_numpy(shipped.norm.inputs(counts))).numpy()
     assert np.abs(onnx_model.predict(counts) - ref).max() < 1e-4
     assert card["metrics"]["test"]["mean_distance_mm"] < 1.0
-    assert (SHIPPED / "model.onnx").stat().st_size + (SHIPPED / "model.pt").stat().st_size < 8e6
+    assert (SHIPPED_BASE_MODEL / "model.onnx").stat().st_size + (SHIPPED_BASE_MODEL / "model.pt").stat().st_size < 8e6

@@ -20,7 +20,6 @@ from shapesense.view.view_cli import parse_http, serve
 
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 
-SHIPPED_BASE = SHIPPED_BASE_MODEL
 ARTEFACTS = Path(__file__).resolve().parents[2] / "build" / "test-artifacts"
 REST_S = 9.0  # the patch is held flat this long (the "still" check), then moves
 
@@ -106,7 +105,7 @@ def test_http_is_loopback_unless_allowed():
 
 def test_the_page_shows_every_shape_follows_the_patch_and_survives_a_daemon_restart(tmp_path, browser):
     sock = tmp_path / "run" / "s.sock"
-    cfg = DaemonConfig(str(tmp_path / "tty"), sock, SHIPPED_BASE, None, tmp_path / "state")
+    cfg = DaemonConfig(str(tmp_path / "tty"), sock, SHIPPED_BASE_MODEL, None, tmp_path / "state")
     patch = VirtualPatch(tmp_path / "tty", seed=4, patch_id="VIEW1", rest_s=REST_S)
     with patch, ViewThread(str(sock)) as view:
         first = DaemonThread(cfg)
