@@ -23,6 +23,7 @@ import warnings
 
 import torch
 from shapesense.host.model_card import INPUT_NAME, OUTPUT_NAME
+from shapesense.models.dense_products import apply_linear, product
 from shapesense.models.network import Decoder, GraphAttention, ShapeNet
 from torch import nn
 from torch.nn import functional as F
@@ -74,7 +75,7 @@ class InferenceForm(nn.Module):
         heads, width, nodes = gat1.heads, gat1.out_dim, gat1.nodes
         scorer = score_weights(gat1)  # (H·F, 2H)
         node_part = dec.node_embed @ gat1.weight  # (N, H·F): E W, the same for every sample
-        latent_part = latent @ gat1.weight  # (B, H·F): l W
+        latent_part = product(latent, gat1.weight)  # (B, H·F): l W
         scores = (node_part @ scorer).unsqueeze(0) + (latent_part @ scorer).unsqueeze(1)  # (B, N, 2H)
         alpha = attention(scores, heads, gat1.mask)  # (B, H, N_i, N_j)
         # α (E W) of every head in one product, already in (B, N, H·F) order: each node's attention rows of
@@ -83,13 +84,13 @@ class InferenceForm(nn.Module):
         per_head = node_part.view(nodes, heads, width).transpose(0, 1)  # (H, N, F)
         blocks = per_head.unsqueeze(2) * torch.eye(heads, dtype=per_head.dtype).view(heads, 1, heads, 1)
         rows = alpha.permute(0, 2, 1, 3).reshape(-1, heads * nodes)  # (B·N, H·N)
-        h = (rows @ blocks.reshape(heads * nodes, heads * width)).view(-1, nodes, heads * width)
+        h = product(rows, blocks.reshape(heads * nodes, heads * width)).view(-1, nodes, heads * width)
         h = F.elu(h.add_((latent_part + gat1.bias).unsqueeze(1)), inplace=True)  # (B, N, H1·D): gat2's input
         if stop == after_gat1:
             return h
         if isinstance(dec.gat2, GraphAttention) and stop is None:
             h = F.elu(graph_attention(dec.gat2, h).add_(dec.gat2.bias), inplace=True)  # (B, N, H2·D)
-            return dec.head(h) * self.model.out_scale + self.model.out_mean
+            return apply_linear(dec.head, h) * self.model.out_scale + self.model.out_mean
         for stage in Decoder.STAGES[after_gat1:stop]:
             h = dec.run_stage(stage, h)
         return h * self.model.out_scale + self.model.out_mean if stop is None else h
@@ -120,7 +121,7 @@ def attention(scores: torch.Tensor, heads: int, no_edge: torch.Tensor) -> torch.
 def graph_attention(gat: GraphAttention, x: torch.Tensor) -> torch.Tensor:
     """GraphAttention.aggregate (before the bias) with matrix-product scores: (B, N, in) -> (B, N, H·F)."""
     heads, width, nodes = gat.heads, gat.out_dim, gat.nodes
-    projected = x @ gat.weight  # (B, N, H·F)
+    projected = product(x, gat.weight)  # (B, N, H·F)
     alpha = attention(projected @ score_weights(gat), heads, gat.mask)  # (B, H, N, N)
     if heads == 1:
         return (alpha.squeeze(1) @ projected).view(-1, nodes, width)  # (B, N, F)

@@ -13,7 +13,7 @@ from torch.optim.adam import adam
 
 
 class LightAdam:
-    """torch.optim.Adam's update (single-tensor form) on a list of leaf tensors."""
+    """torch.optim.Adam's update (the fused CPU kernel: one call per tensor) on a list of leaf tensors."""
 
     def __init__(
         self,
@@ -48,7 +48,7 @@ class LightAdam:
             foreach=False,
             capturable=False,
             differentiable=False,
-            fused=None,
+            fused=True,
             grad_scale=None,
             found_inf=None,
             has_complex=False,

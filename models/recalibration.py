@@ -3,8 +3,8 @@
 The recalibration x' = A x + b (A 6 × 6, b 6: 42 parameters, identity at start) is what a new patch's gains,
 cross-talk and bridge offsets change. With the network frozen, the residuals are a smooth function of the 42
 parameters, so Gauss–Newton steps converge in about ten iterations where plain Adam needs hundreds: the
-network's Jacobian with respect to its 6 inputs comes from forward differences (one batched forward of 7
-inputs per sample) and the parameters' Jacobian follows from it (∂out/∂A_ij = ∂out/∂x'_i · x_j).
+network's Jacobian with respect to its 6 inputs comes from forward differences (one batched forward of 6
+perturbed inputs per sample) and the parameters' Jacobian follows from it (∂out/∂A_ij = ∂out/∂x'_i · x_j).
 """
 
 from __future__ import annotations
@@ -21,16 +21,21 @@ Net = Callable[[torch.Tensor], torch.Tensor]  # (B, 6) -> (B, 20, 3)
 FD_STEP = 1e-2  # forward-difference step in normalised input units (readings span about ±3)
 
 
-def input_jacobian(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def input_jacobian(net: Net, x: torch.Tensor, out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Outputs (B, 60) and their Jacobian with respect to the inputs (B, 60, 6) at x (B, 6), by forward
-    differences: one batched forward of 7 B inputs, half the cost of 6 forward-mode products. The 1e-2 step
-    keeps float32 rounding near 1e-5 and the truncation error near 1 %, which changes how fast Gauss–Newton
-    converges, not where: every step is accepted only if the exact cost falls."""
+    differences: one batched forward of 7 B inputs (6 B when `out`, net(x) as (B, 60), is already known),
+    half the cost of 6 forward-mode products. The 1e-2 step keeps float32 rounding near 1e-5 and the
+    truncation error near 1 %, which changes how fast Gauss–Newton converges, not where: every step is
+    accepted only if the exact cost falls."""
     channels = x.shape[1]
     steps = (torch.eye(channels, dtype=x.dtype) * FD_STEP).unsqueeze(1)  # (6, 1, 6)
-    batch = torch.cat([x.unsqueeze(0), x.unsqueeze(0) + steps]).reshape(-1, channels)  # (7 B, 6)
-    out = net(batch).reshape(channels + 1, len(x), -1)  # (7, B, 60)
-    return out[0], ((out[1:] - out[0]) / FD_STEP).permute(1, 2, 0)
+    if out is None:
+        batch = torch.cat([x.unsqueeze(0), x.unsqueeze(0) + steps]).reshape(-1, channels)  # (7 B, 6)
+        both = net(batch).reshape(channels + 1, len(x), -1)  # (7, B, 60)
+        out, moved = both[0], both[1:]
+    else:
+        moved = net((x.unsqueeze(0) + steps).reshape(-1, channels)).reshape(channels, len(x), -1)  # (6, B, 60)
+    return out, ((moved - out) / FD_STEP).permute(1, 2, 0)
 
 
 def input_jacobian_exact(net: Net, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -57,42 +62,51 @@ def fit_recalibration(
     """(A (6, 6), b (6,)) minimising the squared point error of net(A x + b) against y; x (B, 6), y (B, 20, 3).
 
     Starts from `start`, else from the identity or, when it fits better, the identity with the inputs' mean
-    removed (an untared patch's bridge offsets). 42 parameters need far fewer samples than a few hundred
-    to be determined, so the fit runs on up to `cost_samples` of them (a seeded draw), and each
-    iteration's Gauss–Newton matrix on `jacobian_samples` of those; it stops when an iteration gains
-    less than 0.1 %. That keeps a 510-sample fit around a second on 2 cores.
+    removed (an untared patch's bridge offsets). The fit runs on up to `cost_samples` samples (a seeded
+    draw). Each iteration takes the input Jacobian of the next `jacobian_samples` of them in a seeded
+    order, at the current recalibration and reusing the outputs of the last cost evaluation (6 forwards per
+    sample, not 7), and keeps each sample's latest Jacobian: the Gauss–Newton matrix and gradient are summed
+    over every sample seen so far, with the current residuals of all of them. After a few iterations every
+    sample is in it, so the model agrees with the cost that accepts or rejects the step. It stops when an
+    iteration gains less than 0.1 % or no damped step lowers the cost.
     """
     rng = np.random.default_rng(seed)
     keep = np.sort(rng.permutation(len(x))[:cost_samples])
     xt, yt = torch.from_numpy(np.asarray(x, np.float32)[keep]), torch.from_numpy(np.asarray(y, np.float32)[keep])
     yt = yt.reshape(len(yt), -1)  # (B, 60)
-    channels = xt.shape[1]
+    count, channels = xt.shape
 
-    def cost(a: torch.Tensor, b: torch.Tensor) -> float:
+    def evaluate(a: torch.Tensor, b: torch.Tensor) -> tuple[float, torch.Tensor]:
+        """Mean squared error and the outputs (B, 60) at (A, b)."""
         with torch.no_grad():
-            return float(((net(xt @ a.T + b).reshape(len(xt), -1) - yt) ** 2).mean())
+            out = net(xt @ a.T + b).reshape(count, -1)
+        return float(((out - yt) ** 2).mean()), out
 
     if start is not None:
         a, b = start[0].clone(), start[1].clone()
-        current = cost(a, b)
+        current, out = evaluate(a, b)
     else:
         a = torch.eye(channels)
-        starts = [torch.zeros(channels), -xt.mean(dim=0)]
-        costs = [cost(a, b) for b in starts]
-        b, current = starts[int(np.argmin(costs))], min(costs)
+        starts = [(offset, *evaluate(a, offset)) for offset in (torch.zeros(channels), -xt.mean(dim=0))]
+        b, current, out = min(starts, key=lambda s: s[1])
+    order = torch.from_numpy(rng.permutation(count))
+    chunks = list(torch.split(order, jacobian_samples))
+    jacobian = torch.zeros(count, yt.shape[1], channels)  # (B, 60, 6): each sample's latest
+    seen = torch.zeros(count, dtype=torch.bool)
     damping = 1e-2
-    for _ in range(iterations):
-        pick = rng.permutation(len(xt))[:jacobian_samples]
+    for iteration in range(iterations):
+        pick = chunks[iteration % len(chunks)]
         with torch.no_grad():
-            out, jac = input_jacobian(net, xt[pick] @ a.T + b)  # (K, 60), (K, 60, 6)
-        hessian, gradient = normal_equations(jac, out - yt[pick], xt[pick])
+            _, jacobian[pick] = input_jacobian(net, xt[pick] @ a.T + b, out[pick])
+        seen[pick] = True
+        hessian, gradient = normal_equations(jacobian[seen], (out - yt)[seen], xt[seen])
         improved = False
         for _ in range(8):
             a2, b2 = damped_step(a, b, hessian, gradient, damping)
-            trial = cost(a2, b2)
+            trial, trial_out = evaluate(a2, b2)
             if trial < current:
                 improvement = (current - trial) / current
-                a, b, current, improved = a2, b2, trial, True
+                a, b, current, out, improved = a2, b2, trial, trial_out, True
                 damping = max(damping / 3, 1e-7)
                 break
             damping *= 4

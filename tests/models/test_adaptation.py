@@ -248,6 +248,34 @@ def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
         out_exact, exact = input_jacobian_exact(form, x)
     assert torch.allclose(out, out_exact, atol=1e-5)
     assert float((approx - exact).norm() / exact.norm()) < 0.05
+    with torch.no_grad():  # the fit's form: the outputs already known, 6 forwards instead of 7
+        _, reused = input_jacobian(form, x, out=form(x).reshape(len(x), -1))
+    assert torch.allclose(reused, approx, atol=2e-3)
+
+
+def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradients(base, monkeypatch):
+    from shapesense.models import dense_products
+    from shapesense.models.export import InferenceForm
+    from torch.func import jvp
+
+    form = InferenceForm(base.model).eval()
+    x = torch.from_numpy(np.random.default_rng(6).normal(0, 1, (50, 6)).astype(np.float32))
+    with torch.no_grad():
+        fast = form(x)
+        monkeypatch.setattr(dense_products, "_ONEDNN", None)  # torch's own products
+        plain = form(x)
+        monkeypatch.undo()
+    assert torch.allclose(fast, plain, atol=1e-4)
+    if dense_products._ONEDNN is None:
+        pytest.skip("this torch build has no oneDNN linear")
+    assert dense_products._onednn_allowed(x, torch.ones(3, 6))
+    weight = torch.randn(4, 6, requires_grad=True)
+    dense_products.linear(x, weight).sum().backward()  # reverse mode: torch's product, which has a gradient
+    assert torch.allclose(weight.grad, x.sum(dim=0).expand(4, 6), atol=1e-3)
+    direction = torch.zeros_like(x)
+    direction[:, 2] = 1.0  # forward mode along input 2: the tangent of x W^T is column 2 of W
+    _, tangent = jvp(lambda z: dense_products.linear(z, weight.detach()), (x,), (direction,))
+    assert torch.allclose(tangent, weight.detach()[:, 2].expand(len(x), 4), atol=1e-6)
 
 
 def test_the_inference_form_decodes_as_the_network_at_every_stage(base):
