@@ -62,51 +62,44 @@ def fit_recalibration(
     """(A (6, 6), b (6,)) minimising the squared point error of net(A x + b) against y; x (B, 6), y (B, 20, 3).
 
     Starts from `start`, else from the identity or, when it fits better, the identity with the inputs' mean
-    removed (an untared patch's bridge offsets). The fit runs on up to `cost_samples` samples (a seeded
-    draw). Each iteration takes the input Jacobian of the next `jacobian_samples` of them in a seeded
-    order, at the current recalibration and reusing the outputs of the last cost evaluation (6 forwards per
-    sample, not 7), and keeps each sample's latest Jacobian: the Gauss–Newton matrix and gradient are summed
-    over every sample seen so far, with the current residuals of all of them. After a few iterations every
-    sample is in it, so the model agrees with the cost that accepts or rejects the step. It stops when an
-    iteration gains less than 0.1 % or no damped step lowers the cost.
+    removed (an untared patch's bridge offsets). 42 parameters need far fewer samples than a few hundred
+    to be determined, so the fit runs on up to `cost_samples` of them (a seeded draw), and each
+    iteration's Gauss–Newton matrix on `jacobian_samples` of those, drawn afresh (its Jacobian reuses the
+    outputs of the last cost evaluation: 6 forwards per sample, not 7); it stops when an iteration gains
+    less than 0.1 %.
     """
     rng = np.random.default_rng(seed)
     keep = np.sort(rng.permutation(len(x))[:cost_samples])
     xt, yt = torch.from_numpy(np.asarray(x, np.float32)[keep]), torch.from_numpy(np.asarray(y, np.float32)[keep])
     yt = yt.reshape(len(yt), -1)  # (B, 60)
-    count, channels = xt.shape
+    channels = xt.shape[1]
 
     def evaluate(a: torch.Tensor, b: torch.Tensor) -> tuple[float, torch.Tensor]:
         """Mean squared error and the outputs (B, 60) at (A, b)."""
         with torch.no_grad():
-            out = net(xt @ a.T + b).reshape(count, -1)
+            out = net(xt @ a.T + b).reshape(len(xt), -1)
         return float(((out - yt) ** 2).mean()), out
 
     if start is not None:
         a, b = start[0].clone(), start[1].clone()
-        current, out = evaluate(a, b)
+        current, outputs = evaluate(a, b)
     else:
         a = torch.eye(channels)
         starts = [(offset, *evaluate(a, offset)) for offset in (torch.zeros(channels), -xt.mean(dim=0))]
-        b, current, out = min(starts, key=lambda s: s[1])
-    order = torch.from_numpy(rng.permutation(count))
-    chunks = list(torch.split(order, jacobian_samples))
-    jacobian = torch.zeros(count, yt.shape[1], channels)  # (B, 60, 6): each sample's latest
-    seen = torch.zeros(count, dtype=torch.bool)
+        b, current, outputs = min(starts, key=lambda s: s[1])
     damping = 1e-2
-    for iteration in range(iterations):
-        pick = chunks[iteration % len(chunks)]
+    for _ in range(iterations):
+        pick = rng.permutation(len(xt))[:jacobian_samples]
         with torch.no_grad():
-            _, jacobian[pick] = input_jacobian(net, xt[pick] @ a.T + b, out[pick])
-        seen[pick] = True
-        hessian, gradient = normal_equations(jacobian[seen], (out - yt)[seen], xt[seen])
+            out, jac = input_jacobian(net, xt[pick] @ a.T + b, outputs[pick])  # (K, 60), (K, 60, 6)
+        hessian, gradient = normal_equations(jac, out - yt[pick], xt[pick])
         improved = False
         for _ in range(8):
             a2, b2 = damped_step(a, b, hessian, gradient, damping)
-            trial, trial_out = evaluate(a2, b2)
+            trial, trial_outputs = evaluate(a2, b2)
             if trial < current:
                 improvement = (current - trial) / current
-                a, b, current, out, improved = a2, b2, trial, trial_out, True
+                a, b, current, outputs, improved = a2, b2, trial, trial_outputs, True
                 damping = max(damping / 3, 1e-7)
                 break
             damping *= 4
