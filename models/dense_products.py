@@ -18,12 +18,18 @@ from torch.autograd import forward_ad
 from torch.nn import functional as F
 
 _ONEDNN = getattr(torch.ops.mkldnn, "_linear_pointwise", None) if torch.backends.mkldnn.is_available() else None
+# oneDNN builds a kernel for each new shape on its first use (2–40 ms measured here), which only a large
+# product repays: below this many rows (about 100 samples of 20 nodes) torch's product is as fast anyway.
+ONEDNN_MIN_ROWS = 2048
 
 
 def _onednn_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """True when the oneDNN kernel may stand in for torch's: no gradient (reverse or forward mode, functorch
-    transforms included: the op has no derivative formula), no trace, float32 on the CPU."""
+    """True when the oneDNN kernel may stand in for torch's: a large product (ONEDNN_MIN_ROWS), no gradient
+    (reverse or forward mode, functorch transforms included: the op has no derivative formula), no trace,
+    float32 on the CPU."""
     if _ONEDNN is None or torch.jit.is_tracing() or torch.onnx.is_in_onnx_export():
+        return False
+    if x.dim() == 0 or x.numel() < ONEDNN_MIN_ROWS * x.shape[-1]:
         return False
     if torch._C._are_functorch_transforms_active() or forward_ad._current_level >= 0:
         return False

@@ -259,7 +259,7 @@ def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradient
     from torch.func import jvp
 
     form = InferenceForm(base.model).eval()
-    x = torch.from_numpy(np.random.default_rng(6).normal(0, 1, (50, 6)).astype(np.float32))
+    x = torch.from_numpy(np.random.default_rng(6).normal(0, 1, (120, 6)).astype(np.float32))  # 2400 node rows
     with torch.no_grad():
         fast = form(x)
         monkeypatch.setattr(dense_products, "_ONEDNN", None)  # torch's own products
@@ -268,7 +268,10 @@ def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradient
     assert torch.allclose(fast, plain, atol=1e-4)
     if dense_products._ONEDNN is None:
         pytest.skip("this torch build has no oneDNN linear")
-    assert dense_products._onednn_allowed(x, torch.ones(3, 6))
+    rows = torch.zeros(dense_products.ONEDNN_MIN_ROWS, 6)
+    assert dense_products._onednn_allowed(rows, torch.ones(3, 6))
+    assert not dense_products._onednn_allowed(rows[:-1], torch.ones(3, 6))  # small: torch's, no kernel to build
+    x = torch.from_numpy(np.random.default_rng(7).normal(0, 1, (dense_products.ONEDNN_MIN_ROWS, 6)).astype(np.float32))
     weight = torch.randn(4, 6, requires_grad=True)
     dense_products.linear(x, weight).sum().backward()  # reverse mode: torch's product, which has a gradient
     assert torch.allclose(weight.grad, x.sum(dim=0).expand(4, 6), atol=1e-3)
