@@ -29,7 +29,11 @@ from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, builti
 
 FIRMWARE_VERSION = (0, 1, 0)
 BUILD_ID = 0x7717_0001  # marks the Python twin (the real firmware reports its source hash)
-MAX_CATCH_UP_S = 0.25  # a stall of the device's thread longer than this skips the ticks beyond it
+# A stall of the device's thread longer than this skips the ticks beyond it. A real board never skips a tick
+# and the host's tty layer buffers 64 KB (about 25 s of frames), so a host that stalls for a second loses
+# nothing; at 0.25 s a one-second stall of a loaded test machine took most of a 1.2 s jig press out of the
+# stream (a fresh run's commissioning missed the press). The pty's own buffer still loses what overflows it.
+MAX_CATCH_UP_S = 2.0
 
 
 @dataclass

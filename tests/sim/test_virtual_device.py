@@ -46,10 +46,11 @@ def test_hello_and_samples_match_the_twin(link):
 
 def test_a_stalled_device_thread_still_samples_at_every_tick_of_the_boards_clock(link):
     # a starved thread (the twin shares the CPU with the host) must not skip the board's ticks: the frames it
-    # missed go out late, back to back, each with its own tick's time (a real board never skips one)
+    # missed go out late, back to back, each with its own tick's time (a real board never skips one); a
+    # second-long stall too (a loaded test machine: at 0.25 s of catch-up it cost a jig press its hold)
     with VirtualPatch(link, seed=3) as patch, serial.Serial(str(link), timeout=0.05) as port:
         real_sample = patch._sample
-        stalls = iter([0.15, 0.1])
+        stalls = iter([0.15, 1.1])
 
         def stalling(t_s: float) -> bytes:
             if len(patch.sent) in (20, 45):
@@ -59,8 +60,8 @@ def test_a_stalled_device_thread_still_samples_at_every_tick_of_the_boards_clock
         patch._sample = stalling
         decoder = p.FrameDecoder()
         port.write(p.encode_frame(p.start_command()))
-        samples = [m for m in read_for(port, decoder, 1.2) if isinstance(m, p.Sample)]
-    assert len(samples) > 60
+        samples = [m for m in read_for(port, decoder, 2.4) if isinstance(m, p.Sample)]
+    assert len(samples) > 150
     ticks = [s.mcu_time_us for s in samples]
     steps = {b - a for a, b in zip(ticks, ticks[1:], strict=False)}
     assert steps <= {12_499, 12_500, 12_501}, sorted(steps)  # 80 frames/s on the board's clock, stall or not
