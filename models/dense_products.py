@@ -1,13 +1,13 @@
 """Matrix products of the inference form, through oneDNN where nothing needs their gradient.
 
-On this project's machines (AMD EPYC, AVX-512) torch's float32 products go to MKL, which runs its
-generic kernels on a non-Intel CPU: the inference form's largest product, (B·N, 256) × (256, 128), ran
-at about 80 GFLOP/s on 2 cores, against about 150 GFLOP/s through oneDNN (`torch.ops.mkldnn._linear_pointwise`,
-the op torch's own compiler emits for CPU linears; float32 throughout, the same rounding level: 4e-5
-against 2e-5 on sums of 256 products of unit scale). Levenberg–Marquardt and cross-validation run the
-form thousands of times without gradients, so they take the oneDNN path; anything that needs a gradient
-(meta-learning's inner loop, a forward-mode Jacobian), a trace (ONNX export) or a build of torch without
-the op takes torch's.
+On this project's machines (AMD EPYC, AVX-512) torch's float32 products go to MKL, which is slow on
+this non-Intel CPU: the inference form's largest product, (B·N, 256) × (256, 128), ran at about 80 GFLOP/s
+on 2 cores (numpy's OpenBLAS: about 140), against about 150 GFLOP/s through oneDNN
+(`torch.ops.mkldnn._linear_pointwise`, the op torch's own compiler emits for CPU linears; float32
+throughout, the same rounding level: 4e-5 against 2e-5 on sums of 256 products of unit scale).
+Levenberg–Marquardt and cross-validation run the form thousands of times without gradients, so they take
+the oneDNN path; anything that needs a gradient (meta-learning's inner loop, a forward-mode Jacobian), a
+trace (ONNX export) or a build of torch without the op takes torch's.
 """
 
 from __future__ import annotations
