@@ -23,7 +23,7 @@ _ONEDNN = getattr(torch.ops.mkldnn, "_linear_pointwise", None) if torch.backends
 ONEDNN_MIN_ROWS = 2048
 
 
-def _onednn_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
+def _onednn_allowed(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> bool:
     """True when the oneDNN kernel may stand in for torch's: a large product (ONEDNN_MIN_ROWS), no gradient
     (reverse or forward mode, functorch transforms included: the op has no derivative formula), no trace,
     float32 on the CPU."""
@@ -33,14 +33,14 @@ def _onednn_allowed(x: torch.Tensor, weight: torch.Tensor) -> bool:
         return False
     if torch._C._are_functorch_transforms_active() or forward_ad._current_level >= 0:
         return False
-    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+    if torch.is_grad_enabled() and any(t is not None and t.requires_grad for t in (x, weight, bias)):
         return False
     return x.dtype == torch.float32 and weight.dtype == torch.float32 and x.device.type == "cpu"
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
     """F.linear: x (..., in) times weight (out, in) transposed, plus bias (out,)."""
-    if _onednn_allowed(x, weight) and (bias is None or not (torch.is_grad_enabled() and bias.requires_grad)):
+    if _onednn_allowed(x, weight, bias):
         return _ONEDNN(x, weight, bias, "none", [], "")
     return F.linear(x, weight, bias)
 

@@ -275,6 +275,9 @@ def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradient
     weight = torch.randn(4, 6, requires_grad=True)
     dense_products.linear(x, weight).sum().backward()  # reverse mode: torch's product, which has a gradient
     assert torch.allclose(weight.grad, x.sum(dim=0).expand(4, 6), atol=1e-3)
+    bias = torch.zeros(4, requires_grad=True)  # a bias that needs its gradient: torch's product too
+    dense_products.linear(x, weight.detach(), bias).sum().backward()
+    assert torch.allclose(bias.grad, torch.full((4,), float(len(x))))
     direction = torch.zeros_like(x)
     direction[:, 2] = 1.0  # forward mode along input 2: the tangent of x W^T is column 2 of W
     _, tangent = jvp(lambda z: dense_products.linear(z, weight.detach()), (x,), (direction,))
