@@ -92,9 +92,10 @@ def judge(
         for g, spread in enumerate(gauge_ranges):
             if spread < DEAD_GAUGE_FRACTION * median and g not in excluded:
                 reasons.append(
-                    f"gauge {g + 1} barely moved over the session ({spread:.0f} counts between its 1st and 99th"
+                    f"gauge {g} barely moved over the session ({spread:.0f} counts between its 1st and 99th"
                     f" percentile, the median gauge {median:.0f}): it is stuck, open or unbonded; check its bond"
-                    " and leads (`shapesense watch` shows each channel), then collect again"
+                    " and leads (`shapesense watch` shows each channel), then collect again, or leave it out with"
+                    f" --exclude-gauge {g}"
                 )
     if scratch_mm:
         name = min(scratch_mm, key=scratch_mm.get)
@@ -188,7 +189,7 @@ def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict,
     gauges = report_plots.gauge_ranges(dataset.strain_counts, adapted.model.card_tare, report_dir / "gauges.png")
     noise = adapted.model.card.get("noise_counts")
     for gauge in gauges:  # the session's noise per gauge, when the collection measured it
-        gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"] - 1]), 1)
+        gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"]]), 1)
     coverage = Coverage(len(dataset))
     for points in dataset.points_mm:
         coverage.add(points)

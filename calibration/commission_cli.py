@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from shapesense.calibration.jig import JIG_FILE
+
 STEPS = ("all", "collect", "adapt", "verify", "install")
 
 
@@ -70,7 +72,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--jig",
         nargs="?",
         type=Path,
-        const=Path(""),
+        const=JIG_FILE,
         metavar="JIG.json",
         help="camera-free: press the patch onto the printed jig's formers instead (calibration/JIG.md; default"
         " the shipped calibration/jig.json); collect guides former by former, adapt fits the input map",

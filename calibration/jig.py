@@ -43,6 +43,16 @@ class Former:
         radius = abs(self.radius_mm) - np.sign(self.radius_mm) * thickness_mm / 2
         return float(np.sign(self.radius_mm) / radius)
 
+    @property
+    def kind(self) -> str:
+        """What the former bends: flat, long, short, diagonal or edge (a band from beside the centre)."""
+        if self.radius_mm is None:
+            return "flat"
+        if self.arc_from_mm is not None or self.arc_to_mm is not None:
+            return "edge"
+        angle = self.direction_deg % 180
+        return "long" if angle in (0, 180) else "short" if angle == 90 else "diagonal"
+
     def band(self) -> tuple[float, float]:
         """(u1, u2) of the arc, ±1e6 mm for unbounded ends."""
         return (
@@ -102,6 +112,13 @@ class Jig:
     def flat_former(self) -> Former:
         """The flat former (the tare)."""
         return next(f for f in self.formers if f.flat)
+
+    def press_order(self, presses: int | None = None) -> list[Former]:
+        """The guide's order: round by round, the flat former (the tare) first, then every bent one.
+
+        Each round starts flat, so every flat press follows a bent one and is detected by the move off it."""
+        bent = [f for f in self.formers if not f.flat]
+        return [f for _ in range(presses or self.presses) for f in (self.flat_former, *bent)]
 
     def fingerprint(self) -> str:
         """A hash of the formers' geometry: a reference recording is valid only for the jig it was made on."""

@@ -56,22 +56,24 @@ def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print
                 press = detector.add(float(log.times_s[seen]), log.counts[seen])  # saturated ones too (below)
                 seen += 1
         rails = saturated_channels(press)
-        if rails and not former.flat:
+        if rails and former.flat:
+            raise ValueError(f"gauge {rails} reads the ADC's limit with the patch flat: check its bridge and leads")
+        free = [c for c in range(6) if c not in rails] if rails else None
+        reason = _check(session, jig, former.id, press, reference, base, form, free) if check else None
+        if reason:  # judged on the gauges that read: a wrong or loose press is asked again, never skipped
+            session.reject(former.id, reason)
+            say(f"  rejected: {reason}; lift the patch and press again")
+            continue
+        if rails:
             gauges = ", ".join(str(c) for c in rails)
             session.skip(former.id, f"gauge {gauges} reads the ADC's limit on {former.name}")
             say(
-                f"  skipped: gauge {gauges} reads the ADC's limit on this former (the bridge's offset leaves it no"
-                " room for this bend); the fit goes on without it"
+                f"  skipped: gauge {gauges} reads the ADC's limit on former {former.id} ({former.name}; the bridge's"
+                " offset leaves it no room for this bend); the fit goes on without it, and the verdict names a"
+                " kind of former left with none"
             )
             plan = [k for k in plan if k != former.id]
             total = len(session.former_ids) + len(plan)
-            continue
-        if rails:
-            raise ValueError(f"gauge {rails} reads the ADC's limit with the patch flat: check its bridge and leads")
-        reason = _check(session, jig, former.id, press, reference, base, form) if check else None
-        if reason:
-            session.reject(former.id, reason)
-            say(f"  rejected: {reason}; lift the patch and press again")
             continue
         session.patch_id = session.patch_id or log.patch_id
         session.add(former.id, press)
@@ -80,18 +82,20 @@ def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print
     return session
 
 
-def _check(session: JigSession, jig: Jig, former_id: int, press, reference: dict, base, form) -> str | None:
-    """check_press on the session's presses so far (the flat one gives the tare)."""
-    if jig.former(former_id).flat:
-        return None
+def _check(
+    session: JigSession, jig: Jig, former_id: int, press, reference: dict, base, form, channels=None
+) -> str | None:
+    """check_press on the session's presses so far (the flat ones give the tare; the first flat is taken)."""
     presses = session.presses()
+    if not (presses.former_ids == jig.flat_former.id).any():
+        return None
     rest = presses.rest(jig)
     norm = base.norm
     x = norm.inputs(tared_counts(np.asarray(press)[None], rest, norm.rest))[0]
     x_flat = norm.inputs(tared_counts(rest[None], rest, norm.rest))[0]
     xs = norm.inputs(tared_counts(presses.counts, rest, norm.rest))
     accepted = list(zip(presses.former_ids.tolist(), xs, strict=True))
-    return check_press(jig, former_id, x, x_flat, reference, accepted, form)
+    return check_press(jig, former_id, x, x_flat, reference, accepted, form, channels)
 
 
 def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
@@ -192,6 +196,8 @@ def verify(model_dir: Path, report_dir: Path, max_error_mm: float, jig: Jig) -> 
                 " mm): it was pressed on the wrong former, upside down or not into the recess; press it again"
                 f" (`shapesense commission collect --jig --redo {k}`), then adapt and verify"
             )
+    reasons += missing_kinds(jig, set(per_former), adaptation["rejected"])
+    verdict = "FAIL" if reasons else verdict
     report = {
         "patch_id": card.get("array_id"),
         "model_id": card["model_id"],
@@ -214,6 +220,22 @@ def verify(model_dir: Path, report_dir: Path, max_error_mm: float, jig: Jig) -> 
     tmp.replace(report_dir / "report.json")
     jig_report_html.write(report, report_dir, jig)
     return report
+
+
+def missing_kinds(jig: Jig, accepted: set[int], rejected: list[dict]) -> list[str]:
+    """A reason for every kind of bent former (long, short, diagonal, edge) with no accepted press."""
+    reasons = []
+    for kind in dict.fromkeys(f.kind for f in jig.formers if not f.flat):
+        formers = [f for f in jig.formers if f.kind == kind]
+        if any(f.id in accepted for f in formers):
+            continue
+        why = {r["former_id"]: r["reason"] for r in rejected}
+        said = "; ".join(f"former {f.id} ({f.name}): {why.get(f.id, 'not pressed')}" for f in formers)
+        reasons.append(
+            f"no {kind} former was accepted ({said}): the model has nothing of that bend; check the gauges' bridge"
+            " offsets (`shapesense watch`), then press those formers again (`--redo N`)"
+        )
+    return reasons
 
 
 def say_to_stderr(text: str) -> None:

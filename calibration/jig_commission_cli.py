@@ -19,7 +19,7 @@ def run_jig(args: argparse.Namespace) -> int:
     model_dir, report_dir = args.session / "model", args.session / "report"
     base_dir = args.base or SHIPPED_BASE_MODEL
     try:
-        jig = Jig.load(args.jig or None)
+        jig = Jig.load(args.jig)
         session = JigSession.open(args.session)
         for former in args.redo:
             print(f"former {former}: {session.drop(jig.former(former).id)} presses dropped", file=sys.stderr)

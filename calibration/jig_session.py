@@ -31,6 +31,7 @@ PATTERN_COSINE = 0.75  # a pressed patch's strain pattern matches the reference'
 MAP_CHECK_FORMERS = 6  # with this many bent formers accepted, a press is also checked through the map so far
 MAP_CHECK_MM = 1.5  # ... and rejected when it misses its former by more and another fits better
 SESSION_FILE = "jig_presses.json"
+FLAT_RATIO = 0.2  # a flat press within this fraction of the gentlest former's strain of the earlier flat ones
 RAIL_MARGIN_COUNTS = 1000  # a press this near the ADC's limit on a channel is saturated there
 
 
@@ -86,26 +87,35 @@ class PressDetector:
 
 
 def check_press(
-    jig: Jig, former_id: int, x: np.ndarray, x_flat: np.ndarray, reference: dict, accepted: list, base_form=None
+    jig: Jig,
+    former_id: int,
+    x: np.ndarray,
+    x_flat: np.ndarray | None,
+    reference: dict,
+    accepted: list,
+    base_form=None,
+    channels: list[int] | None = None,
 ) -> str | None:
     """Why the press (normalised, tared input x (6,)) does not fit former `former_id`, or None when it does.
 
-    x_flat: this session's flat press; reference: the reference patch's inputs per former
-    (jig_fit.reference_inputs); accepted: [(former_id, x)] so far; base_form: the frozen base (B, 6) -> (B, 20, 3),
-    for the map check once MAP_CHECK_FORMERS bent formers are accepted.
+    x_flat: this session's flat press so far (None before the first); reference: the reference patch's inputs
+    per former (jig_fit.reference_inputs); accepted: [(former_id, x)] so far; base_form: the frozen base
+    (B, 6) -> (B, 20, 3), for the map check once MAP_CHECK_FORMERS bent formers are accepted; channels: the
+    gauges (0..5) to judge the pattern on (a saturated gauge's reading says nothing about the former).
     """
     former = jig.former(former_id)
-    if former.flat:
-        return None
     flat_ref = reference[jig.flat_former.id]
-    delta, delta_ref = x - x_flat, reference[former_id] - flat_ref
+    if former.flat:
+        return None if x_flat is None else _check_flat(jig, x, x_flat, reference)
+    use = np.array(sorted(set(range(6)) if channels is None else set(channels)), int)
+    delta, delta_ref = (x - x_flat)[use], (reference[former_id] - flat_ref)[use]
     ratio = float(np.linalg.norm(delta) / max(np.linalg.norm(delta_ref), 1e-9))
     if ratio < NOT_PRESSED_RATIO:
         return (
             f"not pressed: it reads {ratio:.0%} of the strain a patch pressed on {former.name} reads; press it down"
             " fully against the former and hold"
         )
-    cosine = float(delta @ delta_ref / max(np.linalg.norm(delta) * np.linalg.norm(delta_ref), 1e-12))
+    cosine = _cosine(delta, delta_ref)
     if cosine < -PATTERN_COSINE:
         return (
             f"upside down? it reads the opposite of {former.name}: turn the patch gauge side down, the checkerboard"
@@ -113,15 +123,32 @@ def check_press(
         )
     if cosine < PATTERN_COSINE:
         bent = [f for f in jig.formers if not f.flat]
-        like = max(bent, key=lambda f: _cosine(delta, reference[f.id] - flat_ref))
+        like = max(bent, key=lambda f: _cosine(delta, (reference[f.id] - flat_ref)[use]))
         return f"wrong former? it reads like {like.name} (former {like.id}), not {former.name} (former {former.id})"
     bent_ids = {k for k, _ in accepted if not jig.former(k).flat}
-    if base_form is not None and len(bent_ids) >= MAP_CHECK_FORMERS:
+    if base_form is not None and len(bent_ids) >= MAP_CHECK_FORMERS and channels is None:
         return _map_check(jig, former_id, x, reference, accepted, base_form)
     return None
 
 
+def _check_flat(jig: Jig, x: np.ndarray, x_flat: np.ndarray, reference: dict) -> str | None:
+    """A later flat press must read what the first ones read: within FLAT_RATIO of the gentlest former's strain."""
+    flat_ref = reference[jig.flat_former.id]
+    bent = [f for f in jig.formers if not f.flat]
+    gentlest = min(float(np.linalg.norm(reference[f.id] - flat_ref)) for f in bent)
+    ratio = float(np.linalg.norm(x - x_flat)) / max(gentlest, 1e-9)
+    if ratio <= FLAT_RATIO:
+        return None
+    like = max(bent, key=lambda f: _cosine(x - x_flat, reference[f.id] - flat_ref))
+    return (
+        f"not flat: it reads {ratio:.0%} of the gentlest former's strain away from the earlier flat presses (like"
+        f" {like.name}, former {like.id}); lay the patch on {jig.flat_former.name} (former {jig.flat_former.id})"
+        " without bending it"
+    )
+
+
 def _cosine(a: np.ndarray, b: np.ndarray) -> float:
+    """Cosine of the angle between two readings."""
     return float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
 
 
@@ -210,9 +237,8 @@ class JigSession:
         return Presses(np.array(self.former_ids, int), np.array(self.counts, np.float64).reshape(-1, 6))
 
     def plan(self, jig: Jig, presses: int) -> list[int]:
-        """The former ids still to press, in the guide's order: the flat one first (the tare), then the rest."""
-        order = [jig.flat_former] + [f for f in jig.formers if not f.flat]
-        wanted = [f.id for f in order if f.id not in self.skipped for _ in range(presses)]
+        """The former ids still to press, in the guide's order (Jig.press_order), skipped formers left out."""
+        wanted = [f.id for f in jig.press_order(presses) if f.id not in self.skipped]
         for k in self.former_ids:
             if k in wanted:
                 wanted.remove(k)

@@ -130,14 +130,14 @@ def gauge_ranges(counts: np.ndarray, rest: np.ndarray | None, path: Path) -> lis
     fig = Figure(figsize=(7.0, 3.4))
     ax = fig.add_subplot()
     ax.boxplot([tared[:, g] for g in range(tared.shape[1])], whis=(1, 99), showfliers=False)
-    ax.set_xticks(range(1, tared.shape[1] + 1), [f"gauge {g + 1}" for g in range(tared.shape[1])])
+    ax.set_xticks(range(1, tared.shape[1] + 1), [f"gauge {g}" for g in range(tared.shape[1])])
     ax.set_ylabel("reading − rest (counts)")
     ax.set_title("each gauge's readings over the session (box: quartiles, whiskers: 1–99 %)", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     _save(fig, path)
     return [
         {
-            "gauge": g + 1,
+            "gauge": g,  # 0..5, as the socket API, `shapesense watch` and --exclude-gauge number them
             "p1_counts": int(np.percentile(tared[:, g], 1)),
             "p99_counts": int(np.percentile(tared[:, g], 99)),
             "range_counts": int(np.percentile(tared[:, g], 99) - np.percentile(tared[:, g], 1)),

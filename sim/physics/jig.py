@@ -71,8 +71,7 @@ def pressed_deformation(former: Former, placement: Placement, thickness_mm: floa
 def press_schedule(jig: Jig, presses: int, rng: np.random.Generator, tolerance: dict | None = None) -> list:
     """[(former, placement)] for a session: every former `presses` times, in the guide's order."""
     tolerance = tolerance or jig.tolerance
-    order = [jig.flat_former] + [f for f in jig.formers if not f.flat]  # as the guide asks (jig_session.plan)
-    return [(f, Placement.draw(rng, tolerance)) for f in order for _ in range(presses)]
+    return [(f, Placement.draw(rng, tolerance)) for f in jig.press_order(presses)]
 
 
 class JigTechnician:

@@ -167,13 +167,14 @@ def test_a_stuck_gauge_fails_the_verdict_and_names_the_gauge(collected, tmp_path
     data = _copy_of(collected, tmp_path).dataset()
     counts = data.strain_counts.copy()
     noise = np.random.default_rng(0).integers(-150, 150, len(counts))
-    counts[:, 2] = counts[0, 2] + noise  # gauge 3 stuck: its noise only, whatever the patch does
+    counts[:, 2] = counts[0, 2] + noise  # gauge 2 (0..5, as everywhere) stuck: its noise only
     stuck = Dataset(counts, data.points_mm, data.timestamps_s, data.array_id)
     commission.adapt_session(stuck, base, tmp_path / "adapted")
     report = commission.verify(tmp_path / "adapted", tmp_path / "report", stuck, base, min_family_samples=0)
     assert report["verdict"] == "FAIL"
-    assert [r for r in report["verdict_reasons"] if r.startswith("gauge")][0].startswith("gauge 3 barely moved")
-    assert "gauge 3 barely moved" in (tmp_path / "report" / "report.html").read_text()
+    assert [r for r in report["verdict_reasons"] if r.startswith("gauge")][0].startswith("gauge 2 barely moved")
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert "gauge 2 barely moved" in page and "<td>2</td>" in page  # the report's gauge table: the same number
 
 
 def test_commission_steps_from_the_command_line(recording, collected, tmp_path, capsys):

@@ -151,6 +151,59 @@ def test_check_press_accepts_pressed_presses_and_names_what_is_wrong_with_the_ot
     assert js.check_press(JIG, 4, x[-1], x[0], reference, []).startswith("not pressed")
 
 
+def test_every_flat_press_after_the_first_is_checked_against_it():
+    base = bundle.load(SHIPPED_BASE_MODEL)
+    reference = reference_inputs(base.card, JIG, base.norm)
+    rng = np.random.default_rng(4)
+    array = random_array(32, 1.6)
+    schedule = [(JIG.flat_former, Placement.draw(rng, JIG.tolerance)) for _ in range(3)]
+    schedule += [(JIG.former(k), Placement.draw(rng, JIG.tolerance)) for k in (2, 12, 6)]
+    _, x = _session_inputs(array, schedule)
+    assert js.check_press(JIG, 1, x[0], None, reference, []) is None  # the first flat press: nothing to compare
+    assert js.check_press(JIG, 1, x[1], x[0], reference, []) is None  # lifted and laid flat again
+    assert js.check_press(JIG, 1, x[2], x[0], reference, []) is None
+    for i in (3, 4, 5):  # a bent press where the guide asked for the flat former: never the tare
+        reason = js.check_press(JIG, 1, x[i], x[0], reference, [])
+        assert reason is not None and reason.startswith("not flat"), (schedule[i][0].name, reason)
+
+
+def test_a_wrong_press_with_a_saturated_gauge_is_judged_on_the_others_and_asked_again():
+    base = bundle.load(SHIPPED_BASE_MODEL)
+    reference = reference_inputs(base.card, JIG, base.norm)
+    rng = np.random.default_rng(6)
+    schedule = [(JIG.flat_former, Placement())] + [(JIG.former(k), Placement.draw(rng, JIG.tolerance)) for k in (3, 6)]
+    _, x = _session_inputs(random_array(33, 1.2), schedule)
+    for gauge in range(6):  # whichever gauge saturates, the others still tell a long ridge from a diagonal trough
+        free = [c for c in range(6) if c != gauge]
+        assert js.check_press(JIG, 6, x[2], x[0], reference, [], channels=free) is None
+        assert js.check_press(JIG, 6, x[1], x[0], reference, [], channels=free) is not None, gauge
+
+
+def test_a_kind_of_former_with_no_accepted_press_is_named():
+    from shapesense.calibration.jig_commission import missing_kinds
+
+    assert [f.kind for f in JIG.formers[:8]] == ["flat", "long", "long", "short", "short", "diagonal", "diagonal", "edge"]
+    every = {f.id for f in JIG.formers}
+    assert missing_kinds(JIG, every, []) == []
+    rejected = [{"former_id": 6, "reason": "gauge 2 reads the ADC's limit"}]
+    reasons = missing_kinds(JIG, every - {6, 7}, rejected)
+    assert len(reasons) == 1 and reasons[0].startswith("no diagonal former") and "former 6" in reasons[0]
+    assert "ADC's limit" in reasons[0] and "former 7" in reasons[0]
+    assert missing_kinds(JIG, every - {6}, rejected) == []  # one diagonal former left is enough
+
+
+def test_the_bare_jig_flag_means_the_shipped_jig(tmp_path):
+    import argparse
+
+    from shapesense.calibration import commission_cli
+
+    parser = argparse.ArgumentParser()
+    commission_cli.configure(parser)
+    args = parser.parse_args(["--jig", "--session", str(tmp_path)])
+    assert Jig.load(args.jig).fingerprint() == JIG.fingerprint()
+    assert parser.parse_args(["--session", str(tmp_path)]).jig is None
+
+
 def test_a_press_at_the_adc_limit_is_saturated():
     from shapesense.host.protocol_constants import ADC_MAX_COUNTS
 
@@ -186,7 +239,7 @@ def test_a_reference_recorded_on_another_jig_is_refused():
 
 def test_a_session_saves_every_press_and_resumes_where_it_stopped(tmp_path):
     session = js.JigSession.open(tmp_path)
-    assert session.plan(JIG, 2)[:3] == [1, 1, 2]
+    assert session.plan(JIG, 2)[:3] == [1, 2, 3] and session.plan(JIG, 2)[12] == 1  # each round starts flat
     session.add(1, np.arange(6.0))
     session.add(1, np.arange(6.0))
     session.skip(3, "gauge 2 reads the ADC's limit")
@@ -194,7 +247,7 @@ def test_a_session_saves_every_press_and_resumes_where_it_stopped(tmp_path):
     assert again.former_ids == [1, 1] and again.skipped == [3]
     assert 1 not in again.plan(JIG, 2) and 3 not in again.plan(JIG, 2) and len(again.plan(JIG, 2)) == 20
     assert json.loads(json.dumps(again.presses().to_dict()))["former_ids"] == [1, 1]
-    assert again.drop(1) == 2 and js.JigSession.open(tmp_path).plan(JIG, 2)[:2] == [1, 1]
+    assert again.drop(1) == 2 and js.JigSession.open(tmp_path).plan(JIG, 2)[:2] == [1, 2]
     (tmp_path / js.SESSION_FILE).write_text("{not json")
     with pytest.raises(ValueError, match="damaged"):
         js.JigSession.open(tmp_path)

@@ -22,11 +22,11 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     from shapesense.main import main
 
     doc = json.loads(JIG_FILE.read_text())
-    doc.update(hold_s=1.2, move_s=1.0, presses=1)  # the shipped jig's formers at a test's pace
+    doc.update(hold_s=1.2, move_s=0.8, presses=2)  # the shipped jig's formers at a test's pace, two rounds
     (tmp_path / "jig.json").write_text(json.dumps(doc))
     jig = Jig.load(tmp_path / "jig.json")
     rng = np.random.default_rng(3)
-    schedule = press_schedule(jig, 1, rng)
+    schedule = press_schedule(jig, 2, rng)  # round by round, each starting flat, as the guide asks
     schedule.insert(1, (jig.former(2), Placement.draw(rng, jig.tolerance, upside_down=True)))  # then the right way
     schedule.insert(5, (jig.former(5), Placement(conformity=0.3)))  # laid on, not pressed; then pressed
     technician = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=1.5)
@@ -49,7 +49,7 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     report = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
     reasons = [r["reason"] for r in report["rejected"]]
     assert len(reasons) == 2 and reasons[0].startswith("upside down?") and reasons[1].startswith("not pressed")
-    assert report["verdict"] == "PASS" and report["presses"] == len(jig.formers) and report["flow"] == "jig"
+    assert report["verdict"] == "PASS" and report["presses"] == 2 * len(jig.formers) and report["flow"] == "jig"
     assert served_id == installed_id == report["model_id"]
     page = (tmp_path / "session" / "report" / "report.html").read_text()
     assert "verdict PASS" in page and "upside down?" in page and "edge +long R80" in page

@@ -231,9 +231,10 @@ def test_judge_rules():
     assert judge(0.3, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="ridge") == ("PASS", [])  # the ridge installed
     assert judge(0.3, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="recal")[0] == "FAIL"
     assert judge(0.3, {"ridge": 0.3, "mlp": 0.25}, 5.0, installed="ridge")[0] == "FAIL"  # the MLP was better
-    spans = [1.1e5, 4.4e5, 300.0, 4.9e5, 1.7e5, 1.4e5]  # gauge 3 spans only its noise
+    spans = [1.1e5, 4.4e5, 300.0, 4.9e5, 1.7e5, 1.4e5]  # gauge 2 (0..5, as the socket API) spans only its noise
     verdict, reasons = judge(0.2, None, 5.0, gauge_ranges=spans)
-    assert verdict == "FAIL" and len(reasons) == 1 and reasons[0].startswith("gauge 3 barely moved")
+    assert verdict == "FAIL" and len(reasons) == 1 and reasons[0].startswith("gauge 2 barely moved")
+    assert reasons[0].endswith("--exclude-gauge 2")  # the flag the message names leaves out that very gauge
     assert judge(0.2, None, 5.0, gauge_ranges=[1.1e5, 4.4e5, 6e6, 4.9e5, 1.7e5, 1.4e5]) == ("PASS", [])
 
 
