@@ -182,7 +182,8 @@ def test_a_wrong_press_with_a_saturated_gauge_is_judged_on_the_others_and_asked_
 def test_a_kind_of_former_with_no_accepted_press_is_named():
     from shapesense.calibration.jig_commission import missing_kinds
 
-    assert [f.kind for f in JIG.formers[:8]] == ["flat", "long", "long", "short", "short", "diagonal", "diagonal", "edge"]
+    kinds = ["flat", "long", "long", "short", "short", "diagonal", "diagonal", "edge"]
+    assert [f.kind for f in JIG.formers[:8]] == kinds
     every = {f.id for f in JIG.formers}
     assert missing_kinds(JIG, every, []) == []
     rejected = [{"former_id": 6, "reason": "gauge 2 reads the ADC's limit"}]
