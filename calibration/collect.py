@@ -5,11 +5,12 @@ the ping clock sync. Each used camera frame (every second one by default, as in 
 from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
 reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
 MAX_GAP_S on either side), `motion` (the points moved faster than MAX_SPEED_MM_S: motion blur), `before`
-(earlier than the first strain sample). The strain of the flattest sample (the smallest largest |z|, under
-0.2 mm) is the patch's rest reading: adaptation tares with it, as the daemon does. (The first flat-looking
-sample is not enough: a gauge reads hundreds of thousands of counts at a bend of 0.1 mm.) Samples are
-saved as they come, in chunks written atomically, so an interrupted session loses at most the chunk in
-progress and resumes where it stopped.
+(earlier than the first strain sample), `duplicate` (within DISTINCT_COUNTS of a sample already taken:
+a held shape gives one sample, not hundreds). Flat shapes are kept but do not count towards the target.
+The strain of the flattest sample (the smallest largest |z|, under 0.2 mm) is the patch's rest reading:
+adaptation tares with it, as the daemon does. (The first flat-looking sample is not enough: a gauge reads
+hundreds of thousands of counts at a bend of 0.1 mm.) Samples are saved as they come, in chunks written
+atomically, so an interrupted session loses at most the chunk in progress and resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -25,10 +26,12 @@ import numpy as np
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import CameraFrame
+from shapesense.calibration.coverage import classify
 from shapesense.calibration.strain_recorder import StrainLog
 from shapesense.host.gauge_health import fourth_difference_noise
 from shapesense.models.dataset import Dataset
 
+DISTINCT_COUNTS = 3.0e5  # this near (6-gauge distance) a taken sample is a duplicate: ~0.06 mm of shape on the twin
 MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
 MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
@@ -76,7 +79,9 @@ class Session:
     rest_counts: np.ndarray | None = None  # (6,) the strain of the flattest sample: the patch's tare
     rest_flatness_mm: float = float("inf")  # that sample's largest |z|
     noise_counts: np.ndarray | None = None  # (6,) each gauge's white noise in the strain stream (host/gauge_health.py)
-    rejected: dict[str, int] = field(default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0})
+    rejected: dict[str, int] = field(
+        default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0, "duplicate": 0}
+    )
     counts: list[np.ndarray] = field(default_factory=list)
     points: list[np.ndarray] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
@@ -84,6 +89,20 @@ class Session:
     next_chunk: int = 0
     warnings: list[str] = field(default_factory=list)  # what opening the folder found wrong (and did about it)
     excluded_gauges: list[int] = field(default_factory=list)  # left out by the technician (gauge_check.py)
+    flat: list[bool] = field(default_factory=list)  # per sample: its shape is flat (coverage.classify)
+
+    @property
+    def distinct(self) -> int:
+        """The samples that count towards the target: every saved one is distinct, the flat ones do not count."""
+        return len(self.flat) - sum(self.flat)
+
+    def is_duplicate(self, counts: np.ndarray) -> bool:
+        """Whether counts (6,) lie within DISTINCT_COUNTS of a sample already taken (excluded gauges ignored)."""
+        if not self.counts:
+            return False
+        used = [c for c in range(6) if c not in self.excluded_gauges]
+        taken = np.asarray(self.counts, np.float64)[:, used]  # (N, used)
+        return bool(np.linalg.norm(taken - np.asarray(counts, np.float64)[used], axis=1).min() < DISTINCT_COUNTS)
 
     @staticmethod
     def open(folder: Path) -> Session:
@@ -122,6 +141,7 @@ class Session:
             session.points += list(points)
             session.times += list(times)
         session.saved = len(session.counts)
+        session.flat = [classify(p)[0] == "flat" for p in session.points]
         numbers = [int(f.name[6:12]) for f in folder.glob("chunk-*") if f.name[6:12].isdigit()]
         session.next_chunk = max(numbers, default=-1) + 1  # past every chunk file, corrupt ones included
         return session
@@ -131,6 +151,7 @@ class Session:
         self.counts.append(counts)
         self.points.append(points)
         self.times.append(t)
+        self.flat.append(classify(points)[0] == "flat")
         if len(self.counts) - self.saved >= CHUNK:
             self.flush()
 
@@ -138,7 +159,7 @@ class Session:
         """Drops the unsaved samples taken at or after host time t (a gauge failed then); returns how many."""
         keep = self.saved + sum(1 for time_s in self.times[self.saved :] if time_s < t)
         dropped = len(self.counts) - keep
-        del self.counts[keep:], self.points[keep:], self.times[keep:]
+        del self.counts[keep:], self.points[keep:], self.times[keep:], self.flat[keep:]
         return dropped
 
     def flush(self) -> None:
@@ -164,6 +185,7 @@ class Session:
             "rejected": self.rejected,
             "noise_counts": None if self.noise_counts is None else np.round(self.noise_counts, 1).tolist(),
             "samples": self.saved,
+            "distinct": self.distinct,
             "excluded_gauges": self.excluded_gauges,
         }
         tmp = self.folder / "session.json.tmp"
@@ -181,6 +203,21 @@ class Session:
         )
 
 
+class StreamLostError(OSError):
+    """The strain stream stopped mid-collection (an unplug): the samples so far are saved."""
+
+
+def _raise_on_fault(fault: Callable[[], str | None] | None, session: Session) -> None:
+    """Saves the session and raises StreamLostError when the recorder reports a fault."""
+    reason = fault() if fault else None
+    if reason:
+        session.flush()
+        raise StreamLostError(
+            f"{reason}: collection stopped; {session.distinct} samples are saved in {session.folder}. Plug the"
+            " patch in again and run the same command: it resumes"
+        )
+
+
 def collect(
     frames: Iterator[CameraFrame],
     log: StrainLog | Callable[[], StrainLog],
@@ -191,12 +228,14 @@ def collect(
     progress: Callable[[Session], None] | None = None,
     check_rig: bool = True,
     enough: Callable[[Session], bool] | None = None,
+    fault: Callable[[], str | None] | None = None,
 ) -> Session:
     """Labels camera frames and pairs them with strain until `enough(session)` (default: `target` samples);
     the first frame is the rest.
 
     `log` is a recorded StrainLog, or a callable returning the live one (then each frame waits up to
-    0.1 s for the strain sample after it). The rest capture must pass the rig check (spacing and
+    0.1 s for the strain sample after it). fault: the live recorder's `fault`; when it names one (the patch
+    unplugged) the samples are saved and StreamLostError says so. The rest capture must pass the rig check (spacing and
     flatness, shapesense.calibration.rig_check) unless check_rig is False; RigCheckError says why.
     """
     live = callable(log)
@@ -205,9 +244,10 @@ def collect(
     previous: tuple[float, np.ndarray] | None = None
     log_start: float | None = None
     seen = found = 0
-    enough = enough or (lambda s: len(s.counts) >= target)
+    enough = enough or (lambda s: s.distinct >= target)
     for k, frame in enumerate(frames):
         seen += 1
+        _raise_on_fault(fault, session)
         if enough(session):
             break
         if k % every:
@@ -239,6 +279,7 @@ def collect(
             current = log()
             while (not len(current.times_s) or current.times_s[-1] < frame.time_s) and time.monotonic() < deadline:
                 time.sleep(0.01)
+                _raise_on_fault(fault, session)
                 current = log()
         counts, reason = strain_at(current, frame.time_s)
         if counts is None:
@@ -247,6 +288,9 @@ def collect(
         flatness = float(np.abs(labels[:, 2]).max())
         if flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest sample so far: the tare
             session.rest_counts, session.rest_flatness_mm = np.asarray(counts, np.float64), flatness
+        if session.is_duplicate(counts):  # a held or repeated shape: one sample of it is enough
+            session.rejected["duplicate"] += 1
+            continue
         session.add(counts, labels, frame.time_s)
         if progress:
             progress(session)

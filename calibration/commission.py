@@ -23,6 +23,7 @@ from shapesense.calibration import report_html, report_plots
 from shapesense.calibration.coverage import ASKED, Coverage
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
+from shapesense.models.time_blocks import BLOCK_S
 
 PASS_THRESHOLD_MM = 5.0
 MIN_FAMILY_SAMPLES = 5  # of each family the technician is asked for (coverage.ASKED), in the collected samples
@@ -51,7 +52,7 @@ def adapt_session(
     """
     if len(dataset) < 20:
         raise ValueError(f"only {len(dataset)} samples collected; at least 20 are needed to adapt and verify")
-    config = AdaptConfig(method=method, data_ratio=1.0)
+    config = AdaptConfig(method=method, data_ratio=1.0, block_s=BLOCK_S)  # whole stretches held out
     return adapt_and_save(base, dataset, out, config, rest_counts, noise_counts, excluded_gauges)
 
 

@@ -27,6 +27,7 @@ from shapesense.host.clock_sync import ClockMapping, ClockSync, Pinger
 from shapesense.host.serial_link import PatchLink
 
 CLOCK_PERIOD_S = 0.5  # how often the daemon client asks for the clock mapping
+STALL_S = 2.0  # no strain frame for this long: the patch is gone (unplugged, reset, the daemon lost it)
 
 
 @dataclass
@@ -54,6 +55,16 @@ class _Samples:
         self.patch_id = ""
         self.check = None  # a GaugeCheck (calibration/gauge_check.py) fed every sample, when set
         self.ignored_mask = 0  # channels left out (excluded gauges): their status does not make a sample bad
+        self.last_arrival: float | None = None  # host monotonic time of the latest sample
+
+    def stalled(self, limit_s: float = STALL_S) -> str | None:
+        """Why the stream has stopped (no sample for limit_s), or None while it flows."""
+        if self.last_arrival is None:
+            return None
+        silent = time.monotonic() - self.last_arrival
+        if silent <= limit_s:
+            return None
+        return f"no strain frame from the patch for {silent:.1f} s (unplugged, reset or powered off?)"
 
     def add(self, connection: int, mcu_us: int, arrival: float, counts, sequence: int, masks: tuple) -> None:
         """One sample of `connection`; masks: its (fresh, timeout, saturated) channel masks. The sample is good
@@ -61,6 +72,7 @@ class _Samples:
         fresh, timeout, saturated = masks
         if self.check is not None:
             self.check.add(counts, timeout, saturated, arrival)
+        self.last_arrival = arrival
         used = 0x3F & ~self.ignored_mask
         ok = fresh & used == used and not (timeout | saturated) & used
         with self._lock:
@@ -132,6 +144,10 @@ class StrainRecorder:
     def log(self) -> StrainLog:
         """The samples so far, mapped to host time (ValueError before two ping round trips)."""
         return self.samples.log()
+
+    def fault(self) -> str | None:
+        """Why the strain stream has stopped, or None while it flows."""
+        return self.samples.stalled()
 
     def _run(self) -> None:
         self.link.run(self._stop.is_set, self._idle)
@@ -208,6 +224,16 @@ class DaemonStrainRecorder:
     def log(self) -> StrainLog:
         """The samples so far, mapped to host time."""
         return self.samples.log()
+
+    def fault(self) -> str | None:
+        """Why the strain stream has stopped (the daemon lost the patch, or the daemon is gone), or None."""
+        if self.error and not self._thread.is_alive():
+            return self.error
+        stalled = self.samples.stalled()
+        lost = [e for e in self.events if e.get("event") == "disconnected"]
+        if stalled and lost:
+            return f"{stalled}; the daemon reports the patch disconnected from {lost[-1].get('port', 'its port')}"
+        return stalled
 
     def _add(self, message: dict, arrival: float) -> None:
         flags = message["flags"]

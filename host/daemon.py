@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import json
 import logging
 import os
@@ -26,6 +27,7 @@ from shapesense.host import protocol_constants as pc
 from shapesense.host.clock_sync import Pinger, clock_reply
 from shapesense.host.frozen_channels import FrozenChannels
 from shapesense.host.gauge_health import GaugeHealth
+from shapesense.host.patch_identity import PatchIdRequests
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
 from shapesense.host.shape_message import ALL_OK, ALL_USED, ShapeContext, shape_line
@@ -75,6 +77,7 @@ CAPABILITIES = (
     "clock",
     "gauge-health",
     "degraded-inference",
+    "patch-id",
 )
 
 
@@ -114,6 +117,7 @@ class Daemon:
         self._health_json = ALL_OK
         self._tare_frames: list[np.ndarray] | None = None
         self._tare_waiters: list[Client] = []
+        self.patch_ids = PatchIdRequests()
         self._lock = threading.Lock()
         self._registry_lock = threading.Lock()  # the link thread selects on connect; the reload timer polls
         self.started = time.time()
@@ -212,8 +216,25 @@ class Daemon:
             log.error("%s", self.last_error)
 
     def _on_reply(self, message: p.Message, arrival_mono: float) -> None:
-        """Replies from the patch: PONGs feed the clock mapping."""
+        """Replies from the patch: PONGs feed the clock mapping; a SET_PATCH_ID answer renames the patch."""
         self.pinger.on_reply(message, arrival_mono)
+        answered = self.patch_ids.answered(message)
+        if answered is None:
+            return
+        clients, patch_id, problem = answered
+        if problem is None and self.link.hello is not None:
+            self.link.hello = dataclasses.replace(self.link.hello, patch_id=patch_id)
+            log.info("patch id set to %r", patch_id)
+            self.tare = self._load_tare(patch_id)
+            self._select_model(patch_id)
+        if self.loop is None:
+            return
+        if problem:
+            for client in clients:
+                self.loop.call_soon_threadsafe(client.offer, encode(error(problem)))
+            return
+        reply = {"class": "PATCH_ID", "status": "stored", "patch_id": patch_id, "registry": self._registry_path()}
+        self.loop.call_soon_threadsafe(self._announce, reply, clients)
 
     def _model_events(self, events) -> None:
         for event in events:
@@ -294,10 +315,10 @@ class Daemon:
         self._save_tare(patch_id, tare)
         reply = {"class": "TARE", "status": "done", "patch_id": patch_id, "tare_counts": np.round(tare, 1).tolist()}
         if self.loop is not None:
-            self.loop.call_soon_threadsafe(self._announce_tare, reply, waiters)
+            self.loop.call_soon_threadsafe(self._announce, reply, waiters)
 
-    def _announce_tare(self, reply: dict, waiters: list[Client]) -> None:
-        """Every watcher hears of a new or cleared tare; whoever asked hears even when not watching."""
+    def _announce(self, reply: dict, waiters: list[Client]) -> None:
+        """Every watcher hears of a new tare or patch id; whoever asked hears even when not watching."""
         self.server.publish_event(reply)
         for client in waiters:
             if not client.watching:
@@ -330,7 +351,7 @@ class Daemon:
     # ------------------------------------------------------------ commands (event-loop thread)
 
     def _command(self, client: Client, request: dict) -> dict | None:
-        """INFO, TARE, STATS, CLOCK (WATCH is the socket server's); None for an unknown class."""
+        """INFO, TARE, PATCH_ID, STATS, CLOCK (WATCH is the socket server's); None for an unknown class."""
         kind = request["class"]
         if kind == "INFO":
             return self._info()
@@ -353,7 +374,21 @@ class Daemon:
                     self._tare_frames = []
                 self._tare_waiters.append(client)
             return {"class": "TARE", "status": "started", "frames": TARE_FRAMES}
+        if kind == "PATCH_ID":
+            if not client.may_control:
+                return error("PATCH_ID changes the patch's EEPROM: it needs the same rights as TARE")
+            if not self.link.connected:
+                return error("no patch connected; cannot set its id")
+            try:
+                return self.patch_ids.send(client, request.get("set"), self.link.send)
+            except ValueError as exc:
+                return error(str(exc))
         return None
+
+    def _registry_path(self) -> str | None:
+        """The model registry this daemon serves, resolved (None without one)."""
+        folder = self.registry.registry_dir
+        return None if folder is None else str(folder.resolve())
 
     def _clear_tare(self) -> dict:
         """Forgets the stored tare of the connected patch: back to the model card's (or none)."""
@@ -398,6 +433,7 @@ class Daemon:
             },
             "tare_counts": None if tare is None else np.round(tare, 1).tolist(),
             "tare_source": source,
+            "registry": self._registry_path(),
             "health": list(self.health.states),
             "error": self.last_error,
         }

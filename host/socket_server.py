@@ -27,7 +27,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.4"
+API_VERSION = "1.5"
 MAX_LINE = 64 * 1024
 QUEUE_SHAPES = 16  # per client
 QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop being read

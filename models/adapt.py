@@ -27,6 +27,7 @@ from shapesense.models.evaluate import metrics_of
 from shapesense.models.network import ShapeNet
 from shapesense.models.normalise import Normalisation, split
 from shapesense.models.selection import select_and_fit
+from shapesense.models.time_blocks import block_errors, block_length, block_split, blocks_of
 from torch import nn
 
 
@@ -45,13 +46,18 @@ class AdaptConfig:
     samples: int | None = None  # or an exact number of samples
     seed: int = 0
     use_all: bool = False  # adapt on every given sample (no held-out split), e.g. commissioning data
+    block_s: float | None = None  # a session's samples: held out and cross-validated by time blocks (time_blocks.py)
 
 
 def choose_samples(data: Dataset, cfg: AdaptConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(adaptation indices, held-out test indices) of a new patch's dataset (8:1:1 split, seeded)."""
+    """(adaptation indices, held-out test indices) of a new patch's dataset (8:1:1 split, seeded; whole time
+    blocks with cfg.block_s)."""
     if cfg.use_all:
         return np.arange(len(data)), np.arange(0)
-    train_idx, _, test_idx = split(len(data), cfg.seed)
+    if cfg.block_s:
+        train_idx, test_idx = block_split(data.timestamps_s, cfg.seed, cfg.block_s)
+    else:
+        train_idx, _, test_idx = split(len(data), cfg.seed)
     count = cfg.samples if cfg.samples is not None else int(round(cfg.data_ratio * len(train_idx)))
     if not 1 <= count <= len(train_idx):
         raise ValueError(f"cannot adapt on {count} samples: the training split has {len(train_idx)}")
@@ -68,15 +74,19 @@ def finetune(model: ShapeNet, x: torch.Tensor, y: torch.Tensor, cfg: AdaptConfig
     return finetune_decoder(model, x, y, settings_of(cfg))
 
 
-def fit(base: ShapeNet, x: np.ndarray, y: np.ndarray, cfg: AdaptConfig) -> tuple[nn.Module, dict]:
-    """The adapted module for normalised x (B, 6), y (B, 20, 3) mm by cfg.method, and how it was chosen."""
+def fit(
+    base: ShapeNet, x: np.ndarray, y: np.ndarray, cfg: AdaptConfig, groups: np.ndarray | None = None
+) -> tuple[nn.Module, dict]:
+    """The adapted module for normalised x (B, 6), y (B, 20, 3) mm by cfg.method, and how it was chosen;
+    groups (B,): auto's cross-validation folds whole groups (a session's time blocks)."""
     torch.backends.mha.set_fastpath_enabled(False)
     if cfg.method == "auto":
         candidates = cfg.candidates or AUTO_CANDIDATES
         unknown = [n for n in candidates if n not in METHODS]
         if unknown or len(candidates) < 2:
             raise ValueError(f"auto needs two or more candidates from {', '.join(METHODS)}, got {','.join(candidates)}")
-        return select_and_fit(base, x, y, tuple(candidates), folds=cfg.folds, seed=cfg.seed, settings=settings_of(cfg))
+        settings = settings_of(cfg)
+        return select_and_fit(base, x, y, tuple(candidates), cfg.folds, cfg.seed, settings, groups)
     module = fit_methods([cfg.method], base, x, y, settings_of(cfg), cfg.seed)[cfg.method]
     return module, {"method": cfg.method, "winner": cfg.method, "why": "chosen with --method"}
 
@@ -151,9 +161,17 @@ def adapt_and_save(
     x = fill(x) if fill else x
     y = train.points_mm
     t1 = time.perf_counter()
-    model, selection = fit(base.model, x, y, cfg)
+    length = block_length(data.timestamps_s, cfg.block_s) if cfg.block_s else None
+    groups = blocks_of(train.timestamps_s, length) if length else None
+    model, selection = fit(base.model, x, y, cfg, groups)
     finetune_s = time.perf_counter() - t1
-    after = metrics_of(predict(model, base.norm, test_counts, fill), test.points_mm) if len(test) else None
+    after = None
+    if len(test):
+        predicted = predict(model, base.norm, test_counts, fill)  # (T, 20, 3) mm
+        after = metrics_of(predicted, test.points_mm)
+        if length:  # each held-out block one measurement: the figure's uncertainty
+            per_sample = np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)  # (T,)
+            after["by_block"] = block_errors(per_sample, test.timestamps_s, length)
     scratch = None
     if len(test):
         xt = base.norm.inputs(test_counts)

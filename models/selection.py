@@ -35,6 +35,7 @@ from shapesense.models.recalibration import (
     normal_equations,
     parameter_gradient,
 )
+from shapesense.models.time_blocks import block_folds
 from torch import nn
 
 BLEND_WEIGHTS = (0.2, 0.35, 0.5, 0.65, 0.8)
@@ -54,6 +55,12 @@ def fold_of(samples: int, folds: int, seed: int) -> np.ndarray:
     return fold
 
 
+def folds_for(samples: int, folds: int, groups: np.ndarray | None = None) -> int:
+    """How many folds cross-validation uses: at most half the samples, and at most the number of groups."""
+    folds = min(folds, samples // 2)
+    return folds if groups is None else min(folds, len(np.unique(groups)))
+
+
 def cross_validate(
     base: ShapeNet,
     x: np.ndarray,
@@ -62,6 +69,7 @@ def cross_validate(
     folds: int = 5,
     seed: int = 0,
     settings: FinetuneSettings | None = None,
+    groups: np.ndarray | None = None,
 ) -> tuple[dict, dict]:
     """Out-of-fold errors of every candidate and two-method blend ({name: {mean_mm, std_mm}}), and the
     all-sample fits cross-validation computed on the way (reused by the final fit).
@@ -69,13 +77,14 @@ def cross_validate(
     Two shortcuts keep it within a few seconds: the MLPs of all folds (and of all the samples) train side
     by side as one batched network, and each fold's recalibration is one Gauss–Newton step from the
     all-sample fit on the fold's own samples (the fold's fit is a small move from it; the step uses only
-    the fold's training samples, so no held-out sample informs its own prediction).
+    the fold's training samples, so no held-out sample informs its own prediction). groups (B,): samples of
+    one group (a session's time block, models/time_blocks.py) go to one fold together.
     """
     if len(x) < MIN_SAMPLES:
         raise ValueError(f"auto needs at least {MIN_SAMPLES} samples to cross-validate, got {len(x)}")
     x, y = np.asarray(x, np.float32), np.asarray(y, np.float32)
-    folds = min(folds, len(x) // 2)
-    fold = fold_of(len(x), folds, seed)
+    folds = folds_for(len(x), folds, groups)
+    fold = fold_of(len(x), folds, seed) if groups is None else block_folds(groups, folds, seed)
     shared: dict = {}
     fold_recal = [None] * folds
     if any(name.startswith("recal") for name in candidates):
@@ -197,10 +206,13 @@ def select_and_fit(
     folds: int = 5,
     seed: int = 0,
     settings: FinetuneSettings | None = None,
+    groups: np.ndarray | None = None,
 ) -> tuple[nn.Module, dict]:
-    """Cross-validates, then fits the winner on all samples: (module, selection record for the card)."""
+    """Cross-validates (folding by groups when given), then fits the winner on all samples: (module, selection
+    record for the card)."""
     t0 = time.perf_counter()
-    scores, shared = cross_validate(base, x, y, candidates, folds, seed, settings)
+    scores, shared = cross_validate(base, x, y, candidates, folds, seed, settings, groups)
+    folds = folds_for(len(x), folds, groups)
     cv_s = time.perf_counter() - t0
     ranked = sorted(scores, key=lambda n: scores[n]["mean_mm"])
     winner, reason = choose(candidates, shared.pop("errors"))
@@ -212,14 +224,14 @@ def select_and_fit(
     fit_s = time.perf_counter() - t1
     best_single = min(candidates, key=lambda n: scores[n]["mean_mm"])
     scratch = min((n for n in candidates if n in ("ridge", "mlp")), key=lambda n: scores[n]["mean_mm"], default=None)
-    why = f"{min(folds, len(x) // 2)}-fold: {reason}"
+    why = f"{folds}-fold{' by time blocks' if groups is not None else ''}: {reason}"
     if scratch:
         why += f"; best from scratch {scratch} {scores[scratch]['mean_mm']:.3f} mm"
     record = {
         "method": "auto",
         "winner": winner,
         "why": why,
-        "folds": min(folds, len(x) // 2),
+        "folds": folds,
         "candidates": {n: scores[n] for n in candidates},
         "blends_top": {n: scores[n] for n in [r for r in ranked if parse_blend(r)][:5]},
         "best_single": best_single,

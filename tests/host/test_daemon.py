@@ -280,3 +280,35 @@ def test_an_adapted_model_runs_with_its_cards_tare_until_the_patch_is_tared(tmp_
         client.until(lambda m: m["class"] == "TARE" and m["status"] == "done", timeout=5)
         client.send({"class": "INFO"})
         assert client.until(lambda m: m["class"] == "INFO")["tare_source"] == "stored"
+
+
+def test_a_patch_is_named_through_the_daemon_and_then_served_its_own_model(tmp_path, models, capsys):
+    from shapesense.main import main
+
+    registry = tmp_path / "registry"
+    shutil.copytree(models["other"], registry / "NEWP")  # the model commissioning installed for NEWP
+    with (
+        VirtualPatch(tmp_path / "tty") as patch,  # a new board: no id in its EEPROM
+        DaemonThread(config(tmp_path, models, tmp_path / "tty", registry)) as daemon,
+    ):
+        client = LineClient(tmp_path / "run" / "s.sock")
+        client.send({"class": "INFO", "id": 1})
+        info = client.until(lambda m: m["class"] == "INFO")
+        assert info["patch"]["patch_id"] == "" and info["model"]["fallback"] is True
+        assert info["registry"] == str(registry.resolve())
+        client.send({"class": "PATCH_ID", "set": "bad id!"})
+        assert "patch id must be" in client.until(lambda m: m["class"] == "ERROR")["message"]
+        assert patch.patch_id == ""  # nothing was sent for an id the host refuses
+        socket_path = str(tmp_path / "run" / "s.sock")
+        assert main(["patch-id", "--socket", socket_path]) == 0
+        assert "no id" in capsys.readouterr().out
+        assert main(["patch-id", "NEWP", "--socket", socket_path]) == 0
+        assert "NEWP stored" in capsys.readouterr().out
+        assert patch.patch_id == "NEWP"  # in the board's EEPROM
+        deadline = time.monotonic() + 10
+        while daemon.registry.model.model_id != load_model(models["other"]).model_id and time.monotonic() < deadline:
+            time.sleep(0.05)
+        client.send({"class": "WATCH", "enable": True})
+        shape = shapes(client, 1)[0]
+        assert shape["patch_id"] == "NEWP" and shape["model_id"] == load_model(models["other"]).model_id
+        assert main(["patch-id", "--socket", socket_path]) == 0 and capsys.readouterr().out.strip() == "NEWP"

@@ -43,7 +43,7 @@ def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
         client = LineClient(tmp_path / "run" / "s.sock")
         version = client.receive()
-        assert version["api"] == "1.4" and {
+        assert version["api"] == "1.5" and {
             "id",
             "tare-clear",
             "control-rights",
