@@ -27,11 +27,11 @@ from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.coverage import classify
-from shapesense.calibration.strain_recorder import StrainLog
+from shapesense.calibration.strain_recorder import StrainLog, StreamLostError
 from shapesense.host.gauge_health import fourth_difference_noise
 from shapesense.models.dataset import Dataset
 
-DISTINCT_COUNTS = 3.0e5  # this near (6-gauge distance) a taken sample is a duplicate: ~0.06 mm of shape on the twin
+DISTINCT_COUNTS = 1.5e5  # this near (6-gauge distance) a taken sample is a duplicate: ~0.03 mm of shape on the twin
 MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
 MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
@@ -201,10 +201,6 @@ class Session:
             self.patch_id,
             metadata={"source": "stereo", "rejected": self.rejected},
         )
-
-
-class StreamLostError(OSError):
-    """The strain stream stopped mid-collection (an unplug): the samples so far are saved."""
 
 
 def _raise_on_fault(fault: Callable[[], str | None] | None, session: Session) -> None:

@@ -40,15 +40,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--samples",
         type=int,
         default=500,
-        help="samples to collect at least; collection goes on until every family and level is covered",
+        help="distinct samples to collect at least (flat and near-duplicate frames do not count); collection goes on"
+        " until every family and level is covered, and `all` adapts only with this many",
     )
     parser.add_argument(
         "--max-samples", type=int, help="stop here even with cells still wanted (default: twice --samples)"
     )
     parser.add_argument("--base", type=Path, help="base model directory (adapt; default: the shipped one)")
-    parser.add_argument("--registry", type=Path, help="the daemon's model registry (install)")
     parser.add_argument(
-        "--force", action="store_true", help="skip the rig and gauge checks; install even a FAIL verdict"
+        "--registry", type=Path, help="the model registry to install into (default: the one the running daemon serves)"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="skip the rig and gauge checks; install even a FAIL verdict, or into a registry the daemon does not serve",
     )
     parser.add_argument(
         "--exclude-gauge",
@@ -95,61 +100,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-class _Guide:
-    """Collection progress (tqdm): a bar toward the target, rejections by reason, families and levels missing;
-    and when collection may stop: at the target once every coverage cell is filled, else at `limit`.
-
-    Off a terminal the bar is quiet and a plain line is printed every 50 samples instead (logs stay readable)."""
-
-    def __init__(self, target: int, limit: int | None = None):
-        from shapesense.calibration.coverage import Coverage
-        from tqdm import tqdm
-
-        self.target, self.coverage, self.seen = target, Coverage(target), 0
-        self.limit = max(limit or 2 * target, target)
-        self.past_target = False
-        self.bar = tqdm(total=target, desc="collecting", unit="sample", file=sys.stderr, disable=None, leave=True)
-
-    def enough(self, session) -> bool:
-        """Whether collection may stop: the target reached with every cell covered, or the limit reached."""
-        self(session)
-        if self.seen < self.target:
-            return False
-        if not self.coverage.missing() or self.seen >= self.limit:
-            return True
-        if not self.past_target:
-            self.past_target = True
-            self.bar.write(
-                f"{self.seen} samples, the target, but {self.coverage.guidance()}: collecting on up to"
-                f" {self.limit} (Ctrl-C stops here and goes on with what was collected)",
-                file=sys.stderr,
-            )
-            self.bar.total = self.limit
-            self.bar.refresh()
-        return False
-
-    def __call__(self, session) -> None:
-        """Takes the session's new samples into the coverage and the bar."""
-        for points in session.points[self.seen :]:
-            self.coverage.add(points)
-        new, self.seen = len(session.points) - self.seen, len(session.points)
-        if new <= 0:
-            return
-        self.bar.update(min(new, max(0, self.bar.total - self.bar.n)))
-        self.bar.set_postfix_str(f"{self.status(session)}"[:120], refresh=False)
-        if self.bar.disable and self.seen % 50 < new:
-            print(f"{self.seen}/{self.target} samples; {self.status(session)}", file=sys.stderr)
-
-    def status(self, session) -> str:
-        """Rejections by reason and what the coverage still wants."""
-        rejected = ", ".join(f"{k} {v}" for k, v in session.rejected.items() if v) or "none"
-        return f"rejected: {rejected}; {self.coverage.guidance()}"
-
-    def close(self) -> None:
-        """Ends the bar."""
-        self.bar.close()
-
-
 def _open(folder: Path, collecting: bool = True):
     """Opens (resumes) a session, saying what was wrong with its files (and, to collect, what it resumes)."""
     from shapesense.calibration.collect import Session
@@ -179,30 +129,80 @@ def _frames(args: argparse.Namespace, session):
     return cams.live_camera(args.camera)
 
 
-def _recorder(args: argparse.Namespace):
-    """The strain stream: through the running daemon (apps keep their shapes), or the port itself."""
-    from shapesense.calibration.strain_recorder import DaemonStrainRecorder, StrainRecorder
-    from shapesense.host.run_cli import default_socket
+def _collect_step(args: argparse.Namespace):
+    """Checks the rig, the patch's identity and the gauges, then collects until the guide says enough."""
+    from shapesense.calibration import commission_steps as common
+    from shapesense.calibration import gauge_check, rig_check
+    from shapesense.calibration import ground_truth as gt
+    from shapesense.calibration.collect import collect
+    from shapesense.calibration.collect_guide import Guide
+    from shapesense.calibration.gauge_check import GaugeCheck
 
-    if args.port:
-        try:
-            return StrainRecorder(args.port).start()
-        except TimeoutError as exc:
-            raise TimeoutError(
-                f"{exc}; if `shapesense run` holds the port, leave out --port: commissioning then goes through the"
-                " daemon, and apps keep their shapes"
-            ) from exc
-    path = args.socket or default_socket()
-    print(f"recording through the daemon at {path}", file=sys.stderr)
-    return DaemonStrainRecorder(path).start()
+    sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
+    if not (args.rig and sum(sources) == 1):
+        raise ValueError("collect needs --rig and one of --camera, --cameras, --video, --folder")
+    if args.every < 1:
+        raise ValueError(f"--every must be 1 or more, got {args.every}")
+    rig_doc = json.loads(args.rig.read_text())
+    if not args.force:
+        rig_check.check_rig_file(rig_doc)
+    rig = gt.RigGeometry.from_json(rig_doc)
+    session = _open(args.session)
+    check = GaugeCheck(tuple(args.exclude_gauge))
+    if session.saved and session.excluded_gauges != list(check.excluded):
+        print(
+            f"warning: the session's earlier samples left out gauges {session.excluded_gauges}, now"
+            f" {list(check.excluded)}: its samples will be adapted with the new choice",
+            file=sys.stderr,
+        )
+    session.excluded_gauges = list(check.excluded)
+    recorder = common.open_recorder(args)
+    try:
+        common.check_identity(recorder.samples.patch_id, session, args)
+    except ValueError:
+        recorder.stop()
+        raise
+    recorder.samples.check = None if args.force else check
+    recorder.samples.ignored_mask = sum(1 << c for c in check.excluded)
+    guide = Guide(args.samples, args.max_samples)
+
+    def enough(s) -> bool:  # a gauge that fails while collecting stops it (gauge_check.py)
+        failed_s = check.first_failure_s()
+        if failed_s is not None:
+            dropped = s.discard_since(failed_s - gauge_check.DISCARD_S)
+            guide.say(f"{dropped} unsaved samples of the last seconds dropped")
+            check.raise_if_failing()
+        return guide.enough(s)
+
+    try:
+        guide.say(
+            "hold the patch flat for the first frames (the rest frame, the rig and gauge checks), then bend it"
+            " through every family and level"
+        )
+        if not args.force:
+            time.sleep(gauge_check.CHECK_S)  # the gauge check's flat hold
+            check.raise_if_failing()
+            guide.say(check.summary())
+        frames = _frames(args, session)
+        collect(
+            frames, recorder.log, rig, session, args.samples, args.every, guide, not args.force, enough, recorder.fault
+        )
+    except KeyboardInterrupt:
+        if session.distinct < args.samples:
+            raise
+        guide.say(f"stopped by the technician at {session.distinct} distinct samples")
+    finally:
+        recorder.stop()
+        session.flush()
+        guide(session)
+        guide.close()
+    print(f"{session.distinct} distinct samples in {args.session}; {guide.status(session, 10)}", file=sys.stderr)
+    return session
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen steps."""
-    from shapesense.calibration import gauge_check, rig_check
-    from shapesense.calibration import ground_truth as gt
-    from shapesense.calibration.collect import collect
-    from shapesense.calibration.gauge_check import GaugeCheck
+    from shapesense.calibration import commission_steps as common
     from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models.dataset import Dataset
 
@@ -216,68 +216,15 @@ def run(args: argparse.Namespace) -> int:
     session_dir, model_dir, report_dir = args.session, args.session / "model", args.session / "report"
     try:
         if "collect" in steps:
-            sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
-            if not (args.rig and sum(sources) == 1):
-                raise ValueError("collect needs --rig and one of --camera, --cameras, --video, --folder")
-            if args.every < 1:
-                raise ValueError(f"--every must be 1 or more, got {args.every}")
-            rig_doc = json.loads(args.rig.read_text())
-            if not args.force:
-                rig_check.check_rig_file(rig_doc)
-            rig = gt.RigGeometry.from_json(rig_doc)
-            session = _open(session_dir)
-            check = GaugeCheck(tuple(args.exclude_gauge))
-            if session.saved and session.excluded_gauges != list(check.excluded):
+            session = _collect_step(args)
+            if session.distinct < args.samples and args.step == "all":
                 print(
-                    f"warning: the session's earlier samples left out gauges {session.excluded_gauges}, now"
-                    f" {list(check.excluded)}: its samples will be adapted with the new choice",
+                    f"{session.distinct} distinct samples of the {args.samples} asked for: not adapting. Collect more"
+                    " (the same command resumes), or adapt on these with `shapesense commission adapt` (then"
+                    " verify and install)",
                     file=sys.stderr,
                 )
-            session.excluded_gauges = list(check.excluded)
-            recorder = _recorder(args)
-            recorder.samples.check = None if args.force else check
-            recorder.samples.ignored_mask = sum(1 << c for c in check.excluded)
-            guide = _Guide(args.samples, args.max_samples)
-
-            def enough(s) -> bool:  # a gauge that fails while collecting stops it (gauge_check.py)
-                failed_s = check.first_failure_s()
-                if failed_s is not None:
-                    dropped = s.discard_since(failed_s - gauge_check.DISCARD_S)
-                    print(f"\n{dropped} unsaved samples of the last seconds dropped", file=sys.stderr)
-                    check.raise_if_failing()
-                return guide.enough(s)
-
-            try:
-                print(
-                    "hold the patch flat for the first frames (the rest frame, the rig and gauge checks), then"
-                    " bend it through every family and level",
-                    file=sys.stderr,
-                )
-                if not args.force:
-                    time.sleep(gauge_check.CHECK_S)  # the gauge check's flat hold
-                    check.raise_if_failing()
-                    print(check.summary(), file=sys.stderr)
-                collect(
-                    _frames(args, session),
-                    recorder.log,
-                    rig,
-                    session,
-                    args.samples,
-                    every=args.every,
-                    progress=guide,
-                    check_rig=not args.force,
-                    enough=enough,
-                )
-            except KeyboardInterrupt:
-                if len(session.counts) < args.samples:
-                    raise
-                print(f"\nstopped by the technician at {len(session.counts)} samples", file=sys.stderr)
-            finally:
-                recorder.stop()
-                session.flush()
-            guide(session)
-            guide.close()
-            print(f"{len(session.counts)} samples in {session_dir}; {guide.status(session)}", file=sys.stderr)
+                return 3
         if "adapt" in steps:
             session = _open(session_dir, collecting=False)
             data = session.dataset()
@@ -312,10 +259,10 @@ def run(args: argparse.Namespace) -> int:
                 f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
                 f" report: {report_dir / 'report.html'}"
             )
-            if not verdict_ok(report, args.step):
+            if not common.verdict_ok(report, args.step):
                 return 1
         if "install" in steps:
-            install_step(args, model_dir, report_dir)
+            common.install_step(args, model_dir, report_dir)
     except (ValueError, OSError, TimeoutError) as exc:
         print(f"\nerror: {exc}", file=sys.stderr)
         return 2
@@ -323,21 +270,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"\ninterrupted: what was collected is saved in {session_dir}; run again to resume", file=sys.stderr)
         return 130
     return 0
-
-
-def verdict_ok(report: dict, step: str) -> bool:
-    """Prints the verdict's reasons; False when a verify step on its own ends in FAIL (exit status 1)."""
-    for reason in report["verdict_reasons"]:
-        print(f"  {reason}")
-    return report["verdict"] == "PASS" or step != "verify"
-
-
-def install_step(args: argparse.Namespace, model_dir: Path, report_dir: Path) -> None:
-    """Installs the verified model into --registry (refused for a FAIL unless --force)."""
-    from shapesense.calibration import commission
-
-    if not args.registry:
-        raise ValueError("install needs --registry")
-    report = json.loads((report_dir / "report.json").read_text())
-    path = commission.install(model_dir, args.registry, report["patch_id"] or "", report, args.force)
-    print(f"installed {path}; a running daemon switches to it")

@@ -146,7 +146,7 @@ class Coverage:
         for family, level, _ in sorted(missing, key=lambda m: -m[2]):
             by_family.setdefault(family, []).append(level)
         parts = [f"{f.replace('_', ' ')} L{','.join(map(str, sorted(lv)))}" for f, lv in by_family.items()]
-        more = f" (+{len(parts) - limit} more)" if len(parts) > limit else ""
+        more = f" (and {len(parts) - limit} more families)" if len(parts) > limit else ""
         return "still wanted: " + "; ".join(parts[:limit]) + more
 
     def table(self) -> dict[str, list[int]]:

@@ -17,6 +17,7 @@ import numpy as np
 from shapesense.calibration.jig import Jig
 from shapesense.calibration.jig_fit import CANDIDATES, JigFit, reference_inputs
 from shapesense.calibration.jig_session import JigSession, PressDetector, check_press, saturated_channels
+from shapesense.calibration.strain_recorder import StreamLostError
 from shapesense.host.inference import tared_counts
 
 CONSISTENT_FACTOR = 4.0
@@ -50,6 +51,12 @@ def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print
         while press is None:
             if time.monotonic() - waited > PRESS_TIMEOUT_S:
                 raise TimeoutError(f"no steady press on former {former.id} within {PRESS_TIMEOUT_S:g} s")
+            problem = recorder.fault()
+            if problem:
+                raise StreamLostError(
+                    f"{problem}: the session stopped; its {len(session.former_ids)} accepted presses are saved in"
+                    f" {session.folder}. Plug the patch in again and run the same command: it resumes"
+                )
             time.sleep(0.05)
             log = recorder.log()
             while seen < len(log.times_s) and press is None:  # up to the press: later readings are the next one's

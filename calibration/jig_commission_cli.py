@@ -8,8 +8,9 @@ import sys
 
 def run_jig(args: argparse.Namespace) -> int:
     """The jig flow's steps (calibration/jig_commission.py): collect (guided presses), adapt, verify, install."""
+    from shapesense.calibration import commission_steps as common
     from shapesense.calibration import jig_commission
-    from shapesense.calibration.commission_cli import STEPS, _recorder, install_step, verdict_ok
+    from shapesense.calibration.commission_cli import STEPS
     from shapesense.calibration.jig import Jig
     from shapesense.calibration.jig_session import JigSession
     from shapesense.host.registry import SHIPPED_BASE_MODEL
@@ -33,8 +34,10 @@ def run_jig(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             if plan:
-                recorder = _recorder(args)
+                recorder = common.open_recorder(args)
                 try:
+                    if not args.record_reference:  # the reference patch's model is the base: no install
+                        common.check_identity(recorder.samples.patch_id, session, args)
                     say, check = jig_commission.say_to_stderr, not args.record_reference
                     jig_commission.guide(session, jig, recorder, bundle.load(base_dir), presses, say, check)
                 finally:
@@ -59,10 +62,10 @@ def run_jig(args: argparse.Namespace) -> int:
                 f" {report['threshold_mm']} mm; from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm);"
                 f" report: {report_dir / 'report.html'}"
             )
-            if not verdict_ok(report, args.step):
+            if not common.verdict_ok(report, args.step):
                 return 1
         if "install" in steps:
-            install_step(args, model_dir, report_dir)
+            common.install_step(args, model_dir, report_dir)
     except (ValueError, OSError, TimeoutError, KeyError) as exc:
         print(f"\nerror: {exc}", file=sys.stderr)
         return 2

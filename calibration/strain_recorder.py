@@ -30,6 +30,10 @@ CLOCK_PERIOD_S = 0.5  # how often the daemon client asks for the clock mapping
 STALL_S = 2.0  # no strain frame for this long: the patch is gone (unplugged, reset, the daemon lost it)
 
 
+class StreamLostError(OSError):
+    """The strain stream stopped mid-collection (an unplug): what was collected so far is saved."""
+
+
 @dataclass
 class StrainLog:
     """A recorded stream: host times (N,) s (monotonic clock), counts (N, 6), sequence numbers, status masks."""

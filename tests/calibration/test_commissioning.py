@@ -242,25 +242,29 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
         DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)),
     ):
         app = _Watcher(sock)
-        args = ["commission", "--socket", str(sock), "--video", str(recording["video"])]
+        args = ["--socket", str(sock), "--video", str(recording["video"])]
         args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
-        code = main([*args, "--base", str(base), "--registry", str(registry), "--min-family-samples", "0"])
+        args += ["--base", str(base), "--min-family-samples", "0"]
+        code = main(["commission", *args])  # the daemon's own registry: no --registry
+        collected = capsys.readouterr().err
+        assert code == 3 and "not adapting" in collected, collected  # 3 s of motion: far from 500 distinct samples
+        assert not (session / "model").exists()  # never adapted below --samples unless asked
+        for step in ("adapt", "verify", "install"):  # asked: adapt on what there is
+            assert main(["commission", step, *args]) == 0, capsys.readouterr()
         deadline = time.monotonic() + 5
         while not any(m["event"] == "loaded" for m in app.models) and time.monotonic() < deadline:
             time.sleep(0.05)
         app.close()
-    err = capsys.readouterr().err
-    assert code == 0, err
+    err = collected + capsys.readouterr().err
     assert "through the daemon" in err
     seqs = [m["seq"] for m in app.shapes]
     assert len(seqs) > 80 * SECONDS  # and no gap while commissioning ran:
     assert all((b - a) % 65536 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
     report = json.loads((session / "report" / "report.json").read_text())
     assert [m["model_id"] for m in app.models if m["event"] == "loaded"] == [report["model_id"]]  # live switch
-    assert code == 0, err
     assert "rejected:" in err and ("still wanted" in err or "every family" in err)  # the live guidance
     report = json.loads((session / "report" / "report.json").read_text())
-    assert report["verdict"] == "PASS" and report["samples_adapted"] + report["samples_held_out"] >= 16
+    assert report["verdict"] == "PASS" and report["samples_adapted"] + report["samples_held_out"] >= 10
     assert set(report["coverage"]) >= {"bend_long", "twist", "corner", "flat"}
     assert len(report["point_error_mm"]["after"]) == 20 and 1 <= len(set(report["typical_samples"])) <= 3
     for plot in ("errors.png", "shapes.png", "point_errors.png", "gauges.png", "report.html"):
@@ -270,6 +274,67 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
     assert np.abs(np.array(card["tare_counts"]) - builtin_array("c").offset_counts).max() < 50_000
     assert len(card["noise_counts"]) == 6 and all(n > 0 for n in card["noise_counts"])  # for the gauge health
     assert all(g["noise_counts"] == round(n, 1) for g, n in zip(report["gauges"], card["noise_counts"], strict=True))
+
+
+def test_a_patch_without_id_or_a_registry_the_daemon_does_not_serve_is_refused_before_any_sample(
+    recording, tmp_path, capsys
+):
+    from shapesense.main import main
+
+    base = train_tiny_model(tmp_path / "base")
+    (tmp_path / "rig.json").write_text(json.dumps(recording["truth"]["rig"]))
+    sock, session = tmp_path / "s.sock", tmp_path / "session"
+    with (
+        VirtualPatch(tmp_path / "tty", patch_id="") as patch,  # a new board: no id yet
+        DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, tmp_path / "registry", tmp_path)),
+    ):
+        args = ["commission", "--socket", str(sock), "--video", str(recording["video"]), "--session", str(session)]
+        args += ["--video-start", str(patch._t0), "--rig", str(tmp_path / "rig.json"), "--base", str(base)]
+        assert main(args) == 2
+        assert "the patch has no id: name it first (`shapesense patch-id NAME`" in capsys.readouterr().err
+        assert main(["patch-id", "NEWC", "--socket", str(sock)]) == 0
+        assert main([*args, "--registry", str(tmp_path / "elsewhere")]) == 2
+        err = capsys.readouterr().err
+        assert f"serves {(tmp_path / 'registry').resolve()}, not {tmp_path / 'elsewhere'}" in err
+    assert not list(session.glob("chunk-*"))
+
+
+def test_an_unplug_mid_collection_stops_it_keeps_every_sample_and_the_same_collection_resumes(recording, tmp_path):
+    from shapesense.calibration.strain_recorder import DaemonStrainRecorder, StreamLostError
+
+    rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
+    base, sock = train_tiny_model(tmp_path / "base"), tmp_path / "s.sock"
+    with (
+        VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S) as patch,
+        DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, None, tmp_path)),
+    ):
+        recorder = DaemonStrainRecorder(sock).start()
+
+        def unplugged_at(frames, k_unplug):  # the technician's cable comes out after this many camera frames
+            for k, frame in enumerate(frames):
+                if k == k_unplug:
+                    patch.unplug()
+                yield frame
+
+        session = Session.open(tmp_path / "s")
+        frames = unplugged_at(side_by_side_video(recording["video"], patch._t0), 40)
+        started = time.monotonic()
+        with pytest.raises(StreamLostError, match="no strain frame from the patch for 2.") as raised:
+            collect(frames, recorder.log, rig, session, target=10_000, fault=recorder.fault)
+        assert time.monotonic() - started < 60  # a hang guard: it stops, whatever the machine's speed
+        assert "run the same command: it resumes" in str(raised.value)
+        taken = len(session.counts)
+        assert taken > 0 and len(Session.open(tmp_path / "s").counts) == taken  # every sample on disk
+        recorder.stop()
+        patch.plug()  # back in: the same collection resumes after its last sample, on frames from now on
+        recorder = DaemonStrainRecorder(sock).start()  # as the same command, run again, records afresh
+        resumed = Session.open(tmp_path / "s")
+        after = side_by_side_video(recording["video"], time.monotonic(), after_s=resumed.times[-1])
+        collect(after, recorder.log, rig, resumed, target=10_000, fault=recorder.fault)
+        recorder.stop()
+    final = Session.open(tmp_path / "s")
+    assert len(final.counts) > taken and final.times[:taken] == resumed.times[:taken]
+    assert all(b > a for a, b in zip(final.times, final.times[1:], strict=False))  # nothing lost or repeated
 
 
 def test_a_rig_in_the_wrong_units_stops_collection_before_any_sample(recording, tmp_path, capsys):
@@ -332,7 +397,8 @@ def test_a_patch_that_unplugs_mid_collection_loses_no_sample(recording, tmp_path
             log = recorder.stop()
     times = np.array(session.times) - patch._t0
     assert session.rejected["gap"] >= 4  # the frames while the patch was away (0.6 s: about 9 used frames)
-    assert (times < 0.8).sum() >= 5 and (times > 1.4).sum() >= 5  # samples before the unplug and after it
+    # samples before the unplug (the flat rest hold gives one: its frames are duplicates) and after it
+    assert (times < 0.8).sum() >= 1 and (times > 1.4).sum() >= 5
     assert len(Session.open(tmp_path / "s").counts) == len(session.counts)  # all saved
     assert log.patch_id == "NEWC"
 
@@ -357,7 +423,7 @@ def test_a_failing_gauge_stops_collection_before_any_sample_unless_it_is_left_ou
     code, err = collect_with(tmp_path / "s1")
     assert code == 2 and "gauge 3 is open" in err and "--exclude-gauge 3" in err, err
     assert not list((tmp_path / "s1").glob("chunk-*"))  # refused before any sample
-    code, err = collect_with(tmp_path / "s2", "--exclude-gauge", "3", "--samples", "20")
+    code, err = collect_with(tmp_path / "s2", "--exclude-gauge", "3", "--samples", "20", "--every", "1")
     assert code == 0 and "left out: 3" in err, err
     assert json.loads((tmp_path / "s2" / "session.json").read_text())["excluded_gauges"] == [3]
     assert len(Session.open(tmp_path / "s2").counts) >= 20  # the open channel does not make samples bad
