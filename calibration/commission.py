@@ -4,7 +4,8 @@ Verdict, on the held-out part of the collected samples (never used by the adapta
 PASS when the adapted model's mean point error is at most the technician's `max_error_mm` (default
 PASS_THRESHOLD_MM, the paper's "under 5 mm" criterion) *and* it is better than the best from-scratch fit
 of the same samples (a quadratic ridge, a small MLP) *and* (with the collected samples) at least
-MIN_FAMILY_SAMPLES of every family the technician is asked for *and* every gauge followed the patch (its
+MIN_CELL_SAMPLES distinct samples in every family × level cell the technician is asked for (a PASS covers
+the whole range, not the mild shapes a session happened to hold) *and* every gauge followed the patch (its
 readings span at least DEAD_GAUGE_FRACTION of the median gauge's). Not beating a from-scratch fit means something went
 wrong (the wrong base, a patch far from it, bad labels): the report says which rule failed. A FAIL is not
 installed unless forced.
@@ -26,7 +27,7 @@ from shapesense.models.dataset import Dataset
 from shapesense.models.time_blocks import BLOCK_S
 
 PASS_THRESHOLD_MM = 5.0
-MIN_FAMILY_SAMPLES = 5  # of each family the technician is asked for (coverage.ASKED), in the collected samples
+MIN_CELL_SAMPLES = 3  # distinct samples in each family × level cell asked for (coverage.ASKED, levels 1..5)
 # A gauge whose readings span less than this fraction of the median gauge's over a session did not follow
 # the patch. On the twin the six gauges' spans differ by up to ~50x in a short, one-family recording (a
 # corner lift barely reaches the far gauges); a stuck or open channel spans its noise, a few hundred counts
@@ -60,14 +61,15 @@ def judge(
     after_mm: float,
     scratch_mm: dict[str, float] | None,
     max_error_mm: float,
-    family_counts: dict[str, int] | None = None,
-    min_family_samples: int = MIN_FAMILY_SAMPLES,
+    cell_counts: dict[str, list[int]] | None = None,
+    min_cell_samples: int = MIN_CELL_SAMPLES,
     installed: str | None = None,
     gauge_ranges: list[float] | None = None,
     excluded: tuple[int, ...] = (),
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
-    from-scratch fit's held-out error and, when family_counts are given, min_family_samples of each family.
+    from-scratch fit's held-out error and, when cell_counts ({family: samples at levels 1..5}) are given,
+    min_cell_samples in each cell of the families asked for.
 
     installed: the installed method's name; a from-scratch fit that *is* the installed model (auto picked
     it by cross-validation) is not compared with itself. gauge_ranges: each gauge's 1–99 % range of readings
@@ -81,12 +83,18 @@ def judge(
             f"held-out error {after_mm:.3f} mm is above the limit of {max_error_mm:g} mm: re-run the rig check"
             " (`shapesense calibrate stereo`, then collect again), check the gauges, or try another base model"
         )
-    thin = {f: n for f, n in (family_counts or {}).items() if n < min_family_samples}
+    thin = {
+        f: [lv for lv, n in enumerate(counts, start=1) if n < min_cell_samples]
+        for f, counts in (cell_counts or {}).items()
+        if f in ASKED
+    }
+    thin = {f: levels for f, levels in thin.items() if levels}
     if thin:
-        listed = ", ".join(f"{f.replace('_', ' ')} ({n})" for f, n in thin.items())
+        listed = "; ".join(f"{f.replace('_', ' ')} L{','.join(map(str, levels))}" for f, levels in thin.items())
         reasons.append(
-            f"too few samples of {listed}; at least {min_family_samples} of each family are needed: collect more"
-            " of them (`shapesense commission collect` with the same --session resumes), then adapt and verify"
+            f"too few samples of {listed}; at least {min_cell_samples} of each family at each level are needed, or"
+            " the model is verified only for the milder shapes collected: collect more of them (`shapesense"
+            " commission collect` with the same --session resumes), then adapt and verify"
         )
     if gauge_ranges:
         median = float(np.median([r for g, r in enumerate(gauge_ranges) if g not in excluded] or gauge_ranges))
@@ -114,13 +122,16 @@ def verify(
     dataset: Dataset | None = None,
     base: Path | None = None,
     max_error_mm: float = PASS_THRESHOLD_MM,
-    min_family_samples: int = MIN_FAMILY_SAMPLES,
+    min_cell_samples: int = MIN_CELL_SAMPLES,
+    served: Path | None = None,
 ) -> dict:
     """Writes report.json, report.html and the plots for the adapted model; returns the report with its verdict.
 
     With the collected dataset and the base model, the report also has the typical-shape and per-point
     plots of the held-out samples (the same split the adaptation held out) and the coverage of families
-    and levels; without them, the figures come from the adapted model's card alone.
+    and levels; without them, the figures come from the adapted model's card alone. served: the model the
+    daemon serves this patch now (an earlier commissioning's, in the registry), when there is one: "before"
+    is that model, else the base with its own card's tare (what a new patch gets).
     """
     card = json.loads((model_dir / "card.json").read_text())
     adaptation = card["metrics"]["adaptation"]
@@ -129,15 +140,15 @@ def verify(
     report_dir.mkdir(parents=True, exist_ok=True)
     held_out = {}
     if dataset is not None and base is not None:
-        held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir)
-    families = {f: sum(held_out["coverage"][f]) for f in ASKED} if held_out else None
+        held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir, served)
+    cells = {f: held_out["coverage"][f] for f in ASKED} if held_out else None
     spans = [g["range_counts"] for g in held_out["gauges"]] if held_out else None
     verdict, reasons = judge(
         after["mean_distance_mm"],
         scratch,
         max_error_mm,
-        families,
-        min_family_samples,
+        cells,
+        min_cell_samples,
         adaptation.get("installed"),
         spans,
         tuple(card.get("excluded_gauges") or ()),
@@ -161,7 +172,7 @@ def verify(
         "after": after,
         "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
-        "min_family_samples": min_family_samples,
+        "min_cell_samples": min_cell_samples,
     }
     report_plots.error_bars(report, report_dir / "errors.png")
     report.update(held_out)
@@ -172,20 +183,22 @@ def verify(
     return report
 
 
-def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict, report_dir: Path) -> dict:
-    """Typical shapes and per-point errors on the held-out samples, and the collection's coverage."""
+def _held_out_plots(
+    model_dir: Path, base: Path, dataset: Dataset, config: dict, report_dir: Path, served_dir: Path | None
+) -> dict:
+    """Typical shapes and per-point errors on the held-out samples (before: what the daemon served), and the
+    collection's coverage."""
     from shapesense.models.evaluate import OnnxModel, metrics_of
 
     _, test_idx = choose_samples(dataset, AdaptConfig(**config))
     test = dataset.subset(test_idx)
     adapted = OnnxModel(model_dir)  # the daemon's runtime, with the card's tare
-    base_model = OnnxModel(base)
-    before = base_model.predict(test.strain_counts, adapted.model.card_tare)  # (B, 20, 3) mm
-    served = base_model.predict(test.strain_counts)  # with the base's own tare: what the daemon served
+    earlier = served_dir is not None and (served_dir / "model.onnx").exists()
+    served_model = OnnxModel(served_dir if earlier else base)  # with its own card's tare, as the daemon runs it
+    before = served_model.predict(test.strain_counts)  # (B, 20, 3) mm: what the daemon served
     after = adapted.predict(test.strain_counts)
-    typical = report_plots.typical_shapes(test.points_mm, before, after, report_dir / "shapes.png")
-    for t in typical:
-        t["index"] = int(test_idx[t["index"]])  # the sample's index in the collected dataset
+    shapes_png = report_dir / "shapes.png"
+    typical = report_plots.typical_shapes(test.points_mm, before, after, shapes_png, numbers=test_idx)
     per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
     gauges = report_plots.gauge_ranges(dataset.strain_counts, adapted.model.card_tare, report_dir / "gauges.png")
     noise = adapted.model.card.get("noise_counts")
@@ -201,7 +214,8 @@ def _held_out_plots(model_dir: Path, base: Path, dataset: Dataset, config: dict,
         "point_error_mm": per_point,
         "coverage": coverage.table(),
         "coverage_missing": coverage.guidance(limit=10),
-        "before_served": metrics_of(served, test.points_mm),
+        "before_served": metrics_of(before, test.points_mm),
+        "before_model": served_model.model.model_id,
     }
 
 

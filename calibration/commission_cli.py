@@ -68,10 +68,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--max-error-mm", type=float, default=5.0, help="PASS limit on the held-out mean error (the paper's 5 mm)"
     )
     parser.add_argument(
-        "--min-family-samples",
+        "--min-cell-samples",
         type=int,
-        default=5,
-        help="PASS needs this many collected samples of each family asked for (0: no coverage rule)",
+        default=3,
+        help="PASS needs this many distinct samples of each family at each level 1..5 (0: no coverage rule)",
     )
     parser.add_argument(
         "--jig",
@@ -241,17 +241,22 @@ def run(args: argparse.Namespace) -> int:
                 session.noise_counts,
                 excluded,
             )
+            after = report["after"]
+            blocks = after.get("by_block") or {}
+            spread = f" ± {blocks['standard_error_mm']:.2f}" if blocks.get("blocks", 0) > 1 else ""
             print(
-                f"adapted on {report['samples']} samples with {report['installed']}"
-                f" ({report['selection']['why']}): held-out error {report['before']['mean_distance_mm']:.2f}"
-                f" -> {report['after']['mean_distance_mm']:.2f} mm"
+                f"adapted on {report['samples']} samples with {report['installed']} ({report['selection']['why']}):"
+                f" held-out error {report['before']['mean_distance_mm']:.2f} -> {after['mean_distance_mm']:.2f}"
+                f"{spread} mm on {report['held_out']} samples in {blocks.get('blocks', '?')} whole stretches of"
+                f" {blocks.get('block_s', 0):.1f} s that the adaptation never saw"
             )
         if "verify" in steps:
             collected = session_dir / "collected.npz"
             data = Dataset.load(collected) if collected.exists() else None
-            report = commission.verify(
-                model_dir, report_dir, data, args.base or SHIPPED_BASE_MODEL, args.max_error_mm, args.min_family_samples
-            )
+            served = common.served_model_dir(args, model_dir)
+            base = args.base or SHIPPED_BASE_MODEL
+            limit, cells = args.max_error_mm, args.min_cell_samples
+            report = commission.verify(model_dir, report_dir, data, base, limit, cells, served)
             print(
                 f"{report['verdict']}: mean error {report['before']['mean_distance_mm']:.2f} mm before (what the"
                 f" daemon served; {report['before_tared']['mean_distance_mm']:.2f} mm tared) ->"

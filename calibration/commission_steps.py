@@ -52,6 +52,16 @@ def verdict_ok(report: dict, step: str) -> bool:
     return report["verdict"] == "PASS" or step != "verify"
 
 
+def served_model_dir(args: argparse.Namespace, model_dir: Path) -> Path | None:
+    """Where the daemon finds the model it serves this patch now (an earlier commissioning's), or None."""
+    patch_id = json.loads((model_dir / "card.json").read_text()).get("array_id")
+    try:
+        registry, _ = registry_to_install(args)
+    except ValueError:
+        return None
+    return registry / patch_id if patch_id else None
+
+
 def install_step(args: argparse.Namespace, model_dir: Path, report_dir: Path) -> None:
     """Installs the verified model into the registry the daemon serves (refused for a FAIL unless --force)."""
     from shapesense.calibration import commission

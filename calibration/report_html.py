@@ -11,6 +11,8 @@ import base64
 import html
 from pathlib import Path
 
+from shapesense.calibration.coverage import ASKED
+
 PLOTS = (
     ("errors.png", "Held-out error before and after adapting"),
     ("shapes.png", "Typical held-out shapes"),
@@ -30,6 +32,15 @@ def write(report: dict, report_dir: Path) -> Path:
     """Writes report_dir/report.html from the report and the PNGs beside it; returns its path."""
     e = html.escape
     before, tared, after = report["before"], report["before_tared"], report["after"]
+    blocks = after.get("by_block") or {}
+    spread = f" ± {blocks['standard_error_mm']:.3f}" if blocks.get("blocks", 0) > 1 else ""
+    held = (
+        f"; held out as {blocks['blocks']} whole stretches of {blocks['block_s']:.1f} s the adaptation never saw"
+        " (± one standard error over them)"
+        if blocks
+        else ""
+    )
+    served_by = f": {e(str(report['before_model']))}" if report.get("before_model") else ""
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>Commissioning {e(str(report['patch_id']))}"
         f"</title><style>{_STYLE}</style></head><body>",
@@ -38,9 +49,9 @@ def write(report: dict, report_dir: Path) -> Path:
         "<table>",
         _row(
             "held-out mean error",
-            f"{before['mean_distance_mm']:.3f} mm before (what the daemon served)"
-            f" → <b>{after['mean_distance_mm']:.3f} mm after</b>; {tared['mean_distance_mm']:.3f} mm before,"
-            " tared with this session's rest reading",
+            f"{before['mean_distance_mm']:.3f} mm before (what the daemon served{served_by})"
+            f" → <b>{after['mean_distance_mm']:.3f}{spread} mm after</b>; {tared['mean_distance_mm']:.3f} mm"
+            f" before, tared with this session's rest reading{held}",
         ),
         _row(
             "PASS limit",
@@ -71,7 +82,7 @@ def write(report: dict, report_dir: Path) -> Path:
             if name == "shapes.png":
                 parts += _typical(report.get("typical", []))
     if report.get("coverage"):
-        parts += _coverage(report["coverage"], report.get("coverage_missing", ""), report.get("min_family_samples"))
+        parts += _coverage(report["coverage"], report.get("coverage_missing", ""), report.get("min_cell_samples"))
     if report.get("gauges"):
         parts.append("<h2>Gauges</h2><table><tr><th>gauge</th><th>1 %</th><th>99 %</th><th>range (counts)</th></tr>")
         parts += [
@@ -102,14 +113,18 @@ def _typical(typical: list[dict]) -> list[str]:
 
 
 def _coverage(table: dict[str, list[int]], missing: str, minimum: int | None) -> list[str]:
-    """The coverage table: samples per family and level; families under the minimum marked."""
+    """The coverage table: samples per family and level; asked-for cells under the minimum marked."""
     lines = ["<h2>Coverage</h2><table><tr><th>family</th>"]
     lines += [f"<th>L{level}</th>" for level in range(1, 6)] + ["<th>total</th></tr>"]
     for family, counts in table.items():
         if family == "flat":
             continue
-        low = " class='low'" if minimum and sum(counts) < minimum else ""
-        cells = "".join(f"<td class=n>{n}</td>" for n in counts)
+        asked = family in ASKED
+        low = " class='low'" if asked and minimum and min(counts) < minimum else ""
+        cells = "".join(
+            f"<td class='n low'>{n}</td>" if asked and minimum and n < minimum else f"<td class=n>{n}</td>"
+            for n in counts
+        )
         lines.append(
             f"<tr{low}><td>{html.escape(family.replace('_', ' '))}</td>{cells}<td class=n>{sum(counts)}</td></tr>"
         )

@@ -59,7 +59,9 @@ def typical_indices(truth: np.ndarray) -> list[int]:
     return [int(order[p]) for p in positions]
 
 
-def typical_shapes(truth: np.ndarray, before: np.ndarray, after: np.ndarray, path: Path) -> list[dict]:
+def typical_shapes(
+    truth: np.ndarray, before: np.ndarray, after: np.ndarray, path: Path, numbers: np.ndarray | None = None
+) -> list[dict]:
     """z (mm) against x (mm) along each grid row for three typical held-out shapes; inputs (B, 20, 3).
 
     Returns, per sample drawn: its index, its error before and after (mm) and a comment where adapting made
@@ -80,7 +82,8 @@ def typical_shapes(truth: np.ndarray, before: np.ndarray, after: np.ndarray, pat
                 )
         err_b = float(np.linalg.norm(before[index] - truth[index], axis=1).mean())
         err_a = float(np.linalg.norm(after[index] - truth[index], axis=1).mean())
-        ax.set_title(f"held-out sample {index}: {err_b:.2f} → {err_a:.2f} mm", fontsize=9)
+        number = int(index if numbers is None else numbers[index])  # the sample's number in the session
+        ax.set_title(f"held-out sample {number}: {err_b:.2f} → {err_a:.2f} mm", fontsize=9)
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("z (mm)")
         ax.grid(alpha=0.3)
@@ -92,7 +95,7 @@ def typical_shapes(truth: np.ndarray, before: np.ndarray, after: np.ndarray, pat
                 f"worse after adapting by {err_a - err_b:.2f} mm: single samples vary; the verdict rests on the"
                 " mean over every held-out sample"
             )
-        drawn.append({"index": index, "before_mm": round(err_b, 4), "after_mm": round(err_a, 4), "comment": comment})
+        drawn.append({"index": number, "before_mm": round(err_b, 4), "after_mm": round(err_a, 4), "comment": comment})
     _save(fig, path)
     return drawn
 

@@ -170,7 +170,7 @@ def test_a_stuck_gauge_fails_the_verdict_and_names_the_gauge(collected, tmp_path
     counts[:, 2] = counts[0, 2] + noise  # gauge 2 (0..5, as everywhere) stuck: its noise only
     stuck = Dataset(counts, data.points_mm, data.timestamps_s, data.array_id)
     commission.adapt_session(stuck, base, tmp_path / "adapted")
-    report = commission.verify(tmp_path / "adapted", tmp_path / "report", stuck, base, min_family_samples=0)
+    report = commission.verify(tmp_path / "adapted", tmp_path / "report", stuck, base, min_cell_samples=0)
     assert report["verdict"] == "FAIL"
     assert [r for r in report["verdict_reasons"] if r.startswith("gauge")][0].startswith("gauge 2 barely moved")
     page = (tmp_path / "report" / "report.html").read_text()
@@ -200,11 +200,16 @@ def test_commission_steps_from_the_command_line(recording, collected, tmp_path, 
     # before: what the daemon served (the base's own tare), beside the base tared with the rest reading
     assert report["before"]["mean_distance_mm"] != report["before_tared"]["mean_distance_mm"]
     assert main(["commission", "install", *common]) == 2  # a FAIL is not installed
-    assert main(["commission", "verify", *common, "--min-family-samples", "0"]) == 0  # a rehearsal's choice
+    assert main(["commission", "verify", *common, "--min-cell-samples", "0"]) == 0  # a rehearsal's choice
     assert "PASS" in capsys.readouterr().out
     assert "verdict PASS" in (tmp_path / "session" / "report" / "report.html").read_text()
     assert main(["commission", "install", *common]) == 0
     assert (tmp_path / "registry" / "NEWC" / "model.onnx").exists()
+    capsys.readouterr()
+    assert main(["commission", "verify", *common, "--min-cell-samples", "0"]) == 0  # again, with NEWC's model served
+    again = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
+    assert again["before_model"] == report["model_id"] != report["before_model"]  # "before": what was served
+    assert again["before"]["mean_distance_mm"] == pytest.approx(again["after"]["mean_distance_mm"], abs=1e-4)
     assert main(["commission", "collect", "--session", str(tmp_path / "s2")]) == 2  # says what it needs
     assert "collect needs --rig" in capsys.readouterr().err
 
@@ -244,7 +249,7 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
         app = _Watcher(sock)
         args = ["--socket", str(sock), "--video", str(recording["video"])]
         args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
-        args += ["--base", str(base), "--min-family-samples", "0"]
+        args += ["--base", str(base), "--min-cell-samples", "0"]
         code = main(["commission", *args])  # the daemon's own registry: no --registry
         collected = capsys.readouterr().err
         assert code == 3 and "not adapting" in collected, collected  # 3 s of motion: far from 500 distinct samples

@@ -236,6 +236,13 @@ def test_judge_rules():
     assert verdict == "FAIL" and len(reasons) == 1 and reasons[0].startswith("gauge 2 barely moved")
     assert reasons[0].endswith("--exclude-gauge 2")  # the flag the message names leaves out that very gauge
     assert judge(0.2, None, 5.0, gauge_ranges=[1.1e5, 4.4e5, 6e6, 4.9e5, 1.7e5, 1.4e5]) == ("PASS", [])
+    # a session of mild shapes: many samples of every family, none at the tighter levels, is not a PASS
+    mild = {f: [40, 30, 2, 0, 0] for f in ("bend_long", "bend_short", "diagonal", "twist", "corner", "multi_corner")}
+    verdict, reasons = judge(0.2, None, 5.0, mild | {"fold": [0] * 5}, 3)
+    assert verdict == "FAIL" and len(reasons) == 1 and "bend long L3,4,5" in reasons[0] and "fold" not in reasons[0]
+    full = {f: [3] * 5 for f in mild}
+    assert judge(0.2, None, 5.0, full | {"fold": [0] * 5}, 3) == ("PASS", [])
+    assert judge(0.2, None, 5.0, mild, 0) == ("PASS", [])  # no coverage rule: a rehearsal's choice
 
 
 def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
