@@ -71,6 +71,9 @@ class StereoCalibration:
         )
 
 
+EARLY_PAIRS = 3  # no board in any of these first pairs: the board size is wrong (or the board is not in view)
+
+
 def find_corners(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     """Sub-pixel inner corners (N, 1, 2) float32 of a cols × rows chessboard, or None.
 
@@ -83,6 +86,29 @@ def find_corners(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
         ok, corners = cv2.findChessboardCornersSB(gray, board, flags=cv2.CALIB_CB_EXHAUSTIVE)
         return corners.astype(np.float32) if ok else None
     return refine_corners(gray, corners, board[0])[0]
+
+
+def guess_board(gray: np.ndarray) -> tuple[int, int] | None:
+    """The inner-corner count (cols, rows) of a chessboard in the image, tried quickly over common sizes."""
+    scale = min(1.0, 480.0 / max(gray.shape))
+    small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else gray
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
+    sizes = sorted(((c, r) for c in range(3, 13) for r in range(3, c + 1)), key=lambda b: -b[0] * b[1])
+    for cols, rows in sizes:  # largest first: a board's sub-grids are found too
+        for board in ((cols, rows), (rows, cols)) if cols != rows else ((cols, rows),):
+            if cv2.findChessboardCorners(small, board, flags=flags)[0]:
+                return board
+    return None
+
+
+def _wrong_board(pairs: list, board: tuple[int, int]) -> str:
+    """The refusal when the first pairs show no board of the given size: what they do show, if anything."""
+    guess = guess_board(pairs[0][0])
+    seen = f"; the first image shows a board of {guess[0]}x{guess[1]} inner corners" if guess else ""
+    return (
+        f"board not found in the first {len(pairs)} pairs: check --board (the inner corners, {board[0]}x{board[1]}"
+        f" given, e.g. 9x6 for a board of 10 x 7 squares){seen}"
+    )
 
 
 def _coverage(corners: list[np.ndarray], size: tuple[int, int]) -> float:
@@ -104,7 +130,9 @@ def calibrate(
     object_points[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
     left, right, used, rejected = [], [], [], []
     size = None
-    for left_img, right_img, name in pairs:
+    for k, (left_img, right_img, name) in enumerate(pairs):
+        if k == EARLY_PAIRS and not used and len(pairs) > EARLY_PAIRS:  # refused in seconds, not after every pair
+            raise CalibrationRefused(_wrong_board(pairs[:EARLY_PAIRS], board))
         size = size or (left_img.shape[1], left_img.shape[0])
         if (left_img.shape[1], left_img.shape[0]) != size or (right_img.shape[1], right_img.shape[0]) != size:
             rejected.append(f"{name}: image size differs")
