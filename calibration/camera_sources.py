@@ -22,12 +22,15 @@ import numpy as np
 
 @dataclass
 class CameraFrame:
-    """One stereo frame: host time (s, monotonic clock), left and right grey images, a name."""
+    """One stereo frame: host time (s, monotonic clock), left and right grey images, a name; or, from a source
+    that labels its frames itself (measured=True, the twin's rig), the rig-frame points (20, 3) mm or None."""
 
     time_s: float
-    left: np.ndarray
-    right: np.ndarray
+    left: np.ndarray | None
+    right: np.ndarray | None
     name: str
+    points: np.ndarray | None = None
+    measured: bool = False
 
 
 def side_by_side_video(

@@ -253,7 +253,7 @@ def collect(
         if session.rotation is not None and log_start is not None and frame.time_s < log_start:
             session.rejected["before"] += 1  # not labelled: a resumed recording catches up at decoding speed
             continue
-        points = gt.measure(rig, frame.left, frame.right)
+        points = frame.points if frame.measured else gt.measure(rig, frame.left, frame.right)
         if points is None:
             session.rejected["detection"] += 1
             continue

@@ -19,7 +19,7 @@ EXPLAINED = (
     " diagonal, twist (opposite corners up and down), corner (one corner lifted) and multi corner (two or more);"
     f" L1..L{LEVELS} is how far, L{LEVELS} the tightest bend the gauges read (about R 45 mm)."
 )
-MILD_LEVEL = 2  # most shapes at or below this level: ask for larger bends
+MILD_LEVEL = 2  # nine shapes in ten at or below this level: ask for larger bends
 GUIDANCE_EVERY = 50  # distinct samples between full guidance lines
 
 
@@ -97,11 +97,11 @@ class Guide:
         return f"rejected: {rejected}; {self.mild()}{self.coverage.guidance(limit=limit)}"
 
     def mild(self) -> str:
-        """'bend further …' when most bent shapes so far are at MILD_LEVEL or below."""
+        """'bend further …' when nine in ten bent shapes so far are at MILD_LEVEL or below (a mild session)."""
         levels = [lv for (family, lv), n in self.coverage.counts.items() if family != "flat" for _ in range(n)]
-        if len(levels) < 20 or sorted(levels)[len(levels) // 2] > MILD_LEVEL:
+        if len(levels) < 20 or sorted(levels)[int(0.9 * len(levels))] > MILD_LEVEL:
             return ""
-        return f"bend further: most shapes so far are L{MILD_LEVEL} or less; "
+        return f"bend further: nearly every shape so far is L{MILD_LEVEL} or less; "
 
     def close(self) -> None:
         """Ends the bar and the status line."""

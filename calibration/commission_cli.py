@@ -129,8 +129,10 @@ def _frames(args: argparse.Namespace, session):
     return cams.live_camera(args.camera)
 
 
-def _collect_step(args: argparse.Namespace):
-    """Checks the rig, the patch's identity and the gauges, then collects until the guide says enough."""
+def _collect_step(args: argparse.Namespace, source=None):
+    """Checks the rig, the patch's identity and the gauges, then collects until the guide says enough.
+
+    source: camera frames to use instead of the command line's camera (a rehearsal's twin rig)."""
     from shapesense.calibration import commission_steps as common
     from shapesense.calibration import gauge_check, rig_check
     from shapesense.calibration import ground_truth as gt
@@ -139,7 +141,7 @@ def _collect_step(args: argparse.Namespace):
     from shapesense.calibration.gauge_check import GaugeCheck
 
     sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
-    if not (args.rig and sum(sources) == 1):
+    if not (args.rig and sum(sources) + (source is not None) == 1):
         raise ValueError("collect needs --rig and one of --camera, --cameras, --video, --folder")
     if args.every < 1:
         raise ValueError(f"--every must be 1 or more, got {args.every}")
@@ -182,8 +184,9 @@ def _collect_step(args: argparse.Namespace):
         if not args.force:
             time.sleep(gauge_check.CHECK_S)  # the gauge check's flat hold
             check.raise_if_failing()
+            check.collecting = True
             guide.say(check.summary())
-        frames = _frames(args, session)
+        frames = _frames(args, session) if source is None else source
         collect(
             frames, recorder.log, rig, session, args.samples, args.every, guide, not args.force, enough, recorder.fault
         )
@@ -200,8 +203,9 @@ def _collect_step(args: argparse.Namespace):
     return session
 
 
-def run(args: argparse.Namespace) -> int:
-    """Runs the chosen steps."""
+def run(args: argparse.Namespace, source=None) -> int:
+    """Runs the chosen steps; source: camera frames instead of the command line's camera (the twin's rig, for
+    rehearsals and the commissioning benchmark: everything else runs as on the command line)."""
     from shapesense.calibration import commission_steps as common
     from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models.dataset import Dataset
@@ -216,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     session_dir, model_dir, report_dir = args.session, args.session / "model", args.session / "report"
     try:
         if "collect" in steps:
-            session = _collect_step(args)
+            session = _collect_step(args, source)
             if session.distinct < args.samples and args.step == "all":
                 print(
                     f"{session.distinct} distinct samples of the {args.samples} asked for: not adapting. Collect more"

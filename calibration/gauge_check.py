@@ -4,7 +4,9 @@ The strain stream that commissioning records is fed, frame by frame, to the daem
 (host/gauge_health.py: open, intermittent, saturated, stuck, noisy, drifting). Before collection the patch
 is held flat for CHECK_S and every channel must be `ok`; during collection a channel that fails stops it
 (the samples already saved are kept, the last seconds' unsaved ones are dropped, and the session resumes
-once the gauge is fixed). A gauge excluded with `--exclude-gauge N` (channel numbers 0..5, as in
+once the gauge is fixed). A channel that saturates while collecting is not a failure: a tight bend drives
+a gauge of a patch with a large bridge offset to the ADC's limit (the flat hold has shown its bridge is
+sound); those frames are not good strain samples, so they give no sample. A gauge excluded with `--exclude-gauge N` (channel numbers 0..5, as in
 `shapesense watch` and the socket's `health`) is not checked: its input is filled from the other gauges'
 in adaptation and in the daemon (host/imputation.py), and the card says so (`excluded_gauges`).
 """
@@ -43,6 +45,7 @@ class GaugeCheck:
         self.health = GaugeHealth()
         self.failures: dict[int, tuple[str, float]] = {}  # channel -> (first failing state, host time)
         self.frames = 0
+        self.collecting = False  # set once the flat hold passed: saturation is then a bend, not a short
         self._lock = threading.Lock()
 
     def add(self, counts, timeout_mask: int, saturated_mask: int, t: float) -> None:
@@ -51,6 +54,8 @@ class GaugeCheck:
             states = self.health.update(np.asarray([counts], np.float64), [timeout_mask], [saturated_mask], t)
             self.frames += 1
             for c, state in enumerate(states):
+                if state == "saturated" and self.collecting:
+                    continue
                 if state != "ok" and c not in self.excluded and c not in self.failures:
                     self.failures[c] = (state, t)
 

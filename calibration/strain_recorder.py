@@ -54,6 +54,7 @@ class _Samples:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._rows: list[tuple[int, int, float, float, tuple[int, ...], int, bool]] = []
+        self._columns: tuple | None = None  # the rows converted so far, as arrays (log)
         self._unwrap: dict[int, ClockSync] = {}
         self.mappings: dict[int, ClockMapping] = {}
         self.patch_id = ""
@@ -87,29 +88,52 @@ class _Samples:
             self._rows.append((connection, mcu_us, mcu_s, arrival, tuple(counts), sequence, ok))
 
     def log(self) -> StrainLog:
-        """The samples whose connection has a clock mapping, in time order (ValueError when none has)."""
+        """The samples whose connection has a clock mapping, in time order (ValueError when none has).
+
+        Rows become arrays once each (a session's log grows to tens of thousands of rows, and collection asks
+        for it every frame); only the times are mapped again each call, through the latest clock mappings."""
         with self._lock:
-            rows, mappings = list(self._rows), dict(self.mappings)
-        if rows and not mappings:
+            new, mappings = self._rows[len(self._columns[0]) if self._columns else 0 :], dict(self.mappings)
+            if new:
+                self._columns = _append_columns(self._columns, new)
+            columns = self._columns
+        if columns and len(columns[0]) and not mappings:
             raise ValueError("clock sync needs at least two PING/PONG round trips")
-        rows = [r for r in rows if r[0] in mappings]
-        raw = np.array([r[1] for r in rows], np.int64)
-        connection = np.array([r[0] for r in rows], np.int64)
-        times = np.zeros(len(rows))
+        if not columns:
+            columns = _append_columns(None, [])
+        connection, raw, mcu_s, arrival, counts, sequence, ok = columns
+        mapped = np.isin(connection, list(mappings))
+        times = np.zeros(int(mapped.sum()))
         for c, mapping in mappings.items():
-            times[connection == c] = mapping.to_host(raw[connection == c])
+            times[connection[mapped] == c] = mapping.to_host(raw[mapped][connection[mapped] == c])
         order = np.argsort(times, kind="stable")
         uncertainty = max((m.uncertainty_s for m in mappings.values()), default=float("inf"))
         return StrainLog(
             times[order],
-            np.array([r[4] for r in rows], np.int64).reshape(-1, 6)[order],
-            np.array([r[5] for r in rows], np.int64)[order],
-            np.array([r[6] for r in rows], bool)[order],
-            np.array([r[3] for r in rows])[order],
-            np.array([r[2] for r in rows])[order],
+            counts[mapped][order],
+            sequence[mapped][order],
+            ok[mapped][order],
+            arrival[mapped][order],
+            mcu_s[mapped][order],
             self.patch_id,
             uncertainty,
         )
+
+
+def _append_columns(columns: tuple | None, rows: list[tuple]) -> tuple:
+    """The rows (connection, raw µs, mcu s, arrival, counts, sequence, ok) appended to the column arrays."""
+    fresh = (
+        np.array([r[0] for r in rows], np.int64),
+        np.array([r[1] for r in rows], np.int64),
+        np.array([r[2] for r in rows], np.float64),
+        np.array([r[3] for r in rows], np.float64),
+        np.array([r[4] for r in rows], np.int64).reshape(-1, 6),
+        np.array([r[5] for r in rows], np.int64),
+        np.array([r[6] for r in rows], bool),
+    )
+    if columns is None:
+        return fresh
+    return tuple(np.concatenate([a, b]) for a, b in zip(columns, fresh, strict=True))
 
 
 class StrainRecorder:

@@ -23,6 +23,7 @@ BENCHMARKS = {
     "labelling": "shapesense.benchmarks.labelling",
     "gauge_health": "shapesense.benchmarks.gauge_health",
     "jig_commissioning": "shapesense.benchmarks.jig_commissioning",
+    "commissioning": "shapesense.benchmarks.commissioning",
     "collect_soak": "shapesense.benchmarks.collect_soak",
     "degraded_inference": "shapesense.benchmarks.degraded_inference",
     "view": "shapesense.benchmarks.view",

@@ -16,7 +16,13 @@ from shapesense.host.registry import SHIPPED_BASE_MODEL
 
 
 def spawn_daemon(
-    port: Path, socket_path: Path, base_model: Path, state_dir: Path, log: Path | None = None, env: dict | None = None
+    port: Path,
+    socket_path: Path,
+    base_model: Path,
+    state_dir: Path,
+    log: Path | None = None,
+    env: dict | None = None,
+    registry: Path | None = None,
 ) -> subprocess.Popen:
     """Starts `shapesense run` as a child process (stderr to `log`) and waits for its socket.
 
@@ -35,7 +41,7 @@ def spawn_daemon(
         str(base_model),
         "--state-dir",
         str(state_dir),
-    ]
+    ] + (["--registry", str(registry)] if registry else [])
     with open(log or os.devnull, "w") as stderr:
         proc = subprocess.Popen(args, stderr=stderr, env=env)
     deadline = time.monotonic() + 20

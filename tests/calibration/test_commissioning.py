@@ -470,3 +470,21 @@ def test_a_gauge_failure_drops_the_unsaved_samples_since_it_began(tmp_path):
     assert session.saved == 50
     assert session.discard_since(55.0) == 5 and session.times[-1] == 54.0
     assert session.discard_since(10.0) == 5 and len(session.counts) == 50  # saved samples are kept
+
+
+def test_a_gauge_driven_to_the_adcs_limit_by_a_tight_bend_does_not_stop_collection():
+    from shapesense.calibration.gauge_check import GaugeCheck
+    from shapesense.host.protocol_constants import ADC_MAX_COUNTS
+
+    def clipped(check):  # gauge 4 at the limit from 1 s on, for 3 s, the others near their tares
+        rng = np.random.default_rng(0)
+        for k in range(320):
+            counts = rng.normal(0, 60, 6)
+            counts[4] = ADC_MAX_COUNTS if k >= 80 else counts[4]
+            check.add(counts.astype(int).tolist(), 0, (1 << 4) if k >= 80 else 0, k / 80)
+        return check
+
+    assert clipped(GaugeCheck()).failures[4][0] == "saturated"  # in the flat hold: a short, collection refused
+    collecting = GaugeCheck()
+    collecting.collecting = True  # the flat hold passed: its bridge is sound, a bend took it there
+    assert clipped(collecting).failures == {}

@@ -1,0 +1,256 @@
+"""`make bench` (commissioning): both commissioning flows run the way a technician runs them, judged on data
+they never touched.
+
+Per patch (b, c, d and random arrays of severity 0.6–2.0): a virtual patch on a pty, a real `shapesense run`
+daemon with a registry, and
+- the camera flow: `shapesense commission --session S --socket D --rig R` with the documented defaults
+  (500 distinct samples, coverage-driven stop, auto, verdict, install into the daemon's registry), the
+  camera being the twin's rig (sim/devices/twin_camera.py: labels with the labelling benchmark's error) and
+  the technician the rehearsal one (sim/physics/camera_technician.py), in real time;
+- the jig flow: `shapesense commission --jig --session S --socket D` with the shipped jig (3 presses per
+  former at its pace), the twin's jig technician pressing with placement errors within the jig's tolerance;
+then the installed models (what the daemon now serves, read from the registry) on an independent set of
+1000 twin samples of every family and level, against `shapesense adapt` (auto) and the paper's method on
+170 independent labelled samples of the same patch. Rows: installed and reported error per flow, their
+ratio, the ratio to adapt on 170, and the technician's time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+RANDOM_ARRAYS = 10
+TEST_SAMPLES = 1000
+REFERENCE_SAMPLES = 170
+SESSION_LIMIT_S = 900.0  # the camera's recording stops here (a technician gives up)
+
+
+def patches(quick: bool) -> list:
+    """ArrayParams of b, c, d and the random arrays (one in a quick run)."""
+    from shapesense.sim.physics.sensor_array import builtin_array, random_array
+
+    count = 1 if quick else RANDOM_ARRAYS
+    severities = np.linspace(0.6, 2.0, count) if count > 1 else [1.6]
+    arrays = [builtin_array(k) for k in ("bc" if quick else "bcd")]
+    return arrays + [random_array(900 + i, round(float(s), 2)) for i, s in enumerate(severities)]
+
+
+def _error(model_dir: Path, test) -> float:
+    """Mean point error (mm) of an installed model, as the daemon runs it (its card's tare), on a test set."""
+    from shapesense.models.evaluate import OnnxModel
+
+    predicted = OnnxModel(model_dir).predict(test.strain_counts)
+    return float(np.linalg.norm(predicted - test.points_mm, axis=-1).mean())
+
+
+def _reference(base: Path, params, seed: int, test, tmp: Path) -> dict:
+    """`shapesense adapt` (auto) and the paper's method on 170 independent samples, on the test set."""
+    from shapesense.benchmarks.adaptation import cached_dataset
+    from shapesense.models.adapt import AdaptConfig, adapt_and_save
+
+    data = cached_dataset(params, REFERENCE_SAMPLES, 8000 + seed)
+    out = {}
+    for method in ("auto", "paper"):
+        adapt_and_save(base, data, tmp / method, AdaptConfig(method=method, use_all=True))
+        out[method] = _error(tmp / method, test)
+    return out
+
+
+@contextlib.contextmanager
+def _served(params, seed: int, patch_id: str, motion, tmp: Path, base: Path):
+    """A virtual patch moved by `motion` and a real daemon serving it with a registry: (patch, socket, registry)."""
+    from shapesense.host.run_cli import spawn_daemon
+    from shapesense.sim.devices.virtual_device import VirtualPatch
+
+    sock, registry = tmp / "d.sock", tmp / "registry"
+    with VirtualPatch(tmp / "tty", array=params, seed=seed, patch_id=patch_id, motion=motion) as patch:
+        daemon = spawn_daemon(tmp / "tty", sock, base, tmp / "state", tmp / "daemon.log", registry=registry)
+        try:
+            yield patch, sock, registry
+        finally:
+            daemon.send_signal(signal.SIGTERM)
+            daemon.wait(10)
+
+
+def _command(argv: list[str]) -> argparse.Namespace:
+    """The commission command line as a technician types it, parsed by the tool's own parser."""
+    from shapesense.calibration import commission_cli
+
+    parser = argparse.ArgumentParser()
+    commission_cli.configure(parser)
+    return parser.parse_args(argv)
+
+
+def camera_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
+    """The documented camera commissioning through the daemon; the installed model on the test set."""
+    from shapesense.calibration import commission_cli
+    from shapesense.sim.devices.twin_camera import twin_frames
+    from shapesense.sim.physics.camera_technician import CameraTechnician
+    from shapesense.sim.render.stereo_rig import default_rig
+
+    patch_id = f"CAM{seed}"
+    (tmp / "rig.json").write_text(default_rig().to_json())
+    technician = CameraTechnician(seed)
+    with _served(params, seed, patch_id, technician, tmp, base) as (patch, sock, registry):
+        args = _command(["--session", str(tmp / "session"), "--socket", str(sock), "--rig", str(tmp / "rig.json")])
+        start = time.monotonic()
+        code = commission_cli.run(args, twin_frames(technician, patch._t0, SESSION_LIMIT_S, seed=seed))
+        command_s = time.monotonic() - start
+    return _flow_result(code, registry / patch_id, tmp / "session", test, command_s)
+
+
+def jig_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
+    """The documented jig commissioning through the daemon (shipped jig, its presses and pace)."""
+    from shapesense.calibration import commission_cli
+    from shapesense.calibration.jig import Jig
+    from shapesense.sim.physics.jig import JigTechnician, press_schedule
+
+    jig, patch_id = Jig.load(), f"JIG{seed}"
+    schedule = press_schedule(jig, jig.presses, np.random.default_rng(seed))
+    technician = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=4.0)  # the tool is up by then
+    with _served(params, seed, patch_id, technician, tmp, base) as (_, sock, registry):
+        args = _command(["--jig", "--session", str(tmp / "session"), "--socket", str(sock)])
+        start = time.monotonic()
+        code = commission_cli.run(args)
+        command_s = time.monotonic() - start
+    return _flow_result(code, registry / patch_id, tmp / "session", test, command_s)
+
+
+def _flow_result(code: int, installed: Path, session: Path, test, command_s: float) -> dict:
+    """Exit status, the installed model's independent error, what the tool reported, the time."""
+    report_path = session / "report" / "report.json"
+    report = json.loads(report_path.read_text()) if report_path.exists() else {}
+    after = report.get("after") or {}
+    return {
+        "exit": code,
+        "verdict": report.get("verdict"),
+        "installed_mm": _error(installed, test) if (installed / "model.onnx").exists() else None,
+        "reported_mm": after.get("mean_distance_mm"),
+        "reported_standard_error_mm": (after.get("by_block") or {}).get("standard_error_mm"),
+        "samples": report.get("samples_adapted", report.get("presses")),
+        "method": report.get("method"),
+        "reasons": report.get("verdict_reasons", []),
+        "command_s": round(command_s, 1),
+    }
+
+
+def run_benchmark(quick: bool = False) -> dict:
+    """Every patch through both flows; the table and whether the targets hold."""
+    from shapesense.benchmarks.adaptation import cached_dataset
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
+
+    rows = []
+    for i, params in enumerate(patches(quick)):
+        test = cached_dataset(params, TEST_SAMPLES, 7000 + i)
+        with tempfile.TemporaryDirectory() as name:
+            tmp = Path(name)
+            row = {"array": params.array_id, "reference_170": _reference(SHIPPED_BASE_MODEL, params, i, test, tmp)}
+            for flow, run_flow in (("camera", camera_flow), ("jig", jig_flow)):
+                (tmp / flow).mkdir()
+                row[flow] = run_flow(params, 100 + i, SHIPPED_BASE_MODEL, test, tmp / flow)
+        rows.append(_ratios(row))
+        print(f"   {_line(rows[-1])}", flush=True)
+    return {"rows": rows, "summary": summarise(rows), "table_markdown": table_markdown(rows)}
+
+
+def _ratios(row: dict) -> dict:
+    """The ratios the targets are stated in."""
+    auto, paper = row["reference_170"]["auto"], row["reference_170"]["paper"]
+    for flow in ("camera", "jig"):
+        r = row[flow]
+        r["ratio_to_adapt_170"] = None if r["installed_mm"] is None else round(r["installed_mm"] / auto, 3)
+        reported, installed = r["reported_mm"], r["installed_mm"]
+        r["reported_over_installed"] = round(reported / installed, 3) if reported and installed else None
+    cam, jig = row["camera"]["installed_mm"], row["jig"]["installed_mm"]
+    row["jig_over_camera"] = round(jig / cam, 3) if cam and jig else None
+    row["jig_below_paper_170"] = bool(jig is not None and jig < paper)
+    return row
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Medians and the issue's targets."""
+
+    def values(get):
+        found = [get(r) for r in rows]
+        return [v for v in found if v is not None]
+
+    cam_ratio = values(lambda r: r["camera"]["ratio_to_adapt_170"])
+    jig_cam = values(lambda r: r["jig_over_camera"])
+    honest = values(lambda r: r["camera"]["reported_over_installed"]) + values(
+        lambda r: r["jig"]["reported_over_installed"]
+    )
+    camera_s = values(lambda r: r["camera"]["command_s"])
+    jig_s = values(lambda r: r["jig"]["command_s"])
+    summary = {
+        "camera_over_adapt_170_median": _median(cam_ratio),
+        "camera_over_adapt_170_worst": max(cam_ratio, default=None),
+        "jig_over_camera_median": _median(jig_cam),
+        "reported_over_installed_range": [min(honest, default=None), max(honest, default=None)],
+        "camera_command_s_median": _median(camera_s),
+        "jig_command_s_median": _median(jig_s),
+        "installed_every_patch": all(r[f]["installed_mm"] is not None for r in rows for f in ("camera", "jig")),
+    }
+    summary["met"] = {
+        "camera_median_within_1.15": bool(cam_ratio) and _median(cam_ratio) <= 1.15,
+        "camera_every_patch_within_1.5": bool(cam_ratio) and max(cam_ratio) <= 1.5,
+        "jig_median_within_1.2_of_camera": bool(jig_cam) and _median(jig_cam) <= 1.2,
+        "jig_below_paper_170_every_patch": all(r["jig_below_paper_170"] for r in rows),
+        "reported_within_0.75_1.33": bool(honest) and 0.75 <= min(honest) and max(honest) <= 1.33,
+        "camera_under_10_min": bool(camera_s) and max(camera_s) <= 600,
+        "jig_under_5_min": bool(jig_s) and max(jig_s) <= 300,
+    }
+    return summary
+
+
+def _median(values: list[float]) -> float | None:
+    return round(float(np.median(values)), 3) if values else None
+
+
+def _fmt(value, digits: int = 3) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def _line(r: dict) -> str:
+    c, j = r["camera"], r["jig"]
+    return (
+        f"{r['array']:>9}: adapt170 {r['reference_170']['auto']:.3f}, paper170 {r['reference_170']['paper']:.3f};"
+        f" camera {_fmt(c['installed_mm'])} (reported {_fmt(c['reported_mm'])}, {c['verdict']}, {c['command_s']} s);"
+        f" jig {_fmt(j['installed_mm'])} (reported {_fmt(j['reported_mm'])}, {j['verdict']}, {j['command_s']} s)"
+    )
+
+
+def table_markdown(rows: list[dict]) -> str:
+    """The table for calibration/README.md."""
+    lines = [
+        "| patch | adapt, 170 | paper, 170 | camera installed | camera reported | camera / adapt | camera s |"
+        " jig installed | jig reported | jig / camera | jig s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        c, j, ref = r["camera"], r["jig"], r["reference_170"]
+        lines.append(
+            f"| {r['array']} | {ref['auto']:.3f} | {ref['paper']:.3f} | {_fmt(c['installed_mm'])} |"
+            f" {_fmt(c['reported_mm'])} | {_fmt(c['ratio_to_adapt_170'], 2)} | {c['command_s']:.0f} |"
+            f" {_fmt(j['installed_mm'])} | {_fmt(j['reported_mm'])} | {_fmt(r['jig_over_camera'], 2)} |"
+            f" {j['command_s']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def summary(result: dict) -> str:
+    """The figures in a few lines."""
+    s = result["summary"]
+    camera = f"median {s['camera_over_adapt_170_median']}, worst {s['camera_over_adapt_170_worst']}"
+    return (
+        f"camera / adapt on 170: {camera}; jig / camera median {s['jig_over_camera_median']};"
+        f" reported / installed {s['reported_over_installed_range']};"
+        f" command s: camera {s['camera_command_s_median']}, jig {s['jig_command_s_median']}; met {s['met']}"
+    )
