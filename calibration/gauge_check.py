@@ -6,9 +6,10 @@ is held flat for CHECK_S and every channel must be `ok`; during collection a cha
 (the samples already saved are kept, the last seconds' unsaved ones are dropped, and the session resumes
 once the gauge is fixed). A channel that saturates while collecting is not a failure: a tight bend drives
 a gauge of a patch with a large bridge offset to the ADC's limit (the flat hold has shown its bridge is
-sound); those frames are not good strain samples, so they give no sample. A gauge excluded with `--exclude-gauge N` (channel numbers 0..5, as in
-`shapesense watch` and the socket's `health`) is not checked: its input is filled from the other gauges'
-in adaptation and in the daemon (host/imputation.py), and the card says so (`excluded_gauges`).
+sound); those frames are not good strain samples, so they give no sample. A gauge excluded with
+`--exclude-gauge N` (channel numbers 0..5, as in `shapesense watch` and the socket's `health`) is not
+checked: its input is filled from the other gauges' in adaptation and in the daemon (host/imputation.py),
+and the card says so (`excluded_gauges`).
 """
 
 from __future__ import annotations
