@@ -29,13 +29,13 @@ def width() -> int:
 
 
 class Guide:
-    """Collection progress and stop rule: the target of distinct samples, once every coverage cell is
-    filled, else `limit`."""
+    """Collection progress and stop rule: the target of distinct samples, once every coverage cell holds
+    per_cell (the verdict's --min-cell-samples), else `limit`."""
 
-    def __init__(self, target: int, limit: int | None = None):
+    def __init__(self, target: int, limit: int | None = None, per_cell: int | None = None):
         from tqdm import tqdm
 
-        self.target, self.coverage, self.seen = target, Coverage(target), 0
+        self.target, self.coverage, self.seen = target, Coverage(target, per_cell=per_cell), 0
         self.limit = max(limit or 2 * target, target)
         self.past_target = False
         self.counted = 0  # distinct samples taken into the coverage

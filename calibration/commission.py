@@ -140,7 +140,7 @@ def verify(
     report_dir.mkdir(parents=True, exist_ok=True)
     held_out = {}
     if dataset is not None and base is not None:
-        held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir, served)
+        held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir, served, min_cell_samples)
     cells = {f: held_out["coverage"][f] for f in ASKED} if held_out else None
     spans = [g["range_counts"] for g in held_out["gauges"]] if held_out else None
     verdict, reasons = judge(
@@ -184,7 +184,13 @@ def verify(
 
 
 def _held_out_plots(
-    model_dir: Path, base: Path, dataset: Dataset, config: dict, report_dir: Path, served_dir: Path | None
+    model_dir: Path,
+    base: Path,
+    dataset: Dataset,
+    config: dict,
+    report_dir: Path,
+    served_dir: Path | None,
+    min_cell_samples: int,
 ) -> dict:
     """Typical shapes and per-point errors on the held-out samples (before: what the daemon served), and the
     collection's coverage."""
@@ -204,7 +210,7 @@ def _held_out_plots(
     noise = adapted.model.card.get("noise_counts")
     for gauge in gauges:  # the session's noise per gauge, when the collection measured it
         gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"]]), 1)
-    coverage = Coverage(len(dataset))
+    coverage = Coverage(len(dataset), per_cell=min_cell_samples)
     for points in dataset.points_mm:
         coverage.add(points)
     return {

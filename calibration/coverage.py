@@ -117,9 +117,10 @@ def _localised(z: np.ndarray) -> str:
 class Coverage:
     """Counts of collected shapes per (family, level), and what is still missing for a target."""
 
-    def __init__(self, target_samples: int, families: tuple[str, ...] = ASKED):
+    def __init__(self, target_samples: int, families: tuple[str, ...] = ASKED, per_cell: int | None = None):
         self.families = families  # what the technician is asked for (folds and combinations count, unasked)
-        self.per_cell = max(1, target_samples // (2 * len(families) * LEVELS))  # half a uniform share
+        share = max(1, target_samples // (2 * len(families) * LEVELS))  # half a uniform share
+        self.per_cell = share if per_cell is None else per_cell  # 0: nothing is ever missing
         self.counts: Counter[tuple[str, int]] = Counter()
 
     def add(self, points: np.ndarray) -> tuple[str, int]:
