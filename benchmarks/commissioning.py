@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import json
 import signal
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -80,6 +82,24 @@ def _served(params, seed: int, patch_id: str, motion, tmp: Path, base: Path):
             daemon.wait(10)
 
 
+class _ReadAloud(io.TextIOBase):
+    """The tool's terminal, read by the technician as it is written: every line goes on to `listener` too."""
+
+    def __init__(self, out, listener):
+        self.out, self.listener = out, listener
+
+    def write(self, text: str) -> int:
+        """Writes through and lets the technician read each line."""
+        self.out.write(text)
+        for line in text.splitlines():
+            self.listener(line)
+        return len(text)
+
+    def flush(self) -> None:
+        """Flushes the terminal."""
+        self.out.flush()
+
+
 def _command(argv: list[str]) -> argparse.Namespace:
     """The commission command line as a technician types it, parsed by the tool's own parser."""
     from shapesense.calibration import commission_cli
@@ -102,7 +122,8 @@ def camera_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
     with _served(params, seed, patch_id, technician, tmp, base) as (patch, sock, registry):
         args = _command(["--session", str(tmp / "session"), "--socket", str(sock), "--rig", str(tmp / "rig.json")])
         start = time.monotonic()
-        code = commission_cli.run(args, twin_frames(technician, patch._t0, SESSION_LIMIT_S, seed=seed))
+        with contextlib.redirect_stderr(_ReadAloud(sys.stderr, technician.hear)):  # the guidance, followed
+            code = commission_cli.run(args, twin_frames(technician, patch._t0, SESSION_LIMIT_S, seed=seed))
         command_s = time.monotonic() - start
     return _flow_result(code, registry / patch_id, tmp / "session", test, command_s)
 

@@ -15,9 +15,11 @@ import textwrap
 from shapesense.calibration.coverage import LEVELS, Coverage
 
 EXPLAINED = (
-    "what to bend: the six families are bend long and bend short (along the patch's long or short side),"
-    " diagonal, twist (opposite corners up and down), corner (one corner lifted) and multi corner (two or more);"
-    f" L1..L{LEVELS} is how far, L{LEVELS} the tightest bend the gauges read (about R 45 mm)."
+    "what to bend: the six families counted are bend long and bend short (along the patch's long or short"
+    " side), diagonal, twist (opposite corners up and down), corner (one corner lifted) and multi corner (two"
+    f" or more); L1..L{LEVELS} is how far, L{LEVELS} the tightest bend the gauges read (about R 45 mm). Fold a"
+    " strip of the patch over and bend it two ways at once too, at every level: the model serves those"
+    " shapes as well, though they are not told apart from the others and not counted."
 )
 MILD_LEVEL = 2  # nine shapes in ten at or below this level: ask for larger bends
 GUIDANCE_EVERY = 50  # distinct samples between full guidance lines

@@ -1,24 +1,27 @@
 """A technician bending the patch in front of the stereo rig, as the camera flow's guide asks (a rehearsal).
 
 The guide says: hold the patch flat for the first seconds, then bend it through every family (bend long,
-bend short, diagonal, twist, corner, multi corner) at every level, L1 to L5. This technician does that,
+bend short, diagonal, twist, corner, multi corner, and folds and two-way bends, which it does not count)
+at every level, L1 to L5. This technician does that,
 the way a person does: the cells in a shuffled order, round after round; each bend eased up from flat
 (or straight from the last shape) over 0.8–2 s, sometimes with a pause on the way up, held 0.3–1.2 s, and
 let go again; one bend in ten of another family than intended; the level reached within the twin's own
 spread (plate.random_deformation: 75–100 % of the level's curvature). `at(t)` is the deformation at
 time t on the patch's clock (random access, thread-safe: the virtual patch and the twin camera both read
-it); the plan is drawn from the seed as time goes, so the same seed is the same session.
+it); the plan is drawn from the seed as time goes. It reads what the guide prints (`hear`): the cells
+"still wanted" become its next bends, each tried once, until the guide says more.
 """
 
 from __future__ import annotations
 
 import bisect
+import re
 import threading
 
 import numpy as np
 from shapesense.sim.physics import plate
 
-ASKED = ("bend_long", "bend_short", "diagonal", "twist", "corner", "multi_corner")  # the guide's families
+ASKED = plate.FAMILIES  # what the guide asks for: its six counted families, folds and two-way (combined) bends
 
 
 class CameraTechnician:
@@ -31,10 +34,27 @@ class CameraTechnician:
         self._starts: list[float] = [0.0]  # each segment's start time
         self._segments: list[tuple] = [(rest_s, self._flat, self._flat, 0.0)]  # (duration, from, to, pause at)
         self._cells: list[tuple[str, int]] = []
+        self._wanted: list[tuple[str, int]] = []
         self._lock = threading.Lock()
 
+    def hear(self, text: str) -> None:
+        """What the guide printed; its "still wanted: bend short L4,5; twist L5" become the next bends."""
+        found = re.search(r"still wanted: ([^:(]*)", text)
+        if not found:
+            return
+        wanted = []
+        for part in found.group(1).split(";"):
+            named = re.match(r"\s*([a-z ]+?) L([\d,]+)", part)
+            if named and named.group(1).replace(" ", "_") in ASKED:
+                wanted += [(named.group(1).replace(" ", "_"), int(lv)) for lv in named.group(2).split(",")]
+        with self._lock:
+            self._wanted = [wanted[i] for i in self.rng.permutation(len(wanted))]
+
     def _next_cell(self) -> tuple[str, int]:
-        """The next cell of the round (a new shuffled round when one ends)."""
+        """The next cell: one the guide still wants, else the next of the round (a new shuffled round when
+        one ends)."""
+        if self._wanted:
+            return self._wanted.pop()
         if not self._cells:
             cells = [(f, lv) for f in ASKED for lv in range(1, plate.LEVELS + 1)]
             self._cells = [cells[i] for i in self.rng.permutation(len(cells))]

@@ -15,7 +15,7 @@ from shapesense.sim.physics.camera_technician import CameraTechnician
 
 def test_the_technician_rests_then_bends_through_every_cell_the_guide_asks_for_smoothly():
     technician = CameraTechnician(seed=3, rest_s=3.0)
-    times = np.arange(0, 240, 1 / 15)  # four minutes of a session at the used frame rate
+    times = np.arange(0, 360, 1 / 15)  # six minutes of a session at the used frame rate
     points = np.array([plate.feature_points(technician.at(t)) for t in times])  # (T, 20, 3)
     assert np.abs(points[times < 3.0][:, :, 2]).max() < 1e-9  # held flat for the rest capture
     cells = {classify(p) for p in points}
@@ -25,6 +25,18 @@ def test_the_technician_rests_then_bends_through_every_cell_the_guide_asks_for_s
     assert step.max() < 3.0  # a hand moves the patch: no jumps between frames 1/15 s apart
     again = CameraTechnician(seed=3, rest_s=3.0)  # the same seed, read in another order: the same session
     assert np.allclose(plate.feature_points(again.at(100.0)), points[1500])
+
+
+def test_the_technician_bends_what_the_guide_still_wants_next():
+    technician = CameraTechnician(seed=4, rest_s=1.0)
+    technician.at(1.5)  # the first bend is planned
+    technician.hear("450/500 distinct samples; rejected: gap 3; still wanted: bend short L5; twist L4,5 (and 2")
+    first = len(technician._segments)  # what was planned before the guide spoke
+    for t in np.arange(2.0, 60.0, 0.05):
+        technician.at(t)
+    targets = [seg[2].deformation for seg in technician._segments[first:] if seg[1] is not seg[2]]
+    asked = [(d.family, d.level) for d in targets if d.family != "flat"]
+    assert sorted(asked[:3]) == [("bend_short", 5), ("twist", 4), ("twist", 5)], asked  # next: the cells asked for
 
 
 def test_the_twin_rig_labels_what_the_patch_does_as_the_stereo_labelling_would():
