@@ -6,7 +6,10 @@ is held flat for CHECK_S and every channel must be `ok`; during collection a cha
 (the samples already saved are kept, the last seconds' unsaved ones are dropped, and the session resumes
 once the gauge is fixed). A channel that saturates while collecting is not a failure: a tight bend drives
 a gauge of a patch with a large bridge offset to the ADC's limit (the flat hold has shown its bridge is
-sound); those frames are not good strain samples, so they give no sample. A gauge excluded with
+sound); those frames are not good strain samples, so they give no sample. While collecting, a failure
+must also last CONFIRM_S: a healthy gauge far from a held fold or corner lift reads its rest for seconds
+while the others move, which the health's lost-bond rule flags as `stuck` until the patch bends it again
+(the rehearsal technician's sessions showed it); a lost bond stays stuck. A gauge excluded with
 `--exclude-gauge N` (channel numbers 0..5, as in `shapesense watch` and the socket's `health`) is not
 checked: its input is filled from the other gauges' in adaptation and in the daemon (host/imputation.py),
 and the card says so (`excluded_gauges`).
@@ -21,6 +24,7 @@ from shapesense.host.gauge_health import GaugeHealth
 
 CHECK_S = 2.0  # the flat hold before collection: enough for open, saturated, noisy and intermittent
 DISCARD_S = 1.0  # unsaved samples this long before a failure was flagged are dropped (the detection time)
+CONFIRM_S = 8.0  # while collecting, a failing state must last this long to stop the collection
 ADVICE = {
     "open": "its HX711 does not answer: check the chip's wires and connector",
     "intermittent": "its HX711 answers only now and then: a loose contact in its wires or connector",
@@ -45,6 +49,7 @@ class GaugeCheck:
         self.excluded = tuple(sorted(set(excluded)))
         self.health = GaugeHealth()
         self.failures: dict[int, tuple[str, float]] = {}  # channel -> (first failing state, host time)
+        self._pending: dict[int, tuple[str, float]] = {}  # while collecting: failing since, not yet for CONFIRM_S
         self.frames = 0
         self.collecting = False  # set once the flat hold passed: saturation is then a bend, not a short
         self._lock = threading.Lock()
@@ -55,10 +60,13 @@ class GaugeCheck:
             states = self.health.update(np.asarray([counts], np.float64), [timeout_mask], [saturated_mask], t)
             self.frames += 1
             for c, state in enumerate(states):
-                if state == "saturated" and self.collecting:
+                failing = state != "ok" and not (state == "saturated" and self.collecting)
+                if not failing or c in self.excluded or c in self.failures:
+                    self._pending.pop(c, None)
                     continue
-                if state != "ok" and c not in self.excluded and c not in self.failures:
-                    self.failures[c] = (state, t)
+                first = self._pending.setdefault(c, (state, t))
+                if not self.collecting or t - first[1] >= CONFIRM_S:
+                    self.failures[c] = first
 
     def first_failure_s(self) -> float | None:
         """Host time of the first failure of a checked gauge, or None."""

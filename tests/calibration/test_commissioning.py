@@ -184,7 +184,7 @@ def test_commission_steps_from_the_command_line(recording, collected, tmp_path, 
     _copy_of(collected, tmp_path)
     common = ["--session", str(tmp_path / "session"), "--base", str(base), "--registry", str(tmp_path / "registry")]
     assert main(["commission", "adapt", *common]) == 0
-    capsys.readouterr()
+    assert "whole stretches" in capsys.readouterr().out  # held out as time blocks, never neighbouring frames
     assert main(["commission", "verify", *common]) == 1  # 3 s of motion cannot cover every family
     out = capsys.readouterr().out
     assert out.startswith("FAIL") and "too few samples of" in out and "collect more" in out
@@ -488,3 +488,27 @@ def test_a_gauge_driven_to_the_adcs_limit_by_a_tight_bend_does_not_stop_collecti
     collecting = GaugeCheck()
     collecting.collecting = True  # the flat hold passed: its bridge is sound, a bend took it there
     assert clipped(collecting).failures == {}
+
+
+def test_while_collecting_a_gauge_must_stay_failed_to_stop_collection():
+    from shapesense.calibration.gauge_check import CONFIRM_S, GaugeCheck
+
+    def stream(check, still_s, total_s=14.0):  # gauge 2 reads one value for still_s while the others move
+        rng = np.random.default_rng(1)
+        for k in range(int(total_s * 80)):
+            t = k / 80
+            counts = 2e5 * np.sin(t + np.arange(6)) + rng.normal(0, 60, 6)
+            if 1.0 <= t < 1.0 + still_s:
+                counts[2] = 12345
+            check.add(counts.astype(int).tolist(), 0, 0, t)
+        return check
+
+    def collecting():
+        check = GaugeCheck()
+        check.collecting = True
+        return check
+
+    assert stream(GaugeCheck(), 3.0).failures[2][0] == "stuck"  # in the flat hold: at once
+    assert stream(collecting(), 3.0).failures == {}  # a few seconds, then it follows the patch again
+    lost = stream(collecting(), 12.0).failures  # a lost bond stays stuck
+    assert lost[2][0] == "stuck" and 1.0 <= lost[2][1] < 1.0 + 12.0 - CONFIRM_S  # dated from when it began
