@@ -132,7 +132,7 @@ def camera_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
 def jig_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
     """The documented jig commissioning through the daemon (shipped jig, its presses and pace)."""
     from shapesense.calibration import commission_cli
-    from shapesense.calibration.jig import Jig
+    from shapesense.calibration.jig.formers import Jig
     from shapesense.sim.physics.jig import JigTechnician, press_schedule
 
     jig, patch_id = Jig.load(), f"JIG{seed}"

@@ -31,8 +31,8 @@ def _patches(quick: bool) -> list:
 
 def _jig_error(base, jig, array, presses: int, tolerance: dict, seed: int, x_counts, y) -> tuple[float, str]:
     """The installed jig model's held-out error (mm) on one patch, and which candidate it was."""
-    from shapesense.calibration.jig_fit import CANDIDATES, JigFit, Presses
-    from shapesense.calibration.jig_session import saturated_channels
+    from shapesense.calibration.jig.fit import CANDIDATES, JigFit, Presses
+    from shapesense.calibration.jig.session import saturated_channels
     from shapesense.host.inference import tared_counts
     from shapesense.sim.physics.jig import press_schedule, record_presses
 
@@ -69,7 +69,7 @@ def _camera_errors(base, data, held) -> dict:
 def run_benchmark(quick: bool = False) -> dict:
     """Per patch and setting: jig and camera errors; medians and the targets."""
     from shapesense.benchmarks.adaptation import cached_dataset
-    from shapesense.calibration.jig import Jig
+    from shapesense.calibration.jig.formers import Jig
     from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models import bundle
 

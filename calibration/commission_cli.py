@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from shapesense.calibration.jig import JIG_FILE
+from shapesense.calibration.jig.formers import JIG_FILE
 
 STEPS = ("all", "collect", "adapt", "verify", "install")
 
@@ -80,7 +80,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         const=JIG_FILE,
         metavar="JIG.json",
         help="camera-free: press the patch onto the printed jig's formers instead (calibration/JIG.md; default"
-        " the shipped calibration/jig.json); collect guides former by former, adapt fits the input map",
+        " the shipped calibration/jig/jig.json); collect guides former by former, adapt fits the input map",
     )
     parser.add_argument("--presses", type=int, help="presses per former with --jig (default: the jig's, 3)")
     parser.add_argument(
@@ -211,7 +211,7 @@ def run(args: argparse.Namespace, source=None) -> int:
     from shapesense.models.dataset import Dataset
 
     if args.jig is not None:
-        from shapesense.calibration.jig_commission_cli import run_jig
+        from shapesense.calibration.jig.commission_cli import run_jig
 
         return run_jig(args)
     steps = STEPS[1:] if args.step == "all" else (args.step,)

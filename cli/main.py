@@ -30,7 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("shapesense.view.view_cli", "the live 3-D view of the patch in a browser (a client of the daemon)"),
     "calibrate": ("shapesense.calibration.calibrate_cli", "calibrate the stereo rig (commissioning)"),
     "commission": ("shapesense.calibration.commission_cli", "commission a patch: collect, adapt, verify, install"),
-    "jig": ("shapesense.calibration.jig_cli", "the printed bending jig for camera-free commissioning: formers, STL"),
+    "jig": ("shapesense.calibration.jig.cli", "the printed bending jig for camera-free commissioning: formers, STL"),
     "train": ("shapesense.models.model_cli:train", "train a base model on a dataset"),
     "adapt": ("shapesense.models.model_cli:adapt", "adapt a base model's decoder to a new patch"),
     "evaluate": ("shapesense.models.model_cli:evaluate", "evaluate a model on a dataset"),

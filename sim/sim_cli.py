@@ -65,7 +65,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     ref.add_argument("--base", type=Path, required=True, help="base model directory (its card is updated)")
     ref.add_argument("--presses", type=int, help="presses per former (default: the jig's)")
     ref.add_argument("--seed", type=int, default=20)
-    ref.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig.json)")
+    ref.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig/jig.json)")
     ap = sub.add_parser("array", help="write an array's parameters as JSON (built-in or random), to edit or reuse")
     ap.add_argument("array_id", nargs="?", help="a, b, c or d")
     ap.add_argument("--random", type=int, metavar="SEED", help="a random array drawn with this seed instead")
@@ -162,7 +162,7 @@ def _run_device(args: argparse.Namespace, params) -> int:
     motion = None
     if args.jig_technician:
         import numpy as np
-        from shapesense.calibration.jig import Jig
+        from shapesense.calibration.jig.formers import Jig
         from shapesense.sim.physics.jig import JigTechnician, press_schedule
 
         jig = Jig.load()

@@ -36,12 +36,12 @@ BACKGROUND_MODULES = ("test_firmware_in_the_loop", "test_commissioning")  # run 
 LONGEST_FIRST = (
     "test_commissioning",  # [94, with the video]
     "test_firmware_hx711",  # [79, with the soak]
+    "test_jig_commissioning",  # [65]
     "test_stereo_render",  # [48]
     "test_training",  # [48]
     "test_adaptation",  # [44]
     "test_daemon_hardening",  # [42]
     "test_firmware_in_the_loop",  # [41, with the long run]
-    "test_jig_commissioning",  # [36]
     "test_view",  # [29]
     "test_daemon",  # [25]
     "test_stereo_calibration",  # [19]

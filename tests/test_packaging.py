@@ -54,8 +54,9 @@ def test_built_wheel_holds_only_the_shapesense_package(tmp_path):
     assert top_levels == {"shapesense", wheel.name.split("-py3")[0] + ".dist-info"}
     for name in SUBPACKAGES:
         assert name.replace(".", "/") + "/__init__.py" in names
-    for module in (ROOT / "sim").rglob("*.py"):  # sub-packages too: pyproject must list each one
+    for module in [*(ROOT / "sim").rglob("*.py"), *(ROOT / "calibration").rglob("*.py")]:  # pyproject lists each
         assert "shapesense/" + module.relative_to(ROOT).as_posix() in names
+    assert "shapesense/calibration/jig/jig.json" in names  # the shipped jig, the jig flow's default
     # The wheel's package imports on its own, from the unpacked wheel rather than the checkout.
     target = tmp_path / "unpacked"
     zipfile.ZipFile(wheel).extractall(target)

@@ -1,4 +1,4 @@
-"""The twin's bending jig: a patch pressed onto a former (calibration/jig.py), placed as a technician places it.
+"""The twin's bending jig: a patch pressed onto a former (calibration/jig/formers.py), placed as a technician places it.
 
 A press is the former's arc band seen from the patch (a plate `arc` term, sim/physics/plate.py), moved by the
 press's placement error: the patch is rotated by α and offset by o within the jig's tolerance, so in its own
@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from shapesense.calibration.jig import Former, Jig
+from shapesense.calibration.jig.formers import Former, Jig
 from shapesense.sim.physics import plate
 
 EDGE_LIFT_MM = 6.0  # the patch's ends leave the former over up to this length from each edge
@@ -132,7 +132,7 @@ def record_presses(
 def record_reference(base_dir, jig_path=None, presses: int | None = None, seed: int = 20) -> dict:
     """Records the reference patch (array a, the base model's) on every former of the jig, `presses` times
     each with its own placement error, and writes the recording into the base model's card."""
-    from shapesense.calibration.jig_fit import REFERENCE_KEY, Presses
+    from shapesense.calibration.jig.fit import REFERENCE_KEY, Presses
     from shapesense.models import bundle
     from shapesense.sim.physics.sensor_array import builtin_array
 

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
-from shapesense.calibration import jig_session as js
-from shapesense.calibration.jig import Jig, pressed_points, profile, surface_height
-from shapesense.calibration.jig_fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
+from shapesense.calibration.jig import session as js
+from shapesense.calibration.jig.fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
+from shapesense.calibration.jig.formers import Jig, pressed_points, profile, surface_height
 from shapesense.host.inference import tared_counts
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
@@ -78,7 +78,7 @@ def test_the_closed_solid_check_sees_a_hole_and_a_flipped_triangle():
 
 
 def test_stl_files_are_closed_solids_whose_recess_is_the_formers_surface(tmp_path):
-    from shapesense.calibration.jig_stl import file_name, recess_half_size
+    from shapesense.calibration.jig.stl import file_name, recess_half_size
     from shapesense.main import main
     from stl import mesh
 
@@ -180,7 +180,7 @@ def test_a_wrong_press_with_a_saturated_gauge_is_judged_on_the_others_and_asked_
 
 
 def test_a_kind_of_former_with_no_accepted_press_is_named():
-    from shapesense.calibration.jig_commission import missing_kinds
+    from shapesense.calibration.jig.commission import missing_kinds
 
     kinds = ["flat", "long", "long", "short", "short", "diagonal", "diagonal", "edge"]
     assert [f.kind for f in JIG.formers[:8]] == kinds
@@ -256,7 +256,7 @@ def test_a_session_saves_every_press_and_resumes_where_it_stopped(tmp_path):
 
 def test_a_reference_patchs_session_becomes_the_base_cards_reference_recording(tmp_path):
     from daemon_helpers import shipped_base_copy
-    from shapesense.calibration.jig_commission import record_reference
+    from shapesense.calibration.jig.commission import record_reference
     from shapesense.sim.physics.sensor_array import builtin_array
 
     base_dir = shipped_base_copy(tmp_path / "base")

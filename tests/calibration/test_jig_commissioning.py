@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 from daemon_helpers import DaemonThread, shipped_base_copy
-from shapesense.calibration.jig import JIG_FILE, Jig
+from shapesense.calibration.jig.formers import JIG_FILE, Jig
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.evaluate import OnnxModel
 from shapesense.sim import dataset_gen

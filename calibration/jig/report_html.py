@@ -1,6 +1,6 @@
 """report.html of a jig session: the verdict, what to do on a FAIL, each former's error and the rejected presses.
 
-Everything shown is read from the jig flow's report.json (calibration/jig_commission.py `verify`).
+Everything shown is read from the jig flow's report.json (calibration/jig/commission.py `verify`).
 """
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
-from shapesense.calibration.jig import Jig
+from shapesense.calibration.jig.formers import Jig
 from shapesense.calibration.report_html import _STYLE
 
 

@@ -1,7 +1,7 @@
 """Jig commissioning's fit: from presses on the formers to an adapted model, with no camera.
 
 Two things are known about every press: the reference patch's readings on the same former (recorded once
-with the base model, `jig_reference` in its card) and the former's shape (calibration/jig.py). Candidates:
+with the base model, `jig_reference` in its card) and the former's shape (calibration/jig/formers.py). Candidates:
 
 | candidate | what is fitted |
 |---|---|
@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from shapesense.calibration.jig import Jig, pressed_points
+from shapesense.calibration.jig.formers import Jig, pressed_points
 from shapesense.host.inference import tared_counts
 
 REFERENCE_KEY = "jig_reference"  # in the base model's card

@@ -7,12 +7,12 @@ import sys
 
 
 def run_jig(args: argparse.Namespace) -> int:
-    """The jig flow's steps (calibration/jig_commission.py): collect (guided presses), adapt, verify, install."""
+    """The jig flow's steps (calibration/jig/commission.py): collect (guided presses), adapt, verify, install."""
     from shapesense.calibration import commission_steps as common
-    from shapesense.calibration import jig_commission
     from shapesense.calibration.commission_cli import STEPS
-    from shapesense.calibration.jig import Jig
-    from shapesense.calibration.jig_session import JigSession
+    from shapesense.calibration.jig import commission as jig_commission
+    from shapesense.calibration.jig.formers import Jig
+    from shapesense.calibration.jig.session import JigSession
     from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models import bundle
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from shapesense.calibration.jig import Jig, pressed_points
-from shapesense.calibration.jig_fit import Presses, fit_map
+from shapesense.calibration.jig.fit import Presses, fit_map
+from shapesense.calibration.jig.formers import Jig, pressed_points
 
 STEADY_WINDOW_S = 0.25
 STEADY_RANGE_COUNTS = 3000.0  # HX711 noise is ~60 counts rms; a press loads the gauges by 10⁵–10⁷
@@ -99,7 +99,7 @@ def check_press(
     """Why the press (normalised, tared input x (6,)) does not fit former `former_id`, or None when it does.
 
     x_flat: this session's flat press so far (None before the first); reference: the reference patch's inputs
-    per former (jig_fit.reference_inputs); accepted: [(former_id, x)] so far; base_form: the frozen base
+    per former (jig/fit.py reference_inputs); accepted: [(former_id, x)] so far; base_form: the frozen base
     (B, 6) -> (B, 20, 3), for the map check once MAP_CHECK_FORMERS bent formers are accepted; channels: the
     gauges (0..5) to judge the pattern on (a saturated gauge's reading says nothing about the former).
     """

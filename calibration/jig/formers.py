@@ -1,4 +1,4 @@
-"""The bending jig (calibration/jig.json): its formers' surfaces and the shape a patch takes on each.
+"""The bending jig (calibration/jig/jig.json): its formers' surfaces and the shape a patch takes on each.
 
 A former's top is flat, or a circular arc of radius |R| across a direction n (angle φ from the patch's long
 side) over a band u1 < u < u2 of u = n·p, flat before the band (an "edge" former) and straight beyond it.

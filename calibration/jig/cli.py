@@ -12,19 +12,19 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="action", required=True)
     stl = sub.add_parser("stl", help="write one printable STL file per former")
     stl.add_argument("--out", type=Path, required=True, help="folder to write")
-    stl.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig.json)")
+    stl.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig/jig.json)")
     info = sub.add_parser("info", help="list the formers and how long a session takes")
-    info.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig.json)")
+    info.add_argument("--jig", type=Path, help="jig file (default: the shipped calibration/jig/jig.json)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen action."""
-    from shapesense.calibration.jig import Jig
+    from shapesense.calibration.jig.formers import Jig
 
     try:
         jig = Jig.load(args.jig)
         if args.action == "stl":
-            from shapesense.calibration.jig_stl import write_stl
+            from shapesense.calibration.jig.stl import write_stl
 
             for path in write_stl(jig, args.out):
                 print(path)

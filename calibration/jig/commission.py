@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from shapesense.calibration.jig import Jig
-from shapesense.calibration.jig_fit import CANDIDATES, JigFit, reference_inputs
-from shapesense.calibration.jig_session import JigSession, PressDetector, check_press, saturated_channels
+from shapesense.calibration.jig.fit import CANDIDATES, JigFit, reference_inputs
+from shapesense.calibration.jig.formers import Jig
+from shapesense.calibration.jig.session import JigSession, PressDetector, check_press, saturated_channels
 from shapesense.calibration.strain_recorder import StreamLostError
 from shapesense.host.inference import tared_counts
 
@@ -164,7 +164,7 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
 def record_reference(session: JigSession, jig: Jig, base_dir: Path) -> dict:
     """Writes the session's presses (the reference patch's, the one the base was trained on) into the base
     model's card as its jig reference recording, with the jig's fingerprint."""
-    from shapesense.calibration.jig_fit import REFERENCE_KEY
+    from shapesense.calibration.jig.fit import REFERENCE_KEY
     from shapesense.models import bundle
 
     presses = session.presses()
@@ -185,8 +185,8 @@ def _presses_hash(presses) -> str:
 def verify(model_dir: Path, report_dir: Path, max_error_mm: float, jig: Jig) -> dict:
     """The verdict on the left-out formers (commission.judge plus the consistency rule); writes report.json and
     report.html."""
-    from shapesense.calibration import jig_report_html
     from shapesense.calibration.commission import judge
+    from shapesense.calibration.jig import report_html as jig_report_html
 
     card = json.loads((Path(model_dir) / "card.json").read_text())
     adaptation = card["metrics"]["adaptation"]

@@ -1,6 +1,6 @@
 """Printable STL files of the jig's formers (`shapesense jig stl --out DIR`), written with numpy-stl.
 
-Each former is one closed solid: a block whose top is the former's surface (calibration/jig.py) inside a
+Each former is one closed solid: a block whose top is the former's surface (calibration/jig/formers.py) inside a
 recess the size of the patch plus `pocket_clearance_mm` on every side, a rim `rim_height_mm` above the
 surface around it (the patch sits in the recess: its offset is within the clearance, its rotation within
 what the clearance allows), and a flat bottom `base_thickness_mm` below the surface's lowest point. The top
@@ -13,7 +13,7 @@ import re
 from pathlib import Path
 
 import numpy as np
-from shapesense.calibration.jig import Former, Jig, surface_height
+from shapesense.calibration.jig.formers import Former, Jig, surface_height
 
 GRID_MM = 0.5  # spacing of the top surface's grid
 WALL_MM = 0.01  # horizontal run of the rim's walls

@@ -1,0 +1,1 @@
+"""The printed bending jig and camera-free commissioning (calibration/JIG.md): formers, guided presses, the fit."""
