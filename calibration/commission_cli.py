@@ -39,7 +39,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--samples",
         type=int,
-        default=500,
+        default=1000,
         help="distinct samples to collect at least (flat and near-duplicate frames do not count); collection goes on"
         " until every family and level is covered, and `all` adapts only with this many",
     )
