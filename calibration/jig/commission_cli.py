@@ -59,7 +59,7 @@ def run_jig(args: argparse.Namespace) -> int:
             report = jig_commission.verify(model_dir, report_dir, args.max_error_mm, jig)
             print(
                 f"{report['verdict']}: left-out error {report['after']['mean_distance_mm']:.2f} mm on the formers'"
-                " shapes, cylinders of R 80-140 mm (shapes beyond them are not measured by the jig; limit"
+                f" shapes, cylinders of {jig.radii_mm()} (shapes beyond them are not measured by the jig; limit"
                 f" {report['threshold_mm']} mm; from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm);"
                 f" report: {report_dir / 'report.html'}"
             )

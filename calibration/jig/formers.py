@@ -127,6 +127,11 @@ class Jig:
         geometry = [(f.id, f.radius_mm, f.direction_deg, f.arc_from_mm, f.arc_to_mm) for f in self.formers]
         return hashlib.sha256(json.dumps(geometry + [list(self.patch_mm)]).encode()).hexdigest()[:16]
 
+    def radii_mm(self) -> str:
+        """The bent formers' radii as a range, e.g. "R 80–140 mm"."""
+        radii = [abs(f.radius_mm) for f in self.formers if not f.flat]
+        return f"R {min(radii):g}–{max(radii):g} mm"
+
     def session_s(self, presses: int | None = None) -> float:
         """How long the guided session takes: every press held, every move between presses made."""
         count = len(self.formers) * (presses or self.presses)

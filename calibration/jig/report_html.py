@@ -26,8 +26,8 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
         " to each former's shape; the adapted model's are measured with that former left out of the fit.</p>",
         "<table>",
         f"<tr><th>left-out error</th><td><b>{after['mean_distance_mm']:.3f} mm</b> on the formers' shapes,"
-        " cylinders of R 80–140 mm: shapes beyond them (tighter bends, twists, corners) are not measured by the"
-        f" jig ({e(report['method'])}, {e(report['selection']['why'])})</td></tr>",
+        f" cylinders of {jig.radii_mm()}: shapes beyond them (tighter bends, twists, corners) are not measured by"
+        f" the jig ({e(report['method'])}, {e(report['selection']['why'])})</td></tr>",
         f"<tr><th>PASS limit</th><td>{report['threshold_mm']:g} mm, and better than a from-scratch ridge on the"
         f" presses ({report['from_scratch_mm']['ridge']:.3f} mm)</td></tr>",
         f"<tr><th>presses</th><td>{report['presses']} accepted, {len(report['rejected'])} rejected</td></tr>",
