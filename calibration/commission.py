@@ -66,6 +66,7 @@ def judge(
     installed: str | None = None,
     gauge_ranges: list[float] | None = None,
     excluded: tuple[int, ...] = (),
+    scratch_uncertainty_mm: dict[str, float] | None = None,
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
     from-scratch fit's held-out error and, when cell_counts ({family: samples at levels 1..5}) are given,
@@ -75,6 +76,9 @@ def judge(
     it by cross-validation) is not compared with itself. gauge_ranges: each gauge's 1–99 % range of readings
     over the session (counts); a gauge under DEAD_GAUGE_FRACTION of the median range did not follow the patch.
     excluded: channels (0..5) the technician left out (calibration/gauge_check.py): not judged.
+    scratch_uncertainty_mm: per from-scratch fit, the standard error of the paired held-out difference; the
+    adapted model fails the comparison only when the fit is better by more than twice it (a held-out set of a
+    few stretches cannot tell 0.269 from 0.264 mm).
     """
     scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
     reasons = []
@@ -108,10 +112,13 @@ def judge(
                 )
     if scratch_mm:
         name = min(scratch_mm, key=scratch_mm.get)
-        if not after_mm < scratch_mm[name]:
+        margin = (scratch_uncertainty_mm or {}).get(name)
+        margin = 2 * margin if margin is not None else 0.0
+        if not after_mm < scratch_mm[name] + margin:
+            beyond = f", by more than twice its uncertainty ({margin / 2:.3f} mm)" if margin else ""
             reasons.append(
                 f"the adapted model ({after_mm:.3f} mm) is not better than a {name} fitted from scratch on the same"
-                f" samples ({scratch_mm[name]:.3f} mm): check the base model, the labels and the gauges"
+                f" samples ({scratch_mm[name]:.3f} mm{beyond}): check the base model, the labels and the gauges"
             )
     return ("PASS" if not reasons else "FAIL"), reasons
 
@@ -137,6 +144,7 @@ def verify(
     adaptation = card["metrics"]["adaptation"]
     before, after = adaptation["before"], adaptation["after"]
     scratch = {k: v["mean_distance_mm"] for k, v in (adaptation.get("from_scratch") or {}).items()}
+    paired = {k: v.get("paired_standard_error_mm") for k, v in (adaptation.get("from_scratch") or {}).items()}
     report_dir.mkdir(parents=True, exist_ok=True)
     held_out = {}
     if dataset is not None and base is not None:
@@ -152,6 +160,7 @@ def verify(
         adaptation.get("installed"),
         spans,
         tuple(card.get("excluded_gauges") or ()),
+        {k: v for k, v in paired.items() if v is not None},
     )
     report = {
         "patch_id": card.get("array_id"),

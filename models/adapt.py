@@ -91,12 +91,23 @@ def fit(
     return module, {"method": cfg.method, "winner": cfg.method, "why": "chosen with --method"}
 
 
-def from_scratch_held_out(x: np.ndarray, y: np.ndarray, xt: np.ndarray, yt: np.ndarray) -> dict:
-    """Held-out metrics of the from-scratch fits a sceptic tries first (quadratic ridge, small MLP), same samples."""
-    return {
-        "ridge": metrics_of(baselines.ridge(x, y)(xt), yt),
-        "mlp": metrics_of(baselines.small_mlp(x, y)(xt), yt),
-    }
+def from_scratch_held_out(
+    x: np.ndarray, y: np.ndarray, xt: np.ndarray, yt: np.ndarray, paired: tuple | None = None
+) -> dict:
+    """Held-out metrics of the from-scratch fits a sceptic tries first (quadratic ridge, small MLP), same samples.
+
+    paired: (the installed model's per-sample held-out errors (T,), the samples' times (T,), the block length):
+    each fit's `paired_standard_error_mm` is then the standard error, over the held-out blocks, of the
+    installed model's error minus the fit's (the uncertainty of "better than a from-scratch fit")."""
+    out = {}
+    for name, fit in (("ridge", baselines.ridge), ("mlp", baselines.small_mlp)):
+        predicted = fit(x, y)(xt)  # (T, 20, 3) mm
+        out[name] = metrics_of(predicted, yt)
+        if paired is not None:
+            installed, times, length = paired
+            difference = installed - np.linalg.norm(predicted - yt, axis=-1).mean(axis=1)  # (T,)
+            out[name]["paired_standard_error_mm"] = block_errors(difference, times, length)["standard_error_mm"]
+    return out
 
 
 def predict(model: nn.Module, norm: Normalisation, counts: np.ndarray, fill=None) -> np.ndarray:
@@ -165,17 +176,18 @@ def adapt_and_save(
     groups = blocks_of(train.timestamps_s, length) if length else None
     model, selection = fit(base.model, x, y, cfg, groups)
     finetune_s = time.perf_counter() - t1
-    after = None
+    after, paired = None, None
     if len(test):
         predicted = predict(model, base.norm, test_counts, fill)  # (T, 20, 3) mm
         after = metrics_of(predicted, test.points_mm)
         if length:  # each held-out block one measurement: the figure's uncertainty
             per_sample = np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)  # (T,)
             after["by_block"] = block_errors(per_sample, test.timestamps_s, length)
+            paired = (per_sample, test.timestamps_s, length)
     scratch = None
     if len(test):
         xt = base.norm.inputs(test_counts)
-        scratch = from_scratch_held_out(x, y, fill(xt) if fill else xt, test.points_mm)
+        scratch = from_scratch_held_out(x, y, fill(xt) if fill else xt, test.points_mm, paired)
     report = {
         "samples": len(train),
         "held_out": len(test),

@@ -69,10 +69,10 @@ def block_folds(groups: np.ndarray, folds: int, seed: int) -> np.ndarray:
 
 
 def block_errors(per_sample_mm: np.ndarray, times_s: np.ndarray, length_s: float) -> dict:
-    """Mean error and its standard error over the held-out blocks (each block one measurement)."""
+    """Mean error and its standard error over the held-out blocks (each block one measurement; None for one)."""
     block = blocks_of(times_s, length_s)
     means = np.array([per_sample_mm[block == b].mean() for b in np.unique(block)])
-    spread = float(np.std(means, ddof=1) / np.sqrt(len(means))) if len(means) > 1 else float("nan")
+    spread = float(np.std(means, ddof=1) / np.sqrt(len(means))) if len(means) > 1 else None  # None: one block
     return {
         "mean_mm": float(per_sample_mm.mean()),
         "standard_error_mm": spread,

@@ -243,6 +243,10 @@ def test_judge_rules():
     full = {f: [3] * 5 for f in mild}
     assert judge(0.2, None, 5.0, full | {"fold": [0] * 5}, 3) == ("PASS", [])
     assert judge(0.2, None, 5.0, mild, 0) == ("PASS", [])  # no coverage rule: a rehearsal's choice
+    # "better than from scratch" within what a few held-out stretches can tell apart
+    assert judge(0.269, {"mlp": 0.264}, 5.0, scratch_uncertainty_mm={"mlp": 0.01}) == ("PASS", [])
+    verdict, reasons = judge(0.30, {"mlp": 0.264}, 5.0, scratch_uncertainty_mm={"mlp": 0.01})
+    assert verdict == "FAIL" and "twice its uncertainty (0.010 mm)" in reasons[0]
 
 
 def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
