@@ -84,16 +84,15 @@ def _served(params, seed: int, patch_id: str, motion, tmp: Path, base: Path):
 
 
 class _ReadAloud(io.TextIOBase):
-    """The tool's terminal, read by the technician as it is written: every line goes on to `listener` too."""
+    """The tool's terminal, read by the technician as it is written: every message goes on to `listener` too."""
 
     def __init__(self, out, listener):
         self.out, self.listener = out, listener
 
     def write(self, text: str) -> int:
-        """Writes through and lets the technician read each line."""
+        """Writes through and lets the technician read the message (wrapped lines and all)."""
         self.out.write(text)
-        for line in text.splitlines():
-            self.listener(line)
+        self.listener(text)
         return len(text)
 
     def flush(self) -> None:

@@ -2,8 +2,8 @@
 
 On a terminal (tqdm): a bar line (distinct samples toward `--samples`), a status line under it (rejections,
 the cells still wanted, cut to the terminal's width), and every message (the guidance in full, prompts) on
-lines of its own above them, wrapped to the width. Off a terminal the bar is quiet and a plain line is
-printed every 50 samples instead, so logs stay readable. The cell names are explained once, at the start.
+lines of its own above them, wrapped to the width: the guidance every 50 samples. Off a terminal the bar
+and the status line are quiet and the messages remain. The cell names are explained once, at the start.
 """
 
 from __future__ import annotations
@@ -55,9 +55,8 @@ class Guide:
         self.say(EXPLAINED)
 
     def say(self, text: str) -> None:
-        """A message on lines of its own, above the bar, wrapped to the terminal."""
-        for line in textwrap.wrap(text, width() - 1, subsequent_indent="  ") or [""]:
-            self.bar.write(line, file=sys.stderr)
+        """A message on lines of its own, above the bar, wrapped to the terminal (one write)."""
+        self.bar.write("\n".join(textwrap.wrap(text, width() - 1, subsequent_indent="  ")), file=sys.stderr)
 
     def enough(self, session) -> bool:
         """Whether collection may stop: the target reached with every cell covered, or the limit reached."""
@@ -87,11 +86,7 @@ class Guide:
         self.bar.update(min(self.counted - before, max(0, self.bar.total - self.bar.n)))
         self.line.set_description_str(self.status(session)[: width() - 1])
         if self.counted // GUIDANCE_EVERY > before // GUIDANCE_EVERY:
-            message = f"{self.counted}/{self.target} distinct samples; {self.status(session, limit=10)}"
-            if self.bar.disable:
-                print(message, file=sys.stderr)
-            else:
-                self.say(message)
+            self.say(f"{self.counted}/{self.target} distinct samples; {self.status(session, limit=10)}")
 
     def status(self, session, limit: int = 3) -> str:
         """Rejections by reason, a request for larger bends when the session is mild, and the cells still wanted."""

@@ -39,7 +39,7 @@ class CameraTechnician:
 
     def hear(self, text: str) -> None:
         """What the guide printed; its "still wanted: bend short L4,5; twist L5" become the next bends."""
-        found = re.search(r"still wanted: ([^:(]*)", text)
+        found = re.search(r"still wanted: ([^:(]*)", " ".join(text.split()))  # wrapped lines joined
         if not found:
             return
         wanted = []

@@ -30,7 +30,7 @@ def test_the_technician_rests_then_bends_through_every_cell_the_guide_asks_for_s
 def test_the_technician_bends_what_the_guide_still_wants_next():
     technician = CameraTechnician(seed=4, rest_s=1.0)
     technician.at(1.5)  # the first bend is planned
-    technician.hear("450/500 distinct samples; rejected: gap 3; still wanted: bend short L5; twist L4,5 (and 2")
+    technician.hear("450/500 distinct samples; rejected: gap 3; still wanted: bend\n  short L5; twist L4,5 (and 2")
     first = len(technician._segments)  # what was planned before the guide spoke
     for t in np.arange(2.0, 60.0, 0.05):
         technician.at(t)
