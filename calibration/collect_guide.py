@@ -32,13 +32,16 @@ def width() -> int:
 
 class Guide:
     """Collection progress and stop rule: the target of distinct samples, once every coverage cell holds
-    per_cell (the verdict's --min-cell-samples), else `limit`."""
+    per_cell (the verdict's --min-cell-samples), else `limit` (a session resumed at or past it gets half a
+    target more, already: its distinct samples)."""
 
-    def __init__(self, target: int, limit: int | None = None, per_cell: int | None = None):
+    def __init__(self, target: int, limit: int | None = None, per_cell: int | None = None, already: int = 0):
         from tqdm import tqdm
 
         self.target, self.coverage, self.seen = target, Coverage(target, per_cell=per_cell), 0
         self.limit = max(limit or 2 * target, target)
+        if already >= self.limit:  # resumed after a FAIL for cells still wanted: half a target more to fill them
+            self.limit = already + target // 2
         self.past_target = False
         self.counted = 0  # distinct samples taken into the coverage
         self.bar = tqdm(

@@ -166,7 +166,7 @@ def _collect_step(args: argparse.Namespace, source=None):
         raise
     recorder.samples.check = None if args.force else check
     recorder.samples.ignored_mask = sum(1 << c for c in check.excluded)
-    guide = Guide(args.samples, args.max_samples, args.min_cell_samples)  # covered as the verdict counts it
+    guide = Guide(args.samples, args.max_samples, args.min_cell_samples, session.distinct)  # as the verdict counts
 
     def enough(s) -> bool:  # a gauge that fails while collecting stops it (gauge_check.py)
         failed_s = check.first_failure_s()

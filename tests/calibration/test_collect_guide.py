@@ -59,3 +59,22 @@ def test_the_guide_fits_an_80_column_terminal_and_asks_for_larger_bends_when_the
     for points in _shapes(rng, 40, level=5):
         strong.coverage.add(points)
     assert strong.mild() == ""
+
+
+def test_a_session_resumed_past_its_limit_with_cells_still_wanted_collects_on():
+    rng = np.random.default_rng(3)
+
+    class Collected:
+        points, flat, rejected = [], [], {}
+        distinct = 0
+
+    session = Collected()
+    for points in _shapes(rng, 80, level=1):  # the first run stopped at its limit, the tight cells still empty
+        session.points.append(points)
+        session.flat.append(False)
+        session.distinct += 1
+    guide = Guide(40, 80, per_cell=2, already=session.distinct)
+    assert not guide.enough(session)  # the same command, run again after the FAIL: it collects on
+    session.distinct = 100
+    assert guide.enough(session)  # half a target more, then it stops whatever is still wanted
+    guide.close()
