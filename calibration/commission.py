@@ -22,9 +22,10 @@ from pathlib import Path
 import numpy as np
 from shapesense.calibration import report_html, report_plots
 from shapesense.calibration.coverage import ASKED, Coverage
+from shapesense.calibration.range_figure import over_range
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
-from shapesense.models.time_blocks import BLOCK_S
+from shapesense.models.time_blocks import BLOCK_S, block_length, blocks_of
 
 PASS_THRESHOLD_MM = 5.0
 MIN_CELL_SAMPLES = 3  # distinct samples in each family × level cell asked for (coverage.ASKED, levels 1..5)
@@ -222,7 +223,10 @@ def _held_out_plots(
     coverage = Coverage(len(dataset), per_cell=min_cell_samples)
     for points in dataset.points_mm:
         coverage.add(points)
+    errors = np.linalg.norm(after - test.points_mm, axis=-1).mean(axis=1)  # (T,) mm
+    blocks = blocks_of(test.timestamps_s, block_length(dataset.timestamps_s, config.get("block_s") or BLOCK_S))
     return {
+        "after_over_range": over_range(errors, test.points_mm, blocks),
         "typical_samples": [t["index"] for t in typical],
         "typical": typical,
         "gauges": gauges,

@@ -129,6 +129,16 @@ def _frames(args: argparse.Namespace, session):
     return cams.live_camera(args.camera)
 
 
+def _over_range(report: dict) -> str:
+    """The held-out error with every level weighted alike (calibration/range_figure.py), for the verdict line."""
+    figure = report.get("after_over_range")
+    if not figure:
+        return ""
+    spread = f" ± {figure['standard_error_mm']:.2f}" if figure.get("standard_error_mm") is not None else ""
+    missing = f", no held-out sample at {', '.join(figure['missing'])}" if figure.get("missing") else ""
+    return f" over the range L1-L5, every level alike: {figure['mean_distance_mm']:.2f}{spread} mm{missing};"
+
+
 def _collect_step(args: argparse.Namespace, source=None):
     """Checks the rig, the patch's identity and the gauges, then collects until the guide says enough.
 
@@ -266,7 +276,7 @@ def run(args: argparse.Namespace, source=None) -> int:
                 f" daemon served; {report['before_tared']['mean_distance_mm']:.2f} mm tared) ->"
                 f" {report['after']['mean_distance_mm']:.2f} mm after (limit {report['threshold_mm']} mm; best"
                 f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
-                f" report: {report_dir / 'report.html'}"
+                f"{_over_range(report)} report: {report_dir / 'report.html'}"
             )
             if not common.verdict_ok(report, args.step):
                 return 1

@@ -28,6 +28,19 @@ td.n { text-align: right; } .low { background: #fde2c8; } img { max-width: 100%;
 """
 
 
+def _range_figure(figure: dict | None) -> str:
+    """The held-out error with every level weighted alike, as the card claims the range (range_figure.py)."""
+    if not figure:
+        return "–"
+    spread = f" ± {figure['standard_error_mm']:.3f}" if figure.get("standard_error_mm") is not None else ""
+    levels = ", ".join(f"{k} {v:.3f}" for k, v in figure["per_level"].items())
+    missing = f"; no held-out sample at {', '.join(figure['missing'])}" if figure.get("missing") else ""
+    return (
+        f"<b>{figure['mean_distance_mm']:.3f}{spread} mm</b>, every level L1–L5 weighted alike (a session holds"
+        f" mostly mild shapes): {html.escape(levels)}{html.escape(missing)}"
+    )
+
+
 def write(report: dict, report_dir: Path) -> Path:
     """Writes report_dir/report.html from the report and the PNGs beside it; returns its path."""
     e = html.escape
@@ -52,6 +65,10 @@ def write(report: dict, report_dir: Path) -> Path:
             f"{before['mean_distance_mm']:.3f} mm before (what the daemon served{served_by})"
             f" → <b>{after['mean_distance_mm']:.3f}{spread} mm after</b>; {tared['mean_distance_mm']:.3f} mm"
             f" before, tared with this session's rest reading{held}",
+        ),
+        _row(
+            "over the range",
+            _range_figure(report.get("after_over_range")),
         ),
         _row(
             "PASS limit",

@@ -1,0 +1,33 @@
+"""The held-out error over the claimed range (calibration/range_figure.py): every level weighted alike."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from shapesense.calibration.coverage import classify
+from shapesense.calibration.range_figure import over_range
+from shapesense.sim.physics import plate
+
+
+def _shapes(levels, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.array([plate.feature_points(plate.random_deformation(rng, "bend_long", lv)) for lv in levels])
+
+
+def test_a_mild_session_is_not_reported_by_its_mild_majority():
+    points = _shapes([1] * 60 + [3] * 30 + [5] * 10)
+    levels = np.array([classify(p)[1] for p in points])
+    errors = np.where(levels >= 4, 0.4, 0.05)  # what a model does: worse at the tight bends
+    figure = over_range(errors, points, np.repeat(np.arange(10), 10))
+    present = sorted(set(levels.tolist()))
+    expected = np.mean([errors[levels == lv].mean() for lv in present])
+    assert figure["mean_distance_mm"] == pytest.approx(expected)
+    assert figure["mean_distance_mm"] > 1.5 * errors.mean()  # the plain mean hides the tight bends
+    assert figure["standard_error_mm"] is not None and figure["standard_error_mm"] < 0.1
+    assert figure["missing"] == [f"L{lv}" for lv in range(1, 6) if lv not in present]
+
+
+def test_levels_with_no_held_out_sample_are_named_and_one_block_has_no_spread():
+    points = _shapes([1] * 10)
+    figure = over_range(np.full(10, 0.1), points, np.zeros(10))
+    assert "L5" in figure["missing"] and figure["standard_error_mm"] is None
