@@ -149,10 +149,11 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
     """Exit status, the installed model's independent error, what the tool reported, the time."""
     report_path = session / "report" / "report.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {}
-    after = report.get("after_over_range") or report.get("after") or {}  # camera: every level alike
+    after = report.get("reported") or report.get("after") or {}  # camera: every sample when not fitted on
     return {
         "exit": code,
-        "reported_plain_mean_mm": (report.get("after") or {}).get("mean_distance_mm"),
+        "reported_held_out_mm": (report.get("after") or {}).get("mean_distance_mm"),
+        "reported_over_range_mm": (report.get("after_over_range") or {}).get("mean_distance_mm"),
         "verdict": report.get("verdict"),
         "installed_mm": _error(installed, test) if (installed / "model.onnx").exists() else None,
         "reported_mm": after.get("mean_distance_mm"),

@@ -180,6 +180,7 @@ def verify(
         "before": held_out.pop("before_served", before),
         "before_tared": before,
         "after": after,
+        "reported": reported_figure(adaptation),
         "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
         "min_cell_samples": min_cell_samples,
@@ -191,6 +192,29 @@ def verify(
     tmp.replace(report_dir / "report.json")
     report_html.write(report, report_dir)
     return report
+
+
+def reported_figure(adaptation: dict) -> dict:
+    """The commissioning's figure: every sample's error when it was not fitted on, pooled: the installed
+    method's cross-validated error (folds of whole time blocks) on the adaptation samples and the held-out
+    blocks' error; with its standard error. Held-out blocks alone are a few stretches of a session (5–7 here),
+    one fold or fold-over in them moves the mean by half; the folds see every sample once."""
+    after, selection = adaptation["after"], adaptation.get("selection") or {}
+    held, held_n = after["mean_distance_mm"], adaptation["held_out"]
+    held_se = (after.get("by_block") or {}).get("standard_error_mm")
+    winner = selection.get("winner")
+    scored = (selection.get("candidates") or {}).get(winner) or (selection.get("blends_top") or {}).get(winner)
+    if not scored or not selection.get("folds"):  # a method given with --method: no cross-validation
+        return {"mean_distance_mm": held, "standard_error_mm": held_se, "from": "held-out blocks"}
+    n, folds = adaptation["samples"], selection["folds"]
+    mean = (n * scored["mean_mm"] + held_n * held) / (n + held_n)
+    cv_se = scored["std_mm"] / np.sqrt(folds)
+    parts = [(n * cv_se) ** 2] + ([(held_n * held_se) ** 2] if held_se is not None else [])
+    return {
+        "mean_distance_mm": float(mean),
+        "standard_error_mm": float(np.sqrt(sum(parts)) / (n + held_n)),
+        "from": f"{folds}-fold cross-validation by time blocks on {n} samples and {held_n} held-out samples",
+    }
 
 
 def _held_out_plots(

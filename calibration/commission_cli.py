@@ -130,13 +130,15 @@ def _frames(args: argparse.Namespace, session):
 
 
 def _over_range(report: dict) -> str:
-    """The held-out error with every level weighted alike (calibration/range_figure.py), for the verdict line."""
-    figure = report.get("after_over_range")
-    if not figure:
-        return ""
-    spread = f" ± {figure['standard_error_mm']:.2f}" if figure.get("standard_error_mm") is not None else ""
-    missing = f", no held-out sample at {', '.join(figure['missing'])}" if figure.get("missing") else ""
-    return f" over the range L1-L5, every level alike: {figure['mean_distance_mm']:.2f}{spread} mm{missing};"
+    """The commissioning's figure (commission.reported_figure) and the held-out error with every level
+    weighted alike (calibration/range_figure.py), for the verdict line."""
+    parts = []
+    for key, what in (("reported", "every sample when not fitted on"), ("after_over_range", "held out, L1-L5 alike")):
+        figure = report.get(key)
+        if figure:
+            spread = f" ± {figure['standard_error_mm']:.2f}" if figure.get("standard_error_mm") is not None else ""
+            parts.append(f"{what}: {figure['mean_distance_mm']:.2f}{spread} mm")
+    return f" {'; '.join(parts)};" if parts else ""
 
 
 def _collect_step(args: argparse.Namespace, source=None):

@@ -28,6 +28,14 @@ td.n { text-align: right; } .low { background: #fde2c8; } img { max-width: 100%;
 """
 
 
+def _reported(figure: dict | None) -> str:
+    """The commissioning's figure: every sample's error when it was not fitted on (commission.reported_figure)."""
+    if not figure:
+        return "–"
+    spread = f" ± {figure['standard_error_mm']:.3f}" if figure.get("standard_error_mm") is not None else ""
+    return f"<b>{figure['mean_distance_mm']:.3f}{spread} mm</b> ({html.escape(figure['from'])})"
+
+
 def _range_figure(figure: dict | None) -> str:
     """The held-out error with every level weighted alike, as the card claims the range (range_figure.py)."""
     if not figure:
@@ -66,6 +74,7 @@ def write(report: dict, report_dir: Path) -> Path:
             f" → <b>{after['mean_distance_mm']:.3f}{spread} mm after</b>; {tared['mean_distance_mm']:.3f} mm"
             f" before, tared with this session's rest reading{held}",
         ),
+        _row("error when not fitted on", _reported(report.get("reported"))),
         _row(
             "over the range",
             _range_figure(report.get("after_over_range")),

@@ -31,3 +31,24 @@ def test_levels_with_no_held_out_sample_are_named_and_one_block_has_no_spread():
     points = _shapes([1] * 10)
     figure = over_range(np.full(10, 0.1), points, np.zeros(10))
     assert "L5" in figure["missing"] and figure["standard_error_mm"] is None
+
+
+def test_the_reported_figure_pools_every_sample_scored_when_it_was_not_fitted_on():
+    from shapesense.calibration.commission import reported_figure
+
+    adaptation = {
+        "samples": 900,
+        "held_out": 100,
+        "after": {"mean_distance_mm": 0.35, "by_block": {"standard_error_mm": 0.1, "blocks": 5}},
+        "selection": {
+            "winner": "0.5·recal | 0.5·mlp",
+            "folds": 5,
+            "candidates": {"recal": {"mean_mm": 0.3}},
+            "blends_top": {"0.5·recal | 0.5·mlp": {"mean_mm": 0.2, "std_mm": 0.02}},
+        },
+    }
+    figure = reported_figure(adaptation)
+    assert figure["mean_distance_mm"] == pytest.approx((900 * 0.2 + 100 * 0.35) / 1000)
+    assert 0.005 < figure["standard_error_mm"] < 0.02 and "cross-validation" in figure["from"]
+    chosen = dict(adaptation, selection={"winner": "paper"})  # --method paper: nothing cross-validated
+    assert reported_figure(chosen)["mean_distance_mm"] == 0.35
