@@ -78,23 +78,32 @@ def test_guidance_names_what_is_missing_until_every_cell_is_filled():
 
 
 def test_collection_goes_on_past_the_target_until_covered_or_at_the_limit(capsys):
-    from types import SimpleNamespace
+    from shapesense.calibration.collect_guide import Guide
 
-    from shapesense.calibration.commission_cli import _Guide
+    class Collected:  # the session's fields the guide reads
+        def __init__(self):
+            self.points, self.rejected = [], {}
 
-    flat = [plate.feature_points(plate.FLAT)] * 10
-    guide = _Guide(target=10, limit=15)
-    session = SimpleNamespace(points=list(flat[:9]), rejected={})
+        @property
+        def distinct(self):
+            return len(self.points)
+
+    rng = np.random.default_rng(1)
+    mild = [plate.feature_points(plate.random_deformation(rng, "bend_long", 1)) for _ in range(16)]
+    guide = Guide(target=10, limit=15)
+    session = Collected()
+    session.points = list(mild[:9])
     assert not guide.enough(session)  # under the target
-    session.points.append(flat[0])
-    assert not guide.enough(session)  # the target, but no family covered: collecting on
+    session.points.append(mild[9])
+    assert not guide.enough(session)  # the target, but the families not covered: collecting on
     assert "collecting on up to 15" in capsys.readouterr().err
-    session.points += flat[:4]
+    session.points += mild[10:14]
     assert not guide.enough(session)
-    session.points.append(flat[0])
+    session.points.append(mild[14])
     assert guide.enough(session)  # the limit
-    covered = _Guide(target=30, limit=10_000)
-    session = SimpleNamespace(points=[], rejected={})
+    guide.close()
+    covered = Guide(target=30, limit=10_000)
+    session = Collected()
     rng = np.random.default_rng(3)
     stopped_at = None
     for k in range(5000):
