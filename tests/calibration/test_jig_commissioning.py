@@ -22,7 +22,7 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     from shapesense.main import main
 
     doc = json.loads(JIG_FILE.read_text())
-    doc.update(hold_s=1.2, move_s=0.8, presses=2)  # the shipped jig's formers at a test's pace, two rounds
+    doc.update(hold_s=1.2, move_s=0.6, presses=2)  # the shipped jig's formers at a test's pace, two rounds
     (tmp_path / "jig.json").write_text(json.dumps(doc))
     jig = Jig.load(tmp_path / "jig.json")
     rng = np.random.default_rng(3)

@@ -292,8 +292,11 @@ def test_a_patch_is_named_through_the_daemon_and_then_served_its_own_model(tmp_p
         DaemonThread(config(tmp_path, models, tmp_path / "tty", registry)) as daemon,
     ):
         client = LineClient(tmp_path / "run" / "s.sock")
-        client.send({"class": "INFO", "id": 1})
-        info = client.until(lambda m: m["class"] == "INFO")
+        deadline, info = time.monotonic() + 20, {"connected": False}
+        while not info["connected"] and time.monotonic() < deadline:  # a hang guard: the patch connects
+            client.send({"class": "INFO"})
+            info = client.until(lambda m: m["class"] == "INFO")
+            time.sleep(0.05)
         assert info["patch"]["patch_id"] == "" and info["model"]["fallback"] is True
         assert info["registry"] == str(registry.resolve())
         client.send({"class": "PATCH_ID", "set": "bad id!"})
