@@ -97,37 +97,15 @@ def test_poor_calibrations_are_refused_with_the_reason(twin_views, tmp_path, cap
     assert "only 3 usable pairs" in capsys.readouterr().err and not out.exists()
     four = [str(twin_views / f"left{k:02d}.png") for k in (1, 2, 3, 4)]
     every = sorted(str(p) for p in twin_views.glob("left*.png"))
-    wrong = [
-        "calibrate",
-        "stereo",
-        "--left",
-        *every,
-        "--right",
-        *[p.replace("left", "right") for p in every],
-        "--board",
-        "7x5",
-        "--square",
-        "10",
-        "--out",
-        str(out),
-    ]
-    assert main(wrong) == 3  # refused after the first pairs, naming what the images show
+
+    def wrong_board(lefts: list[str]) -> list[str]:
+        rights = [p.replace("left", "right") for p in lefts]
+        return ["calibrate", "stereo", "--left", *lefts, "--right", *rights, "--board", "7x5", "--square", "10"]
+
+    assert main([*wrong_board(every), "--out", str(out)]) == 3  # refused after the first pairs, naming the board
     err = capsys.readouterr().err
     assert "board not found in the first 3 pairs: check --board" in err and "shows a board of 9x6" in err, err
-    wrong = [
-        "calibrate",
-        "stereo",
-        "--left",
-        *four,
-        "--right",
-        *[p.replace("left", "right") for p in four],
-        "--board",
-        "7x5",
-        "--square",
-        "10",
-        "--out",
-        str(out),
-    ]
+    wrong = [*wrong_board(four), "--out", str(out)]
     assert main(wrong) == 3  # the wrong board is not found, and the message says what to check
     assert "board not found in the first 3 pairs: check --board" in capsys.readouterr().err
     missing = ["calibrate", "stereo", "--left", "missing.png", "--right", "x.png", "--square", "10"]
