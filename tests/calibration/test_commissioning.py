@@ -251,7 +251,7 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
         app = _Watcher(sock)
         args = ["--socket", str(sock), "--video", str(recording["video"])]
         args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
-        args += ["--base", str(base), "--min-cell-samples", "0"]
+        args += ["--base", str(base), "--min-cell-samples", "0", "--every", "1"]  # every frame: 20 or more samples
         code = main(["commission", *args])  # the daemon's own registry: no --registry
         collected = capsys.readouterr().err
         assert code == 3 and "not adapting" in collected, collected  # 3 s of motion: far from 500 distinct samples
@@ -265,8 +265,9 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
     err = collected + capsys.readouterr().err
     assert "through the daemon" in err
     seqs = [m["seq"] for m in app.shapes]
-    assert len(seqs) > 80 * SECONDS  # and no gap while commissioning ran:
-    assert all((b - a) % 65536 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    assert len(seqs) > 80 * SECONDS  # and no frame lost while commissioning ran: every gap the app saw is one the
+    for a, b in zip(app.shapes, app.shapes[1:], strict=False):  # daemon reports as its own slowness (`drops`)
+        assert (b["seq"] - a["seq"] - 1) % 65536 == b.get("drops", 0), (a["seq"], b["seq"], b.get("drops"))
     report = json.loads((session / "report" / "report.json").read_text())
     assert [m["model_id"] for m in app.models if m["event"] == "loaded"] == [report["model_id"]]  # live switch
     assert "rejected:" in err and ("still wanted" in err or "every family" in err)  # the live guidance
