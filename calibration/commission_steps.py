@@ -56,7 +56,7 @@ def served_model_dir(args: argparse.Namespace, model_dir: Path) -> Path | None:
     """Where the daemon finds the model it serves this patch now (an earlier commissioning's), or None."""
     patch_id = json.loads((model_dir / "card.json").read_text()).get("array_id")
     try:
-        registry, _ = registry_to_install(args)
+        registry, _ = registry_to_install(args, quiet=True)  # verifying: nothing is installed, nothing to warn of
     except ValueError:
         return None
     return registry / patch_id if patch_id else None
@@ -75,10 +75,10 @@ def install_step(args: argparse.Namespace, model_dir: Path, report_dir: Path) ->
         print(f"installed {path}; a daemon started with --registry {registry} serves it")
 
 
-def registry_to_install(args: argparse.Namespace) -> tuple[Path, bool]:
+def registry_to_install(args: argparse.Namespace, quiet: bool = False) -> tuple[Path, bool]:
     """(the registry to install into, whether the running daemon serves it): --registry checked against the
     daemon's own (INFO `registry`), or the daemon's when --registry is left out; ValueError for a registry the
-    daemon would never read (unless --force)."""
+    daemon would never read (unless --force); quiet: no warnings printed."""
     from shapesense.host.client import ShapeClient
     from shapesense.host.run_cli import default_socket
 
@@ -95,7 +95,8 @@ def registry_to_install(args: argparse.Namespace) -> tuple[Path, bool]:
             raise ValueError(
                 f"no daemon at {target} to ask which registry it serves: name one with --registry"
             ) from None
-        print(f"warning: no daemon at {target} to ask; installing into {args.registry}", file=sys.stderr)
+        if not quiet:
+            print(f"warning: no daemon at {target} to ask; installing into {args.registry}", file=sys.stderr)
         return args.registry, False
     if args.registry is None:
         if served is None:
@@ -110,5 +111,6 @@ def registry_to_install(args: argparse.Namespace) -> tuple[Path, bool]:
     )
     if not args.force:
         raise ValueError(message + "; --force installs there anyway")
-    print(f"warning: {message}", file=sys.stderr)
+    if not quiet:
+        print(f"warning: {message}", file=sys.stderr)
     return args.registry, False
