@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import atexit
+import dataclasses
 import json
 import shutil
 import subprocess
@@ -322,7 +323,13 @@ def test_an_unplug_mid_collection_stops_it_keeps_every_sample_and_the_same_colle
             for k, frame in enumerate(frames):
                 if k == k_unplug:
                     patch.unplug()
+                    break
                 yield frame
+            # the camera is live and goes on: frames stamped as they come, whether or not this machine kept up
+            # with the video before (a loaded one labels behind it, and its frames would all predate the unplug)
+            while time.monotonic() - started < 30:
+                time.sleep(1 / 30)
+                yield dataclasses.replace(frame, time_s=time.monotonic())
 
         session = Session.open(tmp_path / "s")
         frames = unplugged_at(side_by_side_video(recording["video"], patch._t0), 40)
