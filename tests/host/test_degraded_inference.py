@@ -14,7 +14,7 @@ from shapesense.host.imputation import ImputationError, InputImputer, input_stat
 from shapesense.host.inference import ModelError, load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
-from shapesense.sim.devices.virtual_device import Faults, VirtualPatch
+from shapesense.sim.devices.virtual_device import VirtualPatch
 from shapesense.sim.physics.gauge_faults import GaugeFault
 
 
@@ -60,14 +60,15 @@ def test_a_card_with_unusable_statistics_is_refused_and_one_without_loads_withou
 def test_the_daemon_leaves_a_stuck_gauge_out_and_its_shapes_stay_near_the_truth(tmp_path):
     norm = json.loads((SHIPPED_BASE_MODEL / "card.json").read_text())["normalisation"]
     latched = norm["input_rest_counts"][2] + 2.0 * norm["input_scale_counts"][2]  # latched at a large reading
-    stuck = GaugeFault("stuck", 2, 1.0, latched)
     cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "run" / "s.sock", SHIPPED_BASE_MODEL, None, tmp_path / "state")
-    with VirtualPatch(tmp_path / "tty", faults=Faults(gauges=[stuck]), seed=5) as patch, DaemonThread(cfg):
+    with VirtualPatch(tmp_path / "tty", seed=5) as patch, DaemonThread(cfg):
         client = LineClient(tmp_path / "run" / "s.sock")
         client.send({"class": "WATCH", "enable": True})
         healthy = [m for m in _shapes(client, 70) if m["health"] == ["ok"] * 6]
         assert healthy and all(m["inputs_used"] == [0, 1, 2, 3, 4, 5] for m in healthy)
-        client.until(lambda m: m["class"] == "SHAPE" and m["health"][2] == "stuck", 6.0)
+        # the gauge latches once healthy shapes were seen (not at a fixed device time a loaded machine may miss)
+        patch.inject(GaugeFault("stuck", 2, patch.clock_s(), latched))
+        client.until(lambda m: m["class"] == "SHAPE" and m["health"][2] == "stuck", 15.0)
         degraded = _shapes(client, 400)
         client.send({"class": "INFO"})
         info = client.until(lambda m: m["class"] == "INFO")
