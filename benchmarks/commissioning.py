@@ -46,12 +46,25 @@ def patches(quick: bool) -> list:
     return arrays + [random_array(900 + i, round(float(s), 2)) for i, s in enumerate(severities)]
 
 
-def _error(model_dir: Path, test) -> float:
-    """Mean point error (mm) of an installed model, as the daemon runs it (its card's tare), on a test set."""
+JIG_RANGE = (("bend_long", "bend_short", "diagonal"), 3)  # the shapes the jig's formers press: bends up to L3
+
+
+def jig_range(test) -> np.ndarray:
+    """The test samples (N,) bool of the kind the jig presses: bends along any axis up to level 3 (R ≥ 75 mm at
+    full scale; its formers are cylinders of R 80–140 mm)."""
+    families, level = JIG_RANGE
+    names = np.array(test.metadata["families"])[np.maximum(test.family, 0)]
+    return np.isin(names, families) & (test.family >= 0) & (test.level >= 1) & (test.level <= level)
+
+
+def installed_error(model_dir: Path, test, within: np.ndarray | None = None) -> float:
+    """Mean point error (mm) of an installed model, as the daemon runs it (its card's tare), on a test set
+    (or its samples `within`)."""
     from shapesense.models.evaluate import OnnxModel
 
     predicted = OnnxModel(model_dir).predict(test.strain_counts)
-    return float(np.linalg.norm(predicted - test.points_mm, axis=-1).mean())
+    distance = np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)  # (N,)
+    return float(distance.mean() if within is None else distance[within].mean())
 
 
 def _reference(base: Path, params, seed: int, test, tmp: Path) -> dict:
@@ -63,7 +76,7 @@ def _reference(base: Path, params, seed: int, test, tmp: Path) -> dict:
     out = {}
     for method in ("auto", "paper"):
         adapt_and_save(base, data, tmp / method, AdaptConfig(method=method, use_all=True))
-        out[method] = _error(tmp / method, test)
+        out[method] = installed_error(tmp / method, test)
     return out
 
 
@@ -150,12 +163,14 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
     report_path = session / "report" / "report.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {}
     after = report.get("reported") or report.get("after") or {}  # camera: every sample when not fitted on
+    done = (installed / "model.onnx").exists()
     return {
         "exit": code,
         "reported_held_out_mm": (report.get("after") or {}).get("mean_distance_mm"),
         "reported_over_range_mm": (report.get("after_over_range") or {}).get("mean_distance_mm"),
         "verdict": report.get("verdict"),
-        "installed_mm": _error(installed, test) if (installed / "model.onnx").exists() else None,
+        "installed_mm": installed_error(installed, test) if done else None,
+        "installed_jig_range_mm": installed_error(installed, test, jig_range(test)) if done else None,
         "reported_mm": after.get("mean_distance_mm"),
         "reported_standard_error_mm": after.get("standard_error_mm"),
         "samples": report.get("samples_adapted", report.get("presses")),
@@ -196,11 +211,14 @@ def results_markdown(result: dict) -> str:
         f"Written by {run} (benchmarks/commissioning.py; calibration/README.md says what it runs). Mean point"
         f' error (mm) on {TEST_SAMPLES} independent twin samples of every family and level; "reported" is what'
         " the tool's report said (camera: every sample's error when not fitted on, by cross-validation over time"
-        " blocks and on held-out blocks; jig: left-out formers); times in seconds, the whole command.\n\n"
+        ' blocks and on held-out blocks; jig: left-out formers); "jig, its range" is the jig\'s model on the test'
+        " samples of the kind its formers press (bends along any axis up to L3); times in seconds, the whole"
+        " command.\n\n"
         f"{result['table_markdown']}\n\n"
         f"Camera flow / adapt on {REFERENCE_SAMPLES}: median {s['camera_over_adapt_170_median']}, worst"
         f" {s['camera_over_adapt_170_worst']}; jig / camera: median {s['jig_over_camera_median']}; reported /"
-        f" independent: {s['reported_over_installed_range'][0]}–{s['reported_over_installed_range'][1]}; command"
+        f" independent: {s['reported_over_installed_range'][0]}–{s['reported_over_installed_range'][1]}; jig reported"
+        f" / jig on its range: {s['jig_reported_over_its_range'][0]}–{s['jig_reported_over_its_range'][1]}; command"
         f" time median: camera {s['camera_command_s_median']} s, jig {s['jig_command_s_median']} s.\n\n"
         f"{met}\n"
     )
@@ -214,6 +232,8 @@ def _ratios(row: dict) -> dict:
         r["ratio_to_adapt_170"] = None if r["installed_mm"] is None else round(r["installed_mm"] / auto, 3)
         reported, installed = r["reported_mm"], r["installed_mm"]
         r["reported_over_installed"] = round(reported / installed, 3) if reported and installed else None
+        in_range = r["installed_jig_range_mm"]
+        r["reported_over_jig_range"] = round(reported / in_range, 3) if reported and in_range else None
     cam, jig = row["camera"]["installed_mm"], row["jig"]["installed_mm"]
     row["jig_over_camera"] = round(jig / cam, 3) if cam and jig else None
     row["jig_below_paper_170"] = bool(jig is not None and jig < paper)
@@ -231,6 +251,7 @@ def summarise(rows: list[dict]) -> dict:
     jig_cam = values(lambda r: r["jig_over_camera"])
     honest_camera = values(lambda r: r["camera"]["reported_over_installed"])
     honest_jig = values(lambda r: r["jig"]["reported_over_installed"])
+    honest_jig_range = values(lambda r: r["jig"]["reported_over_jig_range"])
     honest = honest_camera + honest_jig
     camera_s = values(lambda r: r["camera"]["command_s"])
     jig_s = values(lambda r: r["jig"]["command_s"])
@@ -239,6 +260,7 @@ def summarise(rows: list[dict]) -> dict:
         "camera_over_adapt_170_worst": max(cam_ratio, default=None),
         "jig_over_camera_median": _median(jig_cam),
         "reported_over_installed_range": [min(honest, default=None), max(honest, default=None)],
+        "jig_reported_over_its_range": [min(honest_jig_range, default=None), max(honest_jig_range, default=None)],
         "camera_command_s_median": _median(camera_s),
         "jig_command_s_median": _median(jig_s),
         "installed_every_patch": all(r[f]["installed_mm"] is not None for r in rows for f in ("camera", "jig")),
@@ -251,6 +273,7 @@ def summarise(rows: list[dict]) -> dict:
         "camera_reported_within_0.75_1.33": bool(honest_camera)
         and 0.75 <= min(honest_camera) <= max(honest_camera) <= 1.33,
         "jig_reported_within_0.75_1.33": bool(honest_jig) and 0.75 <= min(honest_jig) <= max(honest_jig) <= 1.33,
+        "jig_reported_within_0.75_1.33_on_its_range": _within(honest_jig_range, 0.75, 1.33),
         "camera_under_10_min": bool(camera_s) and max(camera_s) <= 600,
         "jig_under_5_min": bool(jig_s) and max(jig_s) <= 300,
     }
@@ -282,15 +305,16 @@ def table_markdown(rows: list[dict]) -> str:
     """The table for calibration/README.md."""
     lines = [
         "| patch | adapt, 170 | paper, 170 | camera installed | camera reported | camera / adapt | camera s |"
-        " jig installed | jig reported | jig / camera | jig s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        " jig installed | jig, its range | jig reported | jig / camera | jig s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         c, j, ref = r["camera"], r["jig"], r["reference_170"]
         lines.append(
             f"| {r['array']} | {ref['auto']:.3f} | {ref['paper']:.3f} | {_fmt(c['installed_mm'])} |"
             f" {_fmt(c['reported_mm'])} | {_fmt(c['ratio_to_adapt_170'], 2)} | {c['command_s']:.0f} |"
-            f" {_fmt(j['installed_mm'])} | {_fmt(j['reported_mm'])} | {_fmt(r['jig_over_camera'], 2)} |"
+            f" {_fmt(j['installed_mm'])} | {_fmt(j['installed_jig_range_mm'])} | {_fmt(j['reported_mm'])} |"
+            f" {_fmt(r['jig_over_camera'], 2)} |"
             f" {j['command_s']:.0f} |"
         )
     return "\n".join(lines)

@@ -22,7 +22,9 @@ from pathlib import Path
 import numpy as np
 from shapesense.calibration import report_html, report_plots
 from shapesense.calibration.coverage import ASKED, Coverage
+from shapesense.calibration.near_copies import copies_of
 from shapesense.calibration.range_figure import over_range
+from shapesense.host import model_card as mc
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
 from shapesense.models.time_blocks import BLOCK_S, block_length, blocks_of
@@ -160,7 +162,7 @@ def verify(
         min_cell_samples,
         adaptation.get("installed"),
         spans,
-        tuple(card.get("excluded_gauges") or ()),
+        tuple(card.get(mc.EXCLUDED_GAUGES) or ()),
         {k: v for k, v in paired.items() if v is not None},
     )
     report = {
@@ -168,7 +170,7 @@ def verify(
         "model_id": card["model_id"],
         "verdict": verdict,
         "verdict_reasons": reasons,
-        "excluded_gauges": card.get("excluded_gauges") or [],
+        "excluded_gauges": card.get(mc.EXCLUDED_GAUGES) or [],
         "threshold_mm": max_error_mm,
         "method": adaptation.get("installed", "paper"),
         "selection": adaptation.get("selection"),
@@ -245,7 +247,8 @@ def _held_out_plots(
     for gauge in gauges:  # the session's noise per gauge, when the collection measured it
         gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"]]), 1)
     coverage = Coverage(len(dataset), per_cell=min_cell_samples)
-    for points in dataset.points_mm:
+    copies = copies_of(dataset.strain_counts, adapted.model.card.get(mc.EXCLUDED_GAUGES) or ())
+    for points in dataset.points_mm[~copies]:  # distinct samples only, as the guide counted them
         coverage.add(points)
     errors = np.linalg.norm(after - test.points_mm, axis=-1).mean(axis=1)  # (T,) mm
     blocks = blocks_of(test.timestamps_s, block_length(dataset.timestamps_s, config.get("block_s") or BLOCK_S))

@@ -24,6 +24,7 @@ BENCHMARKS = {
     "gauge_health": "shapesense.benchmarks.gauge_health",
     "jig_commissioning": "shapesense.benchmarks.jig_commissioning",
     "commissioning": "shapesense.benchmarks.commissioning",
+    "camera_session": "shapesense.benchmarks.camera_session",
     "collect_soak": "shapesense.benchmarks.collect_soak",
     "degraded_inference": "shapesense.benchmarks.degraded_inference",
     "view": "shapesense.benchmarks.view",
