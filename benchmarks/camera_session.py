@@ -1,15 +1,15 @@
-"""`make bench` (camera_session): how a camera session's size and its near-copies decide what it delivers.
+"""`make bench` (camera_session): what a camera session's size and its motion rule make of what it delivers.
 
 A session bent by the rehearsal technician (sim/physics/camera_technician.py), seen at the camera's 15 used
 frames a second without waiting for real time: each frame's strain from the twin's gauges and ADCs, its
-labels the shape's own points (the labelling's error is the twin camera's, ~0.02 mm, and left out here).
-Every frame goes through the collection's own sample rules (calibration/collect.py `Session`: flat shapes
-kept uncounted, near-copies kept up to `max_copies` per distinct sample, duplicates rejected) until the
-session holds `--samples` distinct samples; then `shapesense adapt --method auto` on it (blocked
-cross-validation, as commissioning adapts) and the installed model on 1000 independent twin samples of
-every family and level, against auto on 170 independent samples of the same patch. Per random patch
-(seeds 950+, none of the commissioning benchmark's), variants: 1000 or 2000 distinct samples, near-copies
-kept (MAX_COPIES) or dropped (0). The figure behind `--samples` and MAX_COPIES (calibration/DECISIONS.md).
+labels the shape's own points (the labelling's error, ~0.02 mm, is left out). Every frame goes through the
+collection's own sample rules (calibration/collect.py `Session`: saturated and moving frames rejected, the
+flattest sample the tare, flat shapes kept uncounted, duplicates rejected) until the session holds its
+distinct samples; then commissioning's own adapt step on it (auto, whole time blocks held out) and the
+installed model on 1000 independent twin samples of every family and level, against auto on 170
+independent samples of the same patch. Per random patch (seeds 950+, none of the commissioning
+benchmark's), the variants in VARIANTS: the session's size and the speed above which a frame is `motion`.
+The figures behind `--samples` and the motion rule (calibration/DECISIONS.md).
 """
 
 from __future__ import annotations
@@ -20,7 +20,12 @@ from pathlib import Path
 import numpy as np
 
 PATCHES = ((950, 0.8), (951, 1.2), (952, 1.6), (953, 2.0), (954, 1.0), (955, 1.4))
-TARGETS = (1000, 2000)
+STILL_MM_S = 4.0  # a frame moving slower than this: the patch held, or at the top of a bend
+VARIANTS = {  # name: (distinct samples, the speed above which a frame is rejected as `motion`, mm/s)
+    "1000 at any speed": (1000, 400.0),
+    "2000 at any speed": (2000, 400.0),
+    "1000 held still": (1000, STILL_MM_S),
+}
 FPS_USED = 15.0  # every second frame of a 30 fps camera
 REFERENCE_SAMPLES = 170
 LIMIT_S = 900.0
@@ -41,15 +46,25 @@ def session_frames(params, seed: int, seconds: float):
     return times, counts, points
 
 
-def collected(frames, target: int, max_copies: int, folder: Path):
-    """The session the collection's rules keep from the frames until `target` distinct samples."""
-    from shapesense.calibration.collect import Session
+def collected(frames, target: int, max_speed_mm_s: float, folder: Path):
+    """The session the collection's rules keep from the frames until `target` distinct samples, rejecting
+    frames that moved faster than max_speed_mm_s since the previous one (collect.py's `motion` rule)."""
+    from shapesense.calibration.collect import REST_FLAT_MM, Session
+    from shapesense.host import protocol_constants as pc
 
-    session = Session.open(folder)
-    session.max_copies = max_copies
+    session, previous = Session.open(folder), None
     for t, counts, points in zip(*frames, strict=True):
         if session.distinct >= target:
             break
+        moved = None if previous is None else np.linalg.norm(points - previous, axis=1).max() * FPS_USED
+        previous = points
+        if moved is not None and moved > max_speed_mm_s:
+            continue
+        if np.any((counts >= pc.ADC_MAX_COUNTS) | (counts <= pc.ADC_MIN_COUNTS)):
+            continue  # a saturated reading is not a good strain sample: collect rejects the frame (`gap`)
+        flatness = float(np.abs(points[:, 2]).max())
+        if flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest sample is the tare, as collect's
+            session.rest_counts, session.rest_flatness_mm = np.asarray(counts, np.float64), flatness
         if not session.is_duplicate(counts):
             session.add(counts, points, float(t))
     return session
@@ -58,27 +73,22 @@ def collected(frames, target: int, max_copies: int, folder: Path):
 def run_patch(params, seed: int, test, reference_mm: float, tmp: Path) -> dict:
     """Every variant on one patch: its ratio to auto on 170, the session's length and samples."""
     from shapesense.benchmarks.commissioning import installed_error
-    from shapesense.calibration.near_copies import MAX_COPIES
+    from shapesense.calibration.commission import adapt_session
     from shapesense.host.registry import SHIPPED_BASE_MODEL
-    from shapesense.models.adapt import AdaptConfig, adapt_and_save
 
     frames = session_frames(params, seed, LIMIT_S)
     row = {"array": params.array_id, "adapt_170_mm": round(reference_mm, 4), "variants": {}}
-    for target in TARGETS:
-        for copies in (0, MAX_COPIES):
-            name = f"{target} distinct, {'near-copies kept' if copies else 'near-copies dropped'}"
-            folder = tmp / f"{target}-{copies}"
-            session = collected(frames, target, copies, folder)
-            data = session.dataset()
-            adapt_and_save(SHIPPED_BASE_MODEL, data, folder / "model", AdaptConfig(use_all=True, block_s=4.0))
-            installed = installed_error(folder / "model", test)
-            row["variants"][name] = {
-                "installed_mm": round(installed, 4),
-                "over_adapt_170": round(installed / reference_mm, 3),
-                "session_s": round(session.times[-1], 1),
-                "samples": len(session.counts),
-                "distinct": session.distinct,
-            }
+    for name, (target, speed) in VARIANTS.items():
+        folder = tmp / name.replace(" ", "_").replace("/", "_")
+        session = collected(frames, target, speed, folder)
+        adapt_session(session.dataset(), SHIPPED_BASE_MODEL, folder / "model", session.rest_counts)
+        installed = installed_error(folder / "model", test)
+        row["variants"][name] = {
+            "installed_mm": round(installed, 4),
+            "over_adapt_170": round(installed / reference_mm, 3),
+            "session_s": round(session.times[-1], 1),
+            "samples": len(session.counts),
+        }
     return row
 
 

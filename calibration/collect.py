@@ -5,9 +5,8 @@ the ping clock sync. Each used camera frame (every second one by default, as in 
 from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
 reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
 MAX_GAP_S on either side), `motion` (the points moved faster than MAX_SPEED_MM_S: motion blur), `before`
-(earlier than the first strain sample), `duplicate` (a near-copy of a sample that has its near-copies
-already: a held shape gives a few samples, not hundreds; near_copies.py). Flat shapes and near-copies are
-kept but do not count towards the target.
+(earlier than the first strain sample), `duplicate` (within DISTINCT_COUNTS of a sample already taken:
+a held shape gives one sample, not hundreds). Flat shapes are kept but do not count towards the target.
 The strain of the flattest sample (the smallest largest |z|, under 0.2 mm) is the patch's rest reading:
 adaptation tares with it, as the daemon does. (The first flat-looking sample is not enough: a gauge reads
 hundreds of thousands of counts at a bend of 0.1 mm.) Samples are saved as they come, in chunks written
@@ -28,11 +27,11 @@ from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.coverage import classify
-from shapesense.calibration.near_copies import MAX_COPIES, NearCopies
 from shapesense.calibration.strain_recorder import StrainLog, StreamLostError
 from shapesense.host.gauge_health import fourth_difference_noise
 from shapesense.models.dataset import Dataset
 
+DISTINCT_COUNTS = 1.5e5  # this near (6-gauge distance) a taken sample is a duplicate: ~0.03 mm of shape on the twin
 MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
 MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
@@ -91,30 +90,19 @@ class Session:
     warnings: list[str] = field(default_factory=list)  # what opening the folder found wrong (and did about it)
     excluded_gauges: list[int] = field(default_factory=list)  # left out by the technician (gauge_check.py)
     flat: list[bool] = field(default_factory=list)  # per sample: its shape is flat (coverage.classify)
-    copy: list[bool] = field(default_factory=list)  # per sample: a near-copy of an earlier one (near_copies.py)
-    max_copies: int = MAX_COPIES  # near-copies kept of each distinct sample
-    _near: NearCopies | None = field(default=None, repr=False, compare=False)
 
     @property
     def distinct(self) -> int:
-        """The samples that count towards the target: neither flat nor a near-copy."""
-        return sum(1 for flat, copy in zip(self.flat, self.copies(), strict=True) if not (flat or copy))
-
-    def copies(self) -> list[bool]:
-        """Per sample: whether it is a near-copy of an earlier one (judged with the gauges excluded now)."""
-        self._near_copies()
-        return self.copy
+        """The samples that count towards the target: every saved one is distinct, the flat ones do not count."""
+        return len(self.flat) - sum(self.flat)
 
     def is_duplicate(self, counts: np.ndarray) -> bool:
-        """Whether counts (6,) are a near-copy beyond those kept of a distinct sample (near_copies.py)."""
-        return self._near_copies().judge(counts)[0] == "duplicate"
-
-    def _near_copies(self) -> NearCopies:
-        """The distinct samples so far (judged afresh when the excluded gauges change or samples were dropped)."""
-        if self._near is None or self._near.excluded != tuple(sorted(set(self.excluded_gauges))):
-            self._near = NearCopies(self.excluded_gauges, self.max_copies)
-            self.copy = [self._near.take(c) != "distinct" for c in self.counts]
-        return self._near
+        """Whether counts (6,) lie within DISTINCT_COUNTS of a sample already taken (excluded gauges ignored)."""
+        if not self.counts:
+            return False
+        used = [c for c in range(6) if c not in self.excluded_gauges]
+        taken = np.asarray(self.counts, np.float64)[:, used]  # (N, used)
+        return bool(np.linalg.norm(taken - np.asarray(counts, np.float64)[used], axis=1).min() < DISTINCT_COUNTS)
 
     @staticmethod
     def open(folder: Path) -> Session:
@@ -160,12 +148,10 @@ class Session:
 
     def add(self, counts: np.ndarray, points: np.ndarray, t: float) -> None:
         """One labelled sample; a full chunk is written at once."""
-        copy = self._near_copies().take(counts) != "distinct"
         self.counts.append(counts)
         self.points.append(points)
         self.times.append(t)
         self.flat.append(classify(points)[0] == "flat")
-        self.copy.append(copy)
         if len(self.counts) - self.saved >= CHUNK:
             self.flush()
 
@@ -173,8 +159,7 @@ class Session:
         """Drops the unsaved samples taken at or after host time t (a gauge failed then); returns how many."""
         keep = self.saved + sum(1 for time_s in self.times[self.saved :] if time_s < t)
         dropped = len(self.counts) - keep
-        del self.counts[keep:], self.points[keep:], self.times[keep:], self.flat[keep:], self.copy[keep:]
-        self._near = None  # the distinct samples are judged afresh from those kept
+        del self.counts[keep:], self.points[keep:], self.times[keep:], self.flat[keep:]
         return dropped
 
     def flush(self) -> None:
@@ -299,7 +284,7 @@ def collect(
         flatness = float(np.abs(labels[:, 2]).max())
         if flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest sample so far: the tare
             session.rest_counts, session.rest_flatness_mm = np.asarray(counts, np.float64), flatness
-        if session.is_duplicate(counts):  # a held or repeated shape: a few samples of it are enough
+        if session.is_duplicate(counts):  # a held or repeated shape: one sample of it is enough
             session.rejected["duplicate"] += 1
             continue
         session.add(counts, labels, frame.time_s)

@@ -80,9 +80,8 @@ class Guide:
 
     def __call__(self, session) -> None:
         """Takes the session's new samples into the coverage, the bar and the status line."""
-        for points, copy in zip(session.points[self.seen :], session.copies()[self.seen :], strict=True):
-            if not copy:  # a near-copy does not count towards its cell
-                self.coverage.add(points)
+        for points in session.points[self.seen :]:
+            self.coverage.add(points)
         self.seen = len(session.points)
         before, self.counted = self.counted, session.distinct
         if self.counted <= before:

@@ -22,7 +22,6 @@ from pathlib import Path
 import numpy as np
 from shapesense.calibration import report_html, report_plots
 from shapesense.calibration.coverage import ASKED, Coverage
-from shapesense.calibration.near_copies import copies_of
 from shapesense.calibration.range_figure import over_range
 from shapesense.host import model_card as mc
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
@@ -247,8 +246,7 @@ def _held_out_plots(
     for gauge in gauges:  # the session's noise per gauge, when the collection measured it
         gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"]]), 1)
     coverage = Coverage(len(dataset), per_cell=min_cell_samples)
-    copies = copies_of(dataset.strain_counts, adapted.model.card.get(mc.EXCLUDED_GAUGES) or ())
-    for points in dataset.points_mm[~copies]:  # distinct samples only, as the guide counted them
+    for points in dataset.points_mm:
         coverage.add(points)
     errors = np.linalg.norm(after - test.points_mm, axis=-1).mean(axis=1)  # (T,) mm
     blocks = blocks_of(test.timestamps_s, block_length(dataset.timestamps_s, config.get("block_s") or BLOCK_S))

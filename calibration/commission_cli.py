@@ -39,9 +39,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--samples",
         type=int,
-        default=2000,
-        help="distinct samples to collect at least (flat shapes and near-copies are kept but do not count);"
-        " collection goes on until every family and level is covered, and `all` adapts only with this many",
+        default=1000,
+        help="distinct samples to collect at least (flat and near-duplicate frames do not count); collection goes on"
+        " until every family and level is covered, and `all` adapts only with this many",
     )
     parser.add_argument(
         "--max-samples", type=int, help="stop here even with cells still wanted (default: twice --samples)"

@@ -48,11 +48,10 @@ def test_a_documented_command_is_one_the_tool_takes(doc, command):
 def test_the_collection_figures_in_the_technicians_doc_are_the_tools():
     import argparse
 
-    from shapesense.calibration import commission_cli, near_copies
+    from shapesense.calibration import collect, commission_cli
 
     parser = argparse.ArgumentParser()
     commission_cli.configure(parser)
     doc = " ".join((ROOT / "calibration/README.md").read_text().split())
-    assert f"within {near_copies.DISTINCT_COUNTS:,.0f} counts".replace(",", " ") in doc
-    assert f"up to {near_copies.MAX_COPIES} of each (`MAX_COPIES`)" in doc
+    assert f"within {collect.DISTINCT_COUNTS:,.0f} counts".replace(",", " ") in doc
     assert f"toward `--samples` ({parser.get_default('samples')})" in doc

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from shapesense.calibration.collect import Session
+from shapesense.calibration.collect import DISTINCT_COUNTS, Session
 from shapesense.calibration.collect_guide import Guide
-from shapesense.calibration.near_copies import DISTINCT_COUNTS, MAX_COPIES, copies_of
 from shapesense.sim.physics import plate
 
 
@@ -13,44 +12,25 @@ def _shapes(rng, count, level=None):
     return [plate.feature_points(plate.random_deformation(rng, None, level)) for _ in range(count)]
 
 
-def _take(session, counts, points, t):
-    """What collect does with a labelled sample: a duplicate is rejected, anything else kept."""
-    if session.is_duplicate(counts):
-        return False
-    session.add(counts, points, t)
-    return True
-
-
-def test_near_copies_are_kept_up_to_their_limit_and_neither_they_nor_flat_shapes_count(tmp_path):
+def test_duplicates_and_flat_shapes_do_not_count_towards_the_target(tmp_path):
     session = Session.open(tmp_path / "s")
-    rest, noise = np.full(6, 1e6), np.random.default_rng(0)
-    kept = sum(_take(session, rest + noise.normal(0, 60, 6), np.zeros((20, 3)), 0.01 * i) for i in range(30))
-    assert kept == 1 + MAX_COPIES and session.distinct == 0  # the patch held flat: a few samples, none counted
+    rest = np.full(6, 1e6)
+    for _ in range(30):  # the patch held flat: one sample of it, and it does not count
+        if not session.is_duplicate(rest + np.random.default_rng(0).normal(0, 60, 6)):
+            session.add(rest, np.zeros((20, 3)), 0.0)
+    assert len(session.counts) == 1 and session.distinct == 0
     bent = plate.feature_points(plate.random_deformation(np.random.default_rng(1), "bend_long", 3))
-    assert _take(session, rest + 5e5, bent, 1.0) and session.distinct == 1
-    near = rest + 5e5 + 0.5 * DISTINCT_COUNTS / np.sqrt(6)  # held: a near-copy, kept for the fit, not counted
-    assert all(_take(session, near, bent, 1.1 + 0.01 * i) for i in range(MAX_COPIES))
-    assert session.distinct == 1 and session.copy[-MAX_COPIES:] == [True] * MAX_COPIES
-    assert session.is_duplicate(near)  # its copies are all kept: a further one is a duplicate
+    session.add(rest + 5e5, bent, 1.0)
+    assert session.distinct == 1
+    assert session.is_duplicate(rest + 5e5 + 0.5 * DISTINCT_COUNTS / np.sqrt(6))  # held: a near-copy
     assert not session.is_duplicate(rest + 5e5 + 2 * DISTINCT_COUNTS)
     session.excluded_gauges = [0]  # a left-out gauge's reading does not make a sample distinct
     moved = rest + 5e5
     moved[0] += 1e7
     assert session.is_duplicate(moved)
     session.flush()
-    again = Session.open(tmp_path / "s")  # reopened, every sample is judged as it was when taken
-    assert again.distinct == 1 and again.copies() == session.copies() and again.flat == session.flat
-    assert len(again.counts) == 2 + 2 * MAX_COPIES
-
-
-def test_copies_of_a_dataset_are_the_collections_own_judgement(tmp_path):
-    rng = np.random.default_rng(3)
-    session = Session.open(tmp_path / "s")
-    base = rng.normal(0, 2e6, (40, 6))
-    for i, counts in enumerate(np.repeat(base, 3, axis=0) + rng.normal(0, 1e3, (120, 6))):
-        _take(session, counts, np.zeros((20, 3)), float(i))
-    copies = copies_of(np.array(session.counts))
-    assert copies.tolist() == session.copies() and int((~copies).sum()) == 40  # each base shape once distinct
+    again = Session.open(tmp_path / "s")
+    assert again.distinct == 1 and again.flat == [True, False]
 
 
 def test_the_guide_fits_an_80_column_terminal_and_asks_for_larger_bends_when_the_session_is_mild(monkeypatch, capsys):
@@ -61,9 +41,6 @@ def test_the_guide_fits_an_80_column_terminal_and_asks_for_larger_bends_when_the
     class Collected:  # the session's fields the guide reads
         points, flat, rejected = [], [], {"detection": 1, "gap": 2, "duplicate": 300}
         distinct = 0
-
-        def copies(self):
-            return [False] * len(self.points)
 
     session = Collected()
     for points in _shapes(rng, 60, level=1):
@@ -90,9 +67,6 @@ def test_a_session_resumed_past_its_limit_with_cells_still_wanted_collects_on():
     class Collected:
         points, flat, rejected = [], [], {}
         distinct = 0
-
-        def copies(self):
-            return [False] * len(self.points)
 
     session = Collected()
     for points in _shapes(rng, 80, level=1):  # the first run stopped at its limit, the tight cells still empty
