@@ -23,8 +23,7 @@ setup:
 PYTEST := OMP_NUM_THREADS=1 $(PY) -m pytest
 # `make test` runs the files on pytest-xdist workers, one file per worker at a time (module fixtures and the
 # files' background work stay in one process), longest files first (tests/conftest.py, LONGEST_FIRST). One more
-# worker than cores: the tests wait on real-time streams, simavr and renderers a third of the time (2 cores
-# here: pytest 4:39 with 3 workers, 5:34 with 2, 8:30 serially, 2026-12-19).
+# worker than cores: the tests wait on real-time streams, simavr and renderers a third of the time (DECISIONS.md).
 TEST_WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
 PARALLEL := -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder
 

@@ -33,8 +33,8 @@ white noise passes it at full size while the patch's motion, smooth at 80 frames
 (a 2·10⁶-count bend once a second: about 10; at 1.5 Hz: about 50; the `noisy` limit is 6 σ, 900 counts).
 Limits come from the patch's commissioning noise (the model card's `noise_counts`) where it exists, else
 `DEFAULT_NOISE_COUNTS`. The checks run on the newest frame of each batch; the window checks (noise, rest,
-movement) every 0.1 s, the lost-bond check every 0.5 s. Cost here (2026-12-16, a slow day): median 60 µs
-a frame, mean 0.15 ms (about 1 % of a core at 80 frames/s), 1–2 ms on the frames that run a window check.
+movement) every 0.1 s, the lost-bond check every 0.5 s. Its cost per frame is measured by
+`shapesense bench --only gauge_health` (host/README.md).
 """
 
 from __future__ import annotations
