@@ -66,7 +66,7 @@ def cached_dataset(params, samples: int, seed: int) -> Dataset:
     return data
 
 
-def _err(pred: np.ndarray, truth: np.ndarray) -> float:
+def point_error(pred: np.ndarray, truth: np.ndarray) -> float:
     return round(float(np.linalg.norm(pred - truth, axis=-1).mean()), 4)
 
 
@@ -76,27 +76,27 @@ def _no_meta_base(quick: bool) -> bundle.Bundle | None:
     from shapesense.models.network import ModelConfig
 
     volumes = paper_table.QUICK_DATA if quick else paper_table.DATA
-    data_a = paper_table._dataset("a", *volumes["a"])
-    return paper_table._model("no-meta", data_a, "ci" if quick else "paper", False, ModelConfig())
+    data_a = paper_table.paper_dataset("a", *volumes["a"])
+    return paper_table.trained_model("no-meta", data_a, "ci" if quick else "paper", False, ModelConfig())
 
 
 def _case(base, no_meta, x, y, xt, yt, noisy: bool) -> dict:
     """Every method, auto and the from-scratch fits on one patch, sample count and label condition."""
     row: dict = {"methods": {}, "methods_no_meta": {}}
     for name, module in fit_methods(METHODS, base.model, x, y).items():
-        row["methods"][name] = _err(predict(module, xt), yt)
+        row["methods"][name] = point_error(predict(module, xt), yt)
     if no_meta is not None and not noisy:
         for name, module in fit_methods(METHODS, no_meta.model, x, y).items():
-            row["methods_no_meta"][name] = _err(predict(module, xt), yt)
+            row["methods_no_meta"][name] = point_error(predict(module, xt), yt)
     t = time.perf_counter()
     module, record = select_and_fit(base.model, x, y)
     row["auto_s"] = round(time.perf_counter() - t, 3)
-    row["installed"] = _err(predict(module, xt), yt)
+    row["installed"] = point_error(predict(module, xt), yt)
     row["winner"] = record["winner"]
     row["from_scratch"] = {
-        "ridge": _err(baselines.ridge(x, y)(xt), yt),
-        "ridge_loo": _err(predict(fit_ridge_loo(x, y), xt), yt),
-        "mlp": _err(baselines.small_mlp(x, y)(xt), yt),
+        "ridge": point_error(baselines.ridge(x, y)(xt), yt),
+        "ridge_loo": point_error(predict(fit_ridge_loo(x, y), xt), yt),
+        "mlp": point_error(baselines.small_mlp(x, y)(xt), yt),
     }
     row["best_from_scratch"] = min(row["from_scratch"].values())
     row["best_method"] = min(row["methods"].values())
@@ -111,14 +111,14 @@ def run_benchmark(quick: bool = False) -> dict:
     from shapesense.sim.physics.sensor_array import builtin_array
 
     fresh_a = cached_dataset(builtin_array("a"), 1500, 99)
-    base_a = _err(predict(base.model, base.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
+    base_a = point_error(predict(base.model, base.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
     rng = np.random.default_rng(0)
     cases = []
     for i, params in enumerate(patches(quick)):
         data = cached_dataset(params, 510 + HELD_OUT, 500 + i)
         x_all, y_all = base.norm.inputs(data.strain_counts), data.points_mm
         xt, yt = x_all[510:], y_all[510:]
-        before = _err(predict(base.model, xt), yt)
+        before = point_error(predict(base.model, xt), yt)
         for n in SAMPLES[:2] if quick else SAMPLES:
             for noisy in (False, True):
                 y = y_all[:n] + (rng.normal(0, LABEL_NOISE_MM, y_all[:n].shape) if noisy else 0.0)
@@ -136,7 +136,7 @@ def run_benchmark(quick: bool = False) -> dict:
         "arrays": [p.array_id for p in patches(quick)],
         "cases": cases,
         "summary": summarise(cases, base_a),
-        "timing": _timing(base, quick),
+        "timing": adaptation_timings(base, quick),
     }
     out = Path("bench/results")
     out.mkdir(parents=True, exist_ok=True)
@@ -187,7 +187,7 @@ def _count(items) -> dict:
     return counts
 
 
-def _timing(base: bundle.Bundle, quick: bool, repeats: int | None = None) -> dict:
+def adaptation_timings(base: bundle.Bundle, quick: bool, repeats: int | None = None) -> dict:
     """Median times on 510 samples of c: the winner's fit alone, auto (cross-validation and fit), adapt end to end."""
     from shapesense.sim.physics.sensor_array import builtin_array
 

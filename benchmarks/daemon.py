@@ -27,7 +27,7 @@ BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", SHIPPED_BASE_MODEL))
 SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
 
 
-class _DeviceProcess:
+class DeviceProcess:
     """The virtual patch in a child process (shapesense.sim.devices.bench_device), asked over a pipe."""
 
     def __init__(self, link: Path, rate: float, history: int, faulty: bool = False):
@@ -114,7 +114,7 @@ class _Clients:
             s.close()
 
 
-def _request(path: Path, request: dict) -> dict:
+def request_reply(path: Path, request: dict) -> dict:
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(5)
         s.connect(str(path))
@@ -128,12 +128,12 @@ def _request(path: Path, request: dict) -> dict:
                     return message
 
 
-def _proc_cpu_s(pid: int) -> float:
+def proc_cpu_s(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _rss_mb(pid: int) -> float:
+def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
             return int(line.split()[1]) / 1024
@@ -143,7 +143,7 @@ def _rss_mb(pid: int) -> float:
 def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
     """One daemon run at a frame rate with N clients; latency, drops, CPU, memory."""
     link, sock = tmp / f"tty{rate:.0f}-{clients}", tmp / f"s{rate:.0f}-{clients}.sock"
-    patch = _DeviceProcess(link, rate, history=int(rate * (seconds + 10)))
+    patch = DeviceProcess(link, rate, history=int(rate * (seconds + 10)))
     try:
         daemon = spawn_daemon(link, sock, BASE_MODEL, tmp, env={**os.environ, "OMP_NUM_THREADS": "1"})
         try:
@@ -153,14 +153,14 @@ def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
             readers.parse()
             for arrivals in readers.arrivals.values():
                 arrivals.clear()
-            cpu0, t0 = _proc_cpu_s(daemon.pid), time.monotonic()
+            cpu0, t0 = proc_cpu_s(daemon.pid), time.monotonic()
             readers.pump(seconds)
-            cpu1, t1 = _proc_cpu_s(daemon.pid), time.monotonic()
+            cpu1, t1 = proc_cpu_s(daemon.pid), time.monotonic()
             readers.pump(0.5)
             readers.parse()
-            stats = _request(sock, {"class": "STATS"})
+            stats = request_reply(sock, {"class": "STATS"})
             maps = Path(f"/proc/{daemon.pid}/maps").read_text()
-            rss = _rss_mb(daemon.pid)
+            rss = rss_mb(daemon.pid)
             # the window: frames whose last byte left the patch while every client was being read
             sent = {seq: t for seq, t in patch.ask("sent").items() if t0 <= t <= t1}
             latencies, missing = [], 0

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from shapesense.benchmarks.daemon import BASE_MODEL, _DeviceProcess, _proc_cpu_s, _request, _rss_mb, watching_socket
+from shapesense.benchmarks.daemon import BASE_MODEL, DeviceProcess, proc_cpu_s, request_reply, rss_mb, watching_socket
 from shapesense.host.run_cli import spawn_daemon
 
 CLIENTS = 100
@@ -88,13 +88,13 @@ def run_benchmark(quick: bool = False) -> dict:
     with tempfile.TemporaryDirectory(prefix="shapesense-soak-") as tmp:
         tmp_path = Path(tmp)
         link, sock = tmp_path / "tty", tmp_path / "s.sock"
-        patch = _DeviceProcess(link, RATE_HZ, history=int(RATE_HZ * (duration + 30)), faulty=True)
+        patch = DeviceProcess(link, RATE_HZ, history=int(RATE_HZ * (duration + 30)), faulty=True)
         daemon = spawn_daemon(link, sock, BASE_MODEL, tmp_path, env={**os.environ, "OMP_NUM_THREADS": "1"})
         floods, rss, unplugged = [], [], []
         try:
             watchers = _Watchers(sock)
             watchers.pump(3.0)
-            start, cpu0 = time.monotonic(), _proc_cpu_s(daemon.pid)
+            start, cpu0 = time.monotonic(), proc_cpu_s(daemon.pid)
             next_replug, next_flood, next_rss = start + REPLUG_EVERY_S, start + 5.0, start
             while (now := time.monotonic()) < start + duration:
                 if now >= next_replug:
@@ -108,12 +108,12 @@ def run_benchmark(quick: bool = False) -> dict:
                     floods.append(_flood(sock))
                     next_flood += FLOOD_EVERY_S
                 if now >= next_rss:
-                    rss.append((now - start, _rss_mb(daemon.pid)))
+                    rss.append((now - start, rss_mb(daemon.pid)))
                     next_rss += 10.0
                 watchers.pump(0.2)
-            end, cpu1 = time.monotonic(), _proc_cpu_s(daemon.pid)
+            end, cpu1 = time.monotonic(), proc_cpu_s(daemon.pid)
             watchers.pump(1.0)
-            stats = _request(sock, {"class": "STATS"})
+            stats = request_reply(sock, {"class": "STATS"})
             sent = patch.ask("sent_intact")
         finally:
             daemon.send_signal(signal.SIGTERM)

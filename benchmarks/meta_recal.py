@@ -46,7 +46,7 @@ def _base(inner: str | None, data_a) -> object:
 def run_benchmark(quick: bool = False) -> dict:
     """Trains (or loads) the three bases and adapts each on every patch."""
     torch.backends.mha.set_fastpath_enabled(False)
-    data_a = paper_table._dataset("a", *(paper_table.QUICK_DATA if quick else {"a": (6400, 1)})["a"])
+    data_a = paper_table.paper_dataset("a", *(paper_table.QUICK_DATA if quick else {"a": (6400, 1)})["a"])
     bases = {name: _base(inner, data_a) for name, inner in VARIANTS.items()}
     from shapesense.sim.physics.sensor_array import builtin_array
 
@@ -54,7 +54,7 @@ def run_benchmark(quick: bool = False) -> dict:
     patches = ab.patches(True)[: 5 if quick else 9]
     rows: dict = {name: {"base_a": None, "arrays": {}} for name in bases}
     for name, b in bases.items():
-        rows[name]["base_a"] = ab._err(predict(b.model, b.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
+        rows[name]["base_a"] = ab.point_error(predict(b.model, b.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
     for i, params in enumerate(patches):
         data = ab.cached_dataset(params, 510 + ab.HELD_OUT, 500 + i)
         for name, b in bases.items():
@@ -63,8 +63,8 @@ def run_benchmark(quick: bool = False) -> dict:
             fitted = fit_methods(("recal", "recal+residual"), b.model, x, y)
             module, record = select_and_fit(b.model, x, y)
             rows[name]["arrays"][params.array_id] = {
-                **{m: ab._err(predict(f, xt), yt) for m, f in fitted.items()},
-                "auto": ab._err(predict(module, xt), yt),
+                **{m: ab.point_error(predict(f, xt), yt) for m, f in fitted.items()},
+                "auto": ab.point_error(predict(module, xt), yt),
                 "winner": record["winner"],
             }
         done = ", ".join(f"{n} {rows[n]['arrays'][params.array_id]['auto']:.3f}" for n in bases)

@@ -40,7 +40,7 @@ PAPER = {
 }
 
 
-def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
+def paper_dataset(array_id: str, samples: int, seed: int) -> Dataset:
     """A twin dataset of a built-in array, cached on disk."""
     from shapesense.benchmarks.adaptation import cached_dataset
     from shapesense.sim.physics.sensor_array import builtin_array
@@ -48,7 +48,7 @@ def _dataset(array_id: str, samples: int, seed: int) -> Dataset:
     return cached_dataset(builtin_array(array_id), samples, seed)
 
 
-def _model(name: str, data: Dataset, preset_name: str, meta: bool, model_cfg: ModelConfig, lam: float = 0.01):
+def trained_model(name: str, data: Dataset, preset_name: str, meta: bool, model_cfg: ModelConfig, lam: float = 0.01):
     """A trained model (bundle), cached by data hash and settings; the shipped base when it matches."""
     cfg = preset(preset_name, meta=meta)
     cfg.curvature_weight = lam
@@ -102,10 +102,10 @@ def run_benchmark(quick: bool = False) -> dict:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     volumes = QUICK_DATA if quick else DATA
     train_preset = "ci" if quick else "paper"
-    data = {k: _dataset(k, n, s) for k, (n, s) in volumes.items()}
+    data = {k: paper_dataset(k, n, s) for k, (n, s) in volumes.items()}
     full = ModelConfig()
-    meta = _model("meta", data["a"], train_preset, True, full)
-    no_meta = _model("no-meta", data["a"], train_preset, False, full)
+    meta = trained_model("meta", data["a"], train_preset, True, full)
+    no_meta = trained_model("no-meta", data["a"], train_preset, False, full)
     result: dict = {"paper": PAPER, "volumes": {k: v[0] for k, v in volumes.items()}}
 
     _, _, test_a = split(len(data["a"]))
@@ -220,11 +220,13 @@ def _card_id(directory: Path) -> str | None:
 def _ablations(data: dict, train_preset: str, no_meta: bundle.Bundle, quick: bool) -> dict:
     """Networks trained without meta-learning: full, no Transformer, no GNN, no curvature term."""
     variants = {"full (no meta)": no_meta}
-    variants["no transformer"] = _model(
+    variants["no transformer"] = trained_model(
         "no-transformer", data["a"], train_preset, False, ModelConfig(use_transformer=False)
     )
-    variants["no gnn"] = _model("no-gnn", data["a"], train_preset, False, ModelConfig(use_gnn=False))
-    variants["no curvature term"] = _model("no-curvature", data["a"], train_preset, False, ModelConfig(), lam=0.0)
+    variants["no gnn"] = trained_model("no-gnn", data["a"], train_preset, False, ModelConfig(use_gnn=False))
+    variants["no curvature term"] = trained_model(
+        "no-curvature", data["a"], train_preset, False, ModelConfig(), lam=0.0
+    )
     _, _, test_a = split(len(data["a"]))
     out = {}
     for name, b in variants.items():

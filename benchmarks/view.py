@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from shapesense.benchmarks.daemon import _proc_cpu_s
+from shapesense.benchmarks.daemon import proc_cpu_s
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 
 WINDOW_S = 10.0
@@ -32,14 +32,14 @@ def _free_port() -> int:
 
 def _window(processes: dict[str, int], seconds: float, during=None) -> dict:
     """CPU % of a core of each process over `seconds` (calling during() every 0.1 s, if given)."""
-    before = {k: _proc_cpu_s(pid) for k, pid in processes.items()}
+    before = {k: proc_cpu_s(pid) for k, pid in processes.items()}
     t0 = time.monotonic()
     while time.monotonic() - t0 < seconds:
         if during:
             during()
         time.sleep(0.1)
     elapsed = time.monotonic() - t0
-    return {k: round(100 * (_proc_cpu_s(pid) - before[k]) / elapsed, 2) for k, pid in processes.items()}
+    return {k: round(100 * (proc_cpu_s(pid) - before[k]) / elapsed, 2) for k, pid in processes.items()}
 
 
 def run_benchmark(quick: bool = False) -> dict:

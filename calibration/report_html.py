@@ -19,7 +19,7 @@ PLOTS = (
     ("point_errors.png", "Error per feature point"),
     ("gauges.png", "Each gauge's readings over the session"),
 )
-_STYLE = """
+STYLE = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 60em; color: #222; }
 .verdict { font-size: 1.6em; font-weight: bold; padding: .3em .6em; border-radius: .3em; display: inline-block; }
 .PASS { background: #d8f0d0; color: #1b5e20; } .FAIL { background: #fbd5d5; color: #8b1111; }
@@ -64,7 +64,7 @@ def write(report: dict, report_dir: Path) -> Path:
     served_by = f": {e(str(report['before_model']))}" if report.get("before_model") else ""
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>Commissioning {e(str(report['patch_id']))}"
-        f"</title><style>{_STYLE}</style></head><body>",
+        f"</title><style>{STYLE}</style></head><body>",
         f"<h1>Patch {e(str(report['patch_id']))}: <span class='verdict {e(report['verdict'])}'>verdict "
         f"{e(report['verdict'])}</span></h1>",
         "<table>",

@@ -87,7 +87,7 @@ def frozen_features(net: ShapeNet, x: torch.Tensor, settings: FinetuneSettings) 
         return form.decode(form.encode(x), stop=start)
 
 
-def _frozen_copy(base: ShapeNet) -> ShapeNet:
+def frozen_copy(base: ShapeNet) -> ShapeNet:
     """A copy of the base in eval mode with no gradients (the base itself is never modified)."""
     net = copy.deepcopy(base).eval()
     for p in net.parameters():
@@ -99,7 +99,7 @@ def _recalibrated(
     base: ShapeNet, x: np.ndarray, y: np.ndarray, seed: int, recal: tuple[torch.Tensor, torch.Tensor] | None = None
 ) -> NetworkAdapter:
     """The frozen base behind a 6 × 6 + offset recalibration: `recal` (A, b) when given, else fitted."""
-    module = NetworkAdapter(_frozen_copy(base))
+    module = NetworkAdapter(frozen_copy(base))
     matrix, offset = recal if recal is not None else fit_recalibration(module.form, x, y, seed=seed)
     with torch.no_grad():
         module.recal_matrix.copy_(matrix)
@@ -219,7 +219,7 @@ def fit_methods(
     recalibrated = _recalibrated(base, x, y, seed, recal) if any(n.startswith("recal") for n in names) else None
     for name in names:
         if name == "paper":
-            module = NetworkAdapter(_frozen_copy(base))
+            module = NetworkAdapter(frozen_copy(base))
             finetune_decoder(module.net, torch.from_numpy(x), torch.from_numpy(y), settings, base_features)
         elif name == "recal":
             module = recalibrated

@@ -30,7 +30,7 @@ RUN_FOLDER_ENV = "SHAPESENSE_TEST_RUN_FOLDER"  # shared by the xdist workers of 
 RUN_FOLDER_KEY = pytest.StashKey[str]()
 
 BACKGROUND_MODULES = ("test_firmware_in_the_loop", "test_commissioning")  # run late: their work runs meanwhile
-# Under xdist, files are handed out in this order, longest first (their seconds on this 2-core machine in brackets), then
+# Under xdist, files are handed out in this order, longest first (seconds on this 2-core machine in brackets), then
 # the rest: the longest-first rule keeps the workers' loads even, and the files with background work start
 # early. A file missing here only runs later; the order changes no result.
 LONGEST_FIRST = (

@@ -66,3 +66,37 @@ def test_the_check_sees_a_wrong_import(tmp_path):
     bad = tmp_path / "x.py"
     bad.write_text("from shapesense.models.bundle import save\nimport torch\n")
     assert {"shapesense.models.bundle", "torch"} <= _imports(bad)
+
+
+def _private_uses(path: Path) -> list[str]:
+    """`from shapesense.x import _name` and `module._name` on a project module imported by name."""
+    tree = ast.parse(path.read_text())
+    modules, found = set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("shapesense"):
+            for alias in node.names:
+                if alias.name.startswith("_") and not alias.name.startswith("__"):
+                    found.append(f"from {node.module} import {alias.name}")
+                modules.add(alias.asname or alias.name)  # may be a module (`from shapesense.x import y`)
+        elif isinstance(node, ast.Import):
+            modules.update(a.asname for a in node.names if a.name.startswith("shapesense") and a.asname)
+    for node in ast.walk(tree):
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in modules
+            and node.attr.startswith("_")
+            and not node.attr.startswith("__")
+        ):
+            found.append(f"{node.value.id}.{node.attr}")
+    return found
+
+
+def test_no_module_uses_another_modules_private_names():
+    wrong = [
+        f"{path.relative_to(ROOT)}: {use}"
+        for folder in ALLOWED
+        for path in sorted((ROOT / folder).rglob("*.py"))
+        for use in _private_uses(path)
+    ]
+    assert not wrong, "private names used across modules (make them public, or keep them inside):\n" + "\n".join(wrong)

@@ -91,7 +91,7 @@ class JigFit:
     """Fits the candidates on a session's presses and scores them by leaving formers out."""
 
     def __init__(self, base, jig: Jig, presses: Presses):
-        from shapesense.models.adapt_methods import _frozen_copy
+        from shapesense.models.adapt_methods import frozen_copy
         from shapesense.models.adapters import NetworkAdapter
 
         self.base, self.jig, self.presses = base, jig, presses
@@ -103,7 +103,7 @@ class JigFit:
         if missing:
             raise ValueError(f"the reference recording has no presses on former(s) {missing}")
         self.x_ref = np.stack([ref[int(k)] for k in presses.former_ids])  # (P, 6)
-        self.adapter = NetworkAdapter(_frozen_copy(base.model))
+        self.adapter = NetworkAdapter(frozen_copy(base.model))
 
     def fit(self, candidate: str, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray] | object:
         """The candidate fitted on the presses `keep` (bool (P,)): (A, b) for the map candidates, else a module."""

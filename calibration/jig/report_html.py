@@ -9,7 +9,7 @@ import html
 from pathlib import Path
 
 from shapesense.calibration.jig.formers import Jig
-from shapesense.calibration.report_html import _STYLE
+from shapesense.calibration.report_html import STYLE
 
 
 def write(report: dict, report_dir: Path, jig: Jig) -> Path:
@@ -19,7 +19,7 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
     left_out = report["selection"]["left_out_mm"]
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>Jig commissioning {e(str(report['patch_id']))}"
-        f"</title><style>{_STYLE}</style></head><body>",
+        f"</title><style>{STYLE}</style></head><body>",
         f"<h1>Patch {e(str(report['patch_id']))}: <span class='verdict {e(report['verdict'])}'>verdict"
         f" {e(report['verdict'])}</span></h1>",
         "<p>Camera-free commissioning on the printed jig (calibration/JIG.md). Errors are mean point distances"
