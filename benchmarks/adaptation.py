@@ -29,9 +29,10 @@ import numpy as np
 import torch
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import baselines, bundle
-from shapesense.models.adapt_methods import METHODS, fit_methods, predict
+from shapesense.models.adapt_methods import fit_methods, predict
 from shapesense.models.adapt_methods import fit_ridge as fit_ridge_loo
 from shapesense.models.dataset import Dataset
+from shapesense.models.method_names import METHODS
 from shapesense.models.selection import parse_blend, select_and_fit
 
 CACHE = Path("bench/cache")

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from shapesense.calibration.jig.formers import JIG_FILE
+from shapesense.models import method_names
 
 STEPS = ("all", "collect", "adapt", "verify", "install")
 
@@ -95,7 +96,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--method",
         default="auto",
-        choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
+        choices=method_names.CHOICES,
         help="adaptation method (auto: picked by cross-validation on the collected samples)",
     )
 

@@ -21,9 +21,10 @@ from shapesense.host import model_card as mc
 from shapesense.host.imputation import STATISTICS_KEY, InputImputer, input_statistics
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
-from shapesense.models.adapt_methods import AUTO_CANDIDATES, METHODS, FinetuneSettings, finetune_decoder, fit_methods
+from shapesense.models.adapt_methods import FinetuneSettings, finetune_decoder, fit_methods
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
+from shapesense.models.method_names import AUTO_CANDIDATES, METHODS
 from shapesense.models.network import ShapeNet
 from shapesense.models.normalise import Normalisation, split
 from shapesense.models.selection import select_and_fit

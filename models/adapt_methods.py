@@ -23,17 +23,11 @@ import numpy as np
 import torch
 from shapesense.models.adapters import NetworkAdapter, QuadraticRidge, ScratchMLP, quadratic_features
 from shapesense.models.light_adam import LightAdam
+from shapesense.models.method_names import METHODS
 from shapesense.models.network import ShapeNet, shape_loss
 from shapesense.models.recalibration import fit_recalibration, ridge_loo
 from torch import nn
 
-METHODS = ("paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp")
-# What `auto` cross-validates. `paper` and `recal+decoder` stay methods (`--method`) but not candidates:
-# over 23 twin patches × 50/170/510 samples (bench/results/adaptation.json of 2026-12) `paper` was never
-# the best on held-out data and `recal+decoder` never beat `recal+residual` at 170 or 510 samples, while
-# their blends won selection by chance at 50 samples (10 % regret) and their fine-tunes cost 0.9 s of auto.
-AUTO_CANDIDATES = ("recal", "recal+residual", "ridge", "mlp")
-FROM_SCRATCH = ("ridge", "mlp")
 RIDGE_ALPHAS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
 RESIDUAL_ALPHAS = (3e-3, 1e-2, 3e-2, 1e-1, 3e-1, 1.0)
 
@@ -229,8 +223,10 @@ def fit_methods(
             module = _with_residual(recalibrated, x, y)
         elif name == "ridge":
             module = fit_ridge(x, y)
-        else:
+        elif name == "mlp":
             module = mlp if mlp is not None else fit_mlp(x, y, seed=seed)
+        else:  # a name added to METHODS without its fit here
+            raise ValueError(f"adaptation method {name!r} has no fit in adapt_methods.fit_methods")
         fitted[name] = module.eval()
     return fitted
 

@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from shapesense.models import method_names
+
 
 def configure_train(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``shapesense train``."""
@@ -90,7 +92,7 @@ def configure_adapt(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--method",
         default="auto",
-        choices=("auto", "paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp"),
+        choices=method_names.CHOICES,
         help="auto (default): cross-validation on the samples picks the method; paper: the paper's decoder"
         " fine-tuning (models/MODEL.md)",
     )

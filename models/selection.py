@@ -17,7 +17,6 @@ import time
 import numpy as np
 import torch
 from shapesense.models.adapt_methods import (
-    AUTO_CANDIDATES,
     FinetuneSettings,
     fit_methods,
     fit_mlps,
@@ -26,6 +25,7 @@ from shapesense.models.adapt_methods import (
 )
 from shapesense.models.adapters import Blend
 from shapesense.models.export import InferenceForm
+from shapesense.models.method_names import AUTO_CANDIDATES, FROM_SCRATCH
 from shapesense.models.network import ShapeNet
 from shapesense.models.recalibration import (
     damped_step,
@@ -223,7 +223,7 @@ def select_and_fit(
     module = Blend(fitted[blend[0]], fitted[blend[1]], blend[2]) if blend else fitted[winner]
     fit_s = time.perf_counter() - t1
     best_single = min(candidates, key=lambda n: scores[n]["mean_mm"])
-    scratch = min((n for n in candidates if n in ("ridge", "mlp")), key=lambda n: scores[n]["mean_mm"], default=None)
+    scratch = min((n for n in candidates if n in FROM_SCRATCH), key=lambda n: scores[n]["mean_mm"], default=None)
     why = f"{folds}-fold{' by time blocks' if groups is not None else ''}: {reason}"
     if scratch:
         why += f"; best from scratch {scratch} {scores[scratch]['mean_mm']:.3f} mm"

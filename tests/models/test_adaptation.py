@@ -11,9 +11,10 @@ from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.main import main
 from shapesense.models import bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
-from shapesense.models.adapt_methods import AUTO_CANDIDATES, METHODS, fit_methods, predict
+from shapesense.models.adapt_methods import fit_methods, predict
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import OnnxModel, metrics_of
+from shapesense.models.method_names import AUTO_CANDIDATES, METHODS
 from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array, random_array
@@ -323,3 +324,12 @@ def test_light_adam_takes_torch_adams_steps():
     assert not torch.allclose(paths[1][0], start[0])
     for torch_adam, light in zip(*paths, strict=True):
         assert torch.allclose(light, torch_adam, atol=1e-6)
+
+
+def test_an_adaptation_method_without_a_fit_is_an_error_never_an_mlp(monkeypatch):
+    from shapesense.models import adapt_methods
+
+    monkeypatch.setattr(adapt_methods, "METHODS", (*METHODS, "new-method"))
+    x, y = np.zeros((30, 6), np.float32), np.zeros((30, 20, 3), np.float32)
+    with pytest.raises(ValueError, match="'new-method' has no fit"):
+        fit_methods(("new-method",), None, x, y)
