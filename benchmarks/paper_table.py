@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from shapesense.host import model_card as mc
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune, tared
@@ -190,7 +191,7 @@ def _timing(base: bundle.Bundle, data: Dataset, quick: bool) -> dict:
         finetune(model, xt, yt, cfg)
         tune.append(time.perf_counter() - t)
     total = []
-    base_dir = SHIPPED_BASE_MODEL if base.card.get("model_id") == _card_id(SHIPPED_BASE_MODEL) else None
+    base_dir = SHIPPED_BASE_MODEL if base.card.get(mc.MODEL_ID) == _card_id(SHIPPED_BASE_MODEL) else None
     with tempfile.TemporaryDirectory() as tmp:
         source = base_dir or Path(tmp) / "base"
         if base_dir is None:

@@ -165,8 +165,8 @@ def verify(
         {k: v for k, v in paired.items() if v is not None},
     )
     report = {
-        "patch_id": card.get("array_id"),
-        "model_id": card["model_id"],
+        "patch_id": card.get(mc.ARRAY_ID),
+        "model_id": card[mc.MODEL_ID],
         "verdict": verdict,
         "verdict_reasons": reasons,
         "excluded_gauges": card.get(mc.EXCLUDED_GAUGES) or [],
@@ -242,7 +242,7 @@ def _held_out_plots(
     typical = report_plots.typical_shapes(test.points_mm, before, after, shapes_png, numbers=test_idx)
     per_point = report_plots.point_errors(test.points_mm, before, after, report_dir / "point_errors.png")
     gauges = report_plots.gauge_ranges(dataset.strain_counts, adapted.model.card_tare, report_dir / "gauges.png")
-    noise = adapted.model.card.get("noise_counts")
+    noise = adapted.model.card.get(mc.NOISE_COUNTS)
     for gauge in gauges:  # the session's noise per gauge, when the collection measured it
         gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"]]), 1)
     coverage = Coverage(len(dataset), per_cell=min_cell_samples)

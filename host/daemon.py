@@ -427,7 +427,7 @@ class Daemon:
             else {
                 "model_id": model.model_id,
                 "path": str(model.path),
-                "kind": model.card.get("kind"),
+                "kind": model.card.get(mc.KIND),
                 "fallback": not own,
                 "degraded_inference": model.imputer is not None,
             },

@@ -13,8 +13,8 @@ numpy only: the daemon runs this.
 from __future__ import annotations
 
 import numpy as np
+from shapesense.host import model_card as mc
 
-STATISTICS_KEY = "input_statistics"
 CHANNELS = 6
 
 
@@ -56,7 +56,7 @@ class InputImputer:
     @classmethod
     def from_card(cls, card: dict) -> InputImputer | None:
         """The card's imputer, or None when the card has no input statistics (an older model)."""
-        stats = card.get(STATISTICS_KEY)
+        stats = card.get(mc.INPUT_STATISTICS)
         if stats is None:
             return None
         try:

@@ -8,12 +8,18 @@ CARD_METADATA_KEY = "shapesense_card"  # the ONNX metadata entry holding the car
 INPUT_NAME, OUTPUT_NAME = "strain", "points"  # the graph's input (B, 6) float32 and output (B, 20, 3) mm
 
 MODEL_ID = "model_id"
+KIND = "kind"  # "base" or "adapted"
+ARRAY_ID = "array_id"  # the patch the model is for (an adapted one's patch id)
+BASE_MODEL_ID = "base_model_id"  # an adapted model's base
+CONFIG = "config"  # the network's configuration (models/network.py ModelConfig)
 NORMALISATION = "normalisation"
 INPUT_OFFSET, INPUT_SCALE, INPUT_REST = "input_offset_counts", "input_scale_counts", "input_rest_counts"
 OUTPUT_MEAN, OUTPUT_SCALE = "output_mean_mm", "output_scale_mm"
 TARE_COUNTS = "tare_counts"  # an adapted model's rest reading of its patch (commissioning's rest capture)
 NOISE_COUNTS = "noise_counts"  # each gauge's noise in commissioning's stream (the daemon's gauge health)
 EXCLUDED_GAUGES = "excluded_gauges"  # channels always filled from the others (host/imputation.py)
+INPUT_STATISTICS = "input_statistics"  # inputs' mean and covariance: a failed gauge's fill (host/imputation.py)
+JIG_REFERENCE = "jig_reference"  # a base model's reference presses on the jig (calibration/jig/fit.py)
 
 
 def rest_counts(normalisation: dict) -> list[float]:

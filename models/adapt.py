@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from shapesense.host import model_card as mc
-from shapesense.host.imputation import STATISTICS_KEY, InputImputer, input_statistics
+from shapesense.host.imputation import InputImputer, input_statistics
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt_methods import FinetuneSettings, finetune_decoder, fit_methods
@@ -215,10 +215,10 @@ def adapt_and_save(
         cfg=base.model.cfg,
         extra={
             "array_id": data.array_id,
-            "base_model_id": base.card.get("model_id"),
+            mc.BASE_MODEL_ID: base.card.get(mc.MODEL_ID),
             mc.TARE_COUNTS: None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
             mc.NOISE_COUNTS: None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
-            STATISTICS_KEY: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
+            mc.INPUT_STATISTICS: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
             mc.EXCLUDED_GAUGES: list(excluded_gauges),  # always filled from the others (host/inference.py)
         },
     )

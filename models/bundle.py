@@ -114,7 +114,7 @@ def save(out: Path, model: nn.Module, norm: Normalisation, card: dict) -> dict:
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = ModelConfig.from_dict(card["config"])
+    cfg = ModelConfig.from_dict(card[mc.CONFIG])
     weights = {"state_dict": model.state_dict(), "config": cfg.to_dict(), "normalisation": norm.to_dict()}
     if not isinstance(model, ShapeNet):
         weights["adapter"] = adapters.spec_of(model)

@@ -8,6 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from shapesense.host import model_card as mc
 from shapesense.host.point_grid import as_grid
 from shapesense.models.dataset import Dataset
 
@@ -68,6 +69,6 @@ def evaluate(model_path: Path, data: Dataset) -> dict:
     model = OnnxModel(model_path)
     pred = np.concatenate([model.predict(data.strain_counts[i : i + 4096]) for i in range(0, len(data), 4096)])
     result = metrics_of(pred, data.points_mm)
-    result["model_id"] = model.card.get("model_id")
+    result["model_id"] = model.card.get(mc.MODEL_ID)
     result["array_id"] = data.array_id
     return result

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from shapesense.host import model_card as mc
 from shapesense.models import method_names
 
 
@@ -187,7 +188,7 @@ def configure_statistics(parser: argparse.ArgumentParser) -> None:
 
 def run_statistics(args: argparse.Namespace) -> int:
     """Writes a base model's `input_statistics` (degraded inference) from its training split into its card."""
-    from shapesense.host.imputation import STATISTICS_KEY, input_statistics
+    from shapesense.host.imputation import input_statistics
     from shapesense.models import bundle
     from shapesense.models.dataset import Dataset, DatasetError
     from shapesense.models.normalise import Normalisation, split
@@ -197,10 +198,10 @@ def run_statistics(args: argparse.Namespace) -> int:
         card = json.loads((args.model / "card.json").read_text())
         if card.get("training_data_sha256") not in (None, data.content_hash()):
             raise ValueError(f"{args.data} is not the data this model was trained on (training_data_sha256)")
-        norm = Normalisation.from_dict(card["normalisation"])
+        norm = Normalisation.from_dict(card[mc.NORMALISATION])
         train_idx = split(len(data), args.split_seed)[0]
         stats = input_statistics(norm.inputs(data.strain_counts[train_idx]), "training samples")
-        card = bundle.update_card(args.model, {STATISTICS_KEY: stats})
+        card = bundle.update_card(args.model, {mc.INPUT_STATISTICS: stats})
     except (DatasetError, OSError, ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
-from shapesense.host.imputation import STATISTICS_KEY, input_statistics
+from shapesense.host import model_card as mc
+from shapesense.host.imputation import input_statistics
 from shapesense.models import bundle
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
@@ -204,7 +205,7 @@ def train(
                 "training": cfg.to_dict(),
                 "array_id": data.array_id,
                 # a failing gauge's input is filled from the others with these (host/imputation.py)
-                STATISTICS_KEY: input_statistics(norm.inputs(data.strain_counts[train_idx]), "training samples"),
+                mc.INPUT_STATISTICS: input_statistics(norm.inputs(data.strain_counts[train_idx]), "training samples"),
             },
         )
         card = bundle.save(out, model, norm, card)

@@ -18,6 +18,7 @@ from shapesense.calibration.jig.fit import CANDIDATES, JigFit, reference_inputs
 from shapesense.calibration.jig.formers import Jig
 from shapesense.calibration.jig.session import JigSession, PressDetector, check_press, saturated_channels
 from shapesense.calibration.strain_recorder import StreamLostError
+from shapesense.host import model_card as mc
 from shapesense.host.inference import tared_counts
 
 CONSISTENT_FACTOR = 4.0
@@ -107,7 +108,6 @@ def _check(
 
 def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
     """Fits every candidate, picks the one with the lowest left-out error, writes out/; returns the report."""
-    from shapesense.host import model_card as mc
     from shapesense.models import bundle
 
     t0 = time.perf_counter()
@@ -150,7 +150,7 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
         cfg=base.model.cfg,
         extra={
             "array_id": session.patch_id,
-            "base_model_id": base.card.get("model_id"),
+            mc.BASE_MODEL_ID: base.card.get(mc.MODEL_ID),
             mc.TARE_COUNTS: np.asarray(fit.rest, np.float64).round(1).tolist(),
             mc.NOISE_COUNTS: None,
             mc.EXCLUDED_GAUGES: [],
@@ -164,7 +164,6 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
 def record_reference(session: JigSession, jig: Jig, base_dir: Path) -> dict:
     """Writes the session's presses (the reference patch's, the one the base was trained on) into the base
     model's card as its jig reference recording, with the jig's fingerprint."""
-    from shapesense.calibration.jig.fit import REFERENCE_KEY
     from shapesense.models import bundle
 
     presses = session.presses()
@@ -172,7 +171,7 @@ def record_reference(session: JigSession, jig: Jig, base_dir: Path) -> dict:
     if missing:
         raise ValueError(f"the reference recording needs a press on every former; none on {missing}")
     doc = presses.to_dict() | {"source": f"patch {session.patch_id or '?'} on the jig", "jig": jig.fingerprint()}
-    bundle.update_card(base_dir, {REFERENCE_KEY: doc})
+    bundle.update_card(base_dir, {mc.JIG_REFERENCE: doc})
     return doc
 
 
@@ -206,8 +205,8 @@ def verify(model_dir: Path, report_dir: Path, max_error_mm: float, jig: Jig) -> 
     reasons += missing_kinds(jig, set(per_former), adaptation["rejected"])
     verdict = "FAIL" if reasons else verdict
     report = {
-        "patch_id": card.get("array_id"),
-        "model_id": card["model_id"],
+        "patch_id": card.get(mc.ARRAY_ID),
+        "model_id": card[mc.MODEL_ID],
         "flow": "jig",
         "verdict": verdict,
         "verdict_reasons": reasons,

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapesense.calibration.jig.formers import Jig, pressed_points
+from shapesense.host import model_card as mc
 from shapesense.host.inference import tared_counts
 
-REFERENCE_KEY = "jig_reference"  # in the base model's card
 MAP_RIDGE = 1e-2  # pull of the map towards the per-channel gains, relative to the presses' input variance
 CANDIDATES = ("map", "map+shape")
 
@@ -54,7 +54,7 @@ class Presses:
 
 def reference_inputs(card: dict, jig: Jig, norm) -> dict[int, np.ndarray]:
     """The reference patch's mean normalised, tared input (6,) on each former, from the base model's card."""
-    doc = card.get(REFERENCE_KEY)
+    doc = card.get(mc.JIG_REFERENCE)
     if not doc:
         raise ValueError(
             "the base model's card has no jig reference recording: record one with `shapesense jig reference`"

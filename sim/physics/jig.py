@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapesense.calibration.jig.formers import Former, Jig
+from shapesense.host import model_card as mc
 from shapesense.sim.physics import plate
 
 EDGE_LIFT_MM = 6.0  # the patch's ends leave the former over up to this length from each edge
@@ -132,7 +133,7 @@ def record_presses(
 def record_reference(base_dir, jig_path=None, presses: int | None = None, seed: int = 20) -> dict:
     """Records the reference patch (array a, the base model's) on every former of the jig, `presses` times
     each with its own placement error, and writes the recording into the base model's card."""
-    from shapesense.calibration.jig.fit import REFERENCE_KEY, Presses
+    from shapesense.calibration.jig.fit import Presses
     from shapesense.models import bundle
     from shapesense.sim.physics.sensor_array import builtin_array
 
@@ -142,5 +143,5 @@ def record_reference(base_dir, jig_path=None, presses: int | None = None, seed: 
     doc = Presses(np.array([f.id for f, _ in schedule]), counts).to_dict()
     doc["source"] = f"twin array a, seed {seed}, tolerance {jig.tolerance}"
     doc["jig"] = jig.fingerprint()
-    bundle.update_card(base_dir, {REFERENCE_KEY: doc})
+    bundle.update_card(base_dir, {mc.JIG_REFERENCE: doc})
     return doc

@@ -7,8 +7,9 @@ import json
 import numpy as np
 import pytest
 from shapesense.calibration.jig import session as js
-from shapesense.calibration.jig.fit import REFERENCE_KEY, JigFit, Presses, reference_inputs
+from shapesense.calibration.jig.fit import JigFit, Presses, reference_inputs
 from shapesense.calibration.jig.formers import Jig, pressed_points, profile, surface_height
+from shapesense.host import model_card as mc
 from shapesense.host.inference import tared_counts
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
@@ -230,10 +231,10 @@ def test_the_map_from_presses_alone_beats_the_tared_base_on_every_family():
 
 def test_a_reference_recorded_on_another_jig_is_refused():
     base = bundle.load(SHIPPED_BASE_MODEL)
-    assert base.card[REFERENCE_KEY]["jig"] == JIG.fingerprint()  # the shipped base matches the shipped jig
-    doc = dict(base.card[REFERENCE_KEY], jig="0" * 16)
+    assert base.card[mc.JIG_REFERENCE]["jig"] == JIG.fingerprint()  # the shipped base matches the shipped jig
+    doc = dict(base.card[mc.JIG_REFERENCE], jig="0" * 16)
     with pytest.raises(ValueError, match="another jig"):
-        reference_inputs({REFERENCE_KEY: doc}, JIG, base.norm)
+        reference_inputs({mc.JIG_REFERENCE: doc}, JIG, base.norm)
     with pytest.raises(ValueError, match="no jig reference"):
         reference_inputs({}, JIG, base.norm)
 
@@ -270,5 +271,5 @@ def test_a_reference_patchs_session_becomes_the_base_cards_reference_recording(t
     session.add(12, record_presses(builtin_array("a"), schedule[-1:], 5)[0])
     record_reference(session, JIG, base_dir)
     card = bundle.load(base_dir).card
-    assert card[REFERENCE_KEY]["jig"] == JIG.fingerprint() and len(card[REFERENCE_KEY]["former_ids"]) == 12
+    assert card[mc.JIG_REFERENCE]["jig"] == JIG.fingerprint() and len(card[mc.JIG_REFERENCE]["former_ids"]) == 12
     assert len(reference_inputs(card, JIG, bundle.load(base_dir).norm)) == 12

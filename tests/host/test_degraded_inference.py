@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from daemon_helpers import DaemonThread, LineClient
 from daemon_helpers import shapes as _shapes
+from shapesense.host import model_card as mc
 from shapesense.host.daemon import DaemonConfig
 from shapesense.host.imputation import ImputationError, InputImputer, input_statistics
 from shapesense.host.inference import ModelError, load_model
@@ -46,11 +47,11 @@ def test_a_card_with_unusable_statistics_is_refused_and_one_without_loads_withou
     assert load_model(model_dir).imputer is not None  # the shipped base carries its training statistics
     card = json.loads((model_dir / "card.json").read_text())
     bundle.update_card(
-        model_dir, {"input_statistics": {**card["input_statistics"], "covariance": np.zeros((6, 6)).tolist()}}
+        model_dir, {mc.INPUT_STATISTICS: {**card[mc.INPUT_STATISTICS], "covariance": np.zeros((6, 6)).tolist()}}
     )
     with pytest.raises(ModelError, match="positive definite"):
         load_model(model_dir)
-    card.pop("input_statistics")
+    card.pop(mc.INPUT_STATISTICS)
     (model_dir / "card.json").write_text(json.dumps(card))
     bundle.update_card(model_dir, {})
     assert load_model(model_dir).imputer is None
