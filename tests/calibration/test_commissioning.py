@@ -246,7 +246,9 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
     rig_file.write_text(json.dumps(recording["truth"]["rig"]))
     session, registry, sock = tmp_path / "session", tmp_path / "registry", tmp_path / "s.sock"
     with (
-        VirtualPatch(tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S) as patch,
+        VirtualPatch(
+            tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S, history=50_000
+        ) as patch,
         DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)),
     ):
         app = _Watcher(sock)
@@ -263,12 +265,14 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
         while not any(m["event"] == "loaded" for m in app.models) and time.monotonic() < deadline:
             time.sleep(0.05)
         app.close()
+        delivered = {s.sequence for s in patch.sent if s.intact}  # what the line carried (a starved device drops)
     err = collected + capsys.readouterr().err
     assert "through the daemon" in err
     seqs = [m["seq"] for m in app.shapes]
-    assert len(seqs) > 80 * SECONDS  # and no frame lost while commissioning ran: every gap the app saw is one the
-    for a, b in zip(app.shapes, app.shapes[1:], strict=False):  # daemon reports as its own slowness (`drops`)
-        assert (b["seq"] - a["seq"] - 1) % 65536 == b.get("drops", 0), (a["seq"], b["seq"], b.get("drops"))
+    assert len(seqs) > 80 * SECONDS  # and no frame lost while commissioning ran: every frame the line delivered
+    for a, b in zip(app.shapes, app.shapes[1:], strict=False):  # reached the app, or the daemon says it dropped it
+        missing = [q % 65536 for q in range(a["seq"] + 1, a["seq"] + (b["seq"] - a["seq"]) % 65536)]
+        assert sum(q in delivered for q in missing) <= b.get("drops", 0), (a["seq"], b["seq"], b.get("drops"))
     report = json.loads((session / "report" / "report.json").read_text())
     assert [m["model_id"] for m in app.models if m["event"] == "loaded"] == [report["model_id"]]  # live switch
     assert "rejected:" in err and ("still wanted" in err or "every family" in err)  # the live guidance
