@@ -57,14 +57,17 @@ def jig_range(test) -> np.ndarray:
     return np.isin(names, families) & (test.family >= 0) & (test.level >= 1) & (test.level <= level)
 
 
-def installed_error(model_dir: Path, test, within: np.ndarray | None = None) -> float:
-    """Mean point error (mm) of an installed model, as the daemon runs it (its card's tare), on a test set
-    (or its samples `within`)."""
+def sample_errors(model_dir: Path, test) -> np.ndarray:
+    """Each test sample's mean point error (N,) mm under an installed model, as the daemon runs it (its card's tare)."""
     from shapesense.models.evaluate import OnnxModel
 
     predicted = OnnxModel(model_dir).predict(test.strain_counts)
-    distance = np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)  # (N,)
-    return float(distance.mean() if within is None else distance[within].mean())
+    return np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)
+
+
+def installed_error(model_dir: Path, test) -> float:
+    """Mean point error (mm) of an installed model on a test set."""
+    return float(sample_errors(model_dir, test).mean())
 
 
 def _reference(base: Path, params, seed: int, test, tmp: Path) -> dict:
@@ -163,14 +166,14 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
     report_path = session / "report" / "report.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {}
     after = report.get("reported") or report.get("after") or {}  # camera: every sample when not fitted on
-    done = (installed / "model.onnx").exists()
+    errors = sample_errors(installed, test) if (installed / "model.onnx").exists() else None  # (N,) mm
     return {
         "exit": code,
         "reported_held_out_mm": (report.get("after") or {}).get("mean_distance_mm"),
         "reported_over_range_mm": (report.get("after_over_range") or {}).get("mean_distance_mm"),
         "verdict": report.get("verdict"),
-        "installed_mm": installed_error(installed, test) if done else None,
-        "installed_jig_range_mm": installed_error(installed, test, jig_range(test)) if done else None,
+        "installed_mm": None if errors is None else float(errors.mean()),
+        "installed_jig_range_mm": None if errors is None else float(errors[jig_range(test)].mean()),
         "reported_mm": after.get("mean_distance_mm"),
         "reported_standard_error_mm": after.get("standard_error_mm"),
         "samples": report.get("samples_adapted", report.get("presses")),
