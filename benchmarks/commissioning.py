@@ -46,15 +46,29 @@ def patches(quick: bool) -> list:
     return arrays + [random_array(900 + i, round(float(s), 2)) for i, s in enumerate(severities)]
 
 
-JIG_RANGE = (("bend_long", "bend_short", "diagonal"), 3)  # the shapes the jig's formers press: bends up to L3
+JIG_FAMILIES = ("bend_long", "bend_short", "diagonal")  # the test families of the jig's whole-width formers
 
 
-def jig_range(test) -> np.ndarray:
-    """The test samples (N,) bool of the kind the jig presses: bends along any axis up to level 3 (R ≥ 75 mm at
-    full scale; its formers are cylinders of R 80–140 mm)."""
-    families, level = JIG_RANGE
+def jig_levels(jig=None) -> tuple[int, ...]:
+    """The levels whose bends' radii overlap the jig's whole-width formers' (R 80–140 mm: levels 2 and 3)."""
+    from shapesense.calibration.jig.formers import BEND_KINDS, Jig
+    from shapesense.sim.physics import plate
+
+    jig = jig or Jig.load()
+    radii = [abs(f.radius_mm) for f in jig.formers if f.kind in BEND_KINDS]
+    return tuple(
+        lv
+        for lv in range(1, plate.LEVELS + 1)
+        if plate.level_radii_mm(lv)[0] <= max(radii) and plate.level_radii_mm(lv)[1] >= min(radii)
+    )
+
+
+def jig_range(test, levels: tuple[int, ...] | None = None) -> np.ndarray:
+    """The test samples (N,) bool of the kind the jig's whole-width formers press: bends along any axis at the
+    levels of their radii (`jig_levels`); what the jig's report states its bends figure for."""
     names = np.array(test.metadata["families"])[np.maximum(test.family, 0)]
-    return np.isin(names, families) & (test.family >= 0) & (test.level >= 1) & (test.level <= level)
+    levels = jig_levels() if levels is None else levels
+    return np.isin(names, JIG_FAMILIES) & (test.family >= 0) & np.isin(test.level, levels)
 
 
 def sample_errors(model_dir: Path, test) -> np.ndarray:
@@ -175,6 +189,7 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
         "installed_mm": None if errors is None else float(errors.mean()),
         "installed_jig_range_mm": None if errors is None else float(errors[jig_range(test)].mean()),
         "reported_mm": after.get("mean_distance_mm"),
+        "reported_bends_mm": (report.get("after_by_kind") or {}).get("bends"),  # jig: its whole-width formers
         "reported_standard_error_mm": after.get("standard_error_mm"),
         "samples": report.get("samples_adapted", report.get("presses")),
         "method": report.get("method"),
@@ -215,16 +230,23 @@ def results_markdown(result: dict) -> str:
         f' error (mm) on {TEST_SAMPLES} independent twin samples of every family and level; "reported" is what'
         " the tool's report said (camera: every sample's error when not fitted on, by cross-validation over time"
         ' blocks and on held-out blocks; jig: left-out formers); "jig, its range" is the jig\'s model on the test'
-        " samples of the kind its formers press (bends along any axis up to L3); times in seconds, the whole"
-        " command.\n\n"
+        f" samples of the kind its whole-width formers press (bends along any axis at levels {_levels()}, the"
+        ' formers\' radii), "jig reported, bends" what its report states for those formers; times in seconds,'
+        " the whole command.\n\n"
         f"{result['table_markdown']}\n\n"
         f"Camera flow / adapt on {REFERENCE_SAMPLES}: median {s['camera_over_adapt_170_median']}, worst"
         f" {s['camera_over_adapt_170_worst']}; jig / camera: median {s['jig_over_camera_median']}; reported /"
-        f" independent: {s['reported_over_installed_range'][0]}–{s['reported_over_installed_range'][1]}; jig reported"
-        f" / jig on its range: {s['jig_reported_over_its_range'][0]}–{s['jig_reported_over_its_range'][1]}; command"
+        f" independent: {s['reported_over_installed_range'][0]}–{s['reported_over_installed_range'][1]}; jig"
+        f" reported (bends) / jig on its range: {s['jig_reported_over_its_range'][0]}–"
+        f"{s['jig_reported_over_its_range'][1]}; command"
         f" time median: camera {s['camera_command_s_median']} s, jig {s['jig_command_s_median']} s.\n\n"
         f"{met}\n"
     )
+
+
+def _levels() -> str:
+    levels = jig_levels()
+    return f"L{levels[0]}–L{levels[-1]}" if len(levels) > 1 else f"L{levels[0]}"
 
 
 def _ratios(row: dict) -> dict:
@@ -235,8 +257,8 @@ def _ratios(row: dict) -> dict:
         r["ratio_to_adapt_170"] = None if r["installed_mm"] is None else round(r["installed_mm"] / auto, 3)
         reported, installed = r["reported_mm"], r["installed_mm"]
         r["reported_over_installed"] = round(reported / installed, 3) if reported and installed else None
-        in_range = r["installed_jig_range_mm"]
-        r["reported_over_jig_range"] = round(reported / in_range, 3) if reported and in_range else None
+        in_range, bends = r["installed_jig_range_mm"], r.get("reported_bends_mm")
+        r["reported_over_jig_range"] = round(bends / in_range, 3) if bends and in_range else None
     cam, jig = row["camera"]["installed_mm"], row["jig"]["installed_mm"]
     row["jig_over_camera"] = round(jig / cam, 3) if cam and jig else None
     row["jig_below_paper_170"] = bool(jig is not None and jig < paper)
@@ -308,15 +330,16 @@ def table_markdown(rows: list[dict]) -> str:
     """The table for calibration/README.md."""
     lines = [
         "| patch | adapt, 170 | paper, 170 | camera installed | camera reported | camera / adapt | camera s |"
-        " jig installed | jig, its range | jig reported | jig / camera | jig s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " jig installed | jig reported | jig, its range | jig reported, bends | jig / camera | jig s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         c, j, ref = r["camera"], r["jig"], r["reference_170"]
         lines.append(
             f"| {r['array']} | {ref['auto']:.3f} | {ref['paper']:.3f} | {_fmt(c['installed_mm'])} |"
             f" {_fmt(c['reported_mm'])} | {_fmt(c['ratio_to_adapt_170'], 2)} | {c['command_s']:.0f} |"
-            f" {_fmt(j['installed_mm'])} | {_fmt(j['installed_jig_range_mm'])} | {_fmt(j['reported_mm'])} |"
+            f" {_fmt(j['installed_mm'])} | {_fmt(j['reported_mm'])} | {_fmt(j['installed_jig_range_mm'])} |"
+            f" {_fmt(j.get('reported_bends_mm'))} |"
             f" {_fmt(r['jig_over_camera'], 2)} |"
             f" {j['command_s']:.0f} |"
         )

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.calibration.jig.fit import CANDIDATES, JigFit, reference_inputs
-from shapesense.calibration.jig.formers import Jig
+from shapesense.calibration.jig.formers import BEND_KINDS, Jig
 from shapesense.calibration.jig.session import JigSession, PressDetector, check_press, saturated_channels
 from shapesense.calibration.strain_recorder import StreamLostError
 from shapesense.host import model_card as mc
@@ -216,6 +216,8 @@ def verify(model_dir: Path, report_dir: Path, max_error_mm: float, jig: Jig) -> 
         "from_scratch_mm": scratch,
         "before": adaptation["before"],
         "after": after,
+        "after_by_kind": jig.by_kind(per_former),  # bends (whole-width formers) and edges, each its own figure
+        "bends_range": f"bends of {jig.radii_mm(BEND_KINDS)} along the long, short and diagonal axes",
         "presses": adaptation["presses"],
         "rejected": adaptation["rejected"],
     }

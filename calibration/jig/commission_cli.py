@@ -57,11 +57,13 @@ def run_jig(args: argparse.Namespace) -> int:
             )
         if "verify" in steps:
             report = jig_commission.verify(model_dir, report_dir, args.max_error_mm, jig)
+            kinds = report["after_by_kind"]
             print(
                 f"{report['verdict']}: left-out error {report['after']['mean_distance_mm']:.2f} mm on the formers'"
-                f" shapes, cylinders of {jig.radii_mm()} (shapes beyond them are not measured by the jig; limit"
-                f" {report['threshold_mm']} mm; from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm);"
-                f" report: {report_dir / 'report.html'}"
+                f" shapes: {kinds.get('bends', float('nan')):.2f} mm on {report['bends_range']}, "
+                f"{kinds.get('edges', float('nan')):.2f} mm on the edge bends. Shapes beyond them (tighter bends,"
+                f" twists, corners, folds) are not measured by the jig. Limit {report['threshold_mm']} mm;"
+                f" from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm; report: {report_dir / 'report.html'}"
             )
             if not common.verdict_ok(report, args.step):
                 return 1

@@ -18,6 +18,7 @@ import numpy as np
 from shapesense.host import point_grid
 
 JIG_FILE = Path(__file__).with_name("jig.json")
+BEND_KINDS = ("long", "short", "diagonal")  # formers that bend the whole patch: a cylinder across it
 
 
 @dataclass(frozen=True)
@@ -127,10 +128,20 @@ class Jig:
         geometry = [(f.id, f.radius_mm, f.direction_deg, f.arc_from_mm, f.arc_to_mm) for f in self.formers]
         return hashlib.sha256(json.dumps(geometry + [list(self.patch_mm)]).encode()).hexdigest()[:16]
 
-    def radii_mm(self) -> str:
-        """The bent formers' radii as a range, e.g. "R 80–140 mm"."""
-        radii = [abs(f.radius_mm) for f in self.formers if not f.flat]
+    def radii_mm(self, kinds: tuple[str, ...] = (*BEND_KINDS, "edge")) -> str:
+        """The radii of the formers of these kinds (every bent one by default) as a range, e.g. "R 80–140 mm"."""
+        radii = [abs(f.radius_mm) for f in self.formers if f.kind in kinds]
         return f"R {min(radii):g}–{max(radii):g} mm"
+
+    def by_kind(self, per_former: dict[int, float]) -> dict[str, float]:
+        """Per-former values (former id: value) averaged over the bends (whole-width formers) and the edges."""
+        groups = {"bends": BEND_KINDS, "edges": ("edge",)}
+        out = {}
+        for name, kinds in groups.items():
+            values = [v for k, v in per_former.items() if self.former(int(k)).kind in kinds]
+            if values:
+                out[name] = float(np.mean(values))
+        return out
 
     def session_s(self, presses: int | None = None) -> float:
         """How long the guided session takes: every press held, every move between presses made."""

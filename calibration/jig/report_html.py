@@ -17,6 +17,7 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
     e = html.escape
     after, before = report["after"], report["before"]
     left_out = report["selection"]["left_out_mm"]
+    kinds = report["after_by_kind"]
     parts = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>Jig commissioning {e(str(report['patch_id']))}"
         f"</title><style>{STYLE}</style></head><body>",
@@ -28,6 +29,16 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
         f"<tr><th>left-out error</th><td><b>{after['mean_distance_mm']:.3f} mm</b> on the formers' shapes,"
         f" cylinders of {jig.radii_mm()}: shapes beyond them (tighter bends, twists, corners) are not measured by"
         f" the jig ({e(report['method'])}, {e(report['selection']['why'])})</td></tr>",
+        "<tr><th>by kind</th><td>"
+        + "; ".join(
+            f"{kinds[k]:.3f} mm on {label}"
+            for k, label in (
+                ("bends", e(report["bends_range"])),
+                ("edges", "the edge bends (a band from beside the centre)"),
+            )
+            if k in kinds
+        )
+        + "</td></tr>",
         f"<tr><th>PASS limit</th><td>{report['threshold_mm']:g} mm, and better than a from-scratch ridge on the"
         f" presses ({report['from_scratch_mm']['ridge']:.3f} mm)</td></tr>",
         f"<tr><th>presses</th><td>{report['presses']} accepted, {len(report['rejected'])} rejected</td></tr>",

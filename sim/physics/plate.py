@@ -26,6 +26,7 @@ ORIGIN_POINT = point_grid.ORIGIN + 1  # 1-based number of the point all coordina
 FAMILIES = ("bend_long", "bend_short", "corner", "multi_corner", "diagonal", "twist", "fold", "combined")
 LEVELS = 5  # graded bending levels, as on the paper's bending platform
 MIN_RADIUS_MM = 45.0  # the tightest bend (level 5): strain 0.67 % on the bottom face
+LEVEL_SPREAD = (0.75, 1.0)  # a level's bends reach this fraction of its curvature (a hand's spread)
 
 
 def feature_points_flat() -> np.ndarray:
@@ -95,13 +96,18 @@ def _term(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.n
     raise ValueError(f"unknown deflection term {kind!r}")
 
 
+def level_radii_mm(level: int) -> tuple[float, float]:
+    """The tightest radius (mm) a random deformation of this level bends to: (smallest, largest)."""
+    return MIN_RADIUS_MM * LEVELS / level, MIN_RADIUS_MM * LEVELS / (level * LEVEL_SPREAD[0])
+
+
 def random_deformation(rng: np.random.Generator, family: str | None = None, level: int | None = None) -> Deformation:
     """Draws a deformation of a family (random when None) at a bending level 1..LEVELS."""
     family = family or FAMILIES[rng.integers(len(FAMILIES))]
     level = level or int(rng.integers(1, LEVELS + 1))
     kappa_max = 1.0 / MIN_RADIUS_MM * level / LEVELS
     sign = rng.choice([-1.0, 1.0])
-    jitter = rng.uniform(0.75, 1.0)
+    jitter = rng.uniform(*LEVEL_SPREAD)
     k = sign * kappa_max * jitter
     half_s, half_t = PLATE_LENGTH_MM / 2, PLATE_WIDTH_MM / 2
     g = rng.uniform(-0.6, 0.6)  # hand bends are not uniform: curvature changes along the bend

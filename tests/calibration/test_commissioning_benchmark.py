@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pytest
 from shapesense.benchmarks import commissioning as bench
+from shapesense.calibration.jig.formers import BEND_KINDS, Jig
 from shapesense.models.dataset import Dataset
 from shapesense.sim.physics import plate
 
 
-def test_the_jig_range_is_the_bends_up_to_level_3_and_nothing_else():
+def test_the_jig_levels_are_those_whose_radii_overlap_the_whole_width_formers():
+    assert bench.jig_levels() == (2, 3)  # the shipped jig's R 80–140 mm; L2 reaches R 112–150, L3 R 75–100
+    radii = [plate.level_radii_mm(lv) for lv in range(1, plate.LEVELS + 1)]
+    assert radii[4][0] == plate.MIN_RADIUS_MM and all(lo < hi for lo, hi in radii)
+    tight = Jig.load()
+    tight = replace(tight, formers=tuple(replace(f, radius_mm=50.0) if f.kind == "long" else f for f in tight.formers))
+    assert bench.jig_levels(tight) == (3, 4, 5)  # R 50–90 mm (the long ones R 50): L5 reaches R 45–60
+
+
+def test_the_jig_range_is_the_bends_at_the_formers_levels_and_nothing_else():
     families = list(plate.FAMILIES)
     cases = [(f, lv) for f in [*families, None] for lv in range(0, 6)]
     family = np.array([-1 if f is None else families.index(f) for f, _ in cases], np.int8)
@@ -24,16 +37,24 @@ def test_the_jig_range_is_the_bends_up_to_level_3_and_nothing_else():
         metadata={"families": families},
     )
     picked = {cases[i] for i in np.flatnonzero(bench.jig_range(test))}
-    assert picked == {(f, lv) for f in ("bend_long", "bend_short", "diagonal") for lv in (1, 2, 3)}
+    assert picked == {(f, lv) for f in ("bend_long", "bend_short", "diagonal") for lv in (2, 3)}
 
 
-def _row(camera_mm, jig_mm, jig_range_mm, reported_jig, adapt_mm=0.2, paper_mm=0.5):
+def test_the_jig_report_gives_the_bends_and_the_edges_their_own_figures():
+    jig = Jig.load()
+    per_former = {f.id: {"flat": 0.01, "edge": 0.3}.get(f.kind, 0.1) for f in jig.formers}
+    assert jig.by_kind(per_former) == pytest.approx({"bends": 0.1, "edges": 0.3})  # the flat former is in neither
+    assert jig.radii_mm(BEND_KINDS) == "R 80–140 mm"
+
+
+def _row(camera_mm, jig_mm, jig_range_mm, reported_jig, adapt_mm=0.2, paper_mm=0.5, bends=None):
     flow = {"reported_mm": 0.2, "command_s": 100.0}
     return {
         "array": "x",
         "reference_170": {"auto": adapt_mm, "paper": paper_mm},
         "camera": {**flow, "installed_mm": camera_mm, "installed_jig_range_mm": 0.1},
-        "jig": {**flow, "installed_mm": jig_mm, "installed_jig_range_mm": jig_range_mm, "reported_mm": reported_jig},
+        "jig": {**flow, "installed_mm": jig_mm, "installed_jig_range_mm": jig_range_mm, "reported_mm": reported_jig}
+        | {"reported_bends_mm": reported_jig if bends is None else bends},
     }
 
 
@@ -47,3 +68,10 @@ def test_the_summary_judges_each_target_from_the_rows():
     assert s["jig_reported_over_its_range"] == [0.929, 0.933]
     table = bench.table_markdown(rows)
     assert table.count("\n") == 3 and "| 0.140 |" in table
+
+
+def test_the_jig_on_its_range_is_judged_by_its_bends_figure_not_its_overall_one():
+    row = bench._ratios(_row(0.21, 0.22, 0.10, 0.13, bends=0.30))  # edges pull the overall figure away
+    assert row["jig"]["reported_over_jig_range"] == 3.0
+    assert not bench.summarise([row])["met"]["jig_reported_within_0.75_1.33_on_its_range"]
+    assert "| 0.300 |" in bench.table_markdown([row])

@@ -43,7 +43,7 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
         while daemon.registry.model.model_id != installed_id and time.monotonic() < deadline:
             time.sleep(0.1)
         served_id = daemon.registry.model.model_id  # the running daemon switched to the installed model
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
     assert code == 0, err
     assert "place the patch on former 12" in err and "hold 1.2 s" in err  # the guidance
     report = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
@@ -53,6 +53,10 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     assert served_id == installed_id == report["model_id"]
     page = (tmp_path / "session" / "report" / "report.html").read_text()
     assert "verdict PASS" in page and "upside down?" in page and "edge +long R80" in page
+    kinds = report["after_by_kind"]  # the bends and the edges each have their figure, said where it holds
+    assert set(kinds) == {"bends", "edges"} and report["bends_range"].startswith("bends of R 80–140 mm")
+    assert f"{kinds['bends']:.2f} mm on bends of R 80–140 mm" in " ".join(out.split())  # the verdict line
+    assert f"{kinds['bends']:.3f} mm on bends of R 80–140 mm" in page
     installed = OnnxModel(registry / "JIG7")  # what the daemon now runs, with the session's flat press as tare
     data = dataset_gen.generate(array, 600, seed=77)  # every family, with the twin's truth
     after = np.linalg.norm(installed.predict(data.strain_counts) - data.points_mm, axis=-1).mean()
