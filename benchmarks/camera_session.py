@@ -18,17 +18,18 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from shapesense.calibration.sample_rules import BLUR_SPEED_MM_S, HOLD_SPEED_MM_S
 
 PATCHES = ((950, 0.8), (951, 1.2), (952, 1.6), (953, 2.0), (954, 1.0), (955, 1.4))
-STILL_MM_S = 4.0  # a frame moving slower than this: the patch held, or at the top of a bend
 VARIANTS = {  # name: (distinct samples, the speed above which a frame is rejected as `motion`, mm/s)
-    "1000 at any speed": (1000, 400.0),
-    "2000 at any speed": (2000, 400.0),
-    "1000 held still": (1000, STILL_MM_S),
+    "1000 at any speed": (1000, BLUR_SPEED_MM_S),
+    "1000 held still": (1000, HOLD_SPEED_MM_S),
+    "1500 held still (the default)": (1500, HOLD_SPEED_MM_S),
+    "2400 held still": (2400, HOLD_SPEED_MM_S),
 }
 FPS_USED = 15.0  # every second frame of a 30 fps camera
 REFERENCE_SAMPLES = 170
-LIMIT_S = 900.0
+LIMIT_S = 1200.0
 
 
 def session_frames(params, seed: int, seconds: float):
@@ -49,7 +50,8 @@ def session_frames(params, seed: int, seconds: float):
 def collected(frames, target: int, max_speed_mm_s: float, folder: Path):
     """The session the collection's rules keep from the frames until `target` distinct samples, rejecting
     frames that moved faster than max_speed_mm_s since the previous one (collect.py's `motion` rule)."""
-    from shapesense.calibration.collect import REST_FLAT_MM, Session
+    from shapesense.calibration.collect import Session
+    from shapesense.calibration.sample_rules import REST_FLAT_MM
     from shapesense.host import protocol_constants as pc
 
     session, previous = Session.open(folder), None

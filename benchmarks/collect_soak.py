@@ -99,7 +99,7 @@ def run_benchmark(quick: bool = False) -> dict:
             command = [sys.executable, "-m", "shapesense", "commission", "collect", "--socket", str(sock)]
             command += ["--video", str(video), "--video-start", str(patch._t0), "--rig", str(tmp / "rig.json")]
             command += ["--session", str(session_dir), "--every", "1", "--samples", str(target)]
-            command += ["--max-samples", str(4 * target)]
+            command += ["--max-samples", str(4 * target), "--max-speed", "400"]  # a rendered motion: never still
             span = (video_end - time.monotonic()) / (interruptions + 1)
             try:
                 for i in range(interruptions + 1):

@@ -24,6 +24,7 @@ import numpy as np
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.collect import Session, collect
+from shapesense.calibration.sample_rules import BLUR_SPEED_MM_S
 from shapesense.calibration.strain_recorder import StrainLog
 from shapesense.sim.physics import plate
 from shapesense.sim.physics.motion import DeformationSequence
@@ -99,7 +100,7 @@ def time_collect_loop(encoded: list, log: StrainLog) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         session = Session.open(Path(tmp))
         start = time.perf_counter()
-        collect(frames, log, _geometry(), session, target=len(encoded), every=1)  # decoding included, as live
+        collect(frames, log, _geometry(), session, target=len(encoded), every=1, max_speed_mm_s=BLUR_SPEED_MM_S)
         seconds = time.perf_counter() - start
     return {"pairs": len(encoded), "samples": len(session.counts), "pairs_per_s": round(len(encoded) / seconds, 1)}
 

@@ -4,7 +4,8 @@ Camera frames carry host times (monotonic clock); strain samples carry MCU times
 the ping clock sync. Each used camera frame (every second one by default, as in the paper) is labelled
 from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
 reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
-MAX_GAP_S on either side), `motion` (the points moved faster than MAX_SPEED_MM_S: motion blur), `before`
+MAX_GAP_S on either side), `motion` (the points moved faster than `max_speed_mm_s` since the last used frame:
+the patch was not held still), `before`
 (earlier than the first strain sample), `duplicate` (within DISTINCT_COUNTS of a sample already taken:
 a held shape gives one sample, not hundreds). Flat shapes are kept but do not count towards the target.
 The strain of the flattest sample (the smallest largest |z|, under 0.2 mm) is the patch's rest reading:
@@ -27,16 +28,13 @@ from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import CameraFrame
 from shapesense.calibration.coverage import classify
+from shapesense.calibration.sample_rules import DISTINCT_COUNTS, HOLD_SPEED_MM_S, MAX_GAP_S, REST_FLAT_MM
 from shapesense.calibration.strain_recorder import StrainLog, StreamLostError
 from shapesense.host.gauge_health import fourth_difference_noise
 from shapesense.models.dataset import Dataset
 
-DISTINCT_COUNTS = 1.5e5  # this near (6-gauge distance) a taken sample is a duplicate: ~0.03 mm of shape on the twin
-MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this close to it
-MAX_SPEED_MM_S = 400.0  # faster than this between used frames and the frame is blurred
 CHUNK = 50  # samples per saved chunk
 NOISE_MIN_SAMPLES = 120  # 1.5 s of the strain stream (±15 % on the estimate) before its noise is kept
-REST_FLAT_MM = 0.2  # a sample this close to flat (every |z|) gives the patch's rest reading
 LIVE_LEAD_S = 5.0  # a frame up to this far ahead of the live strain stream is waited for
 
 
@@ -225,6 +223,7 @@ def collect(
     check_rig: bool = True,
     enough: Callable[[Session], bool] | None = None,
     fault: Callable[[], str | None] | None = None,
+    max_speed_mm_s: float = HOLD_SPEED_MM_S,
 ) -> Session:
     """Labels camera frames and pairs them with strain until `enough(session)` (default: `target` samples);
     the first frame is the rest.
@@ -233,6 +232,9 @@ def collect(
     0.1 s for the strain sample after it). fault: the live recorder's `fault`; when it names one (the patch
     unplugged) the samples are saved and StreamLostError says so. The rest capture must pass the rig check (spacing and
     flatness, shapesense.calibration.rig_check) unless check_rig is False; RigCheckError says why.
+    max_speed_mm_s: a frame whose points moved faster since the last used frame is rejected (`motion`): only a
+    patch held still is labelled (DECISIONS.md: a moving frame's shape is one on the way between the bends,
+    and its picture and strain are taken at slightly different instants).
     """
     live = callable(log)
     current = log() if live else log
@@ -265,7 +267,7 @@ def collect(
         labels = gt.to_patch_frame(points, session.rotation)
         if previous is not None and frame.time_s > previous[0]:
             speed = np.linalg.norm(labels - previous[1], axis=1).max() / (frame.time_s - previous[0])
-            if speed > MAX_SPEED_MM_S:
+            if speed > max_speed_mm_s:
                 session.rejected["motion"] += 1
                 previous = (frame.time_s, labels)
                 continue

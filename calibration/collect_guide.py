@@ -19,7 +19,9 @@ EXPLAINED = (
     " side), diagonal, twist (opposite corners up and down), corner (one corner lifted) and multi corner (two"
     f" or more); L1..L{LEVELS} is how far, L{LEVELS} the tightest bend the gauges read (about R 45 mm). Fold a"
     " strip of the patch over and bend it two ways at once too, at every level: the model serves those"
-    " shapes as well, though they are not told apart from the others and not counted."
+    " shapes as well, though they are not told apart from the others and not counted. Hold each bend still"
+    " for a second before letting go: only frames of a patch held still are labelled (the others are"
+    " rejected as `motion`)."
 )
 MILD_LEVEL = 2  # nine shapes in ten at or below this level: ask for larger bends
 GUIDANCE_EVERY = 50  # distinct samples between full guidance lines

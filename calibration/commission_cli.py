@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from shapesense.calibration.jig.formers import JIG_FILE
+from shapesense.calibration.sample_rules import HOLD_SPEED_MM_S
 from shapesense.models import method_names
 
 STEPS = ("all", "collect", "adapt", "verify", "install")
@@ -40,9 +41,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--samples",
         type=int,
-        default=1000,
+        default=1500,
         help="distinct samples to collect at least (flat and near-duplicate frames do not count); collection goes on"
         " until every family and level is covered, and `all` adapts only with this many",
+    )
+    parser.add_argument(
+        "--max-speed",
+        type=float,
+        default=HOLD_SPEED_MM_S,
+        metavar="MM_S",
+        help=f"label only frames whose points move slower than this (default {HOLD_SPEED_MM_S:g} mm/s: the patch"
+        " held still; a faster frame is rejected as `motion`)",
     )
     parser.add_argument(
         "--max-samples", type=int, help="stop here even with cells still wanted (default: twice --samples)"
@@ -156,6 +165,8 @@ def _collect_step(args: argparse.Namespace, source=None):
     sources = [args.camera is not None, bool(args.cameras), bool(args.video), bool(args.folder)]
     if not (args.rig and sum(sources) + (source is not None) == 1):
         raise ValueError("collect needs --rig and one of --camera, --cameras, --video, --folder")
+    if args.max_speed <= 0:
+        raise ValueError(f"--max-speed must be above 0 mm/s, got {args.max_speed}")
     if args.every < 1:
         raise ValueError(f"--every must be 1 or more, got {args.every}")
     rig_doc = json.loads(args.rig.read_text())
@@ -201,7 +212,17 @@ def _collect_step(args: argparse.Namespace, source=None):
             guide.say(check.summary())
         frames = _frames(args, session) if source is None else source
         collect(
-            frames, recorder.log, rig, session, args.samples, args.every, guide, not args.force, enough, recorder.fault
+            frames,
+            recorder.log,
+            rig,
+            session,
+            args.samples,
+            args.every,
+            guide,
+            not args.force,
+            enough,
+            recorder.fault,
+            args.max_speed,
         )
     except KeyboardInterrupt:
         if session.distinct < args.samples:

@@ -55,3 +55,4 @@ def test_the_collection_figures_in_the_technicians_doc_are_the_tools():
     doc = " ".join((ROOT / "calibration/README.md").read_text().split())
     assert f"within {collect.DISTINCT_COUNTS:,.0f} counts".replace(",", " ") in doc
     assert f"toward `--samples` ({parser.get_default('samples')})" in doc
+    assert f"`--max-speed`, {parser.get_default('max_speed'):g} mm/s by default" in doc

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from shapesense.calibration.collect import DISTINCT_COUNTS, Session
+from shapesense.calibration.collect import Session
 from shapesense.calibration.collect_guide import Guide
+from shapesense.calibration.sample_rules import DISTINCT_COUNTS
 from shapesense.sim.physics import plate
 
 
@@ -78,3 +79,41 @@ def test_a_session_resumed_past_its_limit_with_cells_still_wanted_collects_on():
     session.distinct = 100
     assert guide.enough(session)  # half a target more, then it stops whatever is still wanted
     guide.close()
+
+
+def test_only_frames_of_a_patch_held_still_are_labelled(tmp_path):
+    from shapesense.calibration.camera_sources import CameraFrame
+    from shapesense.calibration.collect import collect
+    from shapesense.calibration.sample_rules import BLUR_SPEED_MM_S, HOLD_SPEED_MM_S
+    from shapesense.calibration.strain_recorder import StrainLog
+    from shapesense.sim.physics.sensor_array import Electronics, builtin_array, gauge_strains
+
+    rng = np.random.default_rng(4)
+    params = builtin_array("c")
+    flat, bent = plate.FieldCache(plate.FLAT), plate.FieldCache(plate.random_deformation(rng, "bend_long", 5))
+
+    def points(t):  # flat for 1 s, bent up over 0.3 s (eased), held for 1 s
+        w = min(max(t - 1.0, 0.0) / 0.3, 1.0)
+        return plate.feature_points(plate.Blend.of(flat, bent, 0.5 - 0.5 * np.cos(np.pi * w)))
+
+    strain_t = np.arange(0.0, 2.4, 1 / 80)
+    shapes = [plate.Blend.of(flat, bent, 0.5 - 0.5 * np.cos(np.pi * min(max(t - 1, 0) / 0.3, 1))) for t in strain_t]
+    counts = Electronics(params, rng).counts(np.array([gauge_strains(d, params) for d in shapes]))
+    n = len(strain_t)
+    log = StrainLog(strain_t, counts, np.arange(n), np.ones(n, bool), strain_t, strain_t, "T", 0.0)
+    frame_t = np.arange(0.0, 2.3, 1 / 30)
+    truth = np.array([points(t) for t in frame_t])  # (F, 20, 3)
+    speed = np.r_[0.0, np.linalg.norm(np.diff(truth, axis=0), axis=-1).max(axis=1) * 15]  # over two frames
+    frames = [
+        CameraFrame(float(t), None, None, str(k), p, measured=True)
+        for k, (t, p) in enumerate(zip(frame_t, truth, strict=True))
+    ]
+    still = collect(iter(frames), log, None, Session.open(tmp_path / "still"), 10**6, check_rig=False)
+    anyhow = collect(
+        iter(frames), log, None, Session.open(tmp_path / "any"), 10**6, check_rig=False, max_speed_mm_s=BLUR_SPEED_MM_S
+    )
+    assert still.rejected["motion"] > 0 and anyhow.rejected["motion"] == 0
+    at = np.searchsorted(frame_t, still.times)
+    assert speed[at].max() < 2 * HOLD_SPEED_MM_S  # the held and slowest frames only (speeds over two used frames)
+    assert speed[np.searchsorted(frame_t, anyhow.times)].max() > 2.5 * HOLD_SPEED_MM_S  # the rise too, at any speed
+    assert still.distinct > 0 and anyhow.distinct > still.distinct

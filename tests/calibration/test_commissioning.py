@@ -20,6 +20,7 @@ from shapesense.calibration import commission
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration.camera_sources import CameraFrame, side_by_side_video
 from shapesense.calibration.collect import Session, collect
+from shapesense.calibration.sample_rules import BLUR_SPEED_MM_S
 from shapesense.calibration.strain_recorder import StrainRecorder
 from shapesense.host.daemon import DaemonConfig
 from shapesense.models.adapt import AdaptConfig, adapt_and_save
@@ -32,6 +33,7 @@ pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not
 SEED = 7
 SECONDS = 3.0
 REST_S = 0.6  # held flat first, as the technician is told to (the rest capture)
+ANY_SPEED = BLUR_SPEED_MM_S  # the rendered motion never holds still: every unblurred frame is labelled
 
 
 class RenderedVideo:
@@ -88,7 +90,8 @@ def collected(recording):
     """The recording collected once (corner detection on every used frame is most of the time)."""
     rig = gt.RigGeometry.from_json(recording["truth"]["rig"])
     folder = recording["root"] / "session-shared"
-    collect(side_by_side_video(recording["video"], recording["t0"]), recording["log"], rig, Session.open(folder))
+    frames = side_by_side_video(recording["video"], recording["t0"])
+    collect(frames, recording["log"], rig, Session.open(folder), max_speed_mm_s=ANY_SPEED)
     return folder
 
 
@@ -255,6 +258,7 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
         args = ["--socket", str(sock), "--video", str(recording["video"])]
         args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
         args += ["--base", str(base), "--min-cell-samples", "0", "--every", "1"]  # every frame: 20 or more samples
+        args += ["--max-speed", str(ANY_SPEED)]
         code = main(["commission", *args])  # the daemon's own registry: no --registry
         collected = capsys.readouterr().err
         assert code == 3 and "not adapting" in collected, collected  # 3 s of motion: far from 500 distinct samples
@@ -339,7 +343,7 @@ def test_an_unplug_mid_collection_stops_it_keeps_every_sample_and_the_same_colle
         frames = unplugged_at(side_by_side_video(recording["video"], patch._t0), 40)
         started = time.monotonic()
         with pytest.raises(StreamLostError, match="no strain frame from the patch for 2.") as raised:
-            collect(frames, recorder.log, rig, session, target=10_000, fault=recorder.fault)
+            collect(frames, recorder.log, rig, session, target=10_000, fault=recorder.fault, max_speed_mm_s=ANY_SPEED)
         assert time.monotonic() - started < 60  # a hang guard: it stops, whatever the machine's speed
         assert "run the same command: it resumes" in str(raised.value)
         taken = len(session.counts)
@@ -349,7 +353,7 @@ def test_an_unplug_mid_collection_stops_it_keeps_every_sample_and_the_same_colle
         recorder = DaemonStrainRecorder(sock).start()  # as the same command, run again, records afresh
         resumed = Session.open(tmp_path / "s")
         after = side_by_side_video(recording["video"], time.monotonic(), after_s=resumed.times[-1])
-        collect(after, recorder.log, rig, resumed, target=10_000, fault=recorder.fault)
+        collect(after, recorder.log, rig, resumed, target=10_000, fault=recorder.fault, max_speed_mm_s=ANY_SPEED)
         recorder.stop()
     final = Session.open(tmp_path / "s")
     assert len(final.counts) > taken and final.times[:taken] == resumed.times[:taken]
@@ -363,7 +367,7 @@ def test_a_rig_in_the_wrong_units_stops_collection_before_any_sample(recording, 
     (tmp_path / "rig.json").write_text(json.dumps(wrong))
     with VirtualPatch(tmp_path / "tty", patch_id="NEWC") as patch:
         args = ["commission", "collect", "--port", str(tmp_path / "tty"), "--video", str(recording["video"])]
-        args += ["--video-start", str(patch._t0), "--rig", str(tmp_path / "rig.json")]
+        args += ["--video-start", str(patch._t0), "--rig", str(tmp_path / "rig.json"), "--max-speed", str(ANY_SPEED)]
         assert main([*args, "--session", str(tmp_path / "s")]) == 2
     assert "--square" in capsys.readouterr().err
     assert not list((tmp_path / "s").glob("chunk-*"))
@@ -396,7 +400,7 @@ def test_an_empty_camera_or_a_missing_board_says_so_and_keeps_the_session(record
     frames = (CameraFrame(recording["t0"] + k / 30, blank, blank, f"f{k}") for k in range(6))
     session = Session.open(tmp_path / "b")
     with pytest.raises(ValueError, match="checker was not found in any of the 3 frames"):
-        collect(frames, recording["log"], rig, session)
+        collect(frames, recording["log"], rig, session, max_speed_mm_s=ANY_SPEED)
     assert session.rejected["detection"] == 3 and (tmp_path / "b" / "session.json").exists()
 
 
@@ -409,9 +413,8 @@ def test_a_patch_that_unplugs_mid_collection_loses_no_sample(recording, tmp_path
         threading.Timer(0.8 - (time.monotonic() - patch._t0), patch.unplug).start()
         threading.Timer(1.4 - (time.monotonic() - patch._t0), patch.plug).start()
         try:
-            session = collect(
-                side_by_side_video(recording["video"], patch._t0), recorder.log, rig, Session.open(tmp_path / "s")
-            )
+            frames = side_by_side_video(recording["video"], patch._t0)
+            session = collect(frames, recorder.log, rig, Session.open(tmp_path / "s"), max_speed_mm_s=ANY_SPEED)
         finally:
             log = recorder.stop()
     times = np.array(session.times) - patch._t0
@@ -437,6 +440,7 @@ def test_a_failing_gauge_stops_collection_before_any_sample_unless_it_is_left_ou
         ) as patch:
             args = ["commission", "collect", "--port", str(tmp_path / "tty"), "--video", str(recording["video"])]
             args += ["--video-start", str(patch._t0), "--rig", str(tmp_path / "rig.json"), "--session", str(session)]
+            args += ["--max-speed", str(ANY_SPEED)]
             return main([*args, *extra]), capsys.readouterr().err
 
     code, err = collect_with(tmp_path / "s1")
