@@ -78,6 +78,7 @@ CAPABILITIES = (
     "gauge-health",
     "degraded-inference",
     "patch-id",
+    "commissioned-range",
 )
 
 
@@ -253,25 +254,28 @@ class Daemon:
         self._collect_tare(counts)
         started = time.perf_counter()
         inputs = model.normalise(counts, model.tare_in_use(self.tare))
-        used_json = self._leave_out(model, inputs)
+        used = tuple(state == "ok" and c not in model.excluded for c, state in enumerate(self.health.states))
+        used_json = self._leave_out(model, inputs, used)
+        in_range = model.in_range(inputs, used)  # (B,) bool, or None: the card has no commissioned range
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
         context = ShapeContext(arrival_wall, patch_id, model.model_id, health_json, used_json)
+        inside = [None] * len(samples) if in_range is None else in_range.tolist()
         lines = [
-            shape_line(sample, pts, x, still, context)
-            for sample, pts, x, still in zip(samples, points, inputs, frozen, strict=True)
+            shape_line(sample, pts, x, still, context, ok)
+            for sample, pts, x, still, ok in zip(samples, points, inputs, frozen, inside, strict=True)
         ]
         self.shapes_published += len(lines)
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._publish_lines, lines, [s.mcu_time_us for s in samples])
 
-    def _leave_out(self, model, inputs: np.ndarray) -> str:
+    def _leave_out(self, model, inputs: np.ndarray, used: tuple[bool, ...]) -> str:
         """Fills, in place, the inputs (B, 6) of the channels the model should not use (host/imputation.py):
-        a failing gauge (health not ok) and one excluded at commissioning; returns `inputs_used` as JSON.
+        a failing gauge (health not ok) and one excluded at commissioning (`used` False); returns
+        `inputs_used` as JSON.
         A clipped reading (a frame's saturated bit) is kept: on the twin, leaving it out is 1.3-11x worse
         (the model was trained on clipped readings too; `shapesense bench --only degraded_inference`)."""
-        used = tuple(state == "ok" and c not in model.excluded for c, state in enumerate(self.health.states))
         if all(used) or model.imputer is None:
             return ALL_USED
         inputs[:] = model.imputer.fill(inputs, used)

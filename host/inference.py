@@ -37,6 +37,8 @@ class LoadedModel:
     card_tare: np.ndarray | None = None  # the patch's rest reading an adapted model was trained with
     imputer: InputImputer | None = None  # fills a failing gauge's input (host/imputation.py); None: cannot
     excluded: tuple[int, ...] = ()  # gauges left out at commissioning: always filled from the others
+    range_low: np.ndarray | None = None  # (6,) the commissioned range of the inputs (card), None: unknown
+    range_high: np.ndarray | None = None
 
     @property
     def model_id(self) -> str:
@@ -55,6 +57,15 @@ class LoadedModel:
         if self.excluded:
             inputs = self.imputer.fill(inputs, tuple(c not in self.excluded for c in range(6)))
         return inputs
+
+    def in_range(self, inputs: np.ndarray, used: tuple[bool, ...] = (True,) * 6) -> np.ndarray | None:
+        """Per input (B, 6): whether every used channel lies within the commissioned range (B,) bool; None
+        when the card has no range (a base model, or one adapted before ranges were written)."""
+        if self.range_low is None:
+            return None
+        used_mask = np.asarray(used, bool) & np.array([c not in self.excluded for c in range(6)])
+        inside = (inputs >= self.range_low) & (inputs <= self.range_high)  # (B, 6)
+        return (inside | ~used_mask).all(axis=1)
 
     def predict(self, inputs: np.ndarray) -> np.ndarray:
         """Normalised inputs (B, 6) -> points (B, 20, 3) mm."""
@@ -108,7 +119,10 @@ def load_model(path: Path) -> LoadedModel:
         excluded = tuple(int(c) for c in card.get(mc.EXCLUDED_GAUGES) or ())
         if excluded and (imputer is None or not set(excluded) <= set(range(6))):
             raise ModelError(f"{onnx_path}: the card excludes gauges {list(excluded)} but cannot fill them")
-        model = LoadedModel(session, card, onnx_path, stamp, offset, scale, rest, card_tare, imputer, excluded)
+        low, high = _range(card.get(mc.COMMISSIONED_RANGE))
+        model = LoadedModel(
+            session, card, onnx_path, stamp, offset, scale, rest, card_tare, imputer, excluded, low, high
+        )
         probe = model.predict(np.zeros((2, 6), np.float32))
     except ModelError:
         raise
@@ -119,3 +133,13 @@ def load_model(path: Path) -> LoadedModel:
     if offset.shape != (6,) or scale.shape != (6,) or probe.shape != (2, 20, 3) or not np.isfinite(probe).all():
         raise ModelError(f"{onnx_path}: the model does not map (batch, 6) strains to (batch, 20, 3) points")
     return model
+
+
+def _range(doc: dict | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The card's commissioned range as (low, high), each (6,); (None, None) when absent."""
+    if doc is None:
+        return None, None
+    low, high = np.asarray(doc[mc.RANGE_LOW], np.float64), np.asarray(doc[mc.RANGE_HIGH], np.float64)
+    if low.shape != (6,) or high.shape != (6,) or not (low <= high).all():
+        raise ModelError(f"the card's {mc.COMMISSIONED_RANGE} is not six ordered bounds")
+    return low, high

@@ -20,9 +20,23 @@ NOISE_COUNTS = "noise_counts"  # each gauge's noise in commissioning's stream (t
 EXCLUDED_GAUGES = "excluded_gauges"  # channels always filled from the others (host/imputation.py)
 INPUT_STATISTICS = "input_statistics"  # inputs' mean and covariance: a failed gauge's fill (host/imputation.py)
 JIG_REFERENCE = "jig_reference"  # a base model's reference presses on the jig (calibration/jig/fit.py)
+COMMISSIONED_RANGE = "commissioned_range"  # the inputs an adapted model was fitted on: SHAPE `in_range`
+RANGE_LOW, RANGE_HIGH = "input_low", "input_high"  # its keys: per channel, the normalised input's bounds
+RANGE_MARGIN = 0.1  # the bounds are the fitted inputs' extremes widened by this fraction of their span
 
 
 def rest_counts(normalisation: dict) -> list[float]:
     """The training data's rest reading (what a tared input is moved onto): `input_rest_counts`, or for a
     card written before it existed, the input offset (the training data's mean reading)."""
     return normalisation.get(INPUT_REST, normalisation[INPUT_OFFSET])
+
+
+def commissioned_range(inputs) -> dict:
+    """The card's `commissioned_range` for the normalised inputs (N, 6) a model was fitted on: each channel's
+    extremes widened by RANGE_MARGIN of its span (the daemon's SHAPE `in_range` compares with them)."""
+    import numpy as np
+
+    x = np.asarray(inputs, np.float64).reshape(-1, 6)
+    low, high = x.min(axis=0), x.max(axis=0)
+    margin = RANGE_MARGIN * (high - low)
+    return {RANGE_LOW: np.round(low - margin, 5).tolist(), RANGE_HIGH: np.round(high + margin, 5).tolist()}

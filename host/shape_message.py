@@ -21,7 +21,7 @@ _STRAIN = "[" + ",".join(["%.5f"] * 6) + "]"
 _TEMPLATE = (
     '{"class":"SHAPE","seq":%d,"mcu_time_us":%d,"host_time":%.6f,"points":%s,"strain_raw":[%d,%d,%d,%d,%d,%d],'
     '"strain":%s,"patch_id":%s,"model_id":%s,"status":"%s","flags":{"fresh":%d,"timeout":%d,"saturated":%d,"frozen":%d},'
-    '"health":%s,"degraded":%s,"inputs_used":%s}\n'
+    '"health":%s,"degraded":%s,"inputs_used":%s,"in_range":%s}\n'
 )
 
 
@@ -59,9 +59,17 @@ def frame_status(sample: p.Sample, frozen: int = 0) -> str:
     return "ok"
 
 
-def shape_line(sample: p.Sample, points: np.ndarray, strain: np.ndarray, frozen: int, context: ShapeContext) -> bytes:
+def shape_line(
+    sample: p.Sample,
+    points: np.ndarray,
+    strain: np.ndarray,
+    frozen: int,
+    context: ShapeContext,
+    in_range: bool | None = None,
+) -> bytes:
     """One SHAPE line for one frame: points (20, 3) mm and strain (6,) normalised from the model, `frozen` the
-    frame's mask of channels that stopped changing (host/frozen_channels.py)."""
+    frame's mask of channels that stopped changing (host/frozen_channels.py), `in_range` whether the strain
+    lies within the model's commissioned range (None: the card has none)."""
     finite = bool(np.isfinite(points).all() and np.isfinite(strain).all())
     point_text = _POINTS % tuple(points.ravel().tolist()) if finite else "null"
     strain_text = _STRAIN % tuple(strain.tolist()) if finite else "null"
@@ -84,5 +92,6 @@ def shape_line(sample: p.Sample, points: np.ndarray, strain: np.ndarray, frozen:
             context.health_json,
             "true" if context.degraded else "false",
             context.used_json,
+            "null" if in_range is None else "true" if in_range else "false",
         )
     ).encode()

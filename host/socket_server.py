@@ -27,7 +27,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.5"
+API_VERSION = "1.6"
 MAX_LINE = 64 * 1024
 QUEUE_SHAPES = 16  # per client
 QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop being read
@@ -400,7 +400,7 @@ class ShapeServer:
 
 SHAPE_FIELDS = (
     "seq", "mcu_time_us", "host_time", "points", "strain_raw", "strain", "patch_id", "model_id", "status", "flags",
-    "health", "degraded", "inputs_used",
+    "health", "degraded", "inputs_used", "in_range",
 )  # fmt: skip
 
 

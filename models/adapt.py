@@ -220,6 +220,10 @@ def adapt_and_save(
             mc.NOISE_COUNTS: None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
             mc.INPUT_STATISTICS: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
             mc.EXCLUDED_GAUGES: list(excluded_gauges),  # always filled from the others (host/inference.py)
+            # every sample's input (adapted on or held out): the daemon's SHAPE `in_range`
+            mc.COMMISSIONED_RANGE: mc.commissioned_range(
+                base.norm.inputs(tared(data.strain_counts, base.norm, rest_counts))
+            ),
         },
     )
     bundle.save(out, model, base.norm, card)

@@ -154,6 +154,7 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
             mc.TARE_COUNTS: np.asarray(fit.rest, np.float64).round(1).tolist(),
             mc.NOISE_COUNTS: None,
             mc.EXCLUDED_GAUGES: [],
+            mc.COMMISSIONED_RANGE: mc.commissioned_range(fit.x),  # every accepted press: SHAPE `in_range`
         },
     )
     bundle.save(out, module, base.norm, card)

@@ -19,6 +19,7 @@ import pytest
 from daemon_helpers import DaemonThread, LineClient, shipped_base_copy
 from daemon_helpers import shapes as _shapes
 from shapesense.host.daemon import Daemon, DaemonConfig
+from shapesense.host.socket_server import API_VERSION
 from shapesense.sim.devices.virtual_device import VirtualPatch
 
 pytestmark = pytest.mark.slow  # real-time daemon runs: not in make test-fast
@@ -43,7 +44,7 @@ def test_strict_json_in_gets_errors_not_a_dropped_connection(tmp_path, base):
     with VirtualPatch(tmp_path / "tty"), DaemonThread(config(tmp_path, base)):
         client = LineClient(tmp_path / "run" / "s.sock")
         version = client.receive()
-        assert version["api"] == "1.5" and {
+        assert version["api"] == API_VERSION and {
             "id",
             "tare-clear",
             "control-rights",
