@@ -79,6 +79,15 @@ def sample_errors(model_dir: Path, test) -> np.ndarray:
     return np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)
 
 
+def served_in_range(model_dir: Path, test) -> np.ndarray | None:
+    """Each test sample's SHAPE `in_range` (N,) bool under an installed model, as the daemon judges it (its
+    card's tare and commissioned range); None when the card has no range."""
+    from shapesense.host.inference import load_model
+
+    model = load_model(model_dir)
+    return model.in_range(model.normalise(test.strain_counts, model.card_tare))
+
+
 def installed_error(model_dir: Path, test) -> float:
     """Mean point error (mm) of an installed model on a test set."""
     return float(sample_errors(model_dir, test).mean())
@@ -181,7 +190,11 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
     report = json.loads(report_path.read_text()) if report_path.exists() else {}
     after = report.get("reported") or report.get("after") or {}  # camera: every sample when not fitted on
     errors = sample_errors(installed, test) if (installed / "model.onnx").exists() else None  # (N,) mm
+    inside = None if errors is None else served_in_range(installed, test)  # (N,) bool: SHAPE `in_range`
     return {
+        "in_range_fraction": None if inside is None else round(float(inside.mean()), 3),
+        "installed_in_range_mm": None if inside is None or not inside.any() else float(errors[inside].mean()),
+        "installed_beyond_range_mm": None if inside is None or inside.all() else float(errors[~inside].mean()),
         "exit": code,
         "reported_held_out_mm": (report.get("after") or {}).get("mean_distance_mm"),
         "reported_over_range_mm": (report.get("after_over_range") or {}).get("mean_distance_mm"),
@@ -215,6 +228,7 @@ def run_benchmark(quick: bool = False) -> dict:
         rows.append(_ratios(row))
         print(f"   {_line(rows[-1])}", flush=True)
     result = {"quick": quick, "rows": rows, "summary": summarise(rows), "table_markdown": table_markdown(rows)}
+    result["range_table_markdown"] = range_table_markdown(rows)
     RESULTS.write_text(results_markdown(result))
     return result
 
@@ -240,7 +254,11 @@ def results_markdown(result: dict) -> str:
         f" reported (bends) / jig on its range: {s['jig_reported_over_its_range'][0]}–"
         f"{s['jig_reported_over_its_range'][1]}; command"
         f" time median: camera {s['camera_command_s_median']} s, jig {s['jig_command_s_median']} s.\n\n"
-        f"{met}\n"
+        f"{met}\n\n"
+        "What the daemon serves as in range (SHAPE `in_range`: every used gauge within the range the model was"
+        " commissioned on, host/SOCKET_API.md) under each installed model: the share of the test samples, and"
+        " the installed error on them and on the rest.\n\n"
+        f"{result.get('range_table_markdown') or range_table_markdown(result['rows'])}\n"
     )
 
 
@@ -343,6 +361,27 @@ def table_markdown(rows: list[dict]) -> str:
             f" {_fmt(r['jig_over_camera'], 2)} |"
             f" {j['command_s']:.0f} |"
         )
+    return "\n".join(lines)
+
+
+def range_table_markdown(rows: list[dict]) -> str:
+    """What the daemon serves as `in_range` under each installed model: the share of the test samples, and the
+    installed error on those and on the others."""
+    lines = [
+        "| patch | camera in range | camera, in range | camera, beyond | jig in range | jig, in range | jig, beyond |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        cells = []
+        for flow in ("camera", "jig"):
+            f = r[flow]
+            share = f.get("in_range_fraction")
+            cells += [
+                "–" if share is None else f"{100 * share:.0f} %",
+                _fmt(f.get("installed_in_range_mm")),
+                _fmt(f.get("installed_beyond_range_mm")),
+            ]
+        lines.append(f"| {r['array']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -75,3 +75,11 @@ def test_the_jig_on_its_range_is_judged_by_its_bends_figure_not_its_overall_one(
     assert row["jig"]["reported_over_jig_range"] == 3.0
     assert not bench.summarise([row])["met"]["jig_reported_within_0.75_1.33_on_its_range"]
     assert "| 0.300 |" in bench.table_markdown([row])
+
+
+def test_the_range_table_gives_each_flows_in_range_share_and_errors():
+    row = _row(0.21, 0.22, 0.10, 0.13)
+    row["camera"] |= {"in_range_fraction": 0.97, "installed_in_range_mm": 0.2, "installed_beyond_range_mm": 0.5}
+    row["jig"] |= {"in_range_fraction": 0.6, "installed_in_range_mm": 0.1, "installed_beyond_range_mm": None}
+    table = bench.range_table_markdown([row])
+    assert "| x | 97 % | 0.200 | 0.500 | 60 % | 0.100 | – |" in table
