@@ -20,6 +20,7 @@ from __future__ import annotations
 import threading
 
 import numpy as np
+from shapesense.host.errors import ShapeSenseError
 from shapesense.host.gauge_health import GaugeHealth
 
 CHECK_S = 2.0  # the flat hold before collection: enough for open, saturated, noisy and intermittent
@@ -35,7 +36,7 @@ ADVICE = {
 }
 
 
-class GaugeCheckError(ValueError):
+class GaugeCheckError(ShapeSenseError, ValueError):
     """A gauge failed the check; the message names it, says what is wrong and what to do."""
 
 

@@ -14,13 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapesense.calibration import rig_file, stereo
+from shapesense.host.errors import ShapeSenseError
 from shapesense.host.point_grid import SPACING_MM
 
 MAX_SPACING_ERROR = 0.02  # 2 % of the 12 mm spacing
 MAX_FLATNESS_MM = 0.3
 
 
-class RigCheckError(ValueError):
+class RigCheckError(ShapeSenseError, ValueError):
     """The rig or the rest capture is not good enough to label samples; the message says why."""
 
 

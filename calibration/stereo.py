@@ -16,13 +16,14 @@ import cv2
 import numpy as np
 from shapesense.calibration import rig_file
 from shapesense.calibration.ground_truth import refine_corners
+from shapesense.host.errors import ShapeSenseError
 
 MIN_PAIRS = 6
 MAX_STEREO_RMS_PX = 0.5
 MIN_COVERAGE = 0.25
 
 
-class CalibrationRefused(RuntimeError):  # noqa: N818 - a verdict, not a failure of the code
+class CalibrationRefused(ShapeSenseError, RuntimeError):  # noqa: N818 - a verdict, not a failure of the code
     """A calibration that ran but is not good enough; the message says why."""
 
 

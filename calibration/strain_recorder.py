@@ -24,13 +24,14 @@ from pathlib import Path
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host.clock_sync import ClockMapping, ClockSync, Pinger
+from shapesense.host.errors import ShapeSenseError
 from shapesense.host.serial_link import PatchLink
 
 CLOCK_PERIOD_S = 0.5  # how often the daemon client asks for the clock mapping
 STALL_S = 2.0  # no strain frame for this long: the patch is gone (unplugged, reset, the daemon lost it)
 
 
-class StreamLostError(OSError):
+class StreamLostError(ShapeSenseError, OSError):
     """The strain stream stopped mid-collection (an unplug): what was collected so far is saved."""
 
 

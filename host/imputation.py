@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 from shapesense.host import model_card as mc
+from shapesense.host.errors import ShapeSenseError
 
 CHANNELS = 6
 
 
-class ImputationError(ValueError):
+class ImputationError(ShapeSenseError, ValueError):
     """Input statistics in a card that cannot be used, with the reason."""
 
 

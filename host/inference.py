@@ -16,10 +16,11 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.host import model_card as mc
+from shapesense.host.errors import ShapeSenseError
 from shapesense.host.imputation import ImputationError, InputImputer
 
 
-class ModelError(ValueError):
+class ModelError(ShapeSenseError, ValueError):
     """A model file that cannot be used, with the reason."""
 
 

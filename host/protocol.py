@@ -9,6 +9,7 @@ import struct
 from dataclasses import dataclass, field
 
 from shapesense.host import protocol_constants as pc
+from shapesense.host.errors import ShapeSenseError
 
 # ---------------------------------------------------------------- CRC and COBS
 
@@ -226,7 +227,7 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
     raise TypeError(f"not a protocol message: {message!r}")
 
 
-class FrameError(ValueError):
+class FrameError(ShapeSenseError, ValueError):
     """A frame that could not be read; ``kind`` is one of FrameDecoder's counter names."""
 
     def __init__(self, kind: str, detail: str, raw: bytes = b""):

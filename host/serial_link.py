@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import serial
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
+from shapesense.host.errors import ShapeSenseError
 
 log = logging.getLogger("shapesense.serial")
 USB_IDS = {
@@ -32,7 +33,7 @@ HELLO_TIMEOUT_S = 3.0  # the bootloader holds the board for up to ~2 s after the
 SILENCE_S = 1.0  # streaming but no byte for this long: the link is re-established
 
 
-class ProtocolMismatchError(RuntimeError):
+class ProtocolMismatchError(ShapeSenseError, RuntimeError):
     """The device speaks another protocol version."""
 
 

@@ -26,6 +26,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from shapesense.host.errors import ShapeSenseError
+
 log = logging.getLogger("shapesense.socket")
 API_VERSION = "1.6"
 MAX_LINE = 64 * 1024
@@ -41,7 +43,7 @@ REQUEST_RATE = 2000.0  # requests per second per client, on average; bursts of R
 SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 SHAPE lines in the kernel beyond the 16 queued
 
 
-class RequestError(ValueError):
+class RequestError(ShapeSenseError, ValueError):
     """A request line that is not acceptable JSON."""
 
 

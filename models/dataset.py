@@ -8,13 +8,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from shapesense.host.errors import ShapeSenseError
 
 FORMAT = "shapesense-dataset"
 VERSION = 1
 POINTS = 20
 
 
-class DatasetError(ValueError):
+class DatasetError(ShapeSenseError, ValueError):
     """A file that is not a valid ShapeSense dataset, with the reason."""
 
 

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from aiohttp import WSMsgType, web
+from shapesense.host.errors import ShapeSenseError
 
 STATIC = Path(__file__).resolve().parent / "static"
 VENDOR_FILES = ("three.module.js", "three.core.js", "OrbitControls.js", "CSS2DRenderer.js", "LICENSE")
@@ -27,7 +28,7 @@ PAGE_QUEUE = 64  # messages waiting for one page before the oldest are dropped
 log = logging.getLogger("shapesense.view")
 
 
-class AssetsMissingError(RuntimeError):
+class AssetsMissingError(ShapeSenseError, RuntimeError):
     """three.js is not bundled (view/static/vendor): `make setup` (tools/build_view.sh) builds it."""
 
 

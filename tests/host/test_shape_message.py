@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 from shapesense.host.protocol import Sample
@@ -72,3 +73,11 @@ def test_a_channel_that_stops_changing_while_the_others_move_is_frozen_after_hal
     assert all(m == 1 << 3 for m in masks[62:])
     still = FrozenChannels()  # a patch whose six readings all stand still is still, not frozen
     assert all(m == 0 for k in range(100) for m in still.update(np.full((1, 6), 7), k / 80))
+
+
+def test_the_socket_docs_shape_table_lists_exactly_the_fields_a_shape_line_has():
+    doc = (Path(__file__).parents[2] / "host" / "SOCKET_API.md").read_text()
+    table = doc[doc.index("### SHAPE") : doc.index("### DEVICE")]
+    documented = {line.split("`")[1] for line in table.splitlines() if line.startswith("| `")}
+    line = shape_line(Sample(1, 2, (0,) * 6, 63, 0, 0), np.zeros((20, 3)), np.zeros(6), 0, ShapeContext(1.0, "P", "m"))
+    assert documented == set(json.loads(line)) | {"drops"}  # `drops` is added per client, when non-zero
