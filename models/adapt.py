@@ -205,6 +205,7 @@ def adapt_and_save(
         "tared": rest_counts is not None,
         "excluded_gauges": list(excluded_gauges),
     }
+    used = np.r_[train.strain_counts, test.strain_counts]  # (N, 6): every sample adapted on or held out
     card = bundle.make_card(
         model,
         base.norm,
@@ -221,9 +222,7 @@ def adapt_and_save(
             mc.INPUT_STATISTICS: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
             mc.EXCLUDED_GAUGES: list(excluded_gauges),  # always filled from the others (host/inference.py)
             # every sample's input (adapted on or held out): the daemon's SHAPE `in_range`
-            mc.COMMISSIONED_RANGE: mc.commissioned_range(
-                base.norm.inputs(tared(data.strain_counts, base.norm, rest_counts))
-            ),
+            mc.COMMISSIONED_RANGE: mc.commissioned_range(base.norm.inputs(tared(used, base.norm, rest_counts))),
         },
     )
     bundle.save(out, model, base.norm, card)

@@ -13,8 +13,10 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
+from shapesense.models.adapters import quadratic_features
 from shapesense.models.light_adam import LightAdam
 from shapesense.models.network import ShapeNet, shape_loss
+from shapesense.models.recalibration import ridge_loo
 from torch import nn
 
 Predictor = Callable[[np.ndarray], np.ndarray]  # normalised strains (B, 6) -> points (B, 20, 3)
@@ -62,19 +64,15 @@ def _input_recalibration(base: ShapeNet, x, y, steps: int, lr: float, full_matri
 
 
 def _quadratic(x: np.ndarray) -> np.ndarray:
-    """[1, x, x_i x_j (i <= j)] features: (B, 28)."""
-    i, j = np.triu_indices(x.shape[1])
-    return np.hstack([np.ones((len(x), 1)), x, x[:, i] * x[:, j]])
+    """[1, x, x_i x_j (i <= j)] features (B, 28), float64: the adaptation's own (models/adapters.py)."""
+    return quadratic_features(torch.from_numpy(np.asarray(x, np.float64))).numpy()
 
 
 def ridge(x: np.ndarray, y: np.ndarray, alpha: float = 1e-2) -> Predictor:
-    """Ridge regression on quadratic features, fitted in closed form."""
-    f = _quadratic(x.astype(np.float64))
-    target = y.reshape(len(y), -1).astype(np.float64)
-    penalty = alpha * len(f) * np.eye(f.shape[1])
-    penalty[0, 0] = 0.0  # no penalty on the intercept
-    weights = np.linalg.solve(f.T @ f + penalty, f.T @ target)
-    return lambda xn: (_quadratic(xn.astype(np.float64)) @ weights).reshape(len(xn), -1, 3).astype(np.float32)
+    """Ridge regression on quadratic features at a fixed alpha: the adaptation's ridge solver
+    (models/recalibration.py `ridge_loo`) with the one alpha a sceptic would pick, not the leave-one-out choice."""
+    weights, _ = ridge_loo(_quadratic(x), y.reshape(len(y), -1), (alpha,))  # (28, 60)
+    return lambda xn: (_quadratic(xn) @ weights).reshape(len(xn), -1, 3).astype(np.float32)
 
 
 def small_mlp(x: np.ndarray, y: np.ndarray, steps: int = 600, lr: float = 3e-3, seed: int = 0) -> Predictor:

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from shapesense.host.inference import load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.main import main
 from shapesense.models import bundle
@@ -149,6 +150,9 @@ def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, 
     # the installed model beats what a sceptic fits from scratch on the same samples, on held-out data
     scratch = min(v["mean_distance_mm"] for v in adaptation["from_scratch"].values())
     assert adaptation["after"]["mean_distance_mm"] < scratch
+    served = load_model(tmp_path / "o")  # the daemon's view: the samples it was adapted on are in range
+    inside = served.in_range(served.normalise(patch_c.strain_counts, served.card_tare))
+    assert inside is not None and inside.mean() > 0.95 and not served.in_range(np.full((1, 6), 50.0))[0]
     assert main([*common, "--samples", "170", "--out", str(tmp_path / "q"), "--base", str(tmp_path / "o")]) == 2
     assert "adapt from a base model" in capsys.readouterr().err
     assert main([*common, "--samples", "6", "--out", str(tmp_path / "r")]) == 2
@@ -333,3 +337,14 @@ def test_an_adaptation_method_without_a_fit_is_an_error_never_an_mlp(monkeypatch
     x, y = np.zeros((30, 6), np.float32), np.zeros((30, 20, 3), np.float32)
     with pytest.raises(ValueError, match="'new-method' has no fit"):
         fit_methods(("new-method",), None, x, y)
+
+
+def test_the_sceptics_ridge_is_the_adaptations_ridge_at_one_alpha(monkeypatch):
+    from shapesense.models import adapt_methods, baselines
+
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=(120, 6)).astype(np.float32), rng.normal(size=(120, 20, 3)).astype(np.float32)
+    xt = rng.normal(size=(30, 6)).astype(np.float32)
+    monkeypatch.setattr(adapt_methods, "RIDGE_ALPHAS", (3e-2,))  # the leave-one-out choice among one alpha
+    ours = adapt_methods.predict(adapt_methods.fit_ridge(x, y), xt)
+    np.testing.assert_allclose(baselines.ridge(x, y, alpha=3e-2)(xt), ours, atol=1e-4)
