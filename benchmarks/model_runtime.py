@@ -25,7 +25,7 @@ def run_benchmark(quick: bool = False) -> dict:
     loaded = bundle.load(source)
     plain_bytes = export_onnx(loaded.model, inference_form=False)  # baseline: the training graph as it is
     plain = _session(plain_bytes)
-    current_bytes = export_onnx(loaded.model)  # what adaptation exports today (the base was exported earlier)
+    current_bytes = export_onnx(loaded.model)  # what adaptation exports now (the base was exported earlier)
     single = _single_call_s(session, x1, 500 if quick else 5000)
     single_plain = _single_call_s(plain, x1, 500 if quick else 5000)
     single_current = _single_call_s(_session(current_bytes), x1, 500 if quick else 5000)
@@ -131,7 +131,7 @@ def summary(result: dict) -> str:
         f"training graph (baseline, same run): median {result['training_graph_single_sample_ms']['median']:.3f} ms; "
         f"shipped graph {result['speedup_vs_training_graph']:.2f}× faster, nodes {result['graph_nodes']['shipped']} "
         f"vs {result['graph_nodes']['training_graph']}\n"
-        f"today's export: single sample median {result['current_export_single_sample_ms']:.3f} ms, "
+        f"the current export: single sample median {result['current_export_single_sample_ms']:.3f} ms, "
         f"nodes {result['graph_nodes']['current_export']}\n"
         f"torch, 1120 samples: training module {result['torch_batch1120_ms']['training_module']:.1f} ms, "
         f"inference form {result['torch_batch1120_ms']['inference_form']:.1f} ms "

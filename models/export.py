@@ -10,10 +10,9 @@ followed by the output projection (softmax over one score is 1), so the exported
 query/key products; GAT1's projection of node embedding + latent is split into E·W (once) + latent·W (per
 sample), and since attention rows sum to one its output is α·(E·W) + latent·W; both layers score nodes by
 one matrix product; fixed node counts keep shape arithmetic out of the graph. Per-node overhead dominates
-a model this small at batch 1: the training graph's 390 nodes become about 140 (most of the rest are
-constants); the shipped base was exported earlier, with 121, and runs about 1.5× slower at batch 1 in
-onnxruntime than today's export; see `shapesense bench model_runtime`. In torch, at the batches adaptation runs, the
-form is about 2.5× faster than the training module.
+a model this small at batch 1, so the form has few computing nodes (tests/models/test_model.py counts them);
+its single-sample latency against the shipped base's graph and its speed in torch against the training
+module: `shapesense bench --only model_runtime`.
 """
 
 from __future__ import annotations

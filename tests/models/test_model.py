@@ -138,7 +138,7 @@ def test_one_token_attention_is_folded_out_of_the_exported_graph(model):
     graph = onnx.load_from_string(export_onnx(model)).graph
     ops = [node.op_type for node in graph.node]
     assert ops.count("Softmax") == 2  # the two graph-attention layers; none left in the encoder
-    computing = [op for op in ops if op != "Constant"]  # 102 today; the training graph has 390 nodes in all
+    computing = [op for op in ops if op != "Constant"]  # the training graph has several hundred nodes in all
     assert ops.count("Shape") <= 1 and len(computing) < 110  # no per-call shape arithmetic
 
 
