@@ -4,7 +4,7 @@ The checkerboard's 4 × 5 inner corners are points 1..20, column by column, 4 pe
 is column k // 4, row k % 4); columns run along the patch's 65 mm side, rows along its 53 mm side, 12 mm
 apart. Shapes are in mm relative to point 11 (index 10: column 2, the centre one, row 2). The socket API
 (host/SOCKET_API.md), the dataset format (models/DATASET.md) and the model's output all use it; the
-browser view (view/static/view.js) repeats it in JavaScript.
+browser view (view/static/view.js) reads it from the view server's /grid.
 """
 
 from __future__ import annotations

@@ -18,9 +18,16 @@ import time
 from pathlib import Path
 
 from aiohttp import WSMsgType, web
+from shapesense.host import point_grid
 from shapesense.host.errors import ShapeSenseError
 
 STATIC = Path(__file__).resolve().parent / "static"
+GRID = {  # the feature points' numbering (host/point_grid.py), which the page reads from /grid
+    "columns": point_grid.COLUMNS,
+    "rows": point_grid.ROWS,
+    "spacing_mm": point_grid.SPACING_MM,
+    "origin": point_grid.ORIGIN,
+}
 VENDOR_FILES = ("three.module.js", "three.core.js", "OrbitControls.js", "CSS2DRenderer.js", "LICENSE")
 POLL_S = 1.0  # INFO and STATS this often
 RECONNECT_S = 0.5
@@ -163,7 +170,7 @@ class DaemonFeed:
 
 
 def make_app(target: str) -> web.Application:
-    """The aiohttp application: / (the page), /static/*, /ws (the WebSocket), /status (JSON)."""
+    """The aiohttp application: / (the page), /static/*, /ws (the WebSocket), /status and /grid (JSON)."""
     pages: set[Page] = set()
     feed = DaemonFeed(target, pages)
     app = web.Application()
@@ -174,6 +181,9 @@ def make_app(target: str) -> web.Application:
 
     async def status(_request: web.Request) -> web.Response:
         return web.json_response({**feed.status(), "pages": len(pages), "time": time.time()})
+
+    async def grid(_request: web.Request) -> web.Response:
+        return web.json_response(GRID)
 
     async def websocket(request: web.Request) -> web.WebSocketResponse:
         ws = web.WebSocketResponse(heartbeat=10.0)
@@ -202,6 +212,7 @@ def make_app(target: str) -> web.Application:
 
     app.router.add_get("/", index)
     app.router.add_get("/status", status)
+    app.router.add_get("/grid", grid)
     app.router.add_get("/ws", websocket)
     app.router.add_static("/static/", STATIC)
     app.on_startup.append(start_feed)

@@ -39,7 +39,10 @@ class Board:
 
 # The patch: its 20 feature points are the inner corners; the outer squares are cut by the plate's edge.
 PATCH_BOARD = Board(
-    (5, 4), plate.GRID_SPACING_MM, (-24.0, -18.0), (plate.PLATE_LENGTH_MM / 2, plate.PLATE_WIDTH_MM / 2)
+    (plate.GRID_COLUMNS, plate.GRID_ROWS),
+    plate.GRID_SPACING_MM,
+    (-(plate.GRID_COLUMNS - 1) / 2 * plate.GRID_SPACING_MM, -(plate.GRID_ROWS - 1) / 2 * plate.GRID_SPACING_MM),
+    (plate.PLATE_LENGTH_MM / 2, plate.PLATE_WIDTH_MM / 2),
 )
 # A printed calibration board: 9 × 6 inner corners of 10 mm with a white margin.
 CALIBRATION_BOARD = Board((9, 6), 10.0, (-40.0, -25.0), (60.0, 45.0))

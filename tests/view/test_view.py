@@ -103,6 +103,20 @@ def test_http_is_loopback_unless_allowed():
         parse_http("8765", False)
 
 
+def test_the_view_server_gives_the_page_the_points_numbering_from_its_one_home(tmp_path):
+    import json
+    import urllib.request
+
+    from shapesense.host import point_grid
+
+    with ViewThread(str(tmp_path / "no-daemon.sock")) as view:
+        grid = json.loads(urllib.request.urlopen(view.url.rstrip("/") + "/grid", timeout=5).read())
+    assert grid == {"columns": point_grid.COLUMNS, "rows": point_grid.ROWS, "spacing_mm": point_grid.SPACING_MM,
+                    "origin": point_grid.ORIGIN}  # fmt: skip
+    script = (Path(__file__).resolve().parents[2] / "view" / "static" / "view.js").read_text()
+    assert "fetch('/grid')" in script and "COLUMNS = 5" not in script  # the page repeats no grid of its own
+
+
 def test_the_page_shows_every_shape_follows_the_patch_and_survives_a_daemon_restart(tmp_path, browser):
     sock = tmp_path / "run" / "s.sock"
     cfg = DaemonConfig(str(tmp_path / "tty"), sock, SHIPPED_BASE_MODEL, None, tmp_path / "state")

@@ -4,7 +4,9 @@ import * as THREE from 'three';
 import { OrbitControls } from '/static/vendor/OrbitControls.js';
 import { CSS2DRenderer, CSS2DObject } from '/static/vendor/CSS2DRenderer.js';
 
-const COLUMNS = 5, ROWS = 4, Z_RANGE_MM = 3;  // colour: z from -3 mm (blue) through 0 (white) to +3 mm (red)
+const GRID = await (await fetch('/grid')).json();  // the points' numbering, from host/point_grid.py
+const COLUMNS = GRID.columns, ROWS = GRID.rows;
+const Z_RANGE_MM = 3;  // colour: z from -3 mm (blue) through 0 (white) to +3 mm (red)
 const HEALTH_OK = 'ok';
 
 // ---------------------------------------------------------------- state the page shows (and tests read)
