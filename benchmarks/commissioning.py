@@ -257,7 +257,8 @@ def results_markdown(result: dict) -> str:
         f"{met}\n\n"
         "What the daemon serves as in range (SHAPE `in_range`: every used gauge within the range the model was"
         " commissioned on, host/SOCKET_API.md) under each installed model: the share of the test samples, and"
-        " the installed error on them and on the rest.\n\n"
+        " the installed error on them and on the rest; reported / the error in range: camera"
+        f" {_span(s['reported_over_in_range']['camera'])}, jig {_span(s['reported_over_in_range']['jig'])}.\n\n"
         f"{result.get('range_table_markdown') or range_table_markdown(result['rows'])}\n"
     )
 
@@ -277,6 +278,8 @@ def _ratios(row: dict) -> dict:
         r["reported_over_installed"] = round(reported / installed, 3) if reported and installed else None
         in_range, bends = r["installed_jig_range_mm"], r.get("reported_bends_mm")
         r["reported_over_jig_range"] = round(bends / in_range, 3) if bends and in_range else None
+        served = r.get("installed_in_range_mm")  # the error on what the daemon serves as in range
+        r["reported_over_in_range"] = round(reported / served, 3) if reported and served else None
     cam, jig = row["camera"]["installed_mm"], row["jig"]["installed_mm"]
     row["jig_over_camera"] = round(jig / cam, 3) if cam and jig else None
     row["jig_below_paper_170"] = bool(jig is not None and jig < paper)
@@ -295,6 +298,7 @@ def summarise(rows: list[dict]) -> dict:
     honest_camera = values(lambda r: r["camera"]["reported_over_installed"])
     honest_jig = values(lambda r: r["jig"]["reported_over_installed"])
     honest_jig_range = values(lambda r: r["jig"]["reported_over_jig_range"])
+    honest_in_range = {f: values(lambda r, f=f: r[f].get("reported_over_in_range")) for f in ("camera", "jig")}
     honest = honest_camera + honest_jig
     camera_s = values(lambda r: r["camera"]["command_s"])
     jig_s = values(lambda r: r["jig"]["command_s"])
@@ -304,6 +308,7 @@ def summarise(rows: list[dict]) -> dict:
         "jig_over_camera_median": _median(jig_cam),
         "reported_over_installed_range": [min(honest, default=None), max(honest, default=None)],
         "jig_reported_over_its_range": [min(honest_jig_range, default=None), max(honest_jig_range, default=None)],
+        "reported_over_in_range": {f: [min(v, default=None), max(v, default=None)] for f, v in honest_in_range.items()},
         "camera_command_s_median": _median(camera_s),
         "jig_command_s_median": _median(jig_s),
         "installed_every_patch": all(r[f]["installed_mm"] is not None for r in rows for f in ("camera", "jig")),
@@ -317,10 +322,16 @@ def summarise(rows: list[dict]) -> dict:
         and 0.75 <= min(honest_camera) <= max(honest_camera) <= 1.33,
         "jig_reported_within_0.75_1.33": bool(honest_jig) and 0.75 <= min(honest_jig) <= max(honest_jig) <= 1.33,
         "jig_reported_within_0.75_1.33_on_its_range": _within(honest_jig_range, 0.75, 1.33),
+        "camera_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["camera"], 0.75, 1.33),
+        "jig_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["jig"], 0.75, 1.33),
         "camera_under_10_min": bool(camera_s) and max(camera_s) <= 600,
         "jig_under_5_min": bool(jig_s) and max(jig_s) <= 300,
     }
     return summary
+
+
+def _span(pair: list) -> str:
+    return "–" if pair[0] is None else f"{pair[0]}–{pair[1]}"
 
 
 def _within(values: list[float], low: float, high: float) -> bool:

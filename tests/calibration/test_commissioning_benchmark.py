@@ -83,3 +83,16 @@ def test_the_range_table_gives_each_flows_in_range_share_and_errors():
     row["jig"] |= {"in_range_fraction": 0.6, "installed_in_range_mm": 0.1, "installed_beyond_range_mm": None}
     table = bench.range_table_markdown([row])
     assert "| x | 97 % | 0.200 | 0.500 | 60 % | 0.100 | – |" in table
+
+
+def test_each_flows_report_is_judged_against_its_error_on_what_the_daemon_serves_in_range():
+    row = _row(0.21, 0.22, 0.10, 0.13)
+    row["camera"] |= {"installed_in_range_mm": 0.25}  # reported 0.2
+    row["jig"] |= {"installed_in_range_mm": 0.10}  # reported 0.13
+    row = bench._ratios(row)
+    assert row["camera"]["reported_over_in_range"] == 0.8 and row["jig"]["reported_over_in_range"] == 1.3
+    s = bench.summarise([row])
+    assert s["met"]["camera_reported_within_0.75_1.33_of_its_error_in_range"]
+    assert s["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
+    row["jig"]["installed_in_range_mm"] = 0.05
+    assert not bench.summarise([bench._ratios(row)])["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
