@@ -13,6 +13,7 @@ import logging
 import sys
 
 from shapesense import __version__
+from shapesense.host.errors import ShapeSenseError
 
 # name -> (module implementing it, one-line help). Order is the order shown in --help.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -69,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args) or 0)
+    except ShapeSenseError as exc:  # a product error no command caught: its message, never a traceback
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:

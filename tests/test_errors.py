@@ -56,3 +56,16 @@ def test_the_errors_table_lists_every_exception():
     table = doc[doc.index("## Errors") :]
     for name in _exception_classes():
         assert f"`{name}`" in table, f"host/README.md's Errors table does not list {name}"
+
+
+def test_a_product_error_no_command_caught_exits_2_with_its_message(monkeypatch, capsys):
+    from shapesense.host import patch_id_cli
+    from shapesense.host.inference import ModelError
+    from shapesense.main import main
+
+    def broken(_args):
+        raise ModelError("model.onnx: not a usable model (truncated)")
+
+    monkeypatch.setattr(patch_id_cli, "run", broken)
+    assert main(["patch-id", "NEWC"]) == 2
+    assert "error: model.onnx: not a usable model (truncated)" in capsys.readouterr().err
