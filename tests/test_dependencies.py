@@ -100,3 +100,52 @@ def test_no_module_uses_another_modules_private_names():
         for use in _private_uses(path)
     ]
     assert not wrong, "private names used across modules (make them public, or keep them inside):\n" + "\n".join(wrong)
+
+
+FOLDER_OF = {"shapesense": "cli", **{f"shapesense.{f}": f for f in ALLOWED if f != "cli"}}
+
+
+def _module_name(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    package = next(name for name, folder in FOLDER_OF.items() if rel.parts[0] == folder)
+    parts = [*package.split("."), *rel.parts[1:]]
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _module_level_imports(path: Path, modules: set[str]) -> set[str]:
+    """The project modules a file imports when it is imported (not inside functions): an import of a name
+    from a module counts as that module, or the submodule when the name is one."""
+    found = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                found.add(sub if sub in modules else node.module)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+    return found & modules
+
+
+def test_no_two_files_import_each_other_even_through_others():
+    files: dict[str, Path] = {}
+    for folder in ALLOWED:
+        for path in (ROOT / folder).rglob("*.py"):
+            files[_module_name(path)] = path
+    graph = {name: _module_level_imports(path, set(files)) - {name} for name, path in files.items()}
+    state: dict[str, int] = {}  # 1 on the path being walked, 2 done
+    cycles = []
+
+    def walk(name: str, trail: list[str]) -> None:
+        state[name] = 1
+        for nxt in sorted(graph[name]):
+            if state.get(nxt) == 1:
+                cycles.append(" -> ".join([*trail[trail.index(nxt) :], nxt]) if nxt in trail else f"{name} -> {nxt}")
+            elif nxt not in state:
+                walk(nxt, [*trail, nxt])
+        state[name] = 2
+
+    for name in sorted(graph):
+        if name not in state:
+            walk(name, [name])
+    assert len(files) > 100 and any(graph.values())  # the scan sees the tree and its imports
+    assert not cycles, cycles
