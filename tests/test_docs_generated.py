@@ -9,7 +9,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 DATE = re.compile(r"\b20\d\d-\d\d-\d\d\b")
 GENERATED = ("benchmarks/results/", "calibration/commissioning_results.md")  # carry their run's date
-RESULTS_LINK = re.compile(r"benchmarks/results/(\w+)\.md")
+RESULTS_LINK = re.compile(r"benchmarks/results/([a-z_]+)\.md")  # NAME in capitals: a placeholder
 
 
 def _tracked(*patterns: str) -> list[Path]:
