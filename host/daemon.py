@@ -256,7 +256,8 @@ class Daemon:
         inputs = model.normalise(counts, model.tare_in_use(self.tare))
         used = tuple(state == "ok" and c not in model.excluded for c, state in enumerate(self.health.states))
         used_json = self._leave_out(model, inputs, used)
-        in_range = model.in_range(inputs, used)  # (B,) bool, or None: the card has no commissioned range
+        judged = used if model.imputer is not None else (True,) * 6  # without an imputer every reading is used
+        in_range = model.in_range(inputs, judged)  # (B,) bool, or None: the card has no commissioned range
         points = model.predict(inputs)  # (B, 20, 3) mm
         self.latencies_ms.append((time.perf_counter() - started) * 1e3 / len(samples))
         patch_id = self.link.hello.patch_id if self.link.hello else ""
