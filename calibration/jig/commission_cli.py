@@ -58,12 +58,13 @@ def run_jig(args: argparse.Namespace) -> int:
         if "verify" in steps:
             report = jig_commission.verify(model_dir, report_dir, args.max_error_mm, jig)
             kinds = report["after_by_kind"]
+            named = {"bends": report["bends_range"], "edges": "the edge bends"}
+            by_kind = ", ".join(f"{kinds[k]:.2f} mm on {what}" for k, what in named.items() if k in kinds)
             print(
                 f"{report['verdict']}: left-out error {report['after']['mean_distance_mm']:.2f} mm on the formers'"
-                f" shapes: {kinds.get('bends', float('nan')):.2f} mm on {report['bends_range']}, "
-                f"{kinds.get('edges', float('nan')):.2f} mm on the edge bends. Shapes beyond them (tighter bends,"
-                f" twists, corners, folds) are not measured by the jig. Limit {report['threshold_mm']} mm;"
-                f" from-scratch ridge {report['from_scratch_mm']['ridge']:.2f} mm; report: {report_dir / 'report.html'}"
+                f" shapes: {by_kind}. Shapes beyond them (tighter bends, twists, corners, folds) are not measured"
+                f" by the jig. Limit {report['threshold_mm']} mm; from-scratch ridge"
+                f" {report['from_scratch_mm']['ridge']:.2f} mm; report: {report_dir / 'report.html'}"
             )
             if not common.verdict_ok(report, args.step):
                 return 1
