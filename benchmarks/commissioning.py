@@ -71,26 +71,20 @@ def jig_range(test, levels: tuple[int, ...] | None = None) -> np.ndarray:
     return np.isin(names, JIG_FAMILIES) & (test.family >= 0) & np.isin(test.level, levels)
 
 
-def sample_errors(model_dir: Path, test) -> np.ndarray:
-    """Each test sample's mean point error (N,) mm under an installed model, as the daemon runs it (its card's tare)."""
+def served(model_dir: Path, test) -> tuple[np.ndarray, np.ndarray | None]:
+    """Under an installed model, as the daemon runs it (its card's tare and commissioned range): each test
+    sample's mean point error (N,) mm, and its SHAPE `in_range` (N,) bool (None when the card has no range)."""
     from shapesense.models.evaluate import OnnxModel
 
-    predicted = OnnxModel(model_dir).predict(test.strain_counts)
-    return np.linalg.norm(predicted - test.points_mm, axis=-1).mean(axis=1)
-
-
-def served_in_range(model_dir: Path, test) -> np.ndarray | None:
-    """Each test sample's SHAPE `in_range` (N,) bool under an installed model, as the daemon judges it (its
-    card's tare and commissioned range); None when the card has no range."""
-    from shapesense.host.inference import load_model
-
-    model = load_model(model_dir)
-    return model.in_range(model.normalise(test.strain_counts, model.card_tare))
+    model = OnnxModel(model_dir)
+    inputs = model.normalise(test.strain_counts)  # (N, 6)
+    errors = np.linalg.norm(model.model.predict(inputs) - test.points_mm, axis=-1).mean(axis=1)
+    return errors, model.model.in_range(inputs)
 
 
 def installed_error(model_dir: Path, test) -> float:
     """Mean point error (mm) of an installed model on a test set."""
-    return float(sample_errors(model_dir, test).mean())
+    return float(served(model_dir, test)[0].mean())
 
 
 def _reference(base: Path, params, seed: int, test, tmp: Path) -> dict:
@@ -189,8 +183,7 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
     report_path = session / "report" / "report.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {}
     after = report.get("reported") or report.get("after") or {}  # camera: every sample when not fitted on
-    errors = sample_errors(installed, test) if (installed / "model.onnx").exists() else None  # (N,) mm
-    inside = None if errors is None else served_in_range(installed, test)  # (N,) bool: SHAPE `in_range`
+    errors, inside = served(installed, test) if (installed / "model.onnx").exists() else (None, None)  # (N,)
     return {
         "in_range_fraction": None if inside is None else round(float(inside.mean()), 3),
         "installed_in_range_mm": None if inside is None or not inside.any() else float(errors[inside].mean()),
@@ -318,9 +311,8 @@ def summarise(rows: list[dict]) -> dict:
         "camera_every_patch_within_1.5": bool(cam_ratio) and max(cam_ratio) <= 1.5,
         "jig_median_within_1.2_of_camera": bool(jig_cam) and _median(jig_cam) <= 1.2,
         "jig_below_paper_170_every_patch": all(r["jig_below_paper_170"] for r in rows),
-        "camera_reported_within_0.75_1.33": bool(honest_camera)
-        and 0.75 <= min(honest_camera) <= max(honest_camera) <= 1.33,
-        "jig_reported_within_0.75_1.33": bool(honest_jig) and 0.75 <= min(honest_jig) <= max(honest_jig) <= 1.33,
+        "camera_reported_within_0.75_1.33": _within(honest_camera, 0.75, 1.33),
+        "jig_reported_within_0.75_1.33": _within(honest_jig, 0.75, 1.33),
         "jig_reported_within_0.75_1.33_on_its_range": _within(honest_jig_range, 0.75, 1.33),
         "camera_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["camera"], 0.75, 1.33),
         "jig_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["jig"], 0.75, 1.33),
