@@ -36,7 +36,7 @@ RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"  # comm
 
 
 def results_markdown(name: str, module_doc: str, summary: str, meta: dict) -> str:
-    """A benchmark's committed results file: what ran, when, on what, and its summary."""
+    """A benchmark's committed results file: what ran, how long, on how fast a machine, and its summary."""
     what = (module_doc or "").strip().split("\n\n")[0]
     run = f"`shapesense bench --only {name}{' --quick' if meta['quick'] else ''}`"
     return (

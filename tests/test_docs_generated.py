@@ -37,7 +37,7 @@ def test_every_results_file_a_doc_links_to_is_generated_by_a_registered_benchmar
     assert not missing, f"run `shapesense bench --only NAME` and commit benchmarks/results/NAME.md for: {missing}"
 
 
-def test_a_results_file_says_what_ran_when_and_gives_the_summary():
+def test_a_results_file_says_what_ran_and_gives_the_summary_without_a_date():
     from shapesense.bench import results_markdown
 
     day = "-".join(("2026", "01", "02"))  # spelled in parts: this file is scanned for dates too
