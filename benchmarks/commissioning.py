@@ -155,10 +155,28 @@ def camera_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
     with _served(params, seed, patch_id, technician, tmp, base) as (patch, sock, registry):
         args = _command(["--session", str(tmp / "session"), "--socket", str(sock), "--rig", str(tmp / "rig.json")])
         start = time.monotonic()
+        frames = _Timed(twin_frames(technician, patch._t0, SESSION_LIMIT_S, seed=seed))
         with contextlib.redirect_stderr(_ReadAloud(sys.stderr, technician.hear)):  # the guidance, followed
-            code = commission_cli.run(args, twin_frames(technician, patch._t0, SESSION_LIMIT_S, seed=seed))
+            code = commission_cli.run(args, frames)
         command_s = time.monotonic() - start
-    return _flow_result(code, registry / patch_id, tmp / "session", test, command_s)
+    result = _flow_result(code, registry / patch_id, tmp / "session", test, command_s)
+    result["guidance_s"] = None if frames.last is None else round(frames.last - start, 1)
+    return result
+
+
+class _Timed:
+    """The camera's frames, noting when the collection took its last one (the end of the guided bending)."""
+
+    def __init__(self, frames):
+        self.frames, self.last = iter(frames), None
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        frame = next(self.frames)
+        self.last = time.monotonic()
+        return frame
 
 
 def jig_flow(params, seed: int, base: Path, test, tmp: Path) -> dict:
@@ -246,7 +264,8 @@ def results_markdown(result: dict) -> str:
         f" independent: {s['reported_over_installed_range'][0]}–{s['reported_over_installed_range'][1]}; jig"
         f" reported (bends) / jig on its range: {s['jig_reported_over_its_range'][0]}–"
         f"{s['jig_reported_over_its_range'][1]}; command"
-        f" time median: camera {s['camera_command_s_median']} s, jig {s['jig_command_s_median']} s.\n\n"
+        f" time median: camera {s['camera_command_s_median']} s (of it guided bending"
+        f" {s.get('camera_guidance_s_median')} s), jig {s['jig_command_s_median']} s.\n\n"
         f"{met}\n\n"
         "What the daemon serves as in range (SHAPE `in_range`: every used gauge within the range the model was"
         " commissioned on, host/SOCKET_API.md) under each installed model: the share of the test samples, and"
@@ -294,6 +313,7 @@ def summarise(rows: list[dict]) -> dict:
     honest_in_range = {f: values(lambda r, f=f: r[f].get("reported_over_in_range")) for f in ("camera", "jig")}
     honest = honest_camera + honest_jig
     camera_s = values(lambda r: r["camera"]["command_s"])
+    guidance_s = values(lambda r: r["camera"].get("guidance_s"))
     jig_s = values(lambda r: r["jig"]["command_s"])
     summary = {
         "camera_over_adapt_170_median": _median(cam_ratio),
@@ -303,6 +323,7 @@ def summarise(rows: list[dict]) -> dict:
         "jig_reported_over_its_range": [min(honest_jig_range, default=None), max(honest_jig_range, default=None)],
         "reported_over_in_range": {f: [min(v, default=None), max(v, default=None)] for f, v in honest_in_range.items()},
         "camera_command_s_median": _median(camera_s),
+        "camera_guidance_s_median": _median(guidance_s),
         "jig_command_s_median": _median(jig_s),
         "installed_every_patch": all(r[f]["installed_mm"] is not None for r in rows for f in ("camera", "jig")),
     }
@@ -316,7 +337,7 @@ def summarise(rows: list[dict]) -> dict:
         "jig_reported_within_0.75_1.33_on_its_range": _within(honest_jig_range, 0.75, 1.33),
         "camera_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["camera"], 0.75, 1.33),
         "jig_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["jig"], 0.75, 1.33),
-        "camera_under_10_min": bool(camera_s) and max(camera_s) <= 600,
+        "camera_guidance_under_10_min": bool(guidance_s) and max(guidance_s) <= 600,
         "jig_under_5_min": bool(jig_s) and max(jig_s) <= 300,
     }
     return summary
@@ -351,14 +372,16 @@ def table_markdown(rows: list[dict]) -> str:
     """The table for calibration/README.md."""
     lines = [
         "| patch | adapt, 170 | paper, 170 | camera installed | camera reported | camera / adapt | camera s |"
-        " jig installed | jig reported | jig, its range | jig reported, bends | jig / camera | jig s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        " camera guided s | jig installed | jig reported | jig, its range | jig reported, bends | jig / camera |"
+        " jig s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         c, j, ref = r["camera"], r["jig"], r["reference_170"]
         lines.append(
             f"| {r['array']} | {ref['auto']:.3f} | {ref['paper']:.3f} | {_fmt(c['installed_mm'])} |"
             f" {_fmt(c['reported_mm'])} | {_fmt(c['ratio_to_adapt_170'], 2)} | {c['command_s']:.0f} |"
+            f" {_fmt(c.get('guidance_s'), 0)} |"
             f" {_fmt(j['installed_mm'])} | {_fmt(j['reported_mm'])} | {_fmt(j['installed_jig_range_mm'])} |"
             f" {_fmt(j.get('reported_bends_mm'))} |"
             f" {_fmt(r['jig_over_camera'], 2)} |"

@@ -150,7 +150,7 @@ def verify(
     report_dir.mkdir(parents=True, exist_ok=True)
     held_out = {}
     if dataset is not None and base is not None:
-        held_out = _held_out_plots(model_dir, base, dataset, adaptation["config"], report_dir, served, min_cell_samples)
+        held_out = _held_out_plots(model_dir, base, dataset, adaptation, report_dir, served, min_cell_samples)
     cells = {f: held_out["coverage"][f] for f in ASKED} if held_out else None
     spans = [g["range_counts"] for g in held_out["gauges"]] if held_out else None
     verdict, reasons = judge(
@@ -181,7 +181,7 @@ def verify(
         "before": held_out.pop("before_served", before),
         "before_tared": before,
         "after": after,
-        "reported": reported_figure(adaptation),
+        "reported": reported_figure(adaptation, held_out.pop("pooled", None)),
         "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
         "min_cell_samples": min_cell_samples,
@@ -195,11 +195,15 @@ def verify(
     return report
 
 
-def reported_figure(adaptation: dict) -> dict:
+def reported_figure(adaptation: dict, pooled: tuple | None = None) -> dict:
     """The commissioning's figure: every sample's error when it was not fitted on, pooled: the installed
     method's cross-validated error (folds of whole time blocks) on the adaptation samples and the held-out
     blocks' error; with its standard error. Held-out blocks alone are a few stretches of a session (5–7 here),
-    one fold or fold-over in them moves the mean by half; the folds see every sample once."""
+    one fold or fold-over in them moves the mean by half; the folds see every sample once.
+
+    pooled: (errors (N,) mm, labelled shapes (N, 20, 3), time blocks (N,)) of the adaptation samples (their
+    out-of-fold errors, in order) then the held-out ones: the figure then weighs every level L1–L5 alike
+    (range_figure.over_range), as the card claims the range; a session holds mostly mild shapes."""
     after, selection = adaptation["after"], adaptation.get("selection") or {}
     held, held_n = after["mean_distance_mm"], adaptation["held_out"]
     held_se = (after.get("by_block") or {}).get("standard_error_mm")
@@ -208,13 +212,24 @@ def reported_figure(adaptation: dict) -> dict:
     if not scored or not selection.get("folds"):  # a method given with --method: no cross-validation
         return {"mean_distance_mm": held, "standard_error_mm": held_se, "from": "held-out blocks"}
     n, folds = adaptation["samples"], selection["folds"]
+    source = f"{folds}-fold cross-validation by time blocks on {n} samples and {held_n} held-out samples"
+    if pooled is not None and len(pooled[0]) == n + held_n:
+        figure = over_range(*pooled)
+        if figure["per_level"]:
+            return {
+                "mean_distance_mm": figure["mean_distance_mm"],
+                "standard_error_mm": figure["standard_error_mm"],
+                "per_level": figure["per_level"],
+                "missing": figure["missing"],
+                "from": f"{source}, every level L1–L5 weighted alike",
+            }
     mean = (n * scored["mean_mm"] + held_n * held) / (n + held_n)
     cv_se = scored["std_mm"] / np.sqrt(folds)
     parts = [(n * cv_se) ** 2] + ([(held_n * held_se) ** 2] if held_se is not None else [])
     return {
         "mean_distance_mm": float(mean),
         "standard_error_mm": float(np.sqrt(sum(parts)) / (n + held_n)),
-        "from": f"{folds}-fold cross-validation by time blocks on {n} samples and {held_n} held-out samples",
+        "from": source,
     }
 
 
@@ -222,16 +237,17 @@ def _held_out_plots(
     model_dir: Path,
     base: Path,
     dataset: Dataset,
-    config: dict,
+    adaptation: dict,
     report_dir: Path,
     served_dir: Path | None,
     min_cell_samples: int,
 ) -> dict:
-    """Typical shapes and per-point errors on the held-out samples (before: what the daemon served), and the
-    collection's coverage."""
+    """Typical shapes and per-point errors on the held-out samples (before: what the daemon served), the
+    collection's coverage, and every sample's error when not fitted on (`pooled`, for reported_figure)."""
     from shapesense.models.evaluate import OnnxModel, metrics_of
 
-    _, test_idx = choose_samples(dataset, AdaptConfig(**config))
+    config = adaptation["config"]
+    adapt_idx, test_idx = choose_samples(dataset, AdaptConfig(**config))
     test = dataset.subset(test_idx)
     adapted = OnnxModel(model_dir)  # the daemon's runtime, with the card's tare
     earlier = served_dir is not None and (served_dir / "model.onnx").exists()
@@ -249,8 +265,15 @@ def _held_out_plots(
     for points in dataset.points_mm:
         coverage.add(points)
     errors = np.linalg.norm(after - test.points_mm, axis=-1).mean(axis=1)  # (T,) mm
-    blocks = blocks_of(test.timestamps_s, block_length(dataset.timestamps_s, config.get("block_s") or BLOCK_S))
+    length = block_length(dataset.timestamps_s, config.get("block_s") or BLOCK_S)
+    blocks = blocks_of(test.timestamps_s, length)
+    out_of_fold = (adaptation.get("selection") or {}).get("winner_out_of_fold_mm")
+    pooled = None
+    if out_of_fold is not None and len(out_of_fold) == len(adapt_idx):  # the adaptation samples, then held out
+        order = np.r_[adapt_idx, test_idx]
+        pooled = (np.r_[out_of_fold, errors], dataset.points_mm[order], blocks_of(dataset.timestamps_s[order], length))
     return {
+        "pooled": pooled,
         "after_over_range": over_range(errors, test.points_mm, blocks),
         "typical_samples": [t["index"] for t in typical],
         "typical": typical,

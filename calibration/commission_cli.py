@@ -140,10 +140,10 @@ def _frames(args: argparse.Namespace, session):
 
 
 def _over_range(report: dict) -> str:
-    """The commissioning's figure (commission.reported_figure) and the held-out error with every level
+    """The commissioning's figure (commission.reported_figure) and the held-out error, both with every level
     weighted alike (calibration/range_figure.py), for the verdict line."""
     parts = []
-    for key, what in (("reported", "every sample when not fitted on"), ("after_over_range", "held out, L1-L5 alike")):
+    for key, what in (("reported", "every sample when not fitted on"), ("after_over_range", "held out")):
         figure = report.get(key)
         if figure:
             spread = f" ± {figure['standard_error_mm']:.2f}" if figure.get("standard_error_mm") is not None else ""

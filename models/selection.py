@@ -215,7 +215,8 @@ def select_and_fit(
     folds = folds_for(len(x), folds, groups)
     cv_s = time.perf_counter() - t0
     ranked = sorted(scores, key=lambda n: scores[n]["mean_mm"])
-    winner, reason = choose(candidates, shared.pop("errors"))
+    errors = shared.pop("errors")  # {name: (B,) out-of-fold errors}
+    winner, reason = choose(candidates, errors)
     blend = parse_blend(winner)
     needed = [blend[0], blend[1]] if blend else [winner]
     t1 = time.perf_counter()
@@ -235,6 +236,9 @@ def select_and_fit(
         "candidates": {n: scores[n] for n in candidates},
         "blends_top": {n: scores[n] for n in [r for r in ranked if parse_blend(r)][:5]},
         "best_single": best_single,
+        # the winner's error on each sample when it was not fitted on (mm, the samples' order): commissioning
+        # weighs them by level (calibration/range_figure.py)
+        "winner_out_of_fold_mm": np.round(errors[winner], 4).tolist(),
         "cross_validation_s": round(cv_s, 3),
         "winner_fit_s": round(fit_s, 3),
     }

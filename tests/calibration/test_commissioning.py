@@ -197,6 +197,7 @@ def test_commission_steps_from_the_command_line(recording, collected, tmp_path, 
     assert "verdict FAIL" in page and report["model_id"] in page and "Why it failed, and what to do" in page
     assert report["after_over_range"]["per_level"] and "every level L1–L5 weighted alike" in page
     assert "cross-validation by time blocks" in report["reported"]["from"] and "error when not fitted on" in page
+    assert "every level L1–L5 weighted alike" in report["reported"]["from"] and report["reported"]["per_level"]
     assert "collect more" in page and "<h2>Coverage</h2>" in page and "class='low'" in page  # thin families marked
     assert page.count("data:image/png;base64,") == 4  # errors, shapes, point errors, gauges: one file to send
     assert len(report["gauges"]) == 6 and all(g["range_counts"] > 0 for g in report["gauges"])

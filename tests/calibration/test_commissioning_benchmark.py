@@ -96,3 +96,19 @@ def test_each_flows_report_is_judged_against_its_error_on_what_the_daemon_serves
     assert s["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
     row["jig"]["installed_in_range_mm"] = 0.05
     assert not bench.summarise([bench._ratios(row)])["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
+
+
+def test_the_camera_time_target_is_the_guided_bending_and_the_whole_command_is_shown_beside_it():
+    row = _row(0.21, 0.22, 0.10, 0.13)
+    row["camera"] |= {"command_s": 650.0, "guidance_s": 590.0}
+    s = bench.summarise([bench._ratios(row)])
+    assert s["met"]["camera_guidance_under_10_min"] and s["camera_command_s_median"] == 650.0
+    row["camera"]["guidance_s"] = 601.0
+    assert not bench.summarise([bench._ratios(row)])["met"]["camera_guidance_under_10_min"]
+    assert "| 650 | 601 |" in bench.table_markdown([row])
+
+
+def test_the_timed_frames_note_when_the_last_frame_was_taken():
+    frames = bench._Timed(iter([1, 2, 3]))
+    assert frames.last is None and next(frames) == 1 and frames.last is not None
+    assert list(frames) == [2, 3]

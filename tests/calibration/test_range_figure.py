@@ -52,3 +52,23 @@ def test_the_reported_figure_pools_every_sample_scored_when_it_was_not_fitted_on
     assert 0.005 < figure["standard_error_mm"] < 0.02 and "cross-validation" in figure["from"]
     chosen = dict(adaptation, selection={"winner": "paper"})  # --method paper: nothing cross-validated
     assert reported_figure(chosen)["mean_distance_mm"] == 0.35
+
+
+def test_the_reported_figure_weighs_every_level_alike_when_each_sample_error_is_at_hand():
+    from shapesense.calibration.commission import reported_figure
+
+    points = _shapes([1] * 60 + [3] * 30 + [5] * 10)  # 90 adaptation samples, then 10 held out
+    levels = np.array([classify(p)[1] for p in points])
+    errors = np.where(levels >= 4, 0.4, 0.05)
+    adaptation = {
+        "samples": 90,
+        "held_out": 10,
+        "after": {"mean_distance_mm": 0.4, "by_block": {"standard_error_mm": 0.01, "blocks": 2}},
+        "selection": {"winner": "recal", "folds": 5, "candidates": {"recal": {"mean_mm": 0.05, "std_mm": 0.01}}},
+    }
+    figure = reported_figure(adaptation, (errors, points, np.repeat(np.arange(10), 10)))
+    present = sorted(set(levels.tolist()))
+    assert figure["mean_distance_mm"] == pytest.approx(np.mean([errors[levels == lv].mean() for lv in present]))
+    assert figure["mean_distance_mm"] > 1.5 * errors.mean() and "every level" in figure["from"]
+    unweighted = reported_figure(adaptation, (errors[:50], points[:50], np.zeros(50)))  # not every sample: pooled
+    assert unweighted["mean_distance_mm"] == pytest.approx((90 * 0.05 + 10 * 0.4) / 100)
