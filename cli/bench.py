@@ -16,6 +16,7 @@ BENCHMARKS = {
     "twin": "shapesense.benchmarks.twin",
     "daemon": "shapesense.benchmarks.daemon",
     "daemon_soak": "shapesense.benchmarks.daemon_soak",
+    "freshness": "shapesense.benchmarks.freshness",
     "model_runtime": "shapesense.benchmarks.model_runtime",
     "paper_table": "shapesense.benchmarks.paper_table",
     "adaptation": "shapesense.benchmarks.adaptation",

@@ -1,19 +1,35 @@
-"""Client library for the daemon's socket API (host/SOCKET_API.md): blocking and asyncio, with reconnect.
+"""Client library for the daemon's socket API (host/SOCKET_API.md): blocking and asyncio, at parity.
 
-with ShapeClient("/run/user/1000/shapesense/shapesense.sock") as client:
-    for message in client.watch():
-        if message["class"] == "SHAPE":
-            print(message["points"][0])
+Every stream:
+    with ShapeClient("/run/user/1000/shapesense/shapesense.sock") as client:
+        for message in client.watch(rate=20, fields=["seq", "points"]):
+            ...
+The newest shape at your own pace (the library drains the socket, you never read a backlog):
+    with ShapeClient(path) as client:
+        client.start()
+        shape = client.latest(wait_s=0.1)   # or client.poll(): the daemon's newest, on request
+asyncio: the same names, awaited (`AsyncShapeClient`); its `latest()` reads a background task's newest.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import json
+import select
 import socket
 import time
 from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
+
+from shapesense.host.errors import ShapeSenseError
+from shapesense.host.socket_server import MAX_UNREAD_S
+
+MAX_EVENTS = 256  # events (DEVICE, MODEL, TARE, ...) kept for `events()` while reading for `latest()`
+
+
+class DaemonUnavailableError(ShapeSenseError, ConnectionError):
+    """No daemon answers at the address (not started, another socket, or gone)."""
 
 
 def _address(target: str | Path) -> tuple[int, object]:
@@ -25,24 +41,68 @@ def _address(target: str | Path) -> tuple[int, object]:
     return socket.AF_UNIX, text
 
 
-class ShapeClient:
-    """A blocking client; `watch()` yields every object the daemon sends, reconnecting when it goes away."""
+def _unavailable(target: object, exc: OSError) -> DaemonUnavailableError:
+    reason = exc.strerror or exc
+    return DaemonUnavailableError(f"no ShapeSense daemon at {target} ({reason}): is `shapesense run` running?")
 
-    def __init__(self, target: str | Path, reconnect: bool = True, timeout: float | None = 5.0):
+
+def _watch_request(rate: float | None, fields: list[str] | None) -> dict:
+    request: dict = {"class": "WATCH", "enable": True}
+    if rate:
+        request["rate"] = rate
+    if fields:
+        request["fields"] = list(fields)
+    return request
+
+
+class _Newest:
+    """What a latest-value reader keeps: the newest SHAPE, and the other messages in order."""
+
+    def __init__(self):
+        self.shape: dict | None = None
+        self.events: collections.deque[dict] = collections.deque(maxlen=MAX_EVENTS)
+
+    def take(self, message: dict) -> None:
+        if message.get("class") == "SHAPE":
+            self.shape = message
+        else:
+            self.events.append(message)
+
+
+class ShapeClient:
+    """A blocking client: `request()`, `watch()` (every message, reconnecting), `start()` + `latest()`, `poll()`."""
+
+    def __init__(self, target: str | Path, reconnect: bool = True, timeout: float | None = 5.0, wait_s: float = 0.0):
+        """wait_s: how long `connect()` waits for a daemon that is not there yet (0: DaemonUnavailableError at once)."""
+        self.target = target
         self.family, self.address = _address(target)
-        self.reconnect, self.timeout = reconnect, timeout
+        self.reconnect, self.timeout, self.wait_s = reconnect, timeout, wait_s
         self.sock: socket.socket | None = None
         self._buffer = b""
         self.version: dict | None = None
+        self._watching: dict | None = None  # the WATCH sent, sent again after a reconnect
+        self._newest = _Newest()
+        self._drained_at = time.monotonic()  # when `latest()` last read the socket empty
 
     def connect(self) -> dict:
-        """Connects and returns the VERSION object."""
+        """Connects (waiting up to wait_s for the daemon) and returns its VERSION object."""
         self.close()
-        self.sock = socket.socket(self.family, socket.SOCK_STREAM)
-        self.sock.settimeout(self.timeout)
-        self.sock.connect(self.address)
-        self._buffer = b""
+        deadline = time.monotonic() + self.wait_s
+        while True:
+            sock = socket.socket(self.family, socket.SOCK_STREAM)
+            sock.settimeout(self.timeout)
+            try:
+                sock.connect(self.address)
+                break
+            except (FileNotFoundError, ConnectionRefusedError) as exc:
+                sock.close()
+                if time.monotonic() >= deadline:
+                    raise _unavailable(self.target, exc) from None
+                time.sleep(0.1)
+        self.sock, self._buffer = sock, b""
         self.version = self.receive()
+        if self._watching is not None:
+            self.send(self._watching)
         return self.version
 
     def send(self, request: dict) -> None:
@@ -54,30 +114,36 @@ class ShapeClient:
     def receive(self) -> dict:
         """The next object from the daemon (ConnectionError when it closed the connection)."""
         while b"\n" not in self._buffer:
-            chunk = self.sock.recv(65536)
-            if not chunk:
-                raise ConnectionError("the daemon closed the connection")
-            self._buffer += chunk
+            self._fill()
         line, self._buffer = self._buffer.split(b"\n", 1)
         return json.loads(line)
 
+    def _fill(self) -> None:
+        chunk = self.sock.recv(65536)
+        if not chunk:
+            raise ConnectionError("the daemon closed the connection")
+        self._buffer += chunk
+
     def request(self, request: dict, reply_class: str | None = None) -> dict:
-        """Sends a command and returns its reply (skipping shapes and events in between)."""
+        """Sends a command and returns its reply (shapes and events on the way are kept for `latest()`)."""
         self.send(request)
         wanted = {reply_class or request["class"], "ERROR"}
         while True:
             message = self.receive()
             if message.get("class") in wanted:
                 return message
+            self._newest.take(message)
 
-    def watch(self, rate: float | None = None) -> Iterator[dict]:
+    def watch(self, rate: float | None = None, fields: list[str] | None = None) -> Iterator[dict]:
         """Starts watching and yields every object (SHAPE, DEVICE, MODEL, ...); reconnects with backoff."""
+        self._watching = _watch_request(rate, fields)
         backoff = 0.1
         while True:
             try:
                 if self.sock is None:
-                    self.connect()
-                self.send({"class": "WATCH", "enable": True, **({"rate": rate} if rate else {})})
+                    self.connect()  # sends the WATCH again
+                else:
+                    self.send(self._watching)
                 backoff = 0.1
                 while True:
                     yield self.receive()
@@ -87,6 +153,51 @@ class ShapeClient:
                     raise
                 time.sleep(backoff)
                 backoff = min(backoff * 2, 2.0)
+
+    def start(self, rate: float | None = None, fields: list[str] | None = None) -> dict:
+        """Starts watching for `latest()` and returns the WATCH reply."""
+        self._watching = _watch_request(rate, fields)
+        return self.request(self._watching)
+
+    def latest(self, wait_s: float = 0.0) -> dict | None:
+        """The newest SHAPE (after `start()`): reads everything waiting on the socket, keeps the newest shape
+        and the other messages (`events()`); waits up to wait_s for a new shape when none waits. Called less
+        often than every MAX_UNREAD_S, what waited was sent when the app last read: then it asks the daemon
+        (POLL) for its newest. Reconnects (and watches again) when the daemon went away, if reconnecting."""
+        seen, away_s = self._newest.shape, time.monotonic() - self._drained_at
+        try:
+            if self.sock is None:
+                self.connect()
+            deadline = time.monotonic() + wait_s
+            while True:
+                while b"\n" in self._buffer:
+                    line, self._buffer = self._buffer.split(b"\n", 1)
+                    self._newest.take(json.loads(line))
+                fresh = self._newest.shape is not seen
+                timeout = 0.0 if fresh else max(0.0, deadline - time.monotonic())
+                if not select.select([self.sock], [], [], timeout)[0]:
+                    break
+                self._fill()
+            self._drained_at = time.monotonic()
+            if away_s > MAX_UNREAD_S and self._newest.shape is not None:
+                polled = self.poll(fields=(self._watching or {}).get("fields"))
+                if polled is not None:
+                    self._newest.shape = polled
+        except (ConnectionError, OSError):
+            self.close()
+            if not self.reconnect:
+                raise
+        return self._newest.shape
+
+    def events(self) -> list[dict]:
+        """The non-SHAPE messages `latest()` and `request()` read on the way, oldest first (then forgotten)."""
+        taken = list(self._newest.events)
+        self._newest.events.clear()
+        return taken
+
+    def poll(self, fields: list[str] | None = None) -> dict | None:
+        """The daemon's newest shape, on request (POLL); None before its first."""
+        return self.request({"class": "POLL", **({"fields": list(fields)} if fields else {})}).get("shape")
 
     def close(self) -> None:
         """Closes the connection."""
@@ -103,54 +214,140 @@ class ShapeClient:
 
 
 class AsyncShapeClient:
-    """The asyncio client: `async for message in client.watch()`."""
+    """The asyncio client: `request()`, `async for m in watch()`, `start()` + `latest()`, `poll()`."""
 
-    def __init__(self, target: str | Path, reconnect: bool = True):
+    def __init__(self, target: str | Path, reconnect: bool = True, wait_s: float = 0.0):
+        """wait_s: how long `connect()` waits for a daemon that is not there yet (0: DaemonUnavailableError at once)."""
+        self.target = target
         self.family, self.address = _address(target)
-        self.reconnect = reconnect
+        self.reconnect, self.wait_s = reconnect, wait_s
         self.reader: asyncio.StreamReader | None = None
         self.writer: asyncio.StreamWriter | None = None
+        self.version: dict | None = None
+        self._watching: dict | None = None
+        self._newest = _Newest()
+        self._replies: asyncio.Queue | None = None  # while `start()`'s reader task runs, replies come through it
+        self._task: asyncio.Task | None = None
+        self._waiting = 0  # requests waiting for their replies
 
     async def connect(self) -> dict:
-        """Connects and returns the VERSION object."""
-        if self.family == socket.AF_UNIX:
-            self.reader, self.writer = await asyncio.open_unix_connection(self.address, limit=1 << 20)
-        else:
-            self.reader, self.writer = await asyncio.open_connection(*self.address, limit=1 << 20)
-        return await self.receive()
+        """Connects (waiting up to wait_s for the daemon) and returns its VERSION object."""
+        deadline = time.monotonic() + self.wait_s
+        while True:
+            try:
+                if self.family == socket.AF_UNIX:
+                    self.reader, self.writer = await asyncio.open_unix_connection(self.address, limit=1 << 20)
+                else:
+                    self.reader, self.writer = await asyncio.open_connection(*self.address, limit=1 << 20)
+                break
+            except (FileNotFoundError, ConnectionRefusedError) as exc:
+                if time.monotonic() >= deadline:
+                    raise _unavailable(self.target, exc) from None
+                await asyncio.sleep(0.1)
+        self.version = await self._read()
+        if self._watching is not None:
+            await self.send(self._watching)
+        return self.version
 
     async def send(self, request: dict) -> None:
         """Sends one command object."""
+        if self.writer is None:
+            await self.connect()
         self.writer.write((json.dumps(request) + "\n").encode())
         await self.writer.drain()
 
-    async def receive(self) -> dict:
-        """The next object."""
+    async def _read(self) -> dict:
         line = await self.reader.readline()
         if not line:
             raise ConnectionError("the daemon closed the connection")
         return json.loads(line)
 
-    async def watch(self, rate: float | None = None) -> AsyncIterator[dict]:
+    async def receive(self) -> dict:
+        """The next object (not while `start()`'s reader task reads them)."""
+        return await self._read()
+
+    async def request(self, request: dict, reply_class: str | None = None) -> dict:
+        """Sends a command and returns its reply (shapes and events on the way are kept for `latest()`)."""
+        wanted = {reply_class or request["class"], "ERROR"}
+        self._waiting += 1  # the reader task hands what is not a shape to this request meanwhile
+        try:
+            await self.send(request)
+            while True:
+                message = await (self._replies.get() if self._task is not None else self._read())
+                if message.get("class") in wanted:
+                    return message
+                self._newest.take(message)
+        finally:
+            self._waiting -= 1
+
+    async def watch(self, rate: float | None = None, fields: list[str] | None = None) -> AsyncIterator[dict]:
         """Yields every object after WATCH; reconnects with backoff."""
+        self._watching = _watch_request(rate, fields)
         backoff = 0.1
         while True:
             try:
                 if self.reader is None:
-                    await self.connect()
-                await self.send({"class": "WATCH", "enable": True, **({"rate": rate} if rate else {})})
+                    await self.connect()  # sends the WATCH again
+                else:
+                    await self.send(self._watching)
                 backoff = 0.1
                 while True:
-                    yield await self.receive()
+                    yield await self._read()
             except (ConnectionError, OSError):
-                await self.close()
+                await self._drop()
                 if not self.reconnect:
                     raise
                 await asyncio.sleep(backoff)
                 backoff = min(backoff * 2, 2.0)
 
-    async def close(self) -> None:
-        """Closes the connection."""
+    async def start(self, rate: float | None = None, fields: list[str] | None = None) -> dict:
+        """Starts watching and a reader task that keeps the newest shape for `latest()`; the WATCH reply."""
+        if self.reader is None:
+            await self.connect()
+        self._watching = _watch_request(rate, fields)
+        self._replies = asyncio.Queue()
+        self._task = asyncio.create_task(self._keep_newest())
+        return await self.request(self._watching)
+
+    async def _keep_newest(self) -> None:
+        """Reads everything as it comes: SHAPEs into `latest()`, replies to `request()`, events to `events()`."""
+        backoff = 0.1
+        while True:
+            try:
+                message = await self._read()
+                backoff = 0.1
+            except (ConnectionError, OSError):
+                await self._drop()
+                if not self.reconnect:
+                    return
+                await asyncio.sleep(backoff)
+                backoff = min(backoff * 2, 2.0)
+                try:
+                    await self.connect()  # sends the WATCH again
+                except (ConnectionError, OSError):
+                    pass
+                continue
+            if message.get("class") != "SHAPE" and self._waiting:
+                self._replies.put_nowait(message)
+            else:
+                self._newest.take(message)
+
+    def latest(self) -> dict | None:
+        """The newest SHAPE the reader task received (after `start()`)."""
+        return self._newest.shape
+
+    def events(self) -> list[dict]:
+        """The non-SHAPE messages received on the way, oldest first (then forgotten)."""
+        taken = list(self._newest.events)
+        self._newest.events.clear()
+        return taken
+
+    async def poll(self, fields: list[str] | None = None) -> dict | None:
+        """The daemon's newest shape, on request (POLL); None before its first."""
+        reply = await self.request({"class": "POLL", **({"fields": list(fields)} if fields else {})})
+        return reply.get("shape")
+
+    async def _drop(self) -> None:
         if self.writer is not None:
             self.writer.close()
             try:
@@ -158,3 +355,21 @@ class AsyncShapeClient:
             except (ConnectionError, OSError):
                 pass
         self.reader = self.writer = None
+
+    async def close(self) -> None:
+        """Stops the reader task and closes the connection."""
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except (asyncio.CancelledError, Exception):
+                pass
+            self._task = None
+        await self._drop()
+
+    async def __aenter__(self) -> AsyncShapeClient:
+        await self.connect()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()

@@ -31,16 +31,8 @@ from shapesense.host.patch_identity import PatchIdRequests
 from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
 from shapesense.host.shape_message import ALL_OK, ALL_USED, ShapeContext, shape_line
-from shapesense.host.socket_server import (
-    API_VERSION,
-    IDLE_TIMEOUT_S,
-    MAX_CLIENTS,
-    REQUEST_RATE,
-    Client,
-    ShapeServer,
-    encode,
-    error,
-)
+from shapesense.host.socket_json import encode, error
+from shapesense.host.socket_server import API_VERSION, IDLE_TIMEOUT_S, MAX_CLIENTS, REQUEST_RATE, Client, ShapeServer
 
 log = logging.getLogger("shapesense.daemon")
 TARE_FRAMES = 40
@@ -79,6 +71,8 @@ CAPABILITIES = (
     "degraded-inference",
     "patch-id",
     "commissioned-range",
+    "poll",
+    "fresh-shapes",
 )
 
 
@@ -446,6 +440,7 @@ class Daemon:
     def _stats(self) -> dict:
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         d = self.link.stats.decoder
+        totals = self.server.client_totals()  # every client since start, gone ones too
         return {
             "class": "STATS",
             "frames": self.link.stats.frames,
@@ -462,8 +457,8 @@ class Daemon:
                 "p99": round(float(np.percentile(lat, 99)), 4),
             },
             "clients": len(self.server.clients),
-            "client_drops": sum(c.dropped for c in self.server.clients),
-            "client_event_drops": sum(c.events_dropped for c in self.server.clients),
-            "client_request_waits": sum(c.budget.waits for c in self.server.clients),
+            "client_drops": totals["drops"],
+            "client_event_drops": totals["event_drops"],
+            "client_request_waits": totals["request_waits"],
             "uptime_s": round(time.time() - self.started, 1),
         }

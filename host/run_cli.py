@@ -23,25 +23,31 @@ def spawn_daemon(
     log: Path | None = None,
     env: dict | None = None,
     registry: Path | None = None,
+    extra: tuple[str, ...] = (),
 ) -> subprocess.Popen:
-    """Starts `shapesense run` as a child process (stderr to `log`) and waits for its socket.
+    """Starts `shapesense run` as a child process (stderr to `log`) and waits for its socket; extra: more of
+    its arguments (e.g. --tcp PORT).
 
     RuntimeError, with the log's contents, when it exits or does not open its socket within 20 s.
     """
-    args = [
-        sys.executable,
-        "-m",
-        "shapesense",
-        "run",
-        "--port",
-        str(port),
-        "--socket",
-        str(socket_path),
-        "--base-model",
-        str(base_model),
-        "--state-dir",
-        str(state_dir),
-    ] + (["--registry", str(registry)] if registry else [])
+    args = (
+        [
+            sys.executable,
+            "-m",
+            "shapesense",
+            "run",
+            "--port",
+            str(port),
+            "--socket",
+            str(socket_path),
+            "--base-model",
+            str(base_model),
+            "--state-dir",
+            str(state_dir),
+        ]
+        + (["--registry", str(registry)] if registry else [])
+        + list(extra)
+    )
     with open(log or os.devnull, "w") as stderr:
         proc = subprocess.Popen(args, stderr=stderr, env=env)
     deadline = time.monotonic() + 20

@@ -1,8 +1,10 @@
 """The local socket API (host/SOCKET_API.md): newline-delimited JSON to any number of apps.
 
-Unix domain socket (mode 0660) and optional TCP on 127.0.0.1. Every client has a bounded queue: a slow
-client gets the latest shapes (older ones conflated away, counted in its drop count) and never slows the
-pipeline or the other clients. Replies are never dropped: while a client has `QUEUE_EVENTS` replies
+Unix domain socket (mode 0660) and optional TCP on 127.0.0.1. Shapes are fresh by construction: each
+client has one pending shape, replaced by a newer one (conflated, counted in its drop count), and a shape
+is written only while the client keeps up, that is while it has read everything sent to it within the
+last MAX_UNREAD_S (the kernel's unread count, TIOCOUTQ); a slow client never slows the pipeline or the
+other clients, and what it reads next is recent. Replies are never dropped: while a client has `QUEUE_EVENTS` replies
 unsent, its requests are not read (back-pressure); the request loop yields after every line, so one
 client's burst cannot hold up the others, and each client has a budget of requests per second (a token
 bucket: beyond it the next line is read later, never discarded). Nothing a client sends can do more
@@ -15,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import fcntl
 import json
 import logging
 import os
@@ -22,63 +25,25 @@ import pwd
 import socket
 import stat
 import struct
+import termios
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from shapesense.host.errors import ShapeSenseError
+from shapesense.host.socket_json import encode, error, parse_request
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.6"
+API_VERSION = "1.7"
 MAX_LINE = 64 * 1024
-QUEUE_SHAPES = 16  # per client
+MAX_UNREAD_S = 0.15  # a client that has not read all it was sent for this long gets no new shape until it has
 QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop being read
 MAX_BROADCAST_BACKLOG = 4 * QUEUE_EVENTS  # events to a watcher that does not read: the oldest go
-MAX_INT_DIGITS = 18
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
 MAX_WATCH_RATE = 1000.0  # shapes per second a WATCH may ask for
 REQUEST_RATE = 2000.0  # requests per second per client, on average; bursts of REQUEST_RATE / 10
 SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 SHAPE lines in the kernel beyond the 16 queued
-
-
-class RequestError(ShapeSenseError, ValueError):
-    """A request line that is not acceptable JSON."""
-
-
-def _reject_constant(name: str) -> None:
-    raise RequestError(f"{name} is not JSON")
-
-
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if value in (float("inf"), float("-inf")):
-        raise RequestError(f"number {text[:20]} is out of range")
-    return value
-
-
-def _bounded_int(text: str) -> int:
-    if len(text.lstrip("-")) > MAX_INT_DIGITS:
-        raise RequestError(f"integer of {len(text)} digits is out of range")
-    return int(text)
-
-
-def parse_request(line: bytes) -> object:
-    """Strict JSON: no NaN/Infinity, finite floats, integers of at most 18 digits, bounded nesting."""
-    try:
-        return json.loads(line, parse_constant=_reject_constant, parse_float=_finite_float, parse_int=_bounded_int)
-    except RecursionError:
-        raise RequestError("nested too deeply") from None
-
-
-def encode(obj: dict) -> bytes:
-    """One protocol line (strict JSON: a non-finite number is a bug, reported as an ERROR line)."""
-    try:
-        return (json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode()
-    except ValueError as exc:
-        log.error("refused to send invalid JSON for %s: %s", obj.get("class"), exc)
-        return encode(error(f"internal error: {obj.get('class')} reply was not valid JSON"))
 
 
 class RequestBudget:
@@ -119,7 +84,8 @@ class Client:
         self.fields: tuple[str, ...] | None = None  # WATCH "fields": a compact SHAPE with just these
         self.tokens = 1.0
         self.last_frame_us: int | None = None  # the patch clock's time of the last shape offered
-        self.shapes: collections.deque[bytes] = collections.deque(maxlen=QUEUE_SHAPES)
+        self.pending: bytes | None = None  # the newest shape not yet written (one at most: conflation)
+        self.read_all_at = time.monotonic()  # when the client was last seen to have read all it was sent
         self.events: collections.deque[bytes] = collections.deque()
         self.dropped = 0
         self.unreported = 0  # shapes conflated away since the last one sent: the next SHAPE says how many
@@ -138,10 +104,7 @@ class Client:
             isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= MAX_WATCH_RATE
         )
         fields = request.get("fields")
-        fields_ok = fields is None or (
-            isinstance(fields, list) and fields and all(isinstance(f, str) and f in SHAPE_FIELDS for f in fields)
-        )
-        if not isinstance(enable, bool) or not rate_ok or not fields_ok:
+        if not isinstance(enable, bool) or not rate_ok or not fields_valid(fields):
             return error(
                 f'WATCH takes "enable": true/false, an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
                 f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
@@ -169,14 +132,33 @@ class Client:
             self.tokens -= 1.0
         if self.fields is not None:
             line = compact_shape(line, self.fields)
-        if self._idle():  # nothing queued, nothing unsent: straight to the socket, no task switch
-            self._write_now(line)
-            return
-        if len(self.shapes) == self.shapes.maxlen:
+        if self.pending is not None:  # never written: the newer one takes its place
             self.dropped += 1
             self.unreported += 1
-        self.shapes.append(line)
-        self.wakeup.set()
+        self.pending = line
+        if not self.events and not self.wakeup.is_set() and self._transport_drained() and self.keeping_up():
+            self._write_now(self._take_pending())  # straight to the socket, no task switch
+        else:  # replies first, or a client behind: the sender writes it when it may
+            self.wakeup.set()
+
+    def keeping_up(self) -> bool:
+        """Whether the client has read all it was sent within the last MAX_UNREAD_S (then a shape may go)."""
+        now = time.monotonic()
+        if _unread_bytes(self.fd) == 0:
+            self.read_all_at = now
+        return now - self.read_all_at <= MAX_UNREAD_S
+
+    def _take_pending(self) -> bytes:
+        """The pending shape, with `drops` when shapes were conflated away since the last one written."""
+        line, self.pending = self.pending, None
+        if self.unreported:  # '...,"degraded":false}\n' -> '...,"degraded":false,"drops":N}\n'
+            line = line[:-2] + b',"drops":%d}\n' % self.unreported
+            self.unreported = 0
+        return line
+
+    def _transport_drained(self) -> bool:
+        transport = self.writer.transport
+        return not transport.is_closing() and transport.get_write_buffer_size() == 0
 
     def _write_now(self, line: bytes) -> None:
         """Sends on the socket itself (what the idle transport would do, minus its layers); the transport
@@ -189,13 +171,6 @@ class Client:
             return
         if sent < len(line):
             self.writer.write(line[sent:])
-
-    def _idle(self) -> bool:
-        """True when a write would go out at once: queues empty and the transport's buffer drained."""
-        if self.events or self.shapes or self.wakeup.is_set():
-            return False
-        transport = self.writer.transport
-        return not transport.is_closing() and transport.get_write_buffer_size() == 0
 
     def offer(self, line: bytes) -> None:
         """Queues a reply: never dropped (the session stops reading requests while QUEUE_EVENTS wait)."""
@@ -225,22 +200,25 @@ class Client:
             await asyncio.wait_for(self.room.wait(), timeout)
 
     async def sender(self) -> None:
-        """Writes queued lines; waits on the socket without holding anyone else up."""
+        """Writes the replies and events in order, then the pending shape once the client keeps up; waits on
+        the socket without holding anyone else up (a pending shape is looked at again every MAX_UNREAD_S / 4:
+        the last shape of a stream that stops still goes out)."""
         try:
             while True:
-                await self.wakeup.wait()
+                if self.pending is None:
+                    await self.wakeup.wait()
+                else:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(self.wakeup.wait(), MAX_UNREAD_S / 4)
                 self.wakeup.clear()
-                while self.events or self.shapes:
-                    if self.events:
-                        line = self.events.popleft()
-                    else:
-                        line = self.shapes.popleft()
-                        if self.unreported:  # '...,"degraded":false}\n' -> '...,"degraded":false,"drops":N}\n'
-                            line = line[:-2] + b',"drops":%d}\n' % self.unreported
-                            self.unreported = 0
+                while self.events:
+                    line = self.events.popleft()
                     if len(self.events) < QUEUE_EVENTS:
                         self.room.set()
                     self.writer.write(line)
+                    await self.writer.drain()
+                if self.pending is not None and self.keeping_up():
+                    self.writer.write(self._take_pending())
                     await self.writer.drain()
         except (ConnectionError, OSError):
             pass
@@ -270,6 +248,17 @@ class ShapeServer:
         self.servers: list[asyncio.base_events.Server] = []
         self.socket_path: Path | None = None
         self._count = 0
+        self.latest: bytes | None = None  # the newest SHAPE line published (POLL)
+        self.departed = {"drops": 0, "event_drops": 0, "request_waits": 0}  # of clients gone
+
+    def client_totals(self) -> dict[str, int]:
+        """Shapes conflated away, events not queued and requests that waited, over every client since start."""
+        totals = dict(self.departed)
+        for c in self.clients:
+            totals["drops"] += c.dropped
+            totals["event_drops"] += c.events_dropped
+            totals["request_waits"] += c.budget.waits
+        return totals
 
     async def start(self, socket_path: Path | None, tcp_port: int | None = None, tcp_host: str = "127.0.0.1") -> None:
         """Listens optionally on TCP, then on the Unix socket (stale files removed): its file appears last, once
@@ -312,6 +301,7 @@ class ShapeServer:
     def publish_shape(self, line: bytes, frame_time_us: int) -> None:
         """Fans one encoded SHAPE line, of the frame taken at `frame_time_us` on the patch's clock, out to
         every watching client (event-loop thread)."""
+        self.latest = line
         for client in self.clients:
             client.offer_shape(line, frame_time_us)
 
@@ -321,6 +311,16 @@ class ShapeServer:
         for client in self.clients:
             if client.watching:
                 client.offer_event(line)
+
+    def poll(self, request: dict) -> dict:
+        """A POLL request: the newest shape (all its fields, or those of `fields`), null before the first."""
+        fields = request.get("fields")
+        if not fields_valid(fields):
+            return error(f'POLL takes an optional "fields" list from {", ".join(SHAPE_FIELDS)}')
+        if self.latest is None:
+            return {"class": "POLL", "shape": None}
+        line = self.latest if fields is None else compact_shape(self.latest, tuple(fields))
+        return {"class": "POLL", "shape": json.loads(line)}
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         """One client's session: VERSION, then commands until it goes away."""
@@ -371,6 +371,9 @@ class ShapeServer:
             log.exception("client %d session failed", client.number)
         finally:
             self.clients.discard(client)
+            self.departed["drops"] += client.dropped
+            self.departed["event_drops"] += client.events_dropped
+            self.departed["request_waits"] += client.budget.waits
             sender.cancel()
             with contextlib.suppress(BaseException):
                 await sender
@@ -391,7 +394,14 @@ class ShapeServer:
         ):
             return error(f'"id" is a string of at most {MAX_ID_CHARS} characters or an integer')
         try:
-            reply = client.watch(request) if request["class"] == "WATCH" else self.handle_command(client, request)
+            if request["class"] == "WATCH":
+                reply = client.watch(request)
+            elif request["class"] == "POLL":
+                reply = self.poll(request)
+            elif request["class"] == "VERSION":  # what the connection began with, again
+                reply = dict(self.version)
+            else:
+                reply = self.handle_command(client, request)
         except Exception as exc:  # a bug in one command must not take the daemon down
             log.exception("command %s failed", request.get("class"))
             reply = error(f"{request['class'][:40]} failed: {exc}")
@@ -406,10 +416,28 @@ SHAPE_FIELDS = (
 )  # fmt: skip
 
 
+def fields_valid(fields: object) -> bool:
+    """Whether a WATCH or POLL `fields` is absent or a non-empty list of SHAPE field names."""
+    return fields is None or (
+        isinstance(fields, list) and bool(fields) and all(isinstance(f, str) and f in SHAPE_FIELDS for f in fields)
+    )
+
+
 def compact_shape(line: bytes, fields: tuple[str, ...]) -> bytes:
     """A SHAPE line with only `class` and the given fields (and `drops`, added when sent)."""
     shape = json.loads(line)
     return encode({"class": "SHAPE", **{name: shape[name] for name in fields if name in shape}})
+
+
+def _unread_bytes(fd: int) -> int:
+    """What the peer has not yet read of what was written to the socket (TIOCOUTQ: on a Unix socket the
+    kernel's count of unread data, on TCP unsent and unacknowledged bytes); 0 when it cannot be asked."""
+    if fd < 0:
+        return 0
+    try:
+        return struct.unpack("i", fcntl.ioctl(fd, termios.TIOCOUTQ, b"\0\0\0\0"))[0]
+    except OSError:
+        return 0
 
 
 def may_control(writer: asyncio.StreamWriter, tcp_control: bool) -> bool:
@@ -429,11 +457,6 @@ def may_control(writer: asyncio.StreamWriter, tcp_control: bool) -> bool:
     except KeyError:
         return False
     return os.getgid() in os.getgrouplist(user.pw_name, user.pw_gid)
-
-
-def error(message: str) -> dict:
-    """An ERROR object."""
-    return {"class": "ERROR", "message": message}
 
 
 async def _discard_line(reader: asyncio.StreamReader) -> None:

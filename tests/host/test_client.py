@@ -139,3 +139,61 @@ def test_host_never_imports_torch_opencv_or_the_other_parts():
     )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert run.returncode == 0 and run.stdout.strip() == "[]", run.stdout + run.stderr
+
+
+def test_no_daemon_is_a_clear_error_and_a_client_may_wait_for_one(tmp_path, base):
+    from shapesense.host.client import DaemonUnavailableError
+
+    with pytest.raises(DaemonUnavailableError, match="no ShapeSense daemon at .*is `shapesense run` running"):
+        ShapeClient(tmp_path / "s.sock", reconnect=False).connect()
+    with pytest.raises(DaemonUnavailableError):
+        asyncio.run(AsyncShapeClient(tmp_path / "s.sock", reconnect=False).connect())
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+    with VirtualPatch(tmp_path / "tty"):
+        daemon = DaemonThread(cfg)
+        starting = threading.Timer(0.5, daemon.__enter__)  # the app starts first, the daemon a moment later
+        starting.start()
+        try:
+            client = ShapeClient(tmp_path / "s.sock", wait_s=30)
+            assert client.connect()["class"] == "VERSION"
+            client.close()
+        finally:
+            starting.join()
+            daemon.__exit__()
+
+
+def test_the_sync_client_reads_the_newest_shape_at_its_own_pace_and_polls(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
+        with ShapeClient(tmp_path / "s.sock") as client:
+            assert client.version["class"] == "VERSION"
+            assert client.start(fields=["seq", "host_time"])["class"] == "WATCH"
+            first = client.latest(wait_s=5)
+            assert set(first) == {"class", "seq", "host_time"}
+            polled = client.poll(fields=["seq"])
+            assert polled["seq"] >= first["seq"]
+            threading.Event().wait(1.0)  # the app is busy for a second: 80 shapes go by
+            newest = client.latest()
+            assert newest["seq"] >= polled["seq"] + 40  # not the backlog: what came last
+            assert client.request({"class": "INFO"})["class"] == "INFO"
+            assert all(m["class"] != "SHAPE" for m in client.events())
+
+
+def test_the_async_client_keeps_the_newest_shape_and_answers_requests_meanwhile(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path)
+
+    async def session() -> tuple:
+        async with AsyncShapeClient(tmp_path / "s.sock") as client:
+            assert client.version["class"] == "VERSION"
+            assert (await client.start(rate=40))["class"] == "WATCH"
+            while client.latest() is None:
+                await asyncio.sleep(0.05)
+            info = await client.request({"class": "INFO"})
+            polled = await client.poll()
+            await asyncio.sleep(0.5)
+            return info, polled, client.latest()
+
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg):
+        info, polled, newest = asyncio.run(asyncio.wait_for(session(), 30))
+    assert info["class"] == "INFO" and info["connected"] is True
+    assert len(polled["points"]) == 20 and newest["seq"] > polled["seq"]

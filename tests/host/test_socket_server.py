@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from shapesense.host.socket_server import ShapeServer, encode, parse_request
+from shapesense.host.socket_json import encode, parse_request
+from shapesense.host.socket_server import ShapeServer
 
 
 class ServerThread:
@@ -87,6 +88,7 @@ def test_version_first_then_replies_with_their_ids_and_errors_that_keep_the_conn
             reply = client.ask(bad)
             assert reply["class"] == "ERROR" and says in reply["message"], (bad, reply)
         assert client.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # still connected
+        assert client.ask(b'{"class": "VERSION", "id": 9}\n') == {"class": "VERSION", "api": "test", "id": 9}
 
 
 def test_watch_is_answered_by_the_server_and_checked(tmp_path):
@@ -236,3 +238,68 @@ def test_the_tcp_port_accepts_once_the_socket_file_appears(tmp_path, monkeypatch
         asyncio.run_coroutine_threadsafe(server.close(), loop).result(5)
         loop.call_soon_threadsafe(loop.stop)
         thread.join(5)
+
+
+def _publish_at_80_hz(server: ServerThread, count: int, first: int = 0) -> None:
+    """`count` SHAPEs (seq first..first+count-1) published 12.5 ms apart, as the daemon's link thread does."""
+    for i in range(first, first + count):
+        server.call(server.server.publish_shape, encode({"class": "SHAPE", "seq": i, "degraded": False}), i * 12_500)
+        time.sleep(0.0125)
+
+
+def _read_until_seq(client: Plain, seq: int) -> list[dict]:
+    """Every line up to and including the SHAPE numbered `seq`."""
+    lines = []
+    while not lines or lines[-1].get("seq") != seq:
+        lines.append(client.line())
+    return lines
+
+
+def test_a_reader_that_pauses_gets_the_newest_shape_next_not_a_backlog(tmp_path):
+    # an app that reads slowly must read recent shapes: a second of 80 Hz went by unread (it was a queue of 16
+    # and a kernel buffer of about 27 shapes, all old, before the newest); now only what was sent while it
+    # was keeping up (MAX_UNREAD_S) waits, then the newest, saying how many were conflated away
+    with ServerThread(tmp_path / "s.sock") as server:
+        client = Plain(tmp_path / "s.sock")
+        client.line()
+        assert client.ask(b'{"class": "WATCH"}\n')["class"] == "WATCH"
+        _publish_at_80_hz(server, 80)  # one second, not read
+        lines = _read_until_seq(client, 79)  # the last shape of a stream that stopped still goes out
+        assert len(lines) <= 20, [m["seq"] for m in lines]
+        assert lines[-1]["drops"] == 80 - len(lines) and sum(m.get("drops", 0) for m in lines) == 80 - len(lines)
+        publisher = threading.Thread(target=_publish_at_80_hz, args=(server, 40, 80))
+        publisher.start()  # and read as they come: keeping up again, every shape
+        assert [m["seq"] for m in _read_until_seq(client, 119)] == list(range(80, 120))
+        publisher.join()
+
+
+def test_poll_answers_the_newest_shape_whole_or_with_its_fields(tmp_path):
+    with ServerThread(tmp_path / "s.sock") as server:
+        client = Plain(tmp_path / "s.sock")
+        client.line()
+        assert client.ask(b'{"class": "POLL", "id": 1}\n') == {"class": "POLL", "shape": None, "id": 1}
+        for i in range(3):
+            server.call(server.server.publish_shape, encode({"class": "SHAPE", "seq": i, "points": [[0, 0, i]]}), 0)
+        assert client.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # the publishing ran before this
+        shape = client.ask(b'{"class": "POLL"}\n')["shape"]
+        assert shape == {"class": "SHAPE", "seq": 2, "points": [[0, 0, 2]]}
+        assert client.ask(b'{"class": "POLL", "fields": ["seq"]}\n')["shape"] == {"class": "SHAPE", "seq": 2}
+        reply = client.ask(b'{"class": "POLL", "fields": ["nope"]}\n')
+        assert reply["class"] == "ERROR" and "POLL takes" in reply["message"]
+
+
+def test_the_totals_count_the_clients_that_left(tmp_path):
+    with ServerThread(tmp_path / "s.sock") as server:
+        gone = Plain(tmp_path / "s.sock")
+        gone.line()
+        gone.ask(b'{"class": "WATCH"}\n')
+        _publish_at_80_hz(server, 40)  # not read: conflated
+        gone.file.close()
+        gone.sock.close()  # (the file held the descriptor open)
+        stay = Plain(tmp_path / "s.sock")
+        stay.line()
+        assert stay.ask(b'{"class": "PING"}\n') == {"class": "PONG"}
+        deadline = time.monotonic() + 5
+        while server.server.clients and len(server.server.clients) > 1 and time.monotonic() < deadline:
+            time.sleep(0.01)  # the gone client's session ends
+        assert len(server.server.clients) == 1 and server.server.client_totals()["drops"] > 0
