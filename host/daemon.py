@@ -97,6 +97,7 @@ class Daemon:
             cfg.idle_timeout_s,
             cfg.tcp_control,
             cfg.request_rate,
+            on_watch=self._device_state,
         )
         self.exit_code = 0  # non-zero when the daemon stopped on an error (systemd's Restart=on-failure)
         self.link = PatchLink(cfg.port, self._on_samples, self._on_link_event, on_reply=self._on_reply)
@@ -111,12 +112,13 @@ class Daemon:
         self.health = GaugeHealth()
         self._health_json = ALL_OK
         self._tare_frames: list[np.ndarray] | None = None
-        self._tare_waiters: list[Client] = []
+        self._tare_waiters: list[tuple[Client, object]] = []  # (client, its request's id)
         self.patch_ids = PatchIdRequests()
         self._lock = threading.Lock()
         self._registry_lock = threading.Lock()  # the link thread selects on connect; the reload timer polls
         self.started = time.time()
         self.last_error: str | None = None
+        self.device_port: str | None = cfg.port  # the serial port of the last DEVICE event (the one asked for)
 
     # ------------------------------------------------------------ lifecycle
 
@@ -185,6 +187,7 @@ class Daemon:
     def _on_link_event(self, kind: str, details: dict) -> None:
         """Device events from the link: tell clients, switch models on connect."""
         self._to_clients({"class": "DEVICE", "event": kind, **details})
+        self.device_port = details.get("port", self.device_port)
         if kind == "connected":
             self.last_error = None
             self.frozen.reset()
@@ -198,7 +201,7 @@ class Daemon:
                 message = f"patch id {details['patch_id']!r} is not [A-Za-z0-9._-]{{1,16}}: no stored tare or model"
                 self.last_error = message
                 log.error("%s", message)
-                self._to_clients({"class": "DEVICE", "event": "error", "message": message})
+                self._to_clients({"class": "DEVICE", "event": "error", "port": self.device_port, "message": message})
                 self.tare = None
                 self._select_model("")
                 return
@@ -225,8 +228,10 @@ class Daemon:
         if self.loop is None:
             return
         if problem:
-            for client in clients:
-                self.loop.call_soon_threadsafe(client.offer, encode(error(problem)))
+            for client, request_id in clients:
+                refused = error("patch_refused", problem)
+                refused = refused if request_id is None else {**refused, "id": request_id}
+                self.loop.call_soon_threadsafe(client.offer, encode(refused))
             return
         reply = {"class": "PATCH_ID", "status": "stored", "patch_id": patch_id, "registry": self._registry_path()}
         self.loop.call_soon_threadsafe(self._announce, reply, clients)
@@ -286,7 +291,8 @@ class Daemon:
         if states != before:
             changed = {str(c): state for c, (was, state) in enumerate(zip(before, states, strict=True)) if was != state}
             self._health_json = json.dumps(states, separators=(",", ":"))
-            self._to_clients({"class": "DEVICE", "event": "health", "health": states, "changed": changed})
+            health = {"class": "DEVICE", "event": "health", "port": self.device_port, "health": states}
+            self._to_clients({**health, "changed": changed})
             log.warning("gauge health %s", ", ".join(f"{c}: {s}" for c, s in changed.items()))
         return self._health_json
 
@@ -316,12 +322,13 @@ class Daemon:
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._announce, reply, waiters)
 
-    def _announce(self, reply: dict, waiters: list[Client]) -> None:
-        """Every watcher hears of a new tare or patch id; whoever asked hears even when not watching."""
-        self.server.publish_event(reply)
-        for client in waiters:
-            if not client.watching:
-                client.offer(encode(reply))
+    def _announce(self, reply: dict, waiters: list[tuple[Client, object]]) -> None:
+        """Every watcher hears of a new tare or patch id; whoever asked hears it as the reply to its request
+        (with its `id`), watching or not, and once."""
+        asked = {client for client, _ in waiters}
+        self.server.publish_event(reply, skip=asked)
+        for client, request_id in waiters:
+            client.offer(encode(reply if request_id is None else {**reply, "id": request_id}))
 
     def _tare_path(self, patch_id: str) -> Path | None:
         if self.cfg.state_dir is None or (patch_id and not safe_patch_id(patch_id)):
@@ -361,28 +368,38 @@ class Daemon:
         if kind == "TARE":
             if not client.may_control:
                 return error(
+                    "not_allowed",
                     "TARE changes the daemon's state: it needs the Unix socket as root, the daemon's user or its"
-                    " group (or TCP with --tcp-control)"
+                    " group (or TCP with --tcp-control)",
                 )
+            if "clear" in request and request["clear"] is not True:
+                return error("bad_arguments", 'TARE takes no fields to start a tare, or "clear": true to forget it')
             if request.get("clear") is True:
                 return self._clear_tare()
             if not self.link.connected:
-                return error("no patch connected; cannot tare")
+                return error("no_patch", "no patch connected; cannot tare")
             with self._lock:
                 if self._tare_frames is None:
                     self._tare_frames = []
-                self._tare_waiters.append(client)
+                self._tare_waiters.append((client, request.get("id")))
             return {"class": "TARE", "status": "started", "frames": TARE_FRAMES}
         if kind == "PATCH_ID":
             if not client.may_control:
-                return error("PATCH_ID changes the patch's EEPROM: it needs the same rights as TARE")
+                return error("not_allowed", "PATCH_ID changes the patch's EEPROM: it needs the same rights as TARE")
             if not self.link.connected:
-                return error("no patch connected; cannot set its id")
+                return error("no_patch", "no patch connected; cannot set its id")
             try:
-                return self.patch_ids.send(client, request.get("set"), self.link.send)
+                return self.patch_ids.send((client, request.get("id")), request.get("set"), self.link.send)
             except ValueError as exc:
-                return error(str(exc))
+                return error("bad_arguments", str(exc))
         return None
+
+    def _device_state(self) -> list[dict]:
+        """What a client that starts watching hears first: a DEVICE `state` event (as gpsd's DEVICES)."""
+        hello = self.link.hello
+        state = {"class": "DEVICE", "event": "state", "port": self.device_port, "connected": self.link.connected}
+        state["patch_id"] = hello.patch_id if hello is not None and self.link.connected else None
+        return [{**state, "health": list(self.health.states), "error": self.last_error}]
 
     def _registry_path(self) -> str | None:
         """The model registry this daemon serves, resolved (None without one)."""

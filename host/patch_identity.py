@@ -17,7 +17,8 @@ from shapesense.host import protocol_constants as pc
 
 @dataclass
 class PatchIdRequests:
-    """The PATCH_ID requests sent to the patch and not yet acknowledged: (client, patch id) in order."""
+    """The PATCH_ID requests sent to the patch and not yet acknowledged: (asker, patch id) in order; the
+    asker is whatever the daemon needs to answer it (its client and the request's id)."""
 
     pending: list[tuple[object, str]] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)

@@ -46,9 +46,25 @@ def encode(obj: dict) -> bytes:
         return (json.dumps(obj, separators=(",", ":"), allow_nan=False) + "\n").encode()
     except ValueError as exc:
         log.error("refused to send invalid JSON for %s: %s", obj.get("class"), exc)
-        return encode(error(f"internal error: {obj.get('class')} reply was not valid JSON"))
+        return encode(error("failed", f"internal error: {obj.get('class')} reply was not valid JSON"))
 
 
-def error(message: str) -> dict:
-    """An ERROR object."""
-    return {"class": "ERROR", "message": message}
+ERROR_CODES = {  # ERROR `code`: one stable name per kind of refusal (SOCKET_API.md, "ERROR", lists them)
+    "malformed": "the line is not strict JSON, not an object, has no `class`, or a bad `id`",
+    "too_long": "the line is longer than 64 KiB (discarded)",
+    "unknown_class": "no request of that `class`",
+    "bad_arguments": "the request's fields are not what it takes (the message says what it takes)",
+    "not_allowed": "a state-changing request from a client without the rights",
+    "no_patch": "the request needs a connected patch and none is",
+    "patch_refused": "the patch refused the command (PATCH_ID)",
+    "too_many_clients": "the daemon serves its limit of clients: this connection is closed",
+    "idle": "neither watching nor asking for too long: this connection is closed",
+    "failed": "the request failed inside the daemon (logged; a bug)",
+}
+
+
+def error(code: str, message: str) -> dict:
+    """An ERROR object: `code` one of ERROR_CODES, `message` for people."""
+    if code not in ERROR_CODES:
+        raise ValueError(f"no ERROR code {code!r}")
+    return {"class": "ERROR", "code": code, "message": message}

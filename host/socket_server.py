@@ -106,8 +106,9 @@ class Client:
         fields = request.get("fields")
         if not isinstance(enable, bool) or not rate_ok or not fields_valid(fields):
             return error(
+                "bad_arguments",
                 f'WATCH takes "enable": true/false, an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
-                f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
+                f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}',
             )
         self.watching = enable
         self.rate, self.tokens, self.last_frame_us = (float(rate) if rate else None), 1.0, None
@@ -239,8 +240,11 @@ class ShapeServer:
         idle_timeout_s: float = IDLE_TIMEOUT_S,
         tcp_control: bool = False,
         request_rate: float = REQUEST_RATE,
+        on_watch: Callable[[], list[dict]] | None = None,
     ):
+        """on_watch: the events a client hears right after its WATCH reply (the daemon's device state)."""
         self.handle_command = handle_command
+        self.on_watch = on_watch
         self.request_rate = request_rate
         self.version = version
         self.max_clients, self.idle_timeout_s, self.tcp_control = max_clients, idle_timeout_s, tcp_control
@@ -305,18 +309,18 @@ class ShapeServer:
         for client in self.clients:
             client.offer_shape(line, frame_time_us)
 
-    def publish_event(self, obj: dict) -> None:
-        """Sends an event object to every watching client."""
+    def publish_event(self, obj: dict, skip: set | frozenset = frozenset()) -> None:
+        """Sends an event object to every watching client (but those in `skip`)."""
         line = encode(obj)
         for client in self.clients:
-            if client.watching:
+            if client.watching and client not in skip:
                 client.offer_event(line)
 
     def poll(self, request: dict) -> dict:
         """A POLL request: the newest shape (all its fields, or those of `fields`), null before the first."""
         fields = request.get("fields")
         if not fields_valid(fields):
-            return error(f'POLL takes an optional "fields" list from {", ".join(SHAPE_FIELDS)}')
+            return error("bad_arguments", f'POLL takes an optional "fields" list from {", ".join(SHAPE_FIELDS)}')
         if self.latest is None:
             return {"class": "POLL", "shape": None}
         line = self.latest if fields is None else compact_shape(self.latest, tuple(fields))
@@ -328,7 +332,8 @@ class ShapeServer:
         if len(self.clients) >= self.max_clients:
             log.warning("refused client %d: %d clients already connected", self._count, len(self.clients))
             with contextlib.suppress(Exception):
-                writer.write(encode(error(f"too many clients ({self.max_clients}); try again later")))
+                refused = error("too_many_clients", f"too many clients ({self.max_clients}); try again later")
+                writer.write(encode(self.version) + encode(refused))  # VERSION first, on every connection
                 await asyncio.wait_for(writer.drain(), 1.0)
             writer.close()
             return
@@ -352,18 +357,22 @@ class ShapeServer:
                     timeout = None if client.watching else self.idle_timeout_s
                     line = await asyncio.wait_for(reader.readuntil(b"\n"), timeout)
                 except TimeoutError:
-                    client.offer(encode(error(f"idle for {self.idle_timeout_s:g} s without WATCH; closing")))
+                    client.offer(encode(error("idle", f"idle for {self.idle_timeout_s:g} s without WATCH; closing")))
                     await asyncio.sleep(0.05)
                     break
                 except asyncio.LimitOverrunError:
-                    client.offer(encode(error("line longer than 64 KiB; discarded")))
+                    client.offer(encode(error("too_long", "line longer than 64 KiB; discarded")))
                     await _discard_line(reader)
                     continue
                 except asyncio.IncompleteReadError:
                     break
                 if line.strip():
                     await asyncio.sleep(client.budget.wait())  # beyond its budget, a client's next line waits
-                    client.offer(encode(self._dispatch(client, line)))
+                    reply = self._dispatch(client, line)
+                    client.offer(encode(reply))
+                    if reply["class"] == "WATCH" and reply["enable"] and self.on_watch is not None:
+                        for event in self.on_watch():
+                            client.offer(encode(event))
                 await asyncio.sleep(0)  # one line per turn: a burst from one client never holds up the rest
         except (ConnectionError, OSError):
             pass
@@ -384,15 +393,15 @@ class ShapeServer:
         try:
             request = parse_request(line)
         except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError and RequestError are ValueErrors
-            return error(f"malformed JSON: {str(exc)[:200]}")
+            return error("malformed", f"malformed JSON: {str(exc)[:200]}")
         if not isinstance(request, dict) or not isinstance(request.get("class"), str):
-            return error('every request is a JSON object with a "class"')
+            return error("malformed", 'every request is a JSON object with a "class"')
         request_id = request.get("id")
         if request_id is not None and not (
             (isinstance(request_id, str) and len(request_id) <= MAX_ID_CHARS)
             or (isinstance(request_id, int) and not isinstance(request_id, bool))
         ):
-            return error(f'"id" is a string of at most {MAX_ID_CHARS} characters or an integer')
+            return error("malformed", f'"id" is a string of at most {MAX_ID_CHARS} characters or an integer')
         try:
             if request["class"] == "WATCH":
                 reply = client.watch(request)
@@ -404,9 +413,9 @@ class ShapeServer:
                 reply = self.handle_command(client, request)
         except Exception as exc:  # a bug in one command must not take the daemon down
             log.exception("command %s failed", request.get("class"))
-            reply = error(f"{request['class'][:40]} failed: {exc}")
+            reply = error("failed", f"{request['class'][:40]} failed: {exc}")
         if reply is None:
-            reply = error(f"unknown command {request['class'][:40]!r}")
+            reply = error("unknown_class", f"unknown command {request['class'][:40]!r}")
         return reply if request_id is None else {**reply, "id": request_id}
 
 

@@ -34,6 +34,12 @@ def config(tmp_path: Path, base: Path, **options) -> DaemonConfig:
     return DaemonConfig(str(tmp_path / "tty"), tmp_path / "run" / "s.sock", base, None, tmp_path / "state", **options)
 
 
+def _watching(tmp_path: Path) -> LineClient:
+    client = _client(tmp_path)
+    client.send({"class": "WATCH", "enable": True})
+    return client
+
+
 def _client(tmp_path: Path) -> LineClient:
     client = LineClient(tmp_path / "run" / "s.sock")
     assert client.receive()["class"] == "VERSION"
@@ -139,16 +145,27 @@ def test_tcp_is_read_only_unless_told_and_tare_can_be_undone_and_is_announced(tm
             lines += tcp.recv(65536)
         tare_reply = json.loads(lines.split(b"\n")[1])
         assert tare_reply["class"] == "ERROR" and "--tcp-control" in tare_reply["message"]
+        assert tare_reply["code"] == "not_allowed"
         tcp.close()
         owner, other = _client(tmp_path), _client(tmp_path)
         other.send({"class": "WATCH", "enable": True})
         _shapes(other, 2)
-        owner.send({"class": "TARE"})
-        assert owner.until(lambda m: m["class"] == "TARE")["status"] == "started"
-        assert other.until(lambda m: m["class"] == "TARE")["status"] == "done"  # every watcher is told
+        owner.send({"class": "TARE", "id": "t1"})
+        assert owner.until(lambda m: m["class"] == "TARE") == {
+            "class": "TARE",
+            "status": "started",
+            "frames": 40,
+            "id": "t1",
+        }
+        announced = other.until(lambda m: m["class"] == "TARE")
+        assert announced["status"] == "done" and "id" not in announced  # every watcher is told
         stored = tmp_path / "state" / "tare-T9.json"
         assert stat.S_IMODE(stored.stat().st_mode) == 0o640
-        assert owner.until(lambda m: m["class"] == "TARE")["status"] == "done"  # the asker, not watching
+        done = owner.until(lambda m: m["class"] == "TARE")  # the asker, not watching: the reply to its request
+        assert done["status"] == "done" and done["id"] == "t1"
+        owner.send({"class": "TARE", "clear": False})  # not a way to start a tare
+        refused = owner.until(lambda m: m["class"] in ("TARE", "ERROR"))
+        assert refused["class"] == "ERROR" and refused["code"] == "bad_arguments"
         owner.send({"class": "TARE", "clear": True})
         assert owner.until(lambda m: m["class"] == "TARE")["status"] == "cleared"
         assert other.until(lambda m: m["class"] == "TARE")["status"] == "cleared"
@@ -203,6 +220,7 @@ def test_clients_beyond_the_limit_and_idle_clients_are_told_and_closed(tmp_path,
         watching.send({"class": "WATCH", "enable": True})
         idle = [_client(tmp_path), _client(tmp_path)]
         over = LineClient(tmp_path / "run" / "s.sock")
+        assert over.receive()["class"] == "VERSION"
         refused = over.receive()
         assert refused["class"] == "ERROR" and "too many clients" in refused["message"]
         for client in idle:
@@ -263,7 +281,10 @@ def test_under_a_low_descriptor_limit_clients_are_refused_and_the_patch_still_re
             clients, refused = [], 0
             for _ in range(110):
                 client = LineClient(sock)
-                if client.receive()["class"] == "ERROR":
+                assert client.receive()["class"] == "VERSION"  # first on every connection, a refused one too
+                with contextlib.suppress(OSError):  # a refused one is closed already
+                    client.send({"class": "PING"})
+                if client.receive()["code"] == "too_many_clients":  # else "unknown_class": a session
                     refused += 1
                     client.close()
                 else:
@@ -324,8 +345,12 @@ def test_a_client_that_stops_reading_resumes_with_recent_shapes_and_a_drop_count
 def test_watch_fields_give_a_compact_shape_and_device_events_count_connections(tmp_path, base):
     with VirtualPatch(tmp_path / "tty") as patch, DaemonThread(config(tmp_path, base)):
         client = _client(tmp_path)
+        _shapes(_watching(tmp_path), 1)  # the patch is streaming
         client.send({"class": "WATCH", "enable": True, "fields": ["seq", "points"]})
-        assert client.until(lambda m: m["class"] == "WATCH")["fields"] == ["seq", "points"]
+        assert client.receive()["fields"] == ["seq", "points"]
+        state = client.receive()  # right after the reply: where the device stands (as gpsd's DEVICES)
+        assert state["class"] == "DEVICE" and state["event"] == "state" and state["connected"] is True
+        assert state["port"] == str(tmp_path / "tty") and state["health"] == ["ok"] * 6
         shape = _shapes(client, 1)[0]
         assert set(shape) <= {"class", "seq", "points", "drops"} and len(shape["points"]) == 20
         client.send({"class": "WATCH", "fields": ["seq", "nope"]})
@@ -380,6 +405,7 @@ def test_failing_gauges_show_in_health_degraded_shapes_device_events_and_info(tm
         assert late["degraded"] is True and late["inputs_used"] == [2, 3, 5]  # the failing three left out
         health_events = [m for m in events if m["class"] == "DEVICE" and m["event"] == "health"]
         assert health_events and health_events[-1]["health"] == wanted  # and one per change on the way
+        assert all(m["port"] == str(tmp_path / "tty") for m in health_events)
         assert {c for m in health_events for c in m["changed"]} == {"0", "1", "4"}
         client.send({"class": "INFO"})
         assert client.until(lambda m: m["class"] == "INFO")["health"] == wanted

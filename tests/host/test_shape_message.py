@@ -81,3 +81,16 @@ def test_the_socket_docs_shape_table_lists_exactly_the_fields_a_shape_line_has()
     documented = {line.split("`")[1] for line in table.splitlines() if line.startswith("| `")}
     line = shape_line(Sample(1, 2, (0,) * 6, 63, 0, 0), np.zeros((20, 3)), np.zeros(6), 0, ShapeContext(1.0, "P", "m"))
     assert documented == set(json.loads(line)) | {"drops"}  # `drops` is added per client, when non-zero
+
+
+def test_the_status_precedence_in_the_doc_is_the_one_a_frame_gets():
+    doc = (Path(__file__).parents[2] / "host" / "SOCKET_API.md").read_text()
+    order = doc.split("When several apply, the first in this order: ", 1)[1].split(" |", 1)[0].split(", ")
+    assert order[0] == "invalid"  # non-finite output: decided by shape_line, over every mask
+    masks = {"stuck_low": (1, 1, 0), "timeout": (2, 0, 0), "saturated": (0, 4, 0), "frozen": (0, 0, 8)}  # channels 0..3
+    for i, word in enumerate(order[1:-1]):
+        for later in order[i + 2 :]:  # this word and every later one apply: this one is said
+            timeout, saturated, frozen = (a | b for a, b in zip(masks[word], masks.get(later, (0, 0, 0)), strict=True))
+            fresh = 0 if later == "stale" else 63
+            assert frame_status(Sample(1, 2, (0,) * 6, fresh, timeout, saturated), frozen) == word, (word, later)
+    assert frame_status(Sample(1, 2, (0,) * 6, 62, 0, 0)) == "stale"

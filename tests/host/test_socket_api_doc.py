@@ -45,6 +45,20 @@ def test_every_request_has_its_section_and_its_reply_one():
 
 def test_no_table_is_cut_by_a_blank_line():
     lines = DOC.splitlines()
-    for i in range(1, len(lines) - 1):
-        if not lines[i].strip():
-            assert not (lines[i - 1].startswith("| `") and lines[i + 1].startswith("| `")), f"line {i + 1}"
+    starts = [i for i in range(len(lines)) if lines[i].startswith("|") and not lines[i - 1].startswith("|")]
+    for i in starts:  # every table begins with its header and the separator; a cut one's rest does not
+        assert lines[i + 1].startswith("|---"), f"line {i + 1}: {lines[i][:60]}"
+
+
+def test_the_error_codes_in_the_doc_are_the_servers():
+    from shapesense.host.socket_json import ERROR_CODES
+
+    table = DOC[DOC.index("| `code` | meaning |") :].split("\n\n")[0].splitlines()[2:]
+    assert [row.split("`")[1] for row in table] == list(ERROR_CODES)
+
+
+def test_every_field_row_has_a_type():
+    for line in DOC.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if line.startswith("| `") and len(cells) == 3 and not line.startswith("| `class`"):
+            assert cells[1], line

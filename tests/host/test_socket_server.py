@@ -76,17 +76,19 @@ def test_version_first_then_replies_with_their_ids_and_errors_that_keep_the_conn
         assert client.line() == {"class": "VERSION", "api": "test"}
         assert client.ask(b'{"class": "PING", "id": 7}\n') == {"class": "PONG", "id": 7}
         assert client.ask(b'{"class": "PING", "id": "a"}\n')["id"] == "a"
-        for bad, says in [
-            (b"{not json\n", "malformed JSON"),
-            (b'{"class": "PING", "x": NaN}\n', "malformed JSON"),  # strict JSON: no NaN
-            (b"[1, 2]\n", 'with a "class"'),
-            (b'{"class": "PING", "id": true}\n', '"id" is a string'),
-            (b'{"class": "NOPE"}\n', "unknown command 'NOPE'"),
-            (b'{"class": "BOOM"}\n', "BOOM failed: the handler broke"),
-            (b"\xff\xfe\n", "malformed JSON"),
+        for bad, says, code in [
+            (b"{not json\n", "malformed JSON", "malformed"),
+            (b'{"class": "PING", "x": NaN}\n', "malformed JSON", "malformed"),  # strict JSON: no NaN
+            (b"[1, 2]\n", 'with a "class"', "malformed"),
+            (b'{"class": "PING", "id": true}\n', '"id" is a string', "malformed"),
+            (b'{"class": "NOPE"}\n', "unknown command 'NOPE'", "unknown_class"),
+            (b'{"class": "BOOM"}\n', "BOOM failed: the handler broke", "failed"),
+            (b"\xff\xfe\n", "malformed JSON", "malformed"),
+            (b'{"class": "POLL", "fields": 3}\n', "POLL takes", "bad_arguments"),
         ]:
             reply = client.ask(bad)
             assert reply["class"] == "ERROR" and says in reply["message"], (bad, reply)
+            assert reply["code"] == code, (bad, reply)
         assert client.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # still connected
         assert client.ask(b'{"class": "VERSION", "id": 9}\n') == {"class": "VERSION", "api": "test", "id": 9}
 
@@ -159,8 +161,10 @@ def test_clients_beyond_the_limit_are_told_and_closed(tmp_path):
         first, second = Plain(tmp_path / "s.sock"), Plain(tmp_path / "s.sock")
         assert first.line()["class"] == "VERSION" and second.line()["class"] == "VERSION"
         third = Plain(tmp_path / "s.sock")
+        assert third.line()["class"] == "VERSION"  # first on every connection, this one too
         reply = third.line()
         assert reply["class"] == "ERROR" and "too many clients (2)" in reply["message"]
+        assert reply["code"] == "too_many_clients"
         assert third.file.readline() == b""  # closed
         assert first.ask(b'{"class": "PING"}\n') == {"class": "PONG"}
 
