@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from shapesense.host import protocol as p
+from shapesense.host.socket_json import error
 
 WRAP_US = 1 << 32
 PING_PERIOD_S = 0.2
@@ -151,7 +152,7 @@ def clock_reply(sync: ClockSync, connection: int) -> dict:
     try:
         m = sync.mapping()
     except ValueError as exc:
-        return {"class": "ERROR", "message": f"no clock mapping yet: {exc}; ask again in a second"}
+        return error("not_ready", f"no clock mapping yet: {exc}; ask again in a second")
     return {
         "class": "CLOCK",
         "connection": connection,

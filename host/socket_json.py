@@ -57,6 +57,7 @@ ERROR_CODES = {  # ERROR `code`: one stable name per kind of refusal (SOCKET_API
     "not_allowed": "a state-changing request from a client without the rights",
     "no_patch": "the request needs a connected patch and none is",
     "patch_refused": "the patch refused the command (PATCH_ID)",
+    "not_ready": "the daemon cannot answer yet (CLOCK right after a connect): ask again in a second",
     "too_many_clients": "the daemon serves its limit of clients: this connection is closed",
     "idle": "neither watching nor asking for too long: this connection is closed",
     "failed": "the request failed inside the daemon (logged; a bug)",

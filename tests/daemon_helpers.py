@@ -68,8 +68,25 @@ class DaemonThread:
         self.thread.join(timeout=10)
 
 
+SENT_SCHEMA = None  # host/socket_api.schema.json's daemon-to-client part, loaded once
+
+
+def check_sent(message: dict) -> dict:
+    """The message, after checking it against the shipped schema (jsonschema.ValidationError if it breaks it):
+    every line the daemon sends the tests is one the schema describes."""
+    global SENT_SCHEMA
+    import jsonschema
+    from shapesense.host.messages import SCHEMA_PATH
+
+    if SENT_SCHEMA is None:
+        schema = json.loads(SCHEMA_PATH.read_text())
+        SENT_SCHEMA = jsonschema.Draft202012Validator({**schema, "anyOf": [{"$ref": "#/$defs/message"}]})
+    SENT_SCHEMA.validate(message)
+    return message
+
+
 class LineClient:
-    """A raw socket client reading newline-delimited JSON."""
+    """A raw socket client reading newline-delimited JSON; every line it reads is checked against the schema."""
 
     def __init__(self, path: Path, timeout: float = 5.0):
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -90,7 +107,7 @@ class LineClient:
                 raise ConnectionError("closed")
             self.buffer += chunk
         line, self.buffer = self.buffer.split(b"\n", 1)
-        return json.loads(line)
+        return check_sent(json.loads(line))
 
     def until(self, predicate, timeout: float = 5.0) -> dict:
         """The first message satisfying predicate."""
