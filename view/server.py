@@ -4,7 +4,8 @@ One connection to the daemon's socket (host/SOCKET_API.md) with WATCH on; every 
 to each open page over a WebSocket as the daemon wrote it (no re-encoding: the cheapest path), with INFO
 and STATS asked for every second and forwarded too, and DEVICE/MODEL events. When the daemon goes away the
 pages get a VIEW message saying so and the server reconnects every 0.5 s; a page whose WebSocket drops
-reconnects by itself (view/static/view.js). It never touches the serial port. A page that reads too slowly
+reconnects by itself (view/static/view.js). A page's read-only requests (FORWARDED) go on to the daemon and
+their replies come back to that page. It never touches the serial port. A page that reads too slowly
 loses the oldest shapes, never the newest, and is told how many (VIEW `dropped`).
 """
 
@@ -78,12 +79,19 @@ class Page:
             return
 
 
+FORWARDED = ("VERSION", "INFO", "STATS", "CLOCK", "POLL")  # a page's requests the daemon answers
+
+
 class DaemonFeed:
-    """The connection to the daemon: WATCH, INFO/STATS every POLL_S, reconnect when it goes away."""
+    """The connection to the daemon: WATCH, INFO/STATS every POLL_S, reconnect when it goes away; a page's
+    read-only requests go to the daemon with the page's number in their id, and the reply back to that page."""
 
     def __init__(self, target: str, pages: set[Page]):
         self.target = target
         self.pages = pages
+        self.writer: asyncio.StreamWriter | None = None
+        self._asked: dict[str, tuple[Page, object]] = {}  # forwarded id -> (page, the page's own id)
+        self._count = 0
         self.connected = False
         self.error: str | None = None
         self.shapes = 0
@@ -98,6 +106,44 @@ class DaemonFeed:
             "error": self.error,
             "shapes_forwarded": self.shapes,
         }
+
+    def ask(self, page: Page, text: str) -> dict:
+        """A page's request: forwarded to the daemon ({} returned: the reply comes later), or answered here (a
+        WATCH: the page always gets every shape; a state-changing request: refused, the view is read-only)."""
+        try:
+            request = json.loads(text)
+        except ValueError:
+            return {"class": "ERROR", "code": "malformed", "message": "a request is one JSON object"}
+        if not isinstance(request, dict) or not isinstance(request.get("class"), str):
+            return {"class": "ERROR", "code": "malformed", "message": 'every request is a JSON object with a "class"'}
+        own_id = request.get("id")
+        echo = {} if own_id is None else {"id": own_id}
+        if request["class"] == "WATCH":
+            return {"class": "WATCH", "enable": True, "rate": None, "fields": None, **echo}
+        if request["class"] not in FORWARDED:
+            forwarded = ", ".join(FORWARDED)
+            message = f"the view forwards only {forwarded}; {request['class'][:40]} needs the daemon's socket"
+            return {"class": "ERROR", "code": "not_allowed", "message": message, **echo}
+        if self.writer is None or not self.connected:
+            return {"class": "ERROR", "code": "no_patch", "message": "the view is not connected to the daemon", **echo}
+        self._count += 1
+        forwarded = f"view{self._count}"
+        self._asked[forwarded] = (page, own_id)
+        self.writer.write((json.dumps({**request, "id": forwarded}) + "\n").encode())
+        return {}
+
+    def _route(self, text: str) -> bool:
+        """Sends a reply to a forwarded request to the page that asked (True), with its own id back."""
+        if '"id":"view' not in text:
+            return False
+        reply = json.loads(text)
+        asked = self._asked.pop(reply.get("id"), None)
+        if asked is None:
+            return False
+        page, own_id = asked
+        reply.pop("id")
+        page.push(json.dumps(reply if own_id is None else {**reply, "id": own_id}))
+        return True
 
     def broadcast(self, text: str) -> None:
         """Sends one message to every open page."""
@@ -143,10 +189,13 @@ class DaemonFeed:
         self.broadcast(json.dumps(version))
         writer.write(b'{"class":"WATCH","enable":true}\n{"class":"INFO"}\n')
         await writer.drain()
+        self.writer = writer
         poller = asyncio.create_task(self._poll(writer))
         try:
             while line := await reader.readline():
                 text = line.decode().rstrip("\n")
+                if self._route(text):
+                    continue
                 if text.startswith('{"class":"SHAPE"'):
                     self.shapes += 1
                 elif '"class":"INFO"' in text[:20]:
@@ -156,6 +205,11 @@ class DaemonFeed:
                     writer.write(b'{"class":"INFO"}\n')  # what changed: the page shows the new patch/model
             raise ConnectionError("the daemon closed the connection")
         finally:
+            self.writer = None
+            for page, own_id in self._asked.values():  # asked and never answered: the daemon went away
+                gone = {"class": "ERROR", "code": "failed", "message": "the daemon connection ended"}
+                page.push(json.dumps(gone if own_id is None else {**gone, "id": own_id}))
+            self._asked.clear()
             poller.cancel()
             await asyncio.gather(poller, return_exceptions=True)
 
@@ -195,9 +249,13 @@ def make_app(target: str) -> web.Application:
             page.push(json.dumps(feed.last_info))
         sender = asyncio.create_task(page.send_loop())
         try:
-            async for message in ws:  # the page sends nothing we act on; this notices it closing
+            async for message in ws:  # requests from the page's client (and notices it closing)
                 if message.type == WSMsgType.ERROR:
                     break
+                if message.type == WSMsgType.TEXT:
+                    answer = feed.ask(page, message.data)  # a local answer, or {} when the daemon will answer
+                    if answer:
+                        page.push(json.dumps(answer))
         finally:
             pages.discard(page)
             sender.cancel()

@@ -144,6 +144,12 @@ def test_the_page_shows_every_shape_follows_the_patch_and_survives_a_daemon_rest
             info = client.until(lambda m: m["class"] == "INFO")
             client.close()
             text = {k: browser.find_element("id", k).text for k in ("patch-id", "model-id", "rate", "daemon")}
+            # the page's own client (view/static/shapesense-client.js) asks the daemon through the view
+            asked = browser.execute_async_script(
+                "const done = arguments[arguments.length - 1], c = window.shapesenseView.client;"
+                "Promise.all([c.request({class: 'INFO', id: 5}), c.poll(['seq']), c.request({class: 'TARE'})])"
+                ".then(done, (e) => done(String(e)));"
+            )
             # moving: the canvas changes
             _wait(lambda: patch.clock_s() > REST_S + 0.7, REST_S + 5, "the patch to move")
             moving = [_canvas(browser)]
@@ -184,6 +190,8 @@ def test_the_page_shows_every_shape_follows_the_patch_and_survives_a_daemon_rest
     assert max(steps) > 0.003 and away > 0.01, (steps, away)
     # every shape the daemon published reached the page (the rate itself, on an unloaded machine, is the bench's)
     assert r1 - r0 >= p1 - p0 - 16 and p1 - p0 > 80, (r1 - r0, p1 - p0, rate)  # 16: 0.2 s in flight
+    assert asked[0]["class"] == "INFO" and asked[0]["id"] == 5 and asked[0]["patch"]["patch_id"] == "VIEW1"
+    assert set(asked[1]) == {"class", "seq"} and asked[2]["code"] == "not_allowed"  # the view is read-only
     assert text["patch-id"] == info["patch"]["patch_id"] == "VIEW1"
     assert text["model-id"] == info["model"]["model_id"] and text["daemon"] == "connected"
     assert 0 < int(text["rate"]) <= 100  # shapes/s shown

@@ -3,6 +3,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from '/static/vendor/OrbitControls.js';
 import { CSS2DRenderer, CSS2DObject } from '/static/vendor/CSS2DRenderer.js';
+import { ShapeClient } from '/static/shapesense-client.js';
 
 const GRID = await (await fetch('/grid')).json();  // the points' numbering, from host/point_grid.py
 const COLUMNS = GRID.columns, ROWS = GRID.rows;
@@ -278,16 +279,19 @@ function onMessage(text) {
   }
 }
 
+// the socket API's JavaScript client (shapesense-client.js) over the view server's WebSocket
+const client = ShapeClient.webSocket(`ws://${location.host}/ws`);
+view.client = client;  // for the page's tests: client.request(), client.poll()
+client.on('message', (_message, text) => onMessage(text));
+client.on('state', (open) => {  // the view server restarted or went away: the client reconnects, the page stays
+  view.socketOpen = open;
+  if (!open) lastSeq = null;
+});
 let retryMs = 250;
 function connect() {
-  const ws = new WebSocket(`ws://${location.host}/ws`);
-  ws.onopen = () => { view.socketOpen = true; retryMs = 250; };
-  ws.onmessage = (event) => onMessage(event.data);
-  ws.onclose = () => {  // the view server restarted or went away: try again, the page stays
-    view.socketOpen = false;
-    lastSeq = null;
+  client.connect().then(() => { retryMs = 250; }, () => {
     setTimeout(connect, retryMs);
     retryMs = Math.min(2 * retryMs, 2000);
-  };
+  });
 }
 connect();
