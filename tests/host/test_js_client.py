@@ -7,7 +7,6 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import pytest
 from daemon_helpers import DaemonThread, shipped_base_copy
 from shapesense.host.daemon import DaemonConfig
 from shapesense.sim.devices.virtual_device import VirtualPatch
