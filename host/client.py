@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import itertools
 import json
 import select
 import socket
@@ -44,6 +45,14 @@ def _address(target: str | Path) -> tuple[int, object]:
 def _unavailable(target: object, exc: OSError) -> DaemonUnavailableError:
     reason = exc.strerror or exc
     return DaemonUnavailableError(f"no ShapeSense daemon at {target} ({reason}): is `shapesense run` running?")
+
+
+_ids = itertools.count(1)
+
+
+def _next_id() -> str:
+    """A request id of this library's own (an app's ids are integers or its own strings)."""
+    return f"shapesense-client-{next(_ids)}"
 
 
 def _watch_request(rate: float | None, fields: list[str] | None) -> dict:
@@ -124,15 +133,15 @@ class ShapeClient:
             raise ConnectionError("the daemon closed the connection")
         self._buffer += chunk
 
-    def request(self, request: dict, reply_class: str | None = None) -> dict:
-        """Sends a command and returns its reply (shapes and events on the way are kept for `latest()`)."""
-        self.send(request)
-        wanted = {reply_class or request["class"], "ERROR"}
-        while True:
-            message = self.receive()
-            if message.get("class") in wanted:
-                return message
-            self._newest.take(message)
+    def request(self, request: dict) -> dict:
+        """Sends a command and returns its reply, matched by `id` (one is added, and taken off the reply, when
+        the request has none); shapes and events on the way are kept for `latest()` and `events()`."""
+        own = "id" in request
+        request_id = request["id"] if own else _next_id()
+        self.send({**request, "id": request_id})
+        while (reply := self.receive()).get("id") != request_id:
+            self._newest.take(reply)
+        return reply if own else {k: v for k, v in reply.items() if k != "id"}
 
     def watch(self, rate: float | None = None, fields: list[str] | None = None) -> Iterator[dict]:
         """Starts watching and yields every object (SHAPE, DEVICE, MODEL, ...); reconnects with backoff."""
@@ -226,9 +235,8 @@ class AsyncShapeClient:
         self.version: dict | None = None
         self._watching: dict | None = None
         self._newest = _Newest()
-        self._replies: asyncio.Queue | None = None  # while `start()`'s reader task runs, replies come through it
         self._task: asyncio.Task | None = None
-        self._waiting = 0  # requests waiting for their replies
+        self._futures: dict[object, asyncio.Future] = {}  # request id -> its reply, while the reader task reads
 
     async def connect(self) -> dict:
         """Connects (waiting up to wait_s for the daemon) and returns its VERSION object."""
@@ -266,19 +274,21 @@ class AsyncShapeClient:
         """The next object (not while `start()`'s reader task reads them)."""
         return await self._read()
 
-    async def request(self, request: dict, reply_class: str | None = None) -> dict:
-        """Sends a command and returns its reply (shapes and events on the way are kept for `latest()`)."""
-        wanted = {reply_class or request["class"], "ERROR"}
-        self._waiting += 1  # the reader task hands what is not a shape to this request meanwhile
-        try:
-            await self.send(request)
-            while True:
-                message = await (self._replies.get() if self._task is not None else self._read())
-                if message.get("class") in wanted:
-                    return message
-                self._newest.take(message)
-        finally:
-            self._waiting -= 1
+    async def request(self, request: dict) -> dict:
+        """Sends a command and returns its reply, matched by `id` (one is added, and taken off the reply, when
+        the request has none); shapes and events on the way are kept for `latest()` and `events()`."""
+        own = "id" in request
+        request_id = request["id"] if own else _next_id()
+        if self._task is not None:  # the reader task reads: it hands this reply over
+            reply_future = asyncio.get_running_loop().create_future()
+            self._futures[request_id] = reply_future
+            await self.send({**request, "id": request_id})
+            reply = await reply_future
+        else:
+            await self.send({**request, "id": request_id})
+            while (reply := await self._read()).get("id") != request_id:
+                self._newest.take(reply)
+        return reply if own else {k: v for k, v in reply.items() if k != "id"}
 
     async def watch(self, rate: float | None = None, fields: list[str] | None = None) -> AsyncIterator[dict]:
         """Yields every object after WATCH; reconnects with backoff."""
@@ -305,7 +315,6 @@ class AsyncShapeClient:
         if self.reader is None:
             await self.connect()
         self._watching = _watch_request(rate, fields)
-        self._replies = asyncio.Queue()
         self._task = asyncio.create_task(self._keep_newest())
         return await self.request(self._watching)
 
@@ -327,8 +336,9 @@ class AsyncShapeClient:
                 except (ConnectionError, OSError):
                     pass
                 continue
-            if message.get("class") != "SHAPE" and self._waiting:
-                self._replies.put_nowait(message)
+            waiting = self._futures.pop(message.get("id"), None) if "id" in message else None
+            if waiting is not None and not waiting.done():
+                waiting.set_result(message)
             else:
                 self._newest.take(message)
 

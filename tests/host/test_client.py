@@ -124,6 +124,28 @@ def test_example_app_runs_against_the_daemon(tmp_path, base):
     assert run.stdout.count("bend") == 5
 
 
+def test_the_guides_asyncio_and_javascript_examples_run_against_the_daemon(tmp_path, base):
+    cfg = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", base, None, tmp_path, tcp_port=0)
+    with VirtualPatch(tmp_path / "tty"), DaemonThread(cfg) as daemon:
+        examples = ROOT / "host" / "examples"
+        asyncio_app = subprocess.run(
+            [sys.executable, str(examples / "latest_asyncio.py"), str(tmp_path / "s.sock"), "--count", "5"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        tcp = f"127.0.0.1:{daemon.server.tcp_port()}"
+        node_app = subprocess.run(
+            ["node", str(examples / "watch.mjs"), tcp, "3"], capture_output=True, text=True, timeout=60
+        )
+    assert asyncio_app.returncode == 0, asyncio_app.stderr
+    seqs = [int(line.split()[1].rstrip(":")) for line in asyncio_app.stdout.splitlines() if line.startswith("seq")]
+    assert len(seqs) == 5 and all(b - a >= 4 for a, b in zip(seqs, seqs[1:], strict=False))  # the newest, 0.1 s on
+    assert "event: DEVICE state" in asyncio_app.stdout
+    assert node_app.returncode == 0, node_app.stderr
+    assert node_app.stdout.startswith("daemon ") and node_app.stdout.count("largest |z|") == 3
+
+
 def test_field_install_files_name_the_daemon_and_the_patch():
     unit = (ROOT / "host" / "packaging" / "shapesense.service").read_text()
     rule = (ROOT / "host" / "packaging" / "99-shapesense.rules").read_text()
