@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("shapesense.bench", "run benchmarks and write their figures as JSON"),
     "run": ("shapesense.host.run_cli", "the daemon: read the patch, run its model, serve shapes on a socket"),
     "watch": ("shapesense.host.watch_cli", "print the shapes a running daemon serves"),
+    "record": ("shapesense.host.record_cli", "record a session from a running daemon, for `sim device --replay`"),
     "patch-id": ("shapesense.host.patch_id_cli", "show the connected patch's id, or set it through the daemon"),
     "view": ("shapesense.view.view_cli", "the live 3-D view of the patch in a browser (a client of the daemon)"),
     "calibrate": ("shapesense.calibration.calibrate_cli", "calibrate the stereo rig (commissioning)"),

@@ -34,6 +34,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
     dev.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (a rehearsal's rest)")
     dev.add_argument(
+        "--replay",
+        type=Path,
+        metavar="FILE",
+        help="play a recorded session back (`shapesense record`, `watch --json`, the view's Record) at its rate,"
+        " under its patch id (or --patch-id), round and round",
+    )
+    dev.add_argument(
         "--jig-technician",
         action="store_true",
         help="instead of random bending, press the patch onto the jig's formers as `shapesense commission --jig`"
@@ -168,20 +175,33 @@ def _run_device(args: argparse.Namespace, params) -> int:
         jig = Jig.load()
         schedule = press_schedule(jig, jig.presses, np.random.default_rng(args.seed + 7))
         motion = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=args.rest_s)
+    source, rate, patch_id = None, args.rate, args.patch_id
+    if args.replay:
+        from shapesense.sim.devices.replay import Recording
+
+        recording = Recording.load(args.replay)  # RecordingError: the command stops, saying why
+        source, rate, patch_id = recording.player(), recording.rate_hz, args.patch_id or recording.patch_id
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     with VirtualPatch(
         args.link,
         array=params,
-        rate_hz=args.rate,
+        rate_hz=rate,
         seed=args.seed,
-        patch_id=args.patch_id,
+        patch_id=patch_id,
         faults=faults,
         rest_s=args.rest_s,
         motion=motion,
+        source=source,
     ) as patch:
         print(f"virtual patch (array {params.array_id}) on {args.link} -> {args.link.resolve()}", flush=True)
-        if motion is None:
+        if source is not None:
+            print(
+                f"replaying {args.replay}: {len(recording.frames)} frames at {rate:.1f} frames/s as patch"
+                f" {patch_id or '(no id)'}, round and round",
+                flush=True,
+            )
+        elif motion is None:
             print(rehearsal_hint(patch._t0, args.seed, args.rest_s, args.link), flush=True)
         else:
             print(

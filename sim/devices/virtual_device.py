@@ -77,6 +77,7 @@ class VirtualPatch:
         protocol_version: int = pc.PROTOCOL_VERSION,  # another value plays an out-of-date firmware
         rest_s: float = 0.0,  # held flat this long before the motion starts (a commissioning rehearsal)
         motion=None,  # what the patch does: anything with at(t_s) -> Deformation (default: random bending)
+        source=None,  # or recorded frames: anything with next_frame() -> RecordedFrame (sim/devices/replay.py)
     ):
         self.link = Path(link)
         self.protocol_version = protocol_version
@@ -90,6 +91,7 @@ class VirtualPatch:
         self._rng = np.random.default_rng(seed)
         self._electronics = Electronics(self.array, np.random.default_rng(seed + 1))
         self._motion = motion or DeformationSequence(np.random.default_rng(seed + 2), rest_s=rest_s)
+        self._source = source
         self._rx = b""
         self._master = self._slave = -1
         self._plugged = threading.Event()
@@ -215,7 +217,20 @@ class VirtualPatch:
     def _mcu_us(self) -> int:
         return int((time.monotonic() - self._t0) * 1e6) & 0xFFFFFFFF
 
+    def _replayed(self, t_s: float) -> bytes:
+        """The next recorded frame, at this tick, with its gap before it and its masks."""
+        frame = self._source.next_frame()
+        self.sequence += frame.step - 1  # frames lost on the recorded line are missing again
+        mcu_us = int(t_s * 1e6) & 0xFFFFFFFF
+        sample = p.Sample(self.sequence & 0xFFFF, mcu_us, frame.readings, frame.fresh, frame.timeout, frame.saturated)
+        points = frame.points_mm if frame.points_mm is not None else np.zeros((20, 3), np.float32)
+        self.sent.append(SentSample(sample.sequence, sample.readings, points))
+        self.sequence += 1
+        return p.encode_frame(sample)
+
     def _sample(self, t_s: float) -> bytes:
+        if self._source is not None:
+            return self._replayed(t_s)
         deformation = self._motion.at(t_s)
         counts = self._electronics.counts(gauge_strains(deformation, self.array)[None, :], 1 / self.rate_hz)[0]
         saturated = 0
