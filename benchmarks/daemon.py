@@ -185,7 +185,7 @@ def _session(tmp: Path, rate: float, clients: int, seconds: float) -> dict:
         "achieved_fps": round(len(sent) / (t1 - t0), 1),  # what the patch really sent (it can fall behind)
         "latency_ms": {"p50": round(float(np.median(lat)), 3), "p99": round(float(np.percentile(lat, 99)), 3)},
         "missing_at_clients": missing,
-        "line_drops": stats["drops"],
+        "line_drops": stats["line_drops"],
         "client_drops": stats["client_drops"],
         "cpu_percent_of_a_core": round(100 * (cpu1 - cpu0) / (t1 - t0), 1),
         "rss_mb": round(rss, 1),

@@ -462,7 +462,8 @@ class Daemon:
             "class": "STATS",
             "frames": self.link.stats.frames,
             "shapes": self.shapes_published,
-            "drops": self.link.stats.sequence_gaps,
+            "line_drops": self.link.stats.sequence_gaps,
+            "drops": self.link.stats.sequence_gaps,  # line_drops' old name (API 1.6 and before)
             "crc_errors": d.crc_errors,
             "bad_frames": d.bad_frames,
             "resyncs": d.framing_errors + d.overflows,

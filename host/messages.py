@@ -125,7 +125,8 @@ SENT: dict[str, dict[str, tuple[dict, bool]]] = {
         "error": (nullable(STRING), True),
     },
     "STATS": {
-        **{k: (INT, True) for k in ("frames", "shapes", "drops", "crc_errors", "bad_frames", "resyncs", "recovered")},
+        **{k: (INT, True) for k in ("frames", "shapes", "line_drops", "drops", "crc_errors", "bad_frames", "resyncs")},
+        "recovered": (INT, True),
         **{k: (INT, True) for k in ("connects", "disconnects", "clients", "client_drops", "client_request_waits")},
         "inference_ms": (obj({"p50": NUMBER, "p99": NUMBER}, ("p50", "p99")), True),
         "client_event_drops": (INT, True),

@@ -71,7 +71,7 @@ def test_corrupted_line_never_publishes_a_bad_shape_and_keeps_every_intact_frame
     got = {s["seq"] for s in received}
     assert set(intact) <= got  # every intact frame was published
     assert len(intact) < last - first + 1  # and the faults did hit some frames
-    assert stats["bad_frames"] > 0 and stats["drops"] > 0
+    assert stats["bad_frames"] > 0 and stats["line_drops"] > 0 and stats["drops"] == stats["line_drops"]
 
 
 def test_unplug_and_replug_resumes(tmp_path, models):
