@@ -22,10 +22,11 @@ SCHEMA_ID = "https://shapesense.invalid/socket_api.schema.json"
 STRING, INT, NUMBER, BOOL = {"type": "string"}, {"type": "integer"}, {"type": "number"}, {"type": "boolean"}
 HEALTH = {"enum": ["ok", "open", "intermittent", "saturated", "stuck", "noisy", "drifting"]}
 STATUS = {"enum": ["ok", "stuck_low", "timeout", "saturated", "frozen", "stale", "invalid"]}
-SHAPE_FIELD = {"enum": [
+SHAPE_FIELDS = (
     "seq", "mcu_time_us", "host_time", "points", "strain_raw", "strain", "patch_id", "model_id", "status", "flags",
     "health", "degraded", "inputs_used", "in_range",
-]}  # fmt: skip
+)  # fmt: skip  # a SHAPE's fields in the order a line has them (WATCH and POLL `fields` choose from these)
+SHAPE_FIELD = {"enum": list(SHAPE_FIELDS)}
 
 
 def nullable(schema: dict) -> dict:

@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from shapesense.host.messages import SHAPE_FIELDS
 from shapesense.host.socket_json import encode, error, parse_request
 
 log = logging.getLogger("shapesense.socket")
@@ -417,12 +418,6 @@ class ShapeServer:
         if reply is None:
             reply = error("unknown_class", f"unknown command {request['class'][:40]!r}")
         return reply if request_id is None else {**reply, "id": request_id}
-
-
-SHAPE_FIELDS = (
-    "seq", "mcu_time_us", "host_time", "points", "strain_raw", "strain", "patch_id", "model_id", "status", "flags",
-    "health", "degraded", "inputs_used", "in_range",
-)  # fmt: skip
 
 
 def fields_valid(fields: object) -> bool:

@@ -12,9 +12,9 @@ from daemon_helpers import shapes as _shapes
 from shapesense.host import model_card as mc
 from shapesense.host.daemon import DaemonConfig
 from shapesense.host.inference import LoadedModel, ModelError, load_model
+from shapesense.host.messages import SHAPE_FIELDS
 from shapesense.host.protocol import Sample
 from shapesense.host.shape_message import ShapeContext, shape_line
-from shapesense.host.socket_server import SHAPE_FIELDS
 from shapesense.models import bundle
 from shapesense.sim.devices.virtual_device import VirtualPatch
 

@@ -49,3 +49,7 @@ def test_requests_and_replies_validate_and_strangers_do_not():
         {"class": "NOPE"},
     ):
         assert not validator.is_valid(bad), bad
+
+
+def test_the_shape_fields_a_watch_may_choose_are_the_shapes_own():
+    assert tuple(k for k in messages.SHAPE if k != "drops") == messages.SHAPE_FIELDS
