@@ -144,11 +144,14 @@ class Client:
             self.wakeup.set()
 
     def keeping_up(self) -> bool:
-        """Whether the client has read all it was sent within the last MAX_UNREAD_S (then a shape may go)."""
-        now = time.monotonic()
-        if _unread_bytes(self.fd) == 0:
-            self.read_all_at = now
-        return now - self.read_all_at <= MAX_UNREAD_S
+        """Whether the client has read all it was sent within the last MAX_UNREAD_S (then a shape may go).
+
+        The kernel is asked only once half the window has gone by since it last said so (a reader that keeps
+        up is asked a few times a second, not at every shape)."""
+        since = time.monotonic() - self.read_all_at
+        if since > MAX_UNREAD_S / 2 and _unread_bytes(self.fd) == 0:
+            self.read_all_at, since = time.monotonic(), 0.0
+        return since <= MAX_UNREAD_S
 
     def _take_pending(self) -> bytes:
         """The pending shape, with `drops` when shapes were conflated away since the last one written."""
@@ -439,9 +442,13 @@ def _unread_bytes(fd: int) -> int:
     if fd < 0:
         return 0
     try:
-        return struct.unpack("i", fcntl.ioctl(fd, termios.TIOCOUTQ, b"\0\0\0\0"))[0]
+        return _INT.unpack(fcntl.ioctl(fd, termios.TIOCOUTQ, _INT_ZERO))[0]
     except OSError:
         return 0
+
+
+_INT = struct.Struct("i")
+_INT_ZERO = bytes(_INT.size)
 
 
 def may_control(writer: asyncio.StreamWriter, tcp_control: bool) -> bool:
