@@ -70,7 +70,8 @@ def start_soak(seconds: float):
 
 def soak_figures(running, seconds: float) -> dict:
     """What the soak's stream shows: wrong values (a reading that is not its chip's next conversion),
-    mis-clocked reads, lost frames, the frame rate against the slowest chip's."""
+    mis-clocked reads, conversions completed under a burst, lost frames, the frame rate against the slowest
+    chip's."""
     run = running.result(timeout_s=4 * seconds + 120)
     samples = run.samples()
     chips = run.stats["chips"]
@@ -80,6 +81,7 @@ def soak_figures(running, seconds: float) -> dict:
         "wrong_values": len(run.wrong_values()),
         "busy_edges": sum(c["busy_edges"] for c in chips),
         "overclocked": sum(c["overclocked"] for c in chips),
+        "mid_burst_conversions": sum(c["skipped"] for c in chips),  # completed under PD_SCK: a mixed value
         "frames_lost": p.frames_lost(samples),
         "bad_frames": run.decoder.stats.bad_frames,
         "measured_hz": round(_rate(samples), 3),
@@ -123,7 +125,8 @@ def summary(result: dict) -> str:
             f"(line limit {result['line_limit_frames_per_s_simavr']}/s in simavr)",
             f"sample frame {result['sample_frame_bytes']} bytes on the wire",
             f"soak {k['simulated_s']:.0f} simulated s, clocks ±5 %: {k['wrong_values']} wrong values, "
-            f"{k['busy_edges']} mis-clocked reads, {k['frames_lost']} frames lost, {k['measured_hz']} frames/s "
+            f"{k['busy_edges']} mis-clocked reads, {k.get('mid_burst_conversions')} conversions under a burst,"
+            f" {k['frames_lost']} frames lost, {k['measured_hz']} frames/s "
             f"(slowest chip {k['slowest_chip_hz']})",
         ]
     )

@@ -36,7 +36,7 @@ from shapesense.host.socket_json import encode, error, parse_request
 log = logging.getLogger("shapesense.socket")
 API_VERSION = "1.7"
 MAX_LINE = 64 * 1024
-MAX_UNREAD_S = 0.15  # a client that has not read all it was sent for this long gets no new shape until it has
+MAX_UNREAD_S = 0.5  # a client that has not read all it was sent for this long gets no new shape until it has
 QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop being read
 MAX_BROADCAST_BACKLOG = 4 * QUEUE_EVENTS  # events to a watcher that does not read: the oldest go
 MAX_CLIENTS = 256

@@ -66,6 +66,19 @@ static uint8_t stuck_mask = 0;           // chips whose DOUT did not rise after 
 static uint8_t disturbed_mask = 0;       // chips clocked while not ready: their next value is dropped
 static uint32_t last_emit_us = 0;
 
+// Each chip's conversions, from its DOUT falling edges (a conversion done while it was not ready): when the
+// last was (`edge_us`, moved on by its period while it stays ready unread) and its period (the smallest
+// gap between edges: a gap of two periods is an unread conversion in between). A burst never starts when a
+// chip's next conversion is due within it (`conversion_due_in_burst`): a conversion that completes under
+// PD_SCK pulses replaces the output register mid-read, a wrong value.
+static uint32_t edge_us[CHANNELS];        // the earliest it can have been: the look before the one that saw it
+static uint16_t edge_span_us[CHANNELS];   // and how much later it can have been (the time between the looks)
+static uint16_t chip_period_4us[CHANNELS];  // in 4 us (micros()'s step; 100 ms fits); 0: not measured yet
+static uint32_t last_look_us = 0;          // when DOUT was last read (the end of a burst counts: all went high)
+static uint8_t was_ready = 0x3F;  // DOUT low at the last look (all, until seen otherwise)
+static const uint32_t BURST_GUARD_US = 300;  // a burst (25 pulses, ~70 us with the UART's interrupts) and margin
+static const uint32_t EDGE_SLACK_US = 100;   // timing slack beyond the looks' own uncertainty
+
 // Measured frame rate: frames latched over a window of at least RATE_WINDOW_US.
 static uint32_t window_start_us = 0, window_last_us = 0;
 static uint16_t window_frames = 0;
@@ -136,8 +149,10 @@ static void select_backend() {
         analog::end();
     }
     timeout_mask = stuck_mask = disturbed_mask = 0;
+    was_ready = 0x3F;  // unknown: a chip ready now may have been so for long, so its first fall is its first edge
     uint32_t now = micros();
-    for (uint8_t c = 0; c < CHANNELS; ++c) last_fresh_us[c] = now;
+    for (uint8_t c = 0; c < CHANNELS; ++c) last_fresh_us[c] = now, edge_us[c] = 0, chip_period_4us[c] = 0;
+    last_look_us = now;
     last_emit_us = now;
     reset_rate_meter();
 }
@@ -235,6 +250,39 @@ static void update_timeouts(uint32_t now) {
     }
 }
 
+// Notes the chips whose DOUT fell since the last look: a conversion done, and the gap since the one before.
+static void note_edges(uint8_t ready, uint32_t now) {
+    uint8_t fell = static_cast<uint8_t>(ready & ~was_ready);
+    was_ready = ready;
+    uint32_t earliest = last_look_us;  // the conversion was done after the last look that saw DOUT high
+    last_look_us = now;
+    uint32_t span = now - earliest;
+    for (uint8_t c = 0; c < CHANNELS; ++c) {
+        if (!(fell & (1 << c))) continue;
+        uint32_t gap = (earliest - edge_us[c]) / 4;
+        uint16_t period = chip_period_4us[c];
+        if (edge_us[c] != 0 && gap < 0xFFFF && (period == 0 || gap < period - period / 8u)) {
+            chip_period_4us[c] = static_cast<uint16_t>(gap);  // the first gap, or a smaller one (a larger held two)
+        } else if (period != 0 && gap < period + period / 8u) {
+            chip_period_4us[c] = static_cast<uint16_t>(period - period / 8u + gap / 8u);  // one period: its drift
+        }
+        edge_us[c] = earliest;
+        edge_span_us[c] = static_cast<uint16_t>(span < 0xFFFF ? span : 0xFFFF);
+    }
+}
+
+// Whether a chip in `mask` will finish a conversion within the next burst (then wait for it to be done).
+static bool conversion_due_in_burst(uint8_t mask, uint32_t now) {
+    for (uint8_t c = 0; c < CHANNELS; ++c) {
+        uint32_t period = 4UL * chip_period_4us[c];
+        if (!(mask & (1 << c)) || period == 0) continue;
+        while (now - edge_us[c] >= period + edge_span_us[c] + EDGE_SLACK_US) edge_us[c] += period;  // done unread
+        uint32_t since = now - edge_us[c];
+        if (since + BURST_GUARD_US >= period) return true;  // due within the burst, or just now
+    }
+    return false;
+}
+
 // The six chips run on their own oscillators and share PD_SCK, so every burst clocks all of them: a burst
 // starts only when every chip that is not known to be faulty is ready (DOUT low), and each of those gets
 // exactly 25 pulses. The frame rate follows the slowest healthy chip; a faster chip's newest conversion
@@ -255,8 +303,10 @@ static void poll_hx711() {
         }
         timeout_mask &= static_cast<uint8_t>(~released);
     }
+    note_edges(ready, now);
     uint8_t expected = static_cast<uint8_t>(0x3F & ~timeout_mask & ~stuck_mask);
     if ((ready & expected) != expected) return;  // wait; update_timeouts() gives up on a chip that never comes
+    if (conversion_due_in_burst(ready & expected, now)) return;  // its new value first, then the burst
     if (!expected && !(ready & ~stuck_mask)) {
         // No chip answers at all: still report, once per period, so the host sees timeouts, not a hang.
         if (now - last_emit_us >= period_us) {
@@ -265,8 +315,11 @@ static void poll_hx711() {
         }
         return;
     }
+    uint32_t burst_us = micros();
     uint8_t still_low = static_cast<uint8_t>(hx711::read(ready, readings) & ready);
     now = micros();
+    was_ready = still_low;  // DOUT rose after the 25th pulse: the next fall is the next conversion,
+    last_look_us = burst_us;  // done after the burst began (the read's decoding takes ~90 us after it)
     disturbed_mask |= static_cast<uint8_t>(0x3F & ~ready);  // clocked while not ready
     // DOUT low after the 25th pulse: shorted (it read all zeros), or the chip finished its next conversion
     // within the microsecond since; either way that value is not used, and only the first is a fault.

@@ -39,8 +39,9 @@ static avr_cycle_count_t convert(avr_t* avr, avr_cycle_count_t when, void* param
                 truth);
     }
     chip->conversions++;
-    if (chip->bits > 0) {  // in the middle of a read: this conversion is lost
-        chip->skipped++;
+    if (chip->bits > 0) {  // in the middle of a read: the output register takes the new value, so the bits
+        chip->skipped++;   // still to come are the new conversion's: the read is a mix of two (a wrong value)
+        chip->value = truth;
         return when + chip->period;
     }
     if (chip->edges) {  // the edges since the last data-ready chose this conversion's input and gain

@@ -4,7 +4,8 @@
 //  - each chip runs on its own oscillator: its own conversion period (rate × (1 + spread), spread up to a
 //    few %) and phase, so the six drift apart; when a conversion is done it latches the value and pulls
 //    DOUT low; one that completes while the last is unread replaces it (counted as overwritten), one that
-//    completes in the middle of a read is lost (skipped);
+//    completes in the middle of a read replaces the output register, so the rest of that read shifts out
+//    the new value (a wrong reading, as a real chip can give; counted as skipped);
 //  - every PD_SCK rising edge while data is ready shifts the next bit onto DOUT, MSB first, from whatever
 //    edge comes first: a chip that becomes ready in the middle of a burst shifts out from there
 //    (a misaligned read); the 25th edge pulls DOUT high;

@@ -28,9 +28,11 @@ def _rate(samples: list) -> float:
 
 
 def _clean_reads(run) -> None:
-    """No chip was clocked while converting and none got more than 25 pulses; nothing spoilt its gain."""
+    """No chip was clocked while converting and none got more than 25 pulses; nothing spoilt its gain; no
+    conversion completed under a burst (`skipped`: the model then shifts out a mix of two values)."""
     for chip in run.stats["chips"]:
         assert chip["busy_edges"] == 0 and chip["overclocked"] == 0 and chip["wrong_gain"] == 0, chip
+        assert chip["skipped"] == 0, chip
 
 
 def start_soak():

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from shapesense.host.socket_json import encode, parse_request
-from shapesense.host.socket_server import ShapeServer
+from shapesense.host.socket_server import MAX_UNREAD_S, ShapeServer
 
 
 class ServerThread:
@@ -260,20 +260,21 @@ def _read_until_seq(client: Plain, seq: int) -> list[dict]:
 
 
 def test_a_reader_that_pauses_gets_the_newest_shape_next_not_a_backlog(tmp_path):
-    # an app that reads slowly must read recent shapes: a second of 80 Hz went by unread (it was a queue of 16
-    # and a kernel buffer of about 27 shapes, all old, before the newest); now only what was sent while it
-    # was keeping up (MAX_UNREAD_S) waits, then the newest, saying how many were conflated away
+    # an app that reads slowly must read recent shapes: two seconds of 80 Hz went by unread (small lines: the
+    # kernel buffer held all 160, and a queue of 16 waited behind them, all old, before the newest); now only
+    # what was sent while it was keeping up (MAX_UNREAD_S) waits, then the newest, saying how many were
+    # conflated away
     with ServerThread(tmp_path / "s.sock") as server:
         client = Plain(tmp_path / "s.sock")
         client.line()
         assert client.ask(b'{"class": "WATCH"}\n')["class"] == "WATCH"
-        _publish_at_80_hz(server, 80)  # one second, not read
-        lines = _read_until_seq(client, 79)  # the last shape of a stream that stopped still goes out
-        assert len(lines) <= 20, [m["seq"] for m in lines]
-        assert lines[-1]["drops"] == 80 - len(lines) and sum(m.get("drops", 0) for m in lines) == 80 - len(lines)
-        publisher = threading.Thread(target=_publish_at_80_hz, args=(server, 40, 80))
+        _publish_at_80_hz(server, 160)  # two seconds, not read
+        lines = _read_until_seq(client, 159)  # the last shape of a stream that stopped still goes out
+        assert len(lines) <= 80 * MAX_UNREAD_S + 20, [m["seq"] for m in lines]
+        assert lines[-1]["drops"] == 160 - len(lines) and sum(m.get("drops", 0) for m in lines) == 160 - len(lines)
+        publisher = threading.Thread(target=_publish_at_80_hz, args=(server, 40, 160))
         publisher.start()  # and read as they come: keeping up again, every shape
-        assert [m["seq"] for m in _read_until_seq(client, 119)] == list(range(80, 120))
+        assert [m["seq"] for m in _read_until_seq(client, 199)] == list(range(160, 200))
         publisher.join()
 
 
@@ -297,7 +298,7 @@ def test_the_totals_count_the_clients_that_left(tmp_path):
         gone = Plain(tmp_path / "s.sock")
         gone.line()
         gone.ask(b'{"class": "WATCH"}\n')
-        _publish_at_80_hz(server, 40)  # not read: conflated
+        _publish_at_80_hz(server, 120)  # not read for 1.5 s: conflated after MAX_UNREAD_S
         gone.file.close()
         gone.sock.close()  # (the file held the descriptor open)
         stay = Plain(tmp_path / "s.sock")
