@@ -29,7 +29,7 @@ def test_the_guides_session_is_what_the_daemon_says(tmp_path):
                 client.send(shown)
                 continue
             got = client.until(lambda m, c=shown["class"]: m["class"] == c, timeout=10)
-            assert set(got) == set(shown), (shown["class"], sorted(got), sorted(shown))
+            assert set(got) - {"drops"} == set(shown), (shown["class"], sorted(got), sorted(shown))  # drops: optional
             if "id" in shown:
                 assert got["id"] == shown["id"]
             if shown["class"] == "VERSION":

@@ -67,9 +67,10 @@ def test_corrupted_line_never_publishes_a_bad_shape_and_keeps_every_intact_frame
     first, last = received[0]["seq"], received[-1]["seq"]
     for shape in received:
         assert tuple(shape["strain_raw"]) == sent[shape["seq"]].counts  # nothing corrupted got through
-    intact = [seq for seq, s in sent.items() if first <= seq <= last and s.intact]
-    got = {s["seq"] for s in received}
-    assert set(intact) <= got  # every intact frame was published
+    intact = {seq for seq, s in sent.items() if first <= seq <= last and s.intact}
+    for a, b in zip(received, received[1:], strict=False):  # every intact frame was published: it reached the
+        missing = intact & set(range(a["seq"] + 1, b["seq"]))  # client, or was conflated for it (a slow reader)
+        assert len(missing) <= b.get("drops", 0), (a["seq"], b["seq"], sorted(missing), b.get("drops"))
     assert len(intact) < last - first + 1  # and the faults did hit some frames
     assert stats["bad_frames"] > 0 and stats["line_drops"] > 0 and stats["drops"] == stats["line_drops"]
 
