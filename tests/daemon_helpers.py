@@ -72,16 +72,19 @@ SENT_SCHEMA = None  # host/socket_api.schema.json's daemon-to-client part, loade
 
 
 def check_sent(message: dict) -> dict:
-    """The message, after checking it against the shipped schema (jsonschema.ValidationError if it breaks it):
+    """The message, after checking it against the shipped schema (AssertionError if it breaks it):
     every line the daemon sends the tests is one the schema describes."""
     global SENT_SCHEMA
-    import jsonschema
+    import fastjsonschema  # compiled: 0.2 ms a SHAPE where jsonschema takes 2 ms, too slow for a 200 Hz reader
     from shapesense.host.messages import SCHEMA_PATH
 
     if SENT_SCHEMA is None:
         schema = json.loads(SCHEMA_PATH.read_text())
-        SENT_SCHEMA = jsonschema.Draft202012Validator({**schema, "anyOf": [{"$ref": "#/$defs/message"}]})
-    SENT_SCHEMA.validate(message)
+        SENT_SCHEMA = fastjsonschema.compile({**schema, "anyOf": [{"$ref": "#/$defs/message"}]})
+    try:
+        SENT_SCHEMA(message)
+    except fastjsonschema.JsonSchemaException as exc:
+        raise AssertionError(f"the daemon sent a line the schema does not describe ({exc}): {message}") from None
     return message
 
 

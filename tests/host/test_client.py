@@ -191,7 +191,7 @@ def test_the_sync_client_reads_the_newest_shape_at_its_own_pace_and_polls(tmp_pa
             assert client.version["class"] == "VERSION"
             assert client.start(fields=["seq", "host_time"])["class"] == "WATCH"
             first = client.latest(wait_s=5)
-            assert set(first) == {"class", "seq", "host_time"}
+            assert set(first) - {"drops"} == {"class", "seq", "host_time"}  # drops: when some were conflated
             polled = client.poll(fields=["seq"])
             assert polled["seq"] >= first["seq"]
             threading.Event().wait(1.0)  # the app is busy for a second: 80 shapes go by
