@@ -24,7 +24,7 @@ from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 from shapesense.host.errors import ShapeSenseError
-from shapesense.host.socket_server import MAX_UNREAD_S
+from shapesense.host.socket_session import MAX_UNREAD_S
 
 MAX_EVENTS = 256  # events (DEVICE, MODEL, TARE, ...) kept for `events()` while reading for `latest()`
 

@@ -32,7 +32,8 @@ from shapesense.host.registry import ModelRegistry, safe_patch_id
 from shapesense.host.serial_link import PatchLink
 from shapesense.host.shape_message import ALL_OK, ALL_USED, ShapeContext, shape_line
 from shapesense.host.socket_json import encode, error
-from shapesense.host.socket_server import API_VERSION, IDLE_TIMEOUT_S, MAX_CLIENTS, REQUEST_RATE, Client, ShapeServer
+from shapesense.host.socket_server import API_VERSION, IDLE_TIMEOUT_S, MAX_CLIENTS, ShapeServer
+from shapesense.host.socket_session import REQUEST_RATE, Client
 
 log = logging.getLogger("shapesense.daemon")
 TARE_FRAMES = 40

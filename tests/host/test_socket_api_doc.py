@@ -6,7 +6,8 @@ import re
 from pathlib import Path
 
 from shapesense.host.daemon import CAPABILITIES
-from shapesense.host.socket_server import API_VERSION, MAX_UNREAD_S
+from shapesense.host.socket_server import API_VERSION
+from shapesense.host.socket_session import MAX_UNREAD_S
 
 DOC = (Path(__file__).parents[2] / "host" / "SOCKET_API.md").read_text()
 

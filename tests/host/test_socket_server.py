@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from shapesense.host.socket_json import encode, parse_request
-from shapesense.host.socket_server import MAX_UNREAD_S, ShapeServer
+from shapesense.host.socket_server import ShapeServer
+from shapesense.host.socket_session import MAX_UNREAD_S
 
 
 class ServerThread:
