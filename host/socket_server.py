@@ -33,7 +33,7 @@ MAX_LINE = 64 * 1024
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
-SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 SHAPE lines in the kernel beyond the 16 queued
+SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 whole SHAPE lines in the kernel at most
 
 
 class ShapeServer:

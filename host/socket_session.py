@@ -94,12 +94,15 @@ class Client:
                 f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}',
             )
         self.watching = enable
+        if not enable:
+            self.pending = None  # a shape for a client that stopped watching is not sent
         self.rate, self.tokens, self.last_frame_us = (float(rate) if rate else None), 1.0, None
         self.fields = tuple(fields) if fields else None
         return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields}
 
     def offer_shape(self, line: bytes, frame_time_us: int) -> None:
-        """Queues a shape if watching and not rate-limited; a full queue drops its oldest shape.
+        """Offers a shape if watching and not rate-limited: written now when the client keeps up, else it
+        becomes the pending shape (replacing an older one: conflated).
 
         frame_time_us: the frame's `mcu_time_us`. The rate's token bucket runs on the patch's clock, not on
         when frames reach the host: a USB adapter, a busy host or a device catching up delivers frames in
