@@ -358,6 +358,11 @@ class AsyncShapeClient:
         return reply.get("shape")
 
     async def _drop(self) -> None:
+        """Ends the connection; a request still waiting for its reply gets ConnectionError, never a hang."""
+        for waiting in self._futures.values():
+            if not waiting.done():
+                waiting.set_exception(ConnectionError("the daemon connection ended before the reply"))
+        self._futures.clear()
         if self.writer is not None:
             self.writer.close()
             try:

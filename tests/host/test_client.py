@@ -219,3 +219,24 @@ def test_the_async_client_keeps_the_newest_shape_and_answers_requests_meanwhile(
         info, polled, newest = asyncio.run(asyncio.wait_for(session(), 30))
     assert info["class"] == "INFO" and info["connected"] is True
     assert len(polled["points"]) == 20 and newest["seq"] > polled["seq"]
+
+
+def test_an_async_request_whose_connection_ends_raises_instead_of_waiting_for_ever(tmp_path):
+    async def daemon_that_hangs_up(reader, writer):  # answers WATCH, then goes away on the next request
+        writer.write(b'{"class":"VERSION","api":"1.7"}\n')
+        watch = json.loads(await reader.readline())
+        writer.write((json.dumps({"class": "WATCH", "enable": True, "id": watch["id"]}) + "\n").encode())
+        await reader.readline()
+        writer.close()
+
+    async def session() -> None:
+        server = await asyncio.start_unix_server(daemon_that_hangs_up, str(tmp_path / "s.sock"))
+        client = AsyncShapeClient(tmp_path / "s.sock", reconnect=False)
+        await client.connect()
+        assert (await client.start())["class"] == "WATCH"
+        with pytest.raises(ConnectionError):
+            await asyncio.wait_for(client.request({"class": "INFO"}), 5)  # a hang would time out instead
+        await client.close()
+        server.close()
+
+    asyncio.run(session())
