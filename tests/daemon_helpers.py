@@ -71,9 +71,9 @@ class DaemonThread:
 SENT_SCHEMA = None  # host/socket_api.schema.json's daemon-to-client part, loaded once
 
 
-def check_sent(message: dict) -> dict:
-    """The message, after checking it against the shipped schema (AssertionError if it breaks it):
-    every line the daemon sends the tests is one the schema describes."""
+def sent_schema():
+    """The compiled check of the daemon's lines (0.3 s to compile, once: before a client connects, so a
+    test's first reads are not late enough for the daemon to hold shapes back as from a slow reader)."""
     global SENT_SCHEMA
     import fastjsonschema  # compiled: 0.2 ms a SHAPE where jsonschema takes 2 ms, too slow for a 200 Hz reader
     from shapesense.host.messages import SCHEMA_PATH
@@ -81,8 +81,16 @@ def check_sent(message: dict) -> dict:
     if SENT_SCHEMA is None:
         schema = json.loads(SCHEMA_PATH.read_text())
         SENT_SCHEMA = fastjsonschema.compile({**schema, "anyOf": [{"$ref": "#/$defs/message"}]})
+    return SENT_SCHEMA
+
+
+def check_sent(message: dict) -> dict:
+    """The message, after checking it against the shipped schema (AssertionError if it breaks it):
+    every line the daemon sends the tests is one the schema describes."""
+    import fastjsonschema
+
     try:
-        SENT_SCHEMA(message)
+        sent_schema()(message)
     except fastjsonschema.JsonSchemaException as exc:
         raise AssertionError(f"the daemon sent a line the schema does not describe ({exc}): {message}") from None
     return message
@@ -92,6 +100,7 @@ class LineClient:
     """A raw socket client reading newline-delimited JSON; every line it reads is checked against the schema."""
 
     def __init__(self, path: Path, timeout: float = 5.0):
+        sent_schema()
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.settimeout(timeout)
         self.sock.connect(str(path))

@@ -36,10 +36,14 @@ def test_a_recorded_session_replays_frame_for_frame_under_its_patch_id(tmp_path)
     ):
         client = LineClient(tmp_path / "b.sock")
         client.send({"class": "WATCH"})
-        replayed = [tuple(s["strain_raw"]) for s in shapes(client, 30)]
+        served = shapes(client, 30)
         assert shapes(client, 1)[0]["patch_id"] == "REC1"
-    start = played.index(replayed[0])
-    assert (played + played)[start : start + 30] == replayed  # in order, none changed (round and round)
+    # In order and none changed (round and round); a shape the daemon held back from a late reader is counted in
+    # the next one's `drops`, so every frame is either served or counted.
+    position = played.index(tuple(served[0]["strain_raw"]))
+    for shape in served[1:]:
+        position += 1 + shape.get("drops", 0)
+        assert tuple(shape["strain_raw"]) == (played * 3)[position], shape["seq"]
 
 
 def test_a_file_without_whole_shapes_is_refused_with_its_reason(tmp_path):
