@@ -8,11 +8,10 @@ import sys
 import time
 from pathlib import Path
 
+from shapesense.calibration.commission_steps import STEPS
 from shapesense.calibration.jig.formers import JIG_FILE
 from shapesense.calibration.sample_rules import HOLD_SPEED_MM_S
 from shapesense.models import method_names
-
-STEPS = ("all", "collect", "adapt", "verify", "install")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -237,79 +236,78 @@ def _collect_step(args: argparse.Namespace, source=None):
     return session
 
 
+def _adapt_step(args: argparse.Namespace) -> None:
+    """Adapts the base model on the session's samples (commission.adapt_session) and says how it went."""
+    from shapesense.calibration import commission
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
+
+    session = _open(args.session, collecting=False)
+    data = session.dataset()
+    data.save(args.session / "collected.npz")
+    if session.rest_counts is None:
+        print("warning: no flat sample in the session: adapting without a tare", file=sys.stderr)
+    excluded = tuple(sorted(set(args.exclude_gauge) | set(session.excluded_gauges)))
+    base = args.base or SHIPPED_BASE_MODEL
+    model_dir = args.session / "model"
+    report = commission.adapt_session(
+        data, base, model_dir, session.rest_counts, args.method, session.noise_counts, excluded
+    )
+    after = report["after"]
+    blocks = after.get("by_block") or {}
+    spread = f" ± {blocks['standard_error_mm']:.2f}" if blocks.get("blocks", 0) > 1 else ""
+    print(
+        f"adapted on {report['samples']} samples with {report['installed']} ({report['selection']['why']}):"
+        f" held-out error {report['before']['mean_distance_mm']:.2f} -> {after['mean_distance_mm']:.2f}"
+        f"{spread} mm on {report['held_out']} samples in {blocks.get('blocks', '?')} whole stretches of"
+        f" {blocks.get('block_s', 0):.1f} s that the adaptation never saw"
+    )
+
+
+def _verify_step(args: argparse.Namespace) -> dict:
+    """The verdict on the held-out samples (commission.verify), said in one line; returns the report."""
+    from shapesense.calibration import commission
+    from shapesense.calibration import commission_steps as common
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
+    from shapesense.models.dataset import Dataset
+
+    model_dir, report_dir = args.session / "model", args.session / "report"
+    collected = args.session / "collected.npz"
+    data = Dataset.load(collected) if collected.exists() else None
+    served = common.served_model_dir(args, model_dir)
+    base = args.base or SHIPPED_BASE_MODEL
+    limit, cells = args.max_error_mm, args.min_cell_samples
+    report = commission.verify(model_dir, report_dir, data, base, limit, cells, served)
+    print(
+        f"{report['verdict']}: mean error {report['before']['mean_distance_mm']:.2f} mm before (what the"
+        f" daemon served; {report['before_tared']['mean_distance_mm']:.2f} mm tared) ->"
+        f" {report['after']['mean_distance_mm']:.2f} mm after (limit {report['threshold_mm']} mm; best"
+        f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
+        f"{_over_range(report)} report: {report_dir / 'report.html'}"
+    )
+    return report
+
+
 def run(args: argparse.Namespace, source=None) -> int:
     """Runs the chosen steps; source: camera frames instead of the command line's camera (the twin's rig, for
     rehearsals and the commissioning benchmark: everything else runs as on the command line)."""
     from shapesense.calibration import commission_steps as common
-    from shapesense.host.registry import SHIPPED_BASE_MODEL
-    from shapesense.models.dataset import Dataset
 
     if args.jig is not None:
         from shapesense.calibration.jig.commission_cli import run_jig
 
         return run_jig(args)
-    steps = STEPS[1:] if args.step == "all" else (args.step,)
-    if set(steps) - {"collect"}:  # torch and matplotlib: 4 s to import here, which a collection need not wait for
-        from shapesense.calibration import commission
-    session_dir, model_dir, report_dir = args.session, args.session / "model", args.session / "report"
-    try:
-        if "collect" in steps:
-            session = _collect_step(args, source)
-            if session.distinct < args.samples and args.step == "all":
-                print(
-                    f"{session.distinct} distinct samples of the {args.samples} asked for: not adapting. Collect more"
-                    " (the same command resumes), or adapt on these with `shapesense commission adapt` (then"
-                    " verify and install)",
-                    file=sys.stderr,
-                )
-                return 3
-        if "adapt" in steps:
-            session = _open(session_dir, collecting=False)
-            data = session.dataset()
-            data.save(session_dir / "collected.npz")
-            if session.rest_counts is None:
-                print("warning: no flat sample in the session: adapting without a tare", file=sys.stderr)
-            excluded = tuple(sorted(set(args.exclude_gauge) | set(session.excluded_gauges)))
-            report = commission.adapt_session(
-                data,
-                args.base or SHIPPED_BASE_MODEL,
-                model_dir,
-                session.rest_counts,
-                args.method,
-                session.noise_counts,
-                excluded,
-            )
-            after = report["after"]
-            blocks = after.get("by_block") or {}
-            spread = f" ± {blocks['standard_error_mm']:.2f}" if blocks.get("blocks", 0) > 1 else ""
+
+    def collect() -> int | None:
+        session = _collect_step(args, source)
+        if session.distinct < args.samples and args.step == "all":
             print(
-                f"adapted on {report['samples']} samples with {report['installed']} ({report['selection']['why']}):"
-                f" held-out error {report['before']['mean_distance_mm']:.2f} -> {after['mean_distance_mm']:.2f}"
-                f"{spread} mm on {report['held_out']} samples in {blocks.get('blocks', '?')} whole stretches of"
-                f" {blocks.get('block_s', 0):.1f} s that the adaptation never saw"
+                f"{session.distinct} distinct samples of the {args.samples} asked for: not adapting. Collect more"
+                " (the same command resumes), or adapt on these with `shapesense commission adapt` (then"
+                " verify and install)",
+                file=sys.stderr,
             )
-        if "verify" in steps:
-            collected = session_dir / "collected.npz"
-            data = Dataset.load(collected) if collected.exists() else None
-            served = common.served_model_dir(args, model_dir)
-            base = args.base or SHIPPED_BASE_MODEL
-            limit, cells = args.max_error_mm, args.min_cell_samples
-            report = commission.verify(model_dir, report_dir, data, base, limit, cells, served)
-            print(
-                f"{report['verdict']}: mean error {report['before']['mean_distance_mm']:.2f} mm before (what the"
-                f" daemon served; {report['before_tared']['mean_distance_mm']:.2f} mm tared) ->"
-                f" {report['after']['mean_distance_mm']:.2f} mm after (limit {report['threshold_mm']} mm; best"
-                f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
-                f"{_over_range(report)} report: {report_dir / 'report.html'}"
-            )
-            if not common.verdict_ok(report, args.step):
-                return 1
-        if "install" in steps:
-            common.install_step(args, model_dir, report_dir)
-    except (ValueError, OSError, TimeoutError) as exc:
-        print(f"\nerror: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"\ninterrupted: what was collected is saved in {session_dir}; run again to resume", file=sys.stderr)
-        return 130
-    return 0
+            return 3
+        return None
+
+    saved = f"what was collected is saved in {args.session}"
+    return common.run_flow(args, common.Flow(collect, lambda: _adapt_step(args), lambda: _verify_step(args), saved))

@@ -1,12 +1,53 @@
-"""The steps both commissioning flows share (the camera's and the jig's): the strain source, the patch's
-identity, the verdict's exit status, and the install into the registry the running daemon serves."""
+"""The steps both commissioning flows share (the camera's and the jig's): one runner (collect → adapt →
+verify → install, the exit statuses, the messages on an error or an interruption), the strain source, the
+patch's identity, the verdict's exit status, and the install into the registry the running daemon serves."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+
+STEPS = ("all", "collect", "adapt", "verify", "install")
+
+
+@dataclass(frozen=True)
+class Flow:
+    """One flow's own steps (the camera's in commission_cli.py, the jig's in jig/commission_cli.py); `run_flow`
+    does the rest. A step that returns a number stops the run with it as the exit status."""
+
+    collect: Callable[[], int | None]
+    adapt: Callable[[], int | None]
+    verify: Callable[[], dict]  # the verdict's report (report.json)
+    saved: str  # what an interruption keeps, for its message
+    errors: tuple[type[BaseException], ...] = (ValueError, OSError, TimeoutError)
+
+
+def run_flow(args: argparse.Namespace, flow: Flow) -> int:
+    """Runs the steps `args.step` names in order; exit status 0, 1 (a verify step on its own ends in FAIL), 2 (an
+    error, said on stderr), 130 (interrupted: what was collected is kept and the same command resumes)."""
+    steps = STEPS[1:] if args.step == "all" else (args.step,)
+    try:
+        for step in steps:
+            if step == "verify":
+                if not verdict_ok(flow.verify(), args.step):
+                    return 1
+            elif step == "install":
+                install_step(args, args.session / "model", args.session / "report")
+            else:
+                status = getattr(flow, step)()
+                if status is not None:
+                    return status
+    except flow.errors as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: {flow.saved}; run again to resume", file=sys.stderr)
+        return 130
+    return 0
 
 
 def open_recorder(args: argparse.Namespace):
