@@ -58,8 +58,10 @@ def fit_recalibration(
     seed: int = 0,
     start: tuple[torch.Tensor, torch.Tensor] | None = None,
     cost_samples: int = 1024,
+    diagonal: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(A (6, 6), b (6,)) minimising the squared point error of net(A x + b) against y; x (B, 6), y (B, 20, 3).
+    diagonal: A stays diagonal (a gain and an offset per channel, 12 parameters: the per-channel baseline).
 
     Starts from `start`, else from the identity or, when it fits better, the identity with the inputs' mean
     removed (an untared patch's bridge offsets). 42 parameters need far fewer samples than a few hundred
@@ -87,6 +89,7 @@ def fit_recalibration(
         a = torch.eye(channels)
         starts = [(offset, *evaluate(a, offset)) for offset in (torch.zeros(channels), -xt.mean(dim=0))]
         b, current, outputs = min(starts, key=lambda s: s[1])
+    free = diagonal_parameters(channels) if diagonal else None
     damping = 1e-2
     for _ in range(iterations):
         pick = rng.permutation(len(xt))[:jacobian_samples]
@@ -95,7 +98,7 @@ def fit_recalibration(
         hessian, gradient = normal_equations(jac, out - yt[pick], xt[pick])
         improved = False
         for _ in range(8):
-            a2, b2 = damped_step(a, b, hessian, gradient, damping)
+            a2, b2 = damped_step(a, b, hessian, gradient, damping, free)
             trial, trial_outputs = evaluate(a2, b2)
             if trial < current:
                 improvement = (current - trial) / current
@@ -120,13 +123,29 @@ def normal_equations(jac: torch.Tensor, residual: torch.Tensor, x: torch.Tensor)
     return torch.einsum("bkp,bkq->pq", jp, jp).double(), torch.einsum("bkp,bk->p", jp, residual).double()
 
 
+def diagonal_parameters(channels: int) -> torch.Tensor:
+    """The indices of A's diagonal and of b among the 42 parameters (row i of A, then b_i: see
+    parameter_jacobian)."""
+    return torch.tensor([i * (channels + 1) + j for i in range(channels) for j in (i, channels)])
+
+
 def damped_step(
-    a: torch.Tensor, b: torch.Tensor, hessian: torch.Tensor, gradient: torch.Tensor, damping: float
+    a: torch.Tensor,
+    b: torch.Tensor,
+    hessian: torch.Tensor,
+    gradient: torch.Tensor,
+    damping: float,
+    free: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """One Levenberg–Marquardt step from (A, b)."""
+    """One Levenberg–Marquardt step from (A, b); free: the indices of the parameters it may move (all when None)."""
     channels = a.shape[0]
     damped = hessian + damping * torch.diag(torch.diag(hessian) + 1e-9)
-    step = torch.linalg.solve(damped, -gradient).float().reshape(channels, channels + 1)
+    if free is None:
+        step = torch.linalg.solve(damped, -gradient)
+    else:
+        step = torch.zeros_like(gradient)
+        step[free] = torch.linalg.solve(damped[free][:, free], -gradient[free])
+    step = step.float().reshape(channels, channels + 1)
     return a + step[:, :channels], b + step[:, channels]
 
 

@@ -22,7 +22,7 @@ import tempfile
 
 import pytest
 
-SOAK_TEST = "test_a_simulated_minute_with_spread_oscillators_has_no_wrong_value"
+SOAK_TEST = "test_half_a_simulated_minute_with_spread_oscillators_has_no_wrong_value"
 SOAK_KEY = pytest.StashKey[object]()
 VIDEO_KEY = pytest.StashKey[object]()
 LONG_RUN_KEY = pytest.StashKey[object]()

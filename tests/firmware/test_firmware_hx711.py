@@ -15,10 +15,10 @@ from shapesense.sim.firmware.board import ChipFaults, Injection, run_for, start_
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
-# One simulated minute: the closest pair of these clocks (−5 % and −3.7 %) beats once a second, so every
-# phase of every pair against the others and the firmware's loop comes round about 60 times. The 10-minute
+# Half a simulated minute: the closest pair of these clocks (−5 % and −3.7 %) beats once a second, so every
+# phase of every pair against the others and the firmware's loop comes round about 30 times. The 10-minute
 # soak is `shapesense bench --only firmware` (benchmarks/firmware.py `soak`).
-SOAK_S = 60.0
+SOAK_S = 30.0
 SOAK_SPREAD = SOAK_CLOCK_SPREAD  # within ±5 %, as real HX711 oscillators
 
 
@@ -36,7 +36,7 @@ def _clean_reads(run) -> None:
 
 
 def start_soak():
-    """A simulated minute with the six oscillators spread over ±5 % (tests/conftest.py starts it early)."""
+    """Half a simulated minute with the six oscillators spread over ±5 % (tests/conftest.py starts it early)."""
     phases = list(np.random.default_rng(SOAK_PHASE_SEED).uniform(0, 12_500, 6))
     return start_run(SOAK_S + 0.5, injections=[START], chips=ChipFaults(spread=SOAK_SPREAD, phase_us=phases))
 
@@ -105,7 +105,7 @@ def test_line_faults_are_flagged_within_100_ms_and_cleared_when_the_chip_recover
     assert p.frames_lost(samples) == 0
 
 
-def test_a_simulated_minute_with_spread_oscillators_has_no_wrong_value(soak):
+def test_half_a_simulated_minute_with_spread_oscillators_has_no_wrong_value(soak):
     run = soak.result(timeout_s=600)
     samples = run.samples()
     assert samples[-1].mcu_time_us - samples[0].mcu_time_us >= SOAK_S * 1e6

@@ -218,8 +218,21 @@ def test_linear_recalibration_undoes_cross_talk_that_per_channel_gains_cannot(ba
 
     with torch.no_grad():
         untouched = float(np.linalg.norm(model(torch.from_numpy(x_seen)).numpy() - y, axis=-1).mean())
-    # 100 steps at 0.05 reach what the benchmark's 300 at 0.02 reach here (both fits), in a third of the time
-    linear = error(baselines.linear_recalibration(model, x_seen, y, steps=100, lr=0.05))
-    affine = error(baselines.affine_recalibration(model, x_seen, y, steps=100, lr=0.05))
-    assert linear < 0.2 * untouched and linear < 0.5 * affine
+    linear = error(baselines.linear_recalibration(model, x_seen, y))
+    affine = error(baselines.affine_recalibration(model, x_seen, y))
+    assert linear < 0.2 * untouched and linear < 0.5 * affine and affine < untouched
     assert all(p.requires_grad for p in model.parameters())  # the base is left trainable, unchanged in use
+
+
+def test_the_per_channel_recalibration_moves_only_gains_and_offsets(base):
+    from shapesense.models.recalibration import fit_recalibration
+
+    model = bundle.load(base).model.eval()
+    rng = np.random.default_rng(4)
+    x_true = rng.normal(0, 1, (64, 6)).astype(np.float32)
+    with torch.no_grad():
+        y = model(torch.from_numpy(x_true)).numpy()
+    gains = rng.uniform(0.7, 1.3, 6).astype(np.float32)
+    a, b = fit_recalibration(model, x_true / gains - 0.2, y, diagonal=True)
+    assert torch.count_nonzero(a - torch.diag(torch.diag(a))) == 0  # no cross-talk term was fitted
+    np.testing.assert_allclose(torch.diag(a).numpy(), gains, rtol=0.1)  # the gains it undoes

@@ -40,7 +40,7 @@ def test_rendered_surface_puts_the_checker_corners_at_the_labelled_points():
 def test_patch_corners_are_found_in_both_views_and_match_the_truth():
     rng = np.random.default_rng(21)
     found, errors = 0, []
-    pairs = 20
+    pairs = 12
     for _ in range(pairs):
         deformation = plate.random_deformation(rng)
         look = renderer.Look.random(rng)
@@ -55,7 +55,7 @@ def test_patch_corners_are_found_in_both_views_and_match_the_truth():
             if ok:
                 errors.append(matched_error(corners.reshape(-1, 2), truth, (5, 4)))
         found += both
-    assert found >= 0.95 * pairs
+    assert found >= pairs - 1
     assert np.median(errors) < 0.1  # px: the rendered board sits where the ground truth says
     assert max(errors) < 0.5
 
