@@ -65,12 +65,12 @@ def trained_model(name: str, data: Dataset, preset_name: str, meta: bool, model_
     return bundle.load(out)
 
 
-def _xy(base: bundle.Bundle, data: Dataset, rest: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def normalised_xy(base: bundle.Bundle, data: Dataset, rest: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normalised inputs (tared with `rest`, the patch's rest reading, when given) and labels."""
     return base.norm.inputs(tared(data.strain_counts, base.norm, rest)), data.points_mm
 
 
-def _rest_reading(data: Dataset) -> np.ndarray | None:
+def rest_reading(data: Dataset) -> np.ndarray | None:
     """The patch's rest reading as commissioning takes it: the flat samples of the training split (6,).
 
     None (no tare) when the split has no flat sample.
@@ -85,11 +85,11 @@ def _predict(model, x: np.ndarray) -> np.ndarray:
         return model(torch.from_numpy(x)).numpy()
 
 
-def _adapted(base: bundle.Bundle, data: Dataset, cfg: AdaptConfig, rest: np.ndarray | None = None):
+def adapted(base: bundle.Bundle, data: Dataset, cfg: AdaptConfig, rest: np.ndarray | None = None):
     """(adapted model, held-out x, held-out y, adaptation x, y): the base is not modified."""
     adapt_idx, test_idx = choose_samples(data, cfg)
-    xa, ya = _xy(base, data.subset(adapt_idx), rest)
-    xt, yt = _xy(base, data.subset(test_idx), rest)
+    xa, ya = normalised_xy(base, data.subset(adapt_idx), rest)
+    xt, yt = normalised_xy(base, data.subset(test_idx), rest)
     model = finetune(copy.deepcopy(base.model), torch.from_numpy(xa), torch.from_numpy(ya), cfg)
     return model, xt, yt, xa, ya
 
@@ -110,14 +110,14 @@ def run_benchmark(quick: bool = False) -> dict:
     result: dict = {"paper": PAPER, "volumes": {k: v[0] for k, v in volumes.items()}}
 
     _, _, test_a = split(len(data["a"]))
-    xa, ya = _xy(meta, data["a"].subset(test_a))
+    xa, ya = normalised_xy(meta, data["a"].subset(test_a))
     result["base_a"] = {"meta": _err(_predict(meta.model, xa), ya), "no_meta": _err(_predict(no_meta.model, xa), ya)}
 
     default = AdaptConfig()
     arrays = {}
     for k in ("b", "c", "d"):
-        model, xt, yt, x_ad, y_ad = _adapted(meta, data[k], default)
-        model_nm, _, _, _, _ = _adapted(no_meta, data[k], default)
+        model, xt, yt, x_ad, y_ad = adapted(meta, data[k], default)
+        model_nm, _, _, _, _ = adapted(no_meta, data[k], default)
         before, after = metrics_of(_predict(meta.model, xt), yt), metrics_of(_predict(model, xt), yt)
         row = {
             "samples": len(x_ad),
@@ -144,7 +144,7 @@ def run_benchmark(quick: bool = False) -> dict:
             },
         }
         fifty = AdaptConfig(samples=min(50, row["samples"]))
-        m50, xt50, yt50, _, _ = _adapted(meta, data[k], fifty)
+        m50, xt50, yt50, _, _ = adapted(meta, data[k], fifty)
         row["after_50_samples"] = _err(_predict(m50, xt50), yt50)
         arrays[k] = row
     result["arrays"] = arrays
@@ -164,9 +164,9 @@ def _tared(meta: bundle.Bundle, no_meta: bundle.Bundle, data: dict) -> dict:
     """The commissioning flow: inputs tared with the patch's rest reading, then adapted (same samples)."""
     rows = {}
     for k in ("b", "c", "d"):
-        rest = _rest_reading(data[k])
-        model, xt, yt, x_ad, y_ad = _adapted(meta, data[k], AdaptConfig(), rest)
-        model_nm, xt_nm, _, _, _ = _adapted(no_meta, data[k], AdaptConfig(), rest)
+        rest = rest_reading(data[k])
+        model, xt, yt, x_ad, y_ad = adapted(meta, data[k], AdaptConfig(), rest)
+        model_nm, xt_nm, _, _, _ = adapted(no_meta, data[k], AdaptConfig(), rest)
         rows[k] = {
             "before": _err(_predict(meta.model, xt), yt),
             "after": _err(_predict(model, xt), yt),
@@ -182,7 +182,7 @@ def _timing(base: bundle.Bundle, data: Dataset, quick: bool) -> dict:
     """Median fine-tuning time (510 samples, cached features) and end-to-end adapt (load to ONNX written)."""
     cfg = AdaptConfig()
     adapt_idx, _ = choose_samples(data, cfg)
-    x, y = _xy(base, data.subset(adapt_idx))
+    x, y = normalised_xy(base, data.subset(adapt_idx))
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)
     tune = []
     for _ in range(3 if quick else 9):
@@ -231,10 +231,10 @@ def _ablations(data: dict, train_preset: str, no_meta: bundle.Bundle, quick: boo
     _, _, test_a = split(len(data["a"]))
     out = {}
     for name, b in variants.items():
-        xa, ya = _xy(b, data["a"].subset(test_a))
+        xa, ya = normalised_xy(b, data["a"].subset(test_a))
         row = {"base_a": _err(_predict(b.model, xa), ya)}
         for k in ("b", "c", "d"):
-            model, xt, yt, _, _ = _adapted(b, data[k], AdaptConfig())
+            model, xt, yt, _, _ = adapted(b, data[k], AdaptConfig())
             row[f"{k}_after"] = _err(_predict(model, xt), yt)
         out[name] = row
     return out
@@ -245,7 +245,7 @@ def _noise(meta: bundle.Bundle, no_meta: bundle.Bundle, data: Dataset, quick: bo
     rng = np.random.default_rng(0)
     out = {}
     for name, b in (("meta", meta), ("no_meta", no_meta)):
-        model, xt, yt, _, _ = _adapted(b, data, AdaptConfig())
+        model, xt, yt, _, _ = adapted(b, data, AdaptConfig())
         magnitude = np.abs(xt).mean(axis=0)
         rows = {}
         for level in (0.0, 0.1, 0.2, 0.3):
@@ -264,14 +264,14 @@ def _sweeps(meta: bundle.Bundle, no_meta: bundle.Bundle, data: dict, quick: bool
     for ratio in (0.02, 0.05, 0.1, 0.2, 0.5):
         row = {}
         for name, b in (("meta", meta), ("no_meta", no_meta)):
-            model, xt, yt, xa, _ = _adapted(b, data["b"], AdaptConfig(data_ratio=ratio))
+            model, xt, yt, xa, _ = adapted(b, data["b"], AdaptConfig(data_ratio=ratio))
             row[name] = _err(_predict(model, xt), yt)
         row["samples"] = len(xa)
         out["data_ratio_b"][str(ratio)] = row
     for ratio in (0.1, 0.2, 0.3, 0.5, 0.8, 1.0):
         row = {}
         for k in ("b", "c"):
-            model, xt, yt, _, _ = _adapted(meta, data[k], AdaptConfig(unfreeze_ratio=ratio))
+            model, xt, yt, _, _ = adapted(meta, data[k], AdaptConfig(unfreeze_ratio=ratio))
             row[k] = _err(_predict(model, xt), yt)
         out["unfreeze_ratio"][str(ratio)] = row
     return out

@@ -19,6 +19,7 @@ BENCHMARKS = {
     "freshness": "shapesense.benchmarks.freshness",
     "model_runtime": "shapesense.benchmarks.model_runtime",
     "paper_table": "shapesense.benchmarks.paper_table",
+    "baselines": "shapesense.benchmarks.baselines",
     "adaptation": "shapesense.benchmarks.adaptation",
     "adaptation_timing": "shapesense.benchmarks.adaptation_timing",
     "meta_recal": "shapesense.benchmarks.meta_recal",

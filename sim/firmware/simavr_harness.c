@@ -22,11 +22,14 @@
 //   --stats FILE         JSON: PD_SCK high time, pulses, power-downs, per-chip counters
 //   --bootloader HEX     an Intel HEX bootloader (e.g. Debian's optiboot_atmega328.hex) in the boot
 //                        section, started at reset (BOOTRST), as on an Uno
+//   --reset-on-open      (pty) reset the board whenever a program opens the port, as an Uno's DTR line
+//                        does through its 100 nF capacitor (avrdude then finds the bootloader listening)
 //   --control            read commands from stdin: "V v0 .. v5" chip values, "A mv0 .. mv5" analog
 //                        inputs, "DEAD c", "ALIVE c", "STUCK c", "RELEASE c", "RESET"
 #include <errno.h>
 #include <fcntl.h>
 #include <getopt.h>
+#include <poll.h>
 #include <pty.h>
 #include <signal.h>
 #include <stdio.h>
@@ -62,6 +65,8 @@ static avr_t* avr;
 static hx711_bank_t bank;
 static FILE* out_file;
 static int pty_master = -1;
+static int reset_on_open;  // --reset-on-open: the harness keeps no slave open, and a new open resets the board
+static int port_open;      // a program has the pty's slave side open (the master sees no hang-up)
 static volatile sig_atomic_t stop_requested;
 static event_t events[MAX_EVENTS];
 static int event_count;
@@ -207,8 +212,19 @@ static void control_line(char* line) {
     }
 }
 
+// An Uno's DTR line reaches RESET through a capacitor: the edge as a program opens the port resets the board.
+// On a pty the open shows as the master's hang-up (no slave open) clearing.
+static void watch_port_open(void) {
+    struct pollfd p = {.fd = pty_master, .events = 0};
+    if (poll(&p, 1, 0) < 0) return;
+    int open_now = !(p.revents & POLLHUP);
+    if (open_now && !port_open) do_reset();
+    port_open = open_now;
+}
+
 static void poll_io(void) {
     uint8_t buf[256];
+    if (pty_master >= 0 && reset_on_open) watch_port_open();
     if (pty_master >= 0) {
         ssize_t n = read(pty_master, buf, sizeof buf);
         if (n > 0) queue_input(buf, (size_t)n);
@@ -264,7 +280,10 @@ static int open_pty(const char* link) {
     fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
     printf("pty %s -> %s\n", link, name);
     fflush(stdout);
-    return master;  // the slave stays open so that the master never reports a hang-up
+    // Otherwise the slave stays open so that the master never reports a hang-up; to see a program open the
+    // port (--reset-on-open) the harness must not hold it itself.
+    if (reset_on_open) close(slave);
+    return master;
 }
 
 static void write_stats(const char* path) {
@@ -344,7 +363,7 @@ int main(int argc, char** argv) {
         {"inject", 1, 0, 'i'}, {"reset-at", 1, 0, 'R'}, {"dead", 1, 0, 'd'},       {"adc", 1, 0, 'a'},
         {"stats", 1, 0, 'S'},  {"control", 0, 0, 'c'}, {"conversion-log", 1, 0, 'C'}, {"spread", 1, 0, 'f'},
         {"phase", 1, 0, 'P'},  {"alive", 1, 0, 'A'},   {"stuck-low", 1, 0, 'L'}, {"release", 1, 0, 'u'},
-        {"bootloader", 1, 0, 'B'},
+        {"bootloader", 1, 0, 'B'}, {"reset-on-open", 0, 0, 'O'},
         {0, 0, 0, 0}};
     int opt;
     while ((opt = getopt_long(argc, argv, "", options, NULL)) != -1) {
@@ -363,6 +382,7 @@ int main(int argc, char** argv) {
             case 'c': control_mode = 1; break;
             case 'C': conversion_path = optarg; break;
             case 'B': bootloader_path = optarg; break;
+            case 'O': reset_on_open = 1; break;
             case 'f':
                 if (parse_list(optarg, spread) != HX711_CHIPS) goto usage;
                 break;
