@@ -2,7 +2,8 @@
 # the native codec tests, and the simavr harness.
 #   make            firmware .elf and .hex        make size    flash/RAM use, fails above budget
 #   make test       native codec tests            make harness the simavr test harness
-#   make flash PORT=/dev/ttyACM0                  upload through the Uno's bootloader (avrdude)
+#   make flash PORT=/dev/ttyACM0 [BOARD=uno]      upload through the board's bootloader (avrdude); BOARD: uno,
+#                                                 nano (Optiboot, 115200 baud) or nano-old (ATmegaBOOT, 57600)
 #   make sketch     build/sketch/firmware.elf: the sketch-folder build, as the Arduino IDE does it
 
 ARDUINO_DIR ?= /usr/share/arduino/hardware/arduino/avr
@@ -12,6 +13,11 @@ MCU         := atmega328p
 F_CPU       := 16000000L
 BUILD       := build
 PORT        ?= /dev/ttyACM0
+BOARD       ?= uno
+FLASH_BAUD_uno      := 115200
+FLASH_BAUD_nano     := 115200
+FLASH_BAUD_nano-old := 57600
+FLASH_BAUD  := $(FLASH_BAUD_$(BOARD))
 FLASH_BUDGET := 16384
 RAM_BUDGET   := 1024
 
@@ -85,7 +91,8 @@ $(BUILD)/simavr_harness: $(SIM)/simavr_harness.c $(SIM)/hx711_model.c $(SIM)/hx7
 	gcc -std=gnu11 -O2 -Wall -Wextra -I/usr/include/simavr -o $@ $(SIM)/simavr_harness.c $(SIM)/hx711_model.c -lsimavr -lelf -lutil -lm
 
 flash: $(HEX)
-	avrdude -p $(MCU) -c arduino -P $(PORT) -b 115200 -D -U flash:w:$(HEX):i
+	@test -n "$(FLASH_BAUD)" || { echo "BOARD=$(BOARD): not a board this Makefile knows (uno, nano, nano-old)"; exit 2; }
+	avrdude -p $(MCU) -c arduino -P $(PORT) -b $(FLASH_BAUD) -D -U flash:w:$(HEX):i
 
 clean:
 	rm -rf $(BUILD)

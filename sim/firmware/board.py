@@ -222,14 +222,27 @@ def _parse(line: str, types: tuple) -> tuple:
 class SimulatedBoard:
     """The firmware in simavr with its UART on a pseudo-terminal; ``link`` is the port path to open.
 
-    ``set_values`` feeds the emulated HX711s live (the digital twin's strain, in counts).
+    ``set_values`` feeds the emulated HX711s live (the digital twin's strain, in counts). bootloader: an
+    Intel HEX file in the boot section (OPTIBOOT_HEX: an Uno's), so that avrdude can flash the board through
+    the port; reset_on_open (the default with a bootloader): the board resets whenever a program opens the
+    port, as an Uno's DTR line resets it.
     """
 
-    def __init__(self, link: Path, *, rate_hz: float = 80, eeprom: Path | None = None):
+    def __init__(
+        self,
+        link: Path,
+        *,
+        rate_hz: float = 80,
+        eeprom: Path | None = None,
+        bootloader: Path | None = None,
+        reset_on_open: bool | None = None,
+    ):
         build()
         self.link = Path(link)
         args = [str(HARNESS), "--elf", str(ELF), "--pty", str(self.link), "--control"]
         args += _options(rate_hz, [], [], {}, None, None, eeprom)
+        args += ["--bootloader", str(bootloader)] if bootloader else []
+        args += ["--reset-on-open"] if (bootloader is not None if reset_on_open is None else reset_on_open) else []
         self.process = subprocess.Popen(
             args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
         )

@@ -21,17 +21,36 @@ def configure(parser: argparse.ArgumentParser) -> None:
     pty_p.add_argument("--link", type=Path, required=True, help="symlink to create for the port")
     pty_p.add_argument("--rate", type=float, default=80)
     pty_p.add_argument("--eeprom", type=Path, help="EEPROM image kept across runs")
+    pty_p.add_argument(
+        "--bootloader",
+        nargs="?",
+        type=Path,
+        const=Path("optiboot"),
+        metavar="HEX",
+        help="an Uno's bootloader in the boot section (default: Debian's Optiboot), so that `make flash PORT=LINK`"
+        " flashes the simulated board; the board then resets whenever a program opens the port, as an Uno does",
+    )
+    pty_p.add_argument(
+        "--reset-on-open", action="store_true", help="reset whenever a program opens the port (an Uno's DTR line)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Runs the chosen action."""
     from shapesense.host import protocol as p
     from shapesense.host import protocol_constants as pc
-    from shapesense.sim.firmware.board import Injection, SimulatedBoard, run_for
+    from shapesense.sim.firmware.board import OPTIBOOT_HEX, Injection, SimulatedBoard, run_for
 
     if args.action == "pty":
-        with SimulatedBoard(args.link, rate_hz=args.rate, eeprom=args.eeprom):
-            print(f"simulated board on {args.link} (Ctrl-C to stop)", flush=True)
+        bootloader = OPTIBOOT_HEX if args.bootloader == Path("optiboot") else args.bootloader
+        if bootloader is not None and not bootloader.exists():
+            print(f"error: no bootloader at {bootloader} (Debian: apt install arduino-core-avr)", file=sys.stderr)
+            return 2
+        reset = True if args.reset_on_open else None
+        options = {"rate_hz": args.rate, "eeprom": args.eeprom, "bootloader": bootloader, "reset_on_open": reset}
+        with SimulatedBoard(args.link, **options):
+            behind = f", behind {bootloader.name}: `make flash PORT={args.link}` flashes it" if bootloader else ""
+            print(f"simulated board on {args.link}{behind} (Ctrl-C to stop)", flush=True)
             signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
             while True:
                 time.sleep(1)

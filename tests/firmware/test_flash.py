@@ -1,0 +1,88 @@
+"""`make flash` rehearsed end to end: the simulated board behind Debian's Optiboot resets as a program opens its
+port (an Uno's DTR line), avrdude writes a changed image through the bootloader, and the board then runs it."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import serial
+from shapesense.host import protocol as p
+from shapesense.sim.firmware.board import FIRMWARE_DIR, OPTIBOOT_HEX, SimulatedBoard
+
+pytestmark = [pytest.mark.firmware, pytest.mark.slow]
+CHANGED_ID = 0x5EED1E55  # the new image's build id (make's BUILD_ID, otherwise the source hash)
+
+
+def _hello(link: Path, timeout_s: float = 10.0) -> p.Hello:
+    """Opens the port as the daemon does (which resets the board: the bootloader first), asks for HELLO."""
+    decoder, next_ask = p.FrameDecoder(), 0.0
+    deadline = time.monotonic() + timeout_s
+    with serial.Serial(str(link), 250000, timeout=0.05) as port:
+        while time.monotonic() < deadline:
+            if time.monotonic() >= next_ask:
+                port.write(p.encode_frame(p.hello_command()))
+                next_ask = time.monotonic() + 0.25
+            for message in decoder.feed(port.read(256)):
+                if isinstance(message, p.Hello):
+                    return message
+    raise AssertionError(f"no HELLO on {link} within {timeout_s} s")
+
+
+def test_make_flash_writes_a_changed_image_through_optiboot_and_the_board_then_runs_it(tmp_path):
+    if not OPTIBOOT_HEX.exists():
+        pytest.skip("Debian's arduino-core-avr (optiboot_atmega328.hex) is not installed")
+    link = tmp_path / "uno"
+    # as firmware/README.md gives it: the simulated Uno on a pty, then the Makefile's flash target on that port
+    board = subprocess.Popen(
+        [sys.executable, "-m", "shapesense", "firmware", "pty", "--link", str(link), "--bootloader"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert "behind optiboot_atmega328.hex" in board.stdout.readline()
+        assert _hello(link).build_id != CHANGED_ID
+        flash = ["make", "-s", "-C", str(FIRMWARE_DIR), "flash", f"PORT={link}", f"BUILD={tmp_path / 'build'}"]
+        run = subprocess.run([*flash, f"BUILD_ID={CHANGED_ID:#x}"], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stdout + run.stderr
+        assert "bytes of flash verified" in run.stderr  # avrdude read the image back through Optiboot
+        assert _hello(link).build_id == CHANGED_ID  # the new image answers, after the reset its open causes
+        assert board.poll() is None
+    finally:
+        board.terminate()
+        board.wait(timeout=10)
+
+
+@pytest.mark.parametrize("reset_on_open", [True, False], ids=["dtr", "no-dtr"])
+def test_opening_the_port_resets_the_board_as_an_unos_dtr_line_does(tmp_path, reset_on_open):
+    if not OPTIBOOT_HEX.exists():
+        pytest.skip("Debian's arduino-core-avr (optiboot_atmega328.hex) is not installed")
+    link = tmp_path / "uno"
+    with SimulatedBoard(link, bootloader=OPTIBOOT_HEX, reset_on_open=reset_on_open):
+        causes = [_hello(link).reset_cause, _hello(link).reset_cause]  # MCUSR at boot (firmware/PROTOCOL.md)
+    # the board powered up before the first open; each open then pulses RESET (EXTRF), or nothing happens
+    assert causes == ([0x02, 0x02] if reset_on_open else [0x01, 0x01])
+
+
+@pytest.mark.parametrize(("board", "baud"), [("uno", 115200), ("nano", 115200), ("nano-old", 57600)])
+def test_the_board_chooses_the_bootloaders_baud(board, baud):
+    run = subprocess.run(
+        ["make", "-s", "-n", "-C", str(FIRMWARE_DIR), "flash", f"BOARD={board}", "PORT=/dev/ttyUSB0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert f"-P /dev/ttyUSB0 -b {baud} -D" in run.stdout
+
+
+def test_an_unknown_board_is_refused_before_avrdude_runs():
+    run = subprocess.run(
+        ["make", "-s", "-C", str(FIRMWARE_DIR), "flash", "BOARD=mega", "PORT=/dev/null"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode != 0 and "BOARD=mega: not a board this Makefile knows" in run.stdout
