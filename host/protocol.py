@@ -165,26 +165,28 @@ def set_patch_id_command(patch_id: str) -> Command:
 
 def set_analog_rate_command(rate_hz: int, oversampling: int = 0) -> Command:
     """CMD_SET_ANALOG_RATE: the analog backend's frame rate and conversions averaged per frame."""
-    return Command(pc.CMD_SET_ANALOG_RATE, struct.pack("<HB", rate_hz, oversampling))
+    layout = pc.PAYLOAD_LAYOUTS[pc.CMD_SET_ANALOG_RATE]
+    return Command(pc.CMD_SET_ANALOG_RATE, struct.pack(layout, rate_hz, oversampling))
 
 
 def ping_command(host_time: int) -> Command:
     """CMD_PING: a clock-sync probe carrying a 64-bit host timestamp."""
-    return Command(pc.CMD_PING, struct.pack("<Q", host_time & 0xFFFFFFFFFFFFFFFF))
+    return Command(pc.CMD_PING, struct.pack(pc.PAYLOAD_LAYOUTS[pc.CMD_PING], host_time & 0xFFFFFFFFFFFFFFFF))
 
 
 def set_backend_command(backend: int) -> Command:
     """CMD_SET_BACKEND: select BACKEND_HX711 or BACKEND_ANALOG."""
-    return Command(pc.CMD_SET_BACKEND, struct.pack("<B", backend))
+    return Command(pc.CMD_SET_BACKEND, struct.pack(pc.PAYLOAD_LAYOUTS[pc.CMD_SET_BACKEND], backend))
 
 
 Message = Hello | Sample | Ack | ErrorReply | Pong | Command
 
 # ---------------------------------------------------------------- payloads
 
-_HELLO = struct.Struct("<BBBBIBBHBB16s")
-_SAMPLE_HEAD = struct.Struct("<HI")
-_PONG = struct.Struct("<QI")
+# The payloads' layouts, generated from PROTOCOL.md's field tables (tools/gen_protocol.py)
+_HELLO = struct.Struct(pc.PAYLOAD_LAYOUTS[pc.MSG_HELLO])
+_SAMPLE = struct.Struct(pc.PAYLOAD_LAYOUTS[pc.MSG_SAMPLE])  # readings as 18 raw bytes: six i24
+_PONG = struct.Struct(pc.PAYLOAD_LAYOUTS[pc.MSG_PONG])
 FIXED_PAYLOAD_BYTES = pc.FIXED_PAYLOAD_BYTES  # generated from PROTOCOL.md's message headings
 
 
@@ -216,8 +218,8 @@ def encode_payload(message: Message) -> tuple[int, bytes]:
         )
     if isinstance(message, Sample):
         readings = b"".join(int(r).to_bytes(3, "little", signed=True) for r in message.readings)
-        status = bytes([message.fresh_mask, message.timeout_mask, message.saturated_mask])
-        return message.TYPE, _SAMPLE_HEAD.pack(message.sequence, message.mcu_time_us) + readings + status
+        masks = (message.fresh_mask, message.timeout_mask, message.saturated_mask)
+        return message.TYPE, _SAMPLE.pack(message.sequence, message.mcu_time_us, readings, *masks)
     if isinstance(message, Ack):
         return message.TYPE, bytes([message.command])
     if isinstance(message, ErrorReply):
@@ -248,9 +250,9 @@ def decode_payload(msg_type: int, payload: bytes) -> Message:
     if len(payload) != expected:
         raise FrameError("length_errors", f"type 0x{msg_type:02x}: {len(payload)} bytes, expected {expected}")
     if msg_type == pc.MSG_SAMPLE:
-        sequence, mcu_time = _SAMPLE_HEAD.unpack_from(payload)
-        readings = tuple(int.from_bytes(payload[6 + 3 * c : 9 + 3 * c], "little", signed=True) for c in range(6))
-        return Sample(sequence, mcu_time, readings, payload[24], payload[25], payload[26])  # type: ignore[arg-type]
+        sequence, mcu_time, raw, fresh, timeout, saturated = _SAMPLE.unpack(payload)
+        readings = tuple(int.from_bytes(raw[3 * c : 3 * c + 3], "little", signed=True) for c in range(pc.CHANNELS))
+        return Sample(sequence, mcu_time, readings, fresh, timeout, saturated)  # type: ignore[arg-type]
     if msg_type == pc.MSG_HELLO:
         f = _HELLO.unpack(payload)
         patch_id = f[10].rstrip(b"\0").decode("ascii", errors="replace")

@@ -3,7 +3,11 @@
 
 Constants come from its ``<!-- constants: NAME -->`` tables; each message's payload length from its
 section heading (``### MSG_SAMPLE (0x02), 27-byte payload``, ``...: empty payload``), as
-``MSG_SAMPLE_PAYLOAD_BYTES`` and, in Python, the ``FIXED_PAYLOAD_BYTES`` map from type to length.
+``MSG_SAMPLE_PAYLOAD_BYTES`` and, in Python, the ``FIXED_PAYLOAD_BYTES`` map from type to length; each
+field's offset from the section's ``| offset | field | type | meaning |`` table, as
+``MSG_SAMPLE_READINGS_OFFSET`` and, in Python, the ``PAYLOAD_LAYOUTS`` map from type to a little-endian
+`struct` format (an i24 array and a char array are raw bytes there). The offsets must follow each other
+with no gap and add up to the heading's length.
 
 Usage: gen_protocol.py          write both files
        gen_protocol.py --check  exit 1 when a generated file is out of date
@@ -59,6 +63,56 @@ def parse_payload_lengths(text: str, tables) -> list[tuple[str, str, str]]:
     return rows
 
 
+FIELD_TABLE = re.compile(r"\| offset \| field \| type \| meaning \|\n\|[-|]+\|\n((?:\|.*\n)+)")
+SCALARS = {"u8": (1, "B"), "u16": (2, "H"), "u32": (4, "I"), "u64": (8, "Q")}
+
+
+def field_size(kind: str) -> tuple[int, str]:
+    """(bytes, struct code) of a field type: u8/u16/u32/u64, `N × i24`, `char[N]`."""
+    if kind in SCALARS:
+        return SCALARS[kind]
+    array = re.fullmatch(r"(\d+) × i24", kind) or re.fullmatch(r"char\[(\d+)\]", kind)
+    if not array:
+        raise ValueError(f"PROTOCOL.md: field type {kind!r} is not one this generator knows")
+    size = int(array.group(1)) * (3 if "i24" in kind else 1)
+    return size, f"{size}s"
+
+
+def parse_layouts(text: str) -> list[tuple[str, list[tuple[str, int, str]]]]:
+    """(message name, [(field, offset, struct code)]) for every fixed-length message with a field table."""
+    layouts = []
+    headings = list(HEADING.finditer(text))
+    for i, match in enumerate(headings):
+        named = NAMED.findall(match.group(1))
+        if not (named and match.group(3)):
+            continue
+        section = text[match.end() : headings[i + 1].start() if i + 1 < len(headings) else len(text)]
+        table = FIELD_TABLE.search(section)
+        if not table:
+            raise ValueError(f"PROTOCOL.md: {match.group(0)!r} has no offset | field | type table")
+        fields, position, name = [], 0, named[0][0]
+        for line in table.group(1).splitlines():
+            offset, field, kind, _ = (cell.strip() for cell in line.strip().strip("|").split("|", 3))
+            if int(offset) != position:
+                raise ValueError(f"PROTOCOL.md: {name} {field} at offset {offset}, the fields before end at {position}")
+            size, code = field_size(kind)
+            fields.append((field, position, code))
+            position += size
+        if position != int(match.group(3)):
+            raise ValueError(f"PROTOCOL.md: {name}'s fields take {position} bytes, its heading says {match.group(3)}")
+        layouts.append((name, fields))
+    return layouts
+
+
+def offset_rows(layouts) -> list[tuple[str, str, str]]:
+    """(NAME_FIELD_OFFSET, offset, meaning) for every field of every layout."""
+    return [
+        (f"{name}_{field.upper()}_OFFSET", str(offset), f"{name} {field}")
+        for name, fields in layouts
+        for field, offset, _ in fields
+    ]
+
+
 def render_header(tables) -> str:
     """C++ header text with one constexpr per constant."""
     out = [f"// {BANNER}", "#pragma once", "#include <stdint.h>", "", "namespace protocol {"]
@@ -73,7 +127,7 @@ def render_header(tables) -> str:
     return "\n".join(out)
 
 
-def render_python(tables) -> str:
+def render_python(tables, layouts) -> str:
     """Python module text with one constant per row."""
     out = [f'"""{BANNER}"""', ""]
     for table, rows in tables:
@@ -87,6 +141,11 @@ def render_python(tables) -> str:
     out += [f"    {name.removesuffix('_PAYLOAD_BYTES')}: {name}," for name in lengths]
     out.append("}")
     out.append("")
+    out.append("# type -> the payload's struct format (little-endian; an i24 array or a char array as raw bytes)")
+    out.append("PAYLOAD_LAYOUTS = {")
+    out += [f'    {name}: "<{"".join(code for _, _, code in fields)}",' for name, fields in layouts]
+    out.append("}")
+    out.append("")
     return "\n".join(out)
 
 
@@ -94,7 +153,9 @@ def main() -> int:
     text = SPEC.read_text()
     tables = parse_constants(text)
     tables.append(("payload_lengths", parse_payload_lengths(text, tables)))
-    wanted = {HEADER: render_header(tables), PYTHON: render_python(tables)}
+    layouts = parse_layouts(text)
+    tables.append(("payload_offsets", offset_rows(layouts)))
+    wanted = {HEADER: render_header(tables), PYTHON: render_python(tables, layouts)}
     if "--check" in sys.argv:
         stale = [str(p.relative_to(ROOT)) for p, text in wanted.items() if not p.exists() or p.read_text() != text]
         if stale:

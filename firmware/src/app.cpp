@@ -182,21 +182,24 @@ static void handle_command(const Command& command) {
             send_ack(command.type);
             break;
         case CMD_SET_ANALOG_RATE:
-            config.analog_rate_hz = static_cast<uint16_t>(command.payload[0] | (command.payload[1] << 8));
-            config.analog_oversampling = command.payload[2];
+        {
+            const uint8_t* rate = command.payload + CMD_SET_ANALOG_RATE_RATE_HZ_OFFSET;
+            config.analog_rate_hz = static_cast<uint16_t>(rate[0] | (rate[1] << 8));
+            config.analog_oversampling = command.payload[CMD_SET_ANALOG_RATE_OVERSAMPLING_OFFSET];
+        }
             if (config.backend == BACKEND_ANALOG) select_backend();
             settings::store(config);
             send_ack(command.type);
             break;
         case CMD_SET_BACKEND:
-            config.backend = command.payload[0];
+            config.backend = command.payload[CMD_SET_BACKEND_BACKEND_OFFSET];
             select_backend();
             settings::store(config);
             send_ack(command.type);
             break;
         case CMD_PING: {
             uint8_t frame[MAX_ENCODED_BYTES];
-            queue_reply(frame, encode_pong(command.payload, micros(), frame));
+            queue_reply(frame, encode_pong(command.payload + CMD_PING_HOST_TIME_OFFSET, micros(), frame));
             break;
         }
     }

@@ -22,6 +22,27 @@ def test_generated_constants_match_the_spec():
     assert result.returncode == 0, result.stdout
 
 
+def _generator():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gen_protocol", ROOT / "tools" / "gen_protocol.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_wire_layouts_come_from_the_specs_field_tables_and_a_gap_in_one_is_refused():
+    gen = _generator()
+    spec = (ROOT / "firmware" / "PROTOCOL.md").read_text()
+    layouts = dict(gen.parse_layouts(spec))
+    assert [field for field, _, _ in layouts["MSG_SAMPLE"]][2:4] == ["readings", "fresh_mask"]
+    assert pc.MSG_SAMPLE_FRESH_MASK_OFFSET == 24 and pc.PAYLOAD_LAYOUTS[pc.MSG_HELLO] == "<BBBBIBBHBB16s"
+    with pytest.raises(ValueError, match="MSG_SAMPLE fresh_mask at offset 23, the fields before end at 24"):
+        gen.parse_layouts(spec.replace("| 24 | fresh_mask |", "| 23 | fresh_mask |"))
+    with pytest.raises(ValueError, match="MSG_PONG's fields take 12 bytes, its heading says 13"):
+        gen.parse_layouts(spec.replace("### MSG_PONG (0x05), 12-byte payload", "### MSG_PONG (0x05), 13-byte payload"))
+
+
 @pytest.mark.parametrize("case", VECTORS["crc"], ids=lambda c: c["data"] or "empty")
 def test_crc_vectors(case):
     assert p.crc16_ccitt_false(bytes.fromhex(case["data"])) == case["crc"]
@@ -123,7 +144,9 @@ def test_frames_lost_counts_gaps_across_the_wrap():
 
 def test_every_message_type_has_vectors_and_every_fixed_length_comes_from_the_spec():
     types = {
-        name: value for name, value in vars(pc).items() if name.startswith(("MSG_", "CMD_")) and "_BYTES" not in name
+        name: value
+        for name, value in vars(pc).items()
+        if name.startswith(("MSG_", "CMD_")) and not name.endswith(("_BYTES", "_OFFSET"))
     }
     covered = {case["type"] for case in VECTORS["frames"]} | {case["type"] for case in VECTORS["commands"]}
     assert {name for name, value in types.items() if value not in covered} == set()  # tools/make_vectors.py

@@ -69,47 +69,50 @@ static void put_u32(uint8_t* p, uint32_t v) {
 
 uint8_t encode_sample(const SampleFields& s, uint8_t* out) {
     uint8_t p[MSG_SAMPLE_PAYLOAD_BYTES];
-    put_u16(p, s.sequence);
-    put_u32(p + 2, s.mcu_time_us);
+    put_u16(p + MSG_SAMPLE_SEQUENCE_OFFSET, s.sequence);
+    put_u32(p + MSG_SAMPLE_MCU_TIME_US_OFFSET, s.mcu_time_us);
     for (uint8_t c = 0; c < CHANNELS; ++c) {
         uint32_t v = static_cast<uint32_t>(s.readings[c]);
-        p[6 + 3 * c] = v & 0xFF;
-        p[7 + 3 * c] = (v >> 8) & 0xFF;
-        p[8 + 3 * c] = (v >> 16) & 0xFF;
+        uint8_t* at = p + MSG_SAMPLE_READINGS_OFFSET + 3 * c;  // i24, little-endian
+        at[0] = v & 0xFF;
+        at[1] = (v >> 8) & 0xFF;
+        at[2] = (v >> 16) & 0xFF;
     }
-    p[24] = s.fresh_mask;
-    p[25] = s.timeout_mask;
-    p[26] = s.saturated_mask;
+    p[MSG_SAMPLE_FRESH_MASK_OFFSET] = s.fresh_mask;
+    p[MSG_SAMPLE_TIMEOUT_MASK_OFFSET] = s.timeout_mask;
+    p[MSG_SAMPLE_SATURATED_MASK_OFFSET] = s.saturated_mask;
     return encode_frame(MSG_SAMPLE, p, sizeof p, out);
 }
 
 uint8_t encode_hello(const HelloFields& h, uint8_t* out) {
     uint8_t p[MSG_HELLO_PAYLOAD_BYTES];
-    p[0] = PROTOCOL_VERSION;
-    p[1] = h.firmware_version[0];
-    p[2] = h.firmware_version[1];
-    p[3] = h.firmware_version[2];
-    put_u32(p + 4, h.build_id);
-    p[8] = h.backend;
-    p[9] = CHANNELS;
-    put_u16(p + 10, h.sample_rate_centihz);
-    p[12] = h.streaming;
-    p[13] = h.reset_cause;
-    memcpy(p + 14, h.patch_id, PATCH_ID_BYTES);
+    p[MSG_HELLO_PROTOCOL_VERSION_OFFSET] = PROTOCOL_VERSION;
+    p[MSG_HELLO_FIRMWARE_MAJOR_OFFSET] = h.firmware_version[0];
+    p[MSG_HELLO_FIRMWARE_MINOR_OFFSET] = h.firmware_version[1];
+    p[MSG_HELLO_FIRMWARE_PATCH_OFFSET] = h.firmware_version[2];
+    put_u32(p + MSG_HELLO_BUILD_ID_OFFSET, h.build_id);
+    p[MSG_HELLO_BACKEND_OFFSET] = h.backend;
+    p[MSG_HELLO_CHANNELS_OFFSET] = CHANNELS;
+    put_u16(p + MSG_HELLO_SAMPLE_RATE_CENTIHZ_OFFSET, h.sample_rate_centihz);
+    p[MSG_HELLO_STREAMING_OFFSET] = h.streaming;
+    p[MSG_HELLO_RESET_CAUSE_OFFSET] = h.reset_cause;
+    memcpy(p + MSG_HELLO_PATCH_ID_OFFSET, h.patch_id, PATCH_ID_BYTES);
     return encode_frame(MSG_HELLO, p, sizeof p, out);
 }
 
 uint8_t encode_ack(uint8_t command, uint8_t* out) { return encode_frame(MSG_ACK, &command, 1, out); }
 
 uint8_t encode_error(uint8_t code, uint8_t command, uint8_t* out) {
-    uint8_t p[2] = {code, command};
+    uint8_t p[MSG_ERROR_PAYLOAD_BYTES];
+    p[MSG_ERROR_CODE_OFFSET] = code;
+    p[MSG_ERROR_COMMAND_OFFSET] = command;
     return encode_frame(MSG_ERROR, p, sizeof p, out);
 }
 
 uint8_t encode_pong(const uint8_t host_time[8], uint32_t mcu_time_us, uint8_t* out) {
     uint8_t p[MSG_PONG_PAYLOAD_BYTES];
-    memcpy(p, host_time, 8);
-    put_u32(p + 8, mcu_time_us);
+    memcpy(p + MSG_PONG_HOST_TIME_OFFSET, host_time, 8);
+    put_u32(p + MSG_PONG_MCU_TIME_US_OFFSET, mcu_time_us);
     return encode_frame(MSG_PONG, p, sizeof p, out);
 }
 
@@ -165,15 +168,16 @@ uint8_t validate_command(const Command& c) {
             return valid_patch_id(c.payload, c.length) ? 0 : ERR_BAD_VALUE;
         case CMD_SET_ANALOG_RATE: {
             if (c.length != CMD_SET_ANALOG_RATE_PAYLOAD_BYTES) return ERR_BAD_LENGTH;
-            uint16_t rate = static_cast<uint16_t>(c.payload[0] | (c.payload[1] << 8));
+            const uint8_t* at = c.payload + CMD_SET_ANALOG_RATE_RATE_HZ_OFFSET;
+            uint16_t rate = static_cast<uint16_t>(at[0] | (at[1] << 8));
             if (rate < ANALOG_RATE_MIN_HZ || rate > ANALOG_RATE_MAX_HZ) return ERR_BAD_VALUE;
-            return c.payload[2] <= ANALOG_OVERSAMPLING_MAX ? 0 : ERR_BAD_VALUE;
+            return c.payload[CMD_SET_ANALOG_RATE_OVERSAMPLING_OFFSET] <= ANALOG_OVERSAMPLING_MAX ? 0 : ERR_BAD_VALUE;
         }
         case CMD_PING:
             return c.length == CMD_PING_PAYLOAD_BYTES ? 0 : ERR_BAD_LENGTH;
         case CMD_SET_BACKEND:
             if (c.length != CMD_SET_BACKEND_PAYLOAD_BYTES) return ERR_BAD_LENGTH;
-            return c.payload[0] <= BACKEND_ANALOG ? 0 : ERR_BAD_VALUE;
+            return c.payload[CMD_SET_BACKEND_BACKEND_OFFSET] <= BACKEND_ANALOG ? 0 : ERR_BAD_VALUE;
         default:
             return ERR_UNKNOWN_COMMAND;
     }

@@ -61,4 +61,32 @@ constexpr uint8_t CMD_SET_ANALOG_RATE_PAYLOAD_BYTES = 3;  // CMD_SET_ANALOG_RATE
 constexpr uint8_t CMD_PING_PAYLOAD_BYTES = 8;  // CMD_PING payload length
 constexpr uint8_t CMD_SET_BACKEND_PAYLOAD_BYTES = 1;  // CMD_SET_BACKEND payload length
 
+// payload_offsets
+constexpr uint8_t MSG_HELLO_PROTOCOL_VERSION_OFFSET = 0;  // MSG_HELLO protocol_version
+constexpr uint8_t MSG_HELLO_FIRMWARE_MAJOR_OFFSET = 1;  // MSG_HELLO firmware_major
+constexpr uint8_t MSG_HELLO_FIRMWARE_MINOR_OFFSET = 2;  // MSG_HELLO firmware_minor
+constexpr uint8_t MSG_HELLO_FIRMWARE_PATCH_OFFSET = 3;  // MSG_HELLO firmware_patch
+constexpr uint8_t MSG_HELLO_BUILD_ID_OFFSET = 4;  // MSG_HELLO build_id
+constexpr uint8_t MSG_HELLO_BACKEND_OFFSET = 8;  // MSG_HELLO backend
+constexpr uint8_t MSG_HELLO_CHANNELS_OFFSET = 9;  // MSG_HELLO channels
+constexpr uint8_t MSG_HELLO_SAMPLE_RATE_CENTIHZ_OFFSET = 10;  // MSG_HELLO sample_rate_centihz
+constexpr uint8_t MSG_HELLO_STREAMING_OFFSET = 12;  // MSG_HELLO streaming
+constexpr uint8_t MSG_HELLO_RESET_CAUSE_OFFSET = 13;  // MSG_HELLO reset_cause
+constexpr uint8_t MSG_HELLO_PATCH_ID_OFFSET = 14;  // MSG_HELLO patch_id
+constexpr uint8_t MSG_SAMPLE_SEQUENCE_OFFSET = 0;  // MSG_SAMPLE sequence
+constexpr uint8_t MSG_SAMPLE_MCU_TIME_US_OFFSET = 2;  // MSG_SAMPLE mcu_time_us
+constexpr uint8_t MSG_SAMPLE_READINGS_OFFSET = 6;  // MSG_SAMPLE readings
+constexpr uint8_t MSG_SAMPLE_FRESH_MASK_OFFSET = 24;  // MSG_SAMPLE fresh_mask
+constexpr uint8_t MSG_SAMPLE_TIMEOUT_MASK_OFFSET = 25;  // MSG_SAMPLE timeout_mask
+constexpr uint8_t MSG_SAMPLE_SATURATED_MASK_OFFSET = 26;  // MSG_SAMPLE saturated_mask
+constexpr uint8_t MSG_ACK_COMMAND_OFFSET = 0;  // MSG_ACK command
+constexpr uint8_t MSG_ERROR_CODE_OFFSET = 0;  // MSG_ERROR code
+constexpr uint8_t MSG_ERROR_COMMAND_OFFSET = 1;  // MSG_ERROR command
+constexpr uint8_t MSG_PONG_HOST_TIME_OFFSET = 0;  // MSG_PONG host_time
+constexpr uint8_t MSG_PONG_MCU_TIME_US_OFFSET = 8;  // MSG_PONG mcu_time_us
+constexpr uint8_t CMD_SET_ANALOG_RATE_RATE_HZ_OFFSET = 0;  // CMD_SET_ANALOG_RATE rate_hz
+constexpr uint8_t CMD_SET_ANALOG_RATE_OVERSAMPLING_OFFSET = 2;  // CMD_SET_ANALOG_RATE oversampling
+constexpr uint8_t CMD_PING_HOST_TIME_OFFSET = 0;  // CMD_PING host_time
+constexpr uint8_t CMD_SET_BACKEND_BACKEND_OFFSET = 0;  // CMD_SET_BACKEND backend
+
 }  // namespace protocol
