@@ -145,6 +145,11 @@ def start_command() -> Command:
     return Command(pc.CMD_START)
 
 
+def stop_command() -> Command:
+    """CMD_STOP: stop streaming samples."""
+    return Command(pc.CMD_STOP)
+
+
 PATCH_ID_CHARACTERS = frozenset(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789._-")
 
 
@@ -400,17 +405,17 @@ def command_error(command: Command) -> int:
             return pc.ERR_BAD_LENGTH
         return 0 if valid_patch_id(p) else pc.ERR_BAD_VALUE
     if t == pc.CMD_SET_ANALOG_RATE:
-        if len(p) != 3:
+        if len(p) != pc.CMD_SET_ANALOG_RATE_PAYLOAD_BYTES:
             return pc.ERR_BAD_LENGTH
-        rate, oversampling = struct.unpack("<HB", p)
+        rate, oversampling = struct.unpack(pc.PAYLOAD_LAYOUTS[t], p)
         ok = pc.ANALOG_RATE_MIN_HZ <= rate <= pc.ANALOG_RATE_MAX_HZ and oversampling <= pc.ANALOG_OVERSAMPLING_MAX
         return 0 if ok else pc.ERR_BAD_VALUE
     if t == pc.CMD_PING:
-        return 0 if len(p) == 8 else pc.ERR_BAD_LENGTH
+        return 0 if len(p) == pc.CMD_PING_PAYLOAD_BYTES else pc.ERR_BAD_LENGTH
     if t == pc.CMD_SET_BACKEND:
-        if len(p) != 1:
+        if len(p) != pc.CMD_SET_BACKEND_PAYLOAD_BYTES:
             return pc.ERR_BAD_LENGTH
-        return 0 if p[0] in (pc.BACKEND_HX711, pc.BACKEND_ANALOG) else pc.ERR_BAD_VALUE
+        return 0 if p[pc.CMD_SET_BACKEND_BACKEND_OFFSET] in (pc.BACKEND_HX711, pc.BACKEND_ANALOG) else pc.ERR_BAD_VALUE
     return pc.ERR_UNKNOWN_COMMAND
 
 

@@ -115,18 +115,23 @@ def test_malformed_commands_get_errors_while_streaming_continues():
     injections = [
         START,
         Injection(1.0, p.raw_frame(0x7E, b"")),
+        Injection(1.1, b"\x00\x00"),  # idle delimiters: no answer (PROTOCOL.md, Framing)
         Injection(1.2, bytes(bad_crc)),
+        Injection(1.3, b"\x03\x41\x42\x00"),  # 2 decoded bytes: less than type + CRC
         Injection(1.4, p.raw_frame(pc.CMD_SET_BACKEND, b"\x09")),
+        Injection(1.5, b"\x07\x41\x00"),  # a COBS block that runs past the end
         Injection(1.6, p.raw_frame(pc.CMD_START, b"\x01\x02")),
         Injection(1.8, b"\x13\x37" * 50 + b"\x00"),
         Injection.command(2.0, p.ping_command(0x1122334455667788)),
     ]
     run = run_for(2.5, injections=injections)
     errors = run.of_type(p.ErrorReply)
-    assert errors == [
+    assert errors == [  # the order of the spec's table of what lies between two delimiters
         p.ErrorReply(pc.ERR_UNKNOWN_COMMAND, 0x7E),
         p.ErrorReply(pc.ERR_BAD_CRC, 0xFF),
+        p.ErrorReply(pc.ERR_BAD_FRAME, 0xFF),
         p.ErrorReply(pc.ERR_BAD_VALUE, pc.CMD_SET_BACKEND),
+        p.ErrorReply(pc.ERR_BAD_FRAME, 0xFF),
         p.ErrorReply(pc.ERR_BAD_LENGTH, pc.CMD_START),
         p.ErrorReply(pc.ERR_BAD_FRAME, 0xFF),
     ]
@@ -135,6 +140,14 @@ def test_malformed_commands_get_errors_while_streaming_continues():
     samples = run.samples()
     assert p.frames_lost(samples) == 0
     assert samples[-1].mcu_time_us > 2.4e6
+
+
+def test_the_sequence_goes_on_across_stop_and_start():
+    stop, restart = Injection.command(0.8, p.stop_command()), Injection.command(1.3, p.start_command())
+    samples = run_for(1.8, injections=[START, stop, restart]).samples()
+    gap = max(range(1, len(samples)), key=lambda i: samples[i].mcu_time_us - samples[i - 1].mcu_time_us)
+    assert samples[gap].mcu_time_us - samples[gap - 1].mcu_time_us > 0.4e6  # the stopped half second
+    assert samples[gap].sequence == samples[gap - 1].sequence + 1 and p.frames_lost(samples) == 0
 
 
 def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
