@@ -23,7 +23,9 @@ RAM_BUDGET   := 1024
 
 SOURCES  := $(wildcard src/*.cpp src/protocol/*.cpp)
 HEADERS  := $(wildcard src/*.h src/protocol/*.h)
-BUILD_ID := 0x$(shell cat $(SOURCES) $(HEADERS) | sha256sum | cut -c1-8)
+# The build id is the sources' hash in src/build_id.h (tools/build_id.py; the sketch folder and PlatformIO
+# read the same header); `make BUILD_ID=0x...` sets another one.
+BUILD_ID_FLAG := $(if $(BUILD_ID),-DBUILD_ID=$(BUILD_ID)UL)
 CORE_C   := $(addprefix $(CORE_DIR)/,wiring.c wiring_digital.c hooks.c)
 CORE_CPP := $(addprefix $(CORE_DIR)/,HardwareSerial.cpp HardwareSerial0.cpp Print.cpp main.cpp abi.cpp)
 
@@ -49,9 +51,12 @@ all: $(ELF) $(HEX)
 sketch:
 	python3 ../tools/arduino_sketch.py . $(BUILD)/sketch
 
-$(BUILD)/app/%.o: src/%.cpp $(HEADERS) Makefile
+$(BUILD)/app/%.o: src/%.cpp $(HEADERS) src/build_id.h Makefile
 	@mkdir -p $(dir $@)
-	$(CXX) $(CXXFLAGS) -DBUILD_ID=$(BUILD_ID)UL -c $< -o $@
+	$(CXX) $(CXXFLAGS) $(BUILD_ID_FLAG) -c $< -o $@
+
+src/build_id.h: $(SOURCES) $(filter-out src/build_id.h,$(HEADERS))
+	@python3 ../tools/build_id.py
 
 $(BUILD)/core/%.c.o: $(CORE_DIR)/%.c Makefile
 	@mkdir -p $(dir $@)

@@ -7,13 +7,11 @@
 #include <string.h>
 
 #include "analog_bank.h"
+#include "build_id.h"
 #include "hx711_bank.h"
 #include "protocol/codec.h"
 #include "settings.h"
 
-#ifndef BUILD_ID
-#define BUILD_ID 0
-#endif
 
 using namespace protocol;
 

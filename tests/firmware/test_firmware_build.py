@@ -13,6 +13,23 @@ import pytest
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 
 
+def _build_id() -> int:
+    """The sources' hash as tools/build_id.py computes it."""
+    out = subprocess.run([sys.executable, FIRMWARE.parent / "tools" / "build_id.py", "--print"], capture_output=True)
+    return int(out.stdout, 16)
+
+
+def test_the_committed_build_id_is_the_sources_hash():
+    run = subprocess.run([sys.executable, FIRMWARE.parent / "tools" / "build_id.py", "--check"], capture_output=True)
+    assert run.returncode == 0, run.stdout  # make rewrites src/build_id.h when a source changes: commit it
+    assert f"#define BUILD_ID 0x{_build_id():08x}UL" in (FIRMWARE / "src" / "build_id.h").read_text()
+
+
+def test_platformio_pins_its_platform_and_framework():
+    config = (FIRMWARE / "platformio.ini").read_text()
+    assert "platform = atmelavr@" in config and "platformio/framework-arduino-avr@" in config
+
+
 def test_size_within_budget():
     from shapesense.sim.firmware import board
 
@@ -55,7 +72,9 @@ def test_the_sketch_folder_builds_as_the_arduino_ide_builds_it_and_runs(tmp_path
     props = arduino_sketch.read_properties(arduino_sketch.PLATFORM / "platform.txt")
     assert "-std=gnu++11" in props["compiler.cpp.flags"]  # the IDE's flags, not the Makefile's
     run = run_for(1.0, elf=Path(report["elf"]), injections=[Injection.command(0.2, p.start_command())])
-    assert run.of_type(p.Hello)[0].protocol_version == p.pc.PROTOCOL_VERSION
+    hello = run.of_type(p.Hello)[0]
+    assert hello.protocol_version == p.pc.PROTOCOL_VERSION
+    assert hello.build_id == _build_id() != 0  # the same source hash as make's build (src/build_id.h)
     samples = run.samples()
     assert len(samples) > 50 and not run.wrong_values() and p.frames_lost(samples) == 0
     with pytest.raises(ValueError, match="needs"):

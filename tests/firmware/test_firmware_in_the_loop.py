@@ -9,7 +9,7 @@ import pytest
 import serial
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware.board import Injection, SimulatedBoard, run_for, start_run
+from shapesense.sim.firmware.board import FIRMWARE_DIR, Injection, SimulatedBoard, run_for, start_run
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
@@ -93,7 +93,8 @@ def test_hello_fields_and_patch_id_survive_reset_and_power_off(tmp_path):
         6,
         pc.BACKEND_HX711,
     )
-    assert first.firmware_version == (0, 1, 0) and first.build_id != 0
+    build_id = (FIRMWARE_DIR / "src" / "build_id.h").read_text().split("#define BUILD_ID ")[1].split("UL")[0]
+    assert first.firmware_version == (0, 1, 0) and first.build_id == int(build_id, 16) != 0
     # Power off: a new simulation with the same EEPROM image.
     again = run_for(0.3, eeprom=eeprom)
     assert again.of_type(p.Hello)[0].patch_id == "SS-0042"
