@@ -1,5 +1,6 @@
 """Firmware benchmark: flash/RAM use, worst PD_SCK high time, highest gap-free frame rate per backend, and a
-10-simulated-minute soak with the six HX711 oscillators spread over ±5 % (no wrong value, no lost frame)."""
+10-simulated-minute soak with the six HX711 oscillators spread over ±5 % (no wrong value, no lost frame), and
+the stack's depth against the SRAM the static data leaves (target: at least 100 B left)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import time
 import numpy as np
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware.board import FIRMWARE_DIR, ChipFaults, Injection, build, run_for, start_run
+from shapesense.sim.firmware.board import FIRMWARE_DIR, ChipFaults, Injection, build, run_for, stack_headroom, start_run
 
 ANALOG_RATES_HZ = [500, 600, 650, 700, 725, 750, 800, 900, 1000]
 SOAK_CLOCK_SPREAD = [-0.05, 0.031, 0.048, -0.012, 0.017, -0.037]  # the chips' rates, relative (real ones: ±5 %)
@@ -61,6 +62,22 @@ def analog(rate_hz: int, seconds: float) -> dict:
     }
 
 
+def stack(seconds: float) -> dict:
+    """The deepest stack and the SRAM left above the static data while streaming at 80/s and answering
+    every kind of command, 40 PINGs back to back and bad frames (sim/firmware/board.py stack_headroom)."""
+    injections = [Injection.command(0.2, p.start_command())]
+    injections += [Injection.command(0.5 + 0.001 * i, p.ping_command(i)) for i in range(40)]
+    injections += [
+        Injection.command(1.0, p.set_patch_id_command("SS-STACK")),
+        Injection.command(1.2, p.hello_command()),
+        Injection(1.4, p.raw_frame(0x7E, b"")),
+        Injection(1.6, b"\x13\x37" * 50 + b"\x00"),
+        Injection.command(1.8, p.set_backend_command(pc.BACKEND_ANALOG)),
+        Injection.command(2.2, p.set_backend_command(pc.BACKEND_HX711)),
+    ]
+    return stack_headroom(run_for(seconds, injections=injections))
+
+
 def start_soak(seconds: float):
     """Starts the spread-oscillator soak in the background (it runs beside the other measurements)."""
     phases = list(np.random.default_rng(SOAK_PHASE_SEED).uniform(0, 12_500, 6))
@@ -108,6 +125,7 @@ def run_benchmark(quick: bool = False) -> dict:
         "sample_frame_bytes": len(sample_frame),
         "line_limit_frames_per_s_simavr": round(250000 / 11 / len(sample_frame), 1),
         "line_limit_frames_per_s_8n1": round(250000 / 10 / len(sample_frame), 1),
+        "stack": stack(3.0),
         "soak": soak_figures(soak, soak_s),
     }
 
@@ -118,6 +136,9 @@ def summary(result: dict) -> str:
     return "\n".join(
         [
             f"flash {s['flash_bytes']} / {s['flash_budget']} B, static RAM {s['ram_bytes']} / {s['ram_budget']} B",
+            f"stack at most {result['stack']['deepest_stack_bytes']} B deep (streaming, every command, 40 PINGs back"
+            f" to back, bad frames): {result['stack']['headroom_bytes']} B of the {result['stack']['sram_bytes']} B"
+            " SRAM left free",
             f"HX711 80/s: {h80['measured_hz']} frames/s, {h80['gaps']} gaps, "
             f"max PD_SCK high {h80['max_sck_high_us']} us",
             f"HX711 10/s: {h10['measured_hz']} frames/s, {h10['gaps']} gaps",

@@ -211,6 +211,20 @@ class RunningSim:
         return run
 
 
+def stack_headroom(run: SimRun, elf: Path = ELF) -> dict:
+    """How deep the run's stack went and the SRAM left between it and the static data (bytes): the
+    harness's lowest SP after any instruction, against the ELF's `_end` (the first byte past .data, .bss and
+    .noinit; the firmware has no heap)."""
+    symbols = subprocess.run(["avr-nm", str(elf)], check=True, capture_output=True, text=True).stdout
+    end = next(int(line.split()[0], 16) & 0xFFFF for line in symbols.splitlines() if line.endswith(" _end"))
+    lowest, ramend = run.stats["lowest_sp"], run.stats["ramend"]
+    return {
+        "deepest_stack_bytes": ramend - lowest,
+        "headroom_bytes": lowest + 1 - end,
+        "sram_bytes": ramend + 1 - 0x100,
+    }
+
+
 def _lines(path: Path) -> list[str]:
     return path.read_text().splitlines()
 

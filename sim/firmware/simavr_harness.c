@@ -65,6 +65,7 @@ static avr_t* avr;
 static hx711_bank_t bank;
 static FILE* out_file;
 static int pty_master = -1;
+static uint16_t lowest_sp = 0xFFFF;  // the deepest the stack went (SP after every instruction, interrupts included)
 static int reset_on_open;  // --reset-on-open: the harness keeps no slave open, and a new open resets the board
 static int port_open;      // a program has the pty's slave side open (the master sees no hang-up)
 static volatile sig_atomic_t stop_requested;
@@ -290,9 +291,10 @@ static void write_stats(const char* path) {
     FILE* f = fopen(path, "w");
     if (!f) return;
     fprintf(f, "{\"sim_seconds\": %.6f, \"uart_bytes\": %llu, \"max_sck_high_us\": %.3f, \"pulses\": %llu, "
-               "\"powerdowns\": %llu, \"rate_hz\": %.3f, \"chips\": [",
+               "\"powerdowns\": %llu, \"rate_hz\": %.3f, \"lowest_sp\": %u, \"ramend\": %u, \"chips\": [",
             sim_seconds(), (unsigned long long)uart_bytes, hx711_max_high_us(&bank),
-            (unsigned long long)bank.pulses, (unsigned long long)bank.powerdowns, bank.rate_hz);
+            (unsigned long long)bank.pulses, (unsigned long long)bank.powerdowns, bank.rate_hz, lowest_sp,
+            (unsigned)avr->ramend);
     for (int c = 0; c < HX711_CHIPS; ++c) {
         const hx711_chip_t* k = &bank.chip[c];
         fprintf(f,
@@ -470,6 +472,8 @@ int main(int argc, char** argv) {
     while (!stop_requested && (seconds <= 0 || sim_seconds() < seconds)) {
         state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) break;
+        uint16_t sp = (uint16_t)(avr->data[0x5D] | (avr->data[0x5E] << 8));  // SPL, SPH in data space
+        if (sp < lowest_sp && avr->cycle > 64) lowest_sp = sp;  // past the start-up code that sets SP
         if (reset_seen) {  // a reset (ours or the watchdog's) cleared the cycle timers the chips run on
             reset_seen = 0;
             hx711_restart(&bank);

@@ -9,7 +9,14 @@ import pytest
 import serial
 from shapesense.host import protocol as p
 from shapesense.host import protocol_constants as pc
-from shapesense.sim.firmware.board import FIRMWARE_DIR, Injection, SimulatedBoard, run_for, start_run
+from shapesense.sim.firmware.board import (
+    FIRMWARE_DIR,
+    Injection,
+    SimulatedBoard,
+    run_for,
+    stack_headroom,
+    start_run,
+)
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
@@ -138,6 +145,7 @@ def test_malformed_commands_get_errors_while_streaming_continues():
     ]
     (pong,) = run.of_type(p.Pong)
     assert pong.host_time == 0x1122334455667788 and 1.9e6 < pong.mcu_time_us < 2.1e6
+    assert stack_headroom(run)["headroom_bytes"] >= 100  # between the deepest stack and the static data
     samples = run.samples()
     assert p.frames_lost(samples) == 0
     assert samples[-1].mcu_time_us > 2.4e6
