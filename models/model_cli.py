@@ -83,7 +83,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def configure_adapt(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``shapesense adapt``."""
-    parser.add_argument("--base", type=Path, required=True, help="base model directory")
+    parser.add_argument("--base", type=Path, help="base model directory (default: the shipped one, models/base)")
     parser.add_argument("--data", type=Path, required=True, help="the new patch's dataset (.npz)")
     parser.add_argument("--out", type=Path, required=True, help="adapted model directory to write")
     amount = parser.add_mutually_exclusive_group()
@@ -111,6 +111,7 @@ def configure_adapt(parser: argparse.ArgumentParser) -> None:
 
 def run_adapt(args: argparse.Namespace) -> int:
     """Adapts a base model to a new patch."""
+    from shapesense.host.registry import SHIPPED_BASE_MODEL
     from shapesense.models.adapt import AdaptConfig, adapt_and_save
 
     data = _load_dataset(args.data)
@@ -132,7 +133,7 @@ def run_adapt(args: argparse.Namespace) -> int:
         use_all=args.all,
     )
     try:
-        report = adapt_and_save(args.base, data, args.out, cfg)
+        report = adapt_and_save(args.base or SHIPPED_BASE_MODEL, data, args.out, cfg)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

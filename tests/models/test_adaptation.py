@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from shapesense.host import model_card as mc
 from shapesense.host.inference import load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.main import main
@@ -136,11 +137,13 @@ def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, 
 def test_shapesense_adapt_defaults_to_auto_and_records_every_candidate(patch_c, tmp_path, capsys):
     data = tmp_path / "c.npz"
     patch_c.save(data)
-    common = ["adapt", "--base", str(SHIPPED_BASE_MODEL), "--data", str(data)]
+    common = ["adapt", "--data", str(data)]  # --base: the shipped base by default
     assert main([*common, "--samples", "170", "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     assert "held-out mean distance" in out and "best from-scratch fit" in out
     card = json.loads((tmp_path / "o" / "card.json").read_text())
+    shipped = json.loads((SHIPPED_BASE_MODEL / "card.json").read_text())
+    assert card[mc.BASE_MODEL_ID] == shipped[mc.MODEL_ID]  # adapted from the shipped base
     adaptation = card["metrics"]["adaptation"]
     selection = adaptation["selection"]
     assert adaptation["method"] == "auto" and selection["winner"] == adaptation["installed"]
