@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import io
 import json
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -34,6 +36,8 @@ TEST_SAMPLES = 1000
 REFERENCE_SAMPLES = 170
 SESSION_LIMIT_S = 900.0  # the camera's recording stops here (a technician gives up)
 RESULTS = Path(__file__).resolve().parent.parent / "calibration" / "commissioning_results.md"
+ROWS = Path("bench/cache/commissioning")  # one finished patch's row a file: a stopped run resumes there
+CODE = ("calibration", "host", "models", "sim", "benchmarks/commissioning.py")  # what a row's figures depend on
 
 
 def patches(quick: bool) -> list:
@@ -227,8 +231,13 @@ def run_benchmark(quick: bool = False) -> dict:
     from shapesense.benchmarks.adaptation import cached_dataset
     from shapesense.host.registry import SHIPPED_BASE_MODEL
 
-    rows = []
+    rows, version = [], code_version()
     for i, params in enumerate(patches(quick)):
+        saved = ROWS / f"{params.array_id}-{i}-{version}.json" if version else None
+        if saved and saved.exists():  # finished by an earlier run of the same code: a 13-patch run takes hours
+            rows.append(json.loads(saved.read_text()))
+            print(f"   {_line(rows[-1])} (from {saved})", flush=True)
+            continue
         test = cached_dataset(params, TEST_SAMPLES, 7000 + i)
         with tempfile.TemporaryDirectory() as name:
             tmp = Path(name)
@@ -237,11 +246,25 @@ def run_benchmark(quick: bool = False) -> dict:
                 (tmp / flow).mkdir()
                 row[flow] = run_flow(params, 100 + i, SHIPPED_BASE_MODEL, test, tmp / flow)
         rows.append(_ratios(row))
+        if saved:
+            ROWS.mkdir(parents=True, exist_ok=True)
+            saved.write_text(json.dumps(rows[-1]))
         print(f"   {_line(rows[-1])}", flush=True)
     result = {"quick": quick, "rows": rows, "summary": summarise(rows), "table_markdown": table_markdown(rows)}
     result["range_table_markdown"] = range_table_markdown(rows)
     RESULTS.write_text(results_markdown(result))
     return result
+
+
+def code_version(root: Path = RESULTS.parents[1]) -> str | None:
+    """A hash of the committed code a row's figures depend on (`CODE`), or None outside git or when the working
+    tree changes that code: a finished row is kept, and reused, only for a run of the same commit's code."""
+    git = ["git", "-C", str(root)]
+    listed = subprocess.run([*git, "ls-tree", "HEAD", "--", *CODE], capture_output=True, text=True)
+    dirty = subprocess.run([*git, "status", "--porcelain", "--", *CODE], capture_output=True, text=True)
+    if listed.returncode or not listed.stdout or dirty.stdout.strip():
+        return None
+    return hashlib.sha256(listed.stdout.encode()).hexdigest()[:12]
 
 
 def results_markdown(result: dict) -> str:

@@ -112,3 +112,27 @@ def test_the_timed_frames_note_when_the_last_frame_was_taken():
     frames = bench._Timed(iter([1, 2, 3]))
     assert frames.last is None and next(frames) == 1 and frames.last is not None
     assert list(frames) == [2, 3]
+
+
+def test_a_finished_patchs_row_is_reused_only_by_a_run_of_the_same_committed_code(tmp_path):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+    (tmp_path / "calibration").mkdir()
+    (tmp_path / "calibration" / "collect.py").write_text("A = 1\n")
+    (tmp_path / "README.md").write_text("docs\n")
+    git("add", ".")
+    git("commit", "-qm", "one")
+    first = bench.code_version(tmp_path)
+    assert first and len(first) == 12
+    (tmp_path / "README.md").write_text("other docs\n")  # not code the figures depend on
+    assert bench.code_version(tmp_path) == first
+    (tmp_path / "calibration" / "collect.py").write_text("A = 2\n")
+    assert bench.code_version(tmp_path) is None  # edited, not committed: nothing cached, nothing reused
+    git("commit", "-qam", "two")
+    assert bench.code_version(tmp_path) not in (None, first)
