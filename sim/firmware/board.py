@@ -120,6 +120,7 @@ def _options(
     rate_hz: float,
     injections: list[Injection],
     reset_at: list[float],
+    hang_at: list[float],
     dead: dict[int, float],
     adc_mv: list[int] | None,
     values_file: Path | None,
@@ -130,6 +131,8 @@ def _options(
         args += ["--inject", f"{inj.at_s}:{inj.data.hex()}"]
     for t in reset_at:
         args += ["--reset-at", str(t)]
+    for t in hang_at:
+        args += ["--hang-at", str(t)]
     for chip, t in dead.items():
         args += ["--dead", f"{chip}:{t}"]
     if adc_mv:
@@ -144,7 +147,8 @@ def _options(
 def run_for(seconds: float, *, timeout_s: float = 600, **options) -> SimRun:
     """Simulates ``seconds`` of the board and returns its UART stream, decoded, with the harness's stats.
 
-    options: those of `start_run` (rate_hz, injections, reset_at, dead, adc_mv, values, eeprom, chips,
+    options: those of `start_run` (rate_hz, injections, reset_at, hang_at: times the firmware hangs in a loop
+    that never returns, so that only its watchdog resets it, dead, adc_mv, values, eeprom, chips,
     bootloader: an Intel HEX file run from the boot section at every reset, as on an Uno; elf: another
     firmware build than the Makefile's).
     """
@@ -157,6 +161,7 @@ def start_run(
     rate_hz: float = 80,
     injections: list[Injection] = (),
     reset_at: list[float] = (),
+    hang_at: list[float] = (),
     dead: dict[int, float] | None = None,
     adc_mv: list[int] | None = None,
     values: list[list[int]] | None = None,
@@ -176,7 +181,7 @@ def start_run(
     args = [str(HARNESS), "--elf", str(elf or ELF), "--seconds", str(seconds), "--out", str(tmp_path / "uart.bin")]
     args += ["--stats", str(tmp_path / "stats.json"), "--readout-log", str(tmp_path / "readouts.txt")]
     args += ["--conversion-log", str(tmp_path / "conversions.txt")]
-    args += _options(rate_hz, list(injections), list(reset_at), dead or {}, adc_mv, values_file, eeprom)
+    args += _options(rate_hz, list(injections), list(reset_at), list(hang_at), dead or {}, adc_mv, values_file, eeprom)
     args += chips.options() if chips else []
     args += ["--bootloader", str(bootloader)] if bootloader else []
     process = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -254,7 +259,7 @@ class SimulatedBoard:
         build()
         self.link = Path(link)
         args = [str(HARNESS), "--elf", str(ELF), "--pty", str(self.link), "--control"]
-        args += _options(rate_hz, [], [], {}, None, None, eeprom)
+        args += _options(rate_hz, [], [], [], {}, None, None, eeprom)
         args += ["--bootloader", str(bootloader)] if bootloader else []
         args += ["--reset-on-open"] if (bootloader is not None if reset_on_open is None else reset_on_open) else []
         self.process = subprocess.Popen(

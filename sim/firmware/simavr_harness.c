@@ -15,6 +15,7 @@
 //   --eeprom FILE        EEPROM image, loaded if present and saved at exit (power-off persistence)
 //   --inject T:HEX       send bytes to the firmware at simulated time T s (repeatable)
 //   --reset-at T         external reset at T s (EEPROM survives, as on the chip)
+//   --hang-at T          the firmware hangs at T s (a loop that never returns): only its watchdog resets it
 //   --dead C:T           chip C stops answering (DOUT stuck high) at T s (repeatable)
 //   --alive C:T          chip C reconnects at T s (a power-up: 4 periods of settling)
 //   --stuck-low C:T      chip C's DOUT is shorted low at T s;  --release C:T  released at T s
@@ -51,7 +52,7 @@
 #define MAX_EVENTS 64
 #define EEPROM_BYTES 1024
 
-typedef enum { EV_INJECT, EV_RESET, EV_DEAD, EV_ALIVE, EV_STUCK, EV_RELEASE } event_kind_t;
+typedef enum { EV_INJECT, EV_RESET, EV_DEAD, EV_ALIVE, EV_STUCK, EV_RELEASE, EV_HANG } event_kind_t;
 typedef struct {
     double at_s;
     event_kind_t kind;
@@ -179,6 +180,15 @@ static void do_reset(void) {
     uart_xon = 1;
 }
 
+// A firmware that hangs (a loop that never returns, interrupts still on), as a bug would: the CPU jumps to a
+// `rjmp .` written into unused flash (HANG_ADDRESS, below Optiboot and far past the sketch); only the
+// watchdog gets it out.
+#define HANG_ADDRESS 0x7000
+static void hang(void) {
+    avr->flash[HANG_ADDRESS] = 0xFF, avr->flash[HANG_ADDRESS + 1] = 0xCF;  // rjmp .-2 (0xCFFF, little-endian)
+    avr->pc = HANG_ADDRESS;
+}
+
 static void run_events(void) {
     double now = sim_seconds();
     for (int i = 0; i < event_count; ++i) {
@@ -187,6 +197,7 @@ static void run_events(void) {
         e->done = 1;
         if (e->kind == EV_INJECT) queue_input(e->bytes, e->length);
         if (e->kind == EV_RESET) do_reset();
+        if (e->kind == EV_HANG) hang();
         if (e->kind == EV_DEAD || e->kind == EV_ALIVE) hx711_set_dead(&bank, e->chip, e->kind == EV_DEAD);
         if (e->kind == EV_STUCK || e->kind == EV_RELEASE) hx711_set_stuck_low(&bank, e->chip, e->kind == EV_STUCK);
     }
@@ -365,7 +376,7 @@ int main(int argc, char** argv) {
         {"inject", 1, 0, 'i'}, {"reset-at", 1, 0, 'R'}, {"dead", 1, 0, 'd'},       {"adc", 1, 0, 'a'},
         {"stats", 1, 0, 'S'},  {"control", 0, 0, 'c'}, {"conversion-log", 1, 0, 'C'}, {"spread", 1, 0, 'f'},
         {"phase", 1, 0, 'P'},  {"alive", 1, 0, 'A'},   {"stuck-low", 1, 0, 'L'}, {"release", 1, 0, 'u'},
-        {"bootloader", 1, 0, 'B'}, {"reset-on-open", 0, 0, 'O'},
+        {"bootloader", 1, 0, 'B'}, {"reset-on-open", 0, 0, 'O'}, {"hang-at", 1, 0, 'H'},
         {0, 0, 0, 0}};
     int opt;
     while ((opt = getopt_long(argc, argv, "", options, NULL)) != -1) {
@@ -401,8 +412,9 @@ int main(int argc, char** argv) {
                 event_count++;
                 break;
             case 'R':
+            case 'H':
                 if (event_count == MAX_EVENTS) goto usage;
-                e->at_s = atof(optarg), e->kind = EV_RESET, event_count++;
+                e->at_s = atof(optarg), e->kind = opt == 'R' ? EV_RESET : EV_HANG, event_count++;
                 break;
             case 'd':
             case 'A':

@@ -284,6 +284,20 @@ def test_firmware_patch_streams_the_twins_counts(tmp_path):
     assert len({tuple(s.readings) for s in full}) > 10  # the shape moves
 
 
+def test_a_hung_firmware_is_reset_by_its_watchdog_and_says_so():
+    restart = Injection.command(1.5, p.start_command())
+    run = run_for(2.0, injections=[START, restart], hang_at=[0.8])
+    assert [h.reset_cause for h in run.of_type(p.Hello)] == [0x01, 0x08]  # power-on, then MCUSR's WDRF
+    samples = run.samples()
+    boot = next(i for i in range(1, len(samples)) if samples[i].mcu_time_us < samples[i - 1].mcu_time_us)
+    assert samples[boot - 1].mcu_time_us > 0.78e6  # streamed until the hang
+    # the new boot streams only after the new START, its sequence from 0; the watchdog (250 ms, interrupt
+    # then reset: firmware/README.md) reset it one to two periods after the hang
+    assert samples[boot].sequence == 0 and p.frames_lost(samples[boot:]) == 0
+    reset_s = 1.5 - samples[boot].mcu_time_us / 1e6  # the START at 1.5 s simulated, on the new boot's clock
+    assert 0.8 + 0.25 <= reset_s <= 0.8 + 0.55, reset_s
+
+
 @pytest.mark.parametrize("bootloader", [False, True], ids=["bare", "optiboot"])
 def test_reset_cause_is_power_on_then_reset_pin_also_behind_debians_optiboot(bootloader):
     from shapesense.sim.firmware.board import OPTIBOOT_HEX
