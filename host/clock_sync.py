@@ -3,7 +3,8 @@ what commissioning pairs camera frames with.
 
 Each PING carries the host's send time; the PONG carries the MCU's µs counter when it answered. With the
 host receive time, the MCU time corresponds to the host time at the middle of the round trip, within half
-the round-trip time. The fit keeps the fastest quarter of the round trips (least queueing) and fits
+the round-trip time. The fit keeps the fastest quarter of the round trips (least queueing; of fewer than 8,
+those within FAST_MARGIN_S of the fastest) and fits
 host = a + b · mcu (b absorbs the resonator's error). The 32-bit µs counter wraps every 71.6 min and is
 unwrapped against the previous value. One ClockSync is one connection: the MCU clock restarts with the
 board, so a reconnection needs a new one.
@@ -26,6 +27,7 @@ from shapesense.host.socket_json import error
 
 WRAP_US = 1 << 32
 PING_PERIOD_S = 0.2
+FAST_MARGIN_S = 0.001  # with fewer than 8 round trips, those this close to the fastest are fitted
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,10 @@ def _fit(trips: np.ndarray) -> tuple[float, float]:
         raise ValueError(f"clock sync needs at least two PING/PONG round trips (has {len(trips)})")
     send, receive, mcu = trips.T
     rtt = receive - send
-    keep = rtt <= np.quantile(rtt, 0.25) if len(rtt) >= 8 else np.ones(len(rtt), bool)
+    # a late answer is late on both legs' clocks at once (the PONG is stamped late): the middle of a slow round
+    # trip is not its MCU time, so only the fast ones are fitted: the fastest quarter, or, of the few trips of
+    # a connection's first seconds, those within 1 ms of the fastest (queueing only ever adds)
+    keep = rtt <= np.quantile(rtt, 0.25) if len(rtt) >= 8 else rtt <= rtt.min() + FAST_MARGIN_S
     middle = (send + receive)[keep] / 2
     if np.ptp(mcu[keep]) < 1.0:  # too short a span for a slope: offset only
         return float(np.mean(middle - mcu[keep])), 1.0

@@ -76,3 +76,16 @@ def test_a_window_keeps_only_recent_round_trips_and_too_few_is_a_clear_error():
     for k in range(20):
         sync.add(k, k + 0.001, k * 1_000_000)
     assert len(sync) == 5 and sync.mapping().round_trips == 5
+
+
+def test_a_few_round_trips_with_late_answers_map_by_the_fast_ones():
+    # the first second of a connection on a busy host: 6 round trips, 3 answered late (the device's or the
+    # host's thread starved: its PONG is stamped late and arrives late, the middle of the trip is not its time)
+    sync = ClockSync()
+    for k, late_s in enumerate((0.0, 0.02, 0.0, 0.015, 0.025, 0.0)):
+        send = 50.0 + 0.2 * k
+        mcu_s = 0.2 * k + 0.0005 + late_s  # the MCU clock starts at host 50 s; answered after 0.5 ms + lateness
+        sync.add(send, send + 0.001 + late_s, int(mcu_s * 1e6))
+    mapping = sync.mapping()
+    later = np.array([1.2, 1.3, 1.45])  # frames just after the last round trip, MCU seconds
+    assert np.abs(mapping.to_host((later * 1e6).astype(np.int64)) - (50.0 + later)).max() < 0.002
