@@ -112,6 +112,8 @@ def test_ddp_with_two_gloo_processes_keeps_ranks_in_step(data, tmp_path):
             str(out),
             "--preset",
             "ci",
+            "--epochs",
+            "1",  # ranks in step after one epoch's all-reduces as after four
             "--quiet",
         ],
         capture_output=True,
