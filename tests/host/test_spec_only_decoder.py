@@ -141,8 +141,8 @@ def test_every_command_frame_is_a_good_frame_and_its_crc_checks():
 
 def test_the_recovery_lengths_the_spec_states_are_its_messages():
     stated = " ".join(SPEC.split())
-    sample, hello = LENGTHS[_constants()["MSG_SAMPLE"]] + 4, LENGTHS[_constants()["MSG_HELLO"]] + 4
-    assert f"COBS byte: {sample} for MSG_SAMPLE, {hello} for MSG_HELLO" in stated
+    device = sorted(((LENGTHS[t] + 4, LAYOUTS[t][0]) for t in LAYOUTS if t < 0x40), reverse=True)  # longest first
+    assert "COBS byte: " + ", ".join(f"{n} for {name}" for n, name in device) + ")" in stated
 
 
 def test_the_crc_check_value_is_the_specs():
