@@ -37,7 +37,9 @@ REFERENCE_SAMPLES = 170
 SESSION_LIMIT_S = 900.0  # the camera's recording stops here (a technician gives up)
 RESULTS = Path(__file__).resolve().parent.parent / "calibration" / "commissioning_results.md"
 ROWS = Path("bench/cache/commissioning")  # one finished patch's row a file: a stopped run resumes there
-CODE = ("calibration", "host", "models", "sim", "benchmarks/commissioning.py")  # what a row's figures depend on
+# what a row's figures depend on (the twin's firmware simulation, sim/firmware, plays no part in the flows)
+CODE = ("calibration", "host", "models", "sim/physics", "sim/devices", "sim/render", "sim/dataset_gen.py")
+CODE += ("benchmarks/commissioning.py", "benchmarks/adaptation.py")  # its test sets come from the latter
 
 
 def patches(quick: bool) -> list:

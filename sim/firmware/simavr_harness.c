@@ -132,12 +132,38 @@ static void queue_input(const uint8_t* bytes, size_t n) {
 
 static avr_cycle_count_t next_input_at;
 
+// The ATmega328P's USART keeps two received characters; one that completes while both are unread is lost
+// (DOR). simavr's model buffers 64, which would let a program that does not read (a bootloader blinking its
+// LED while avrdude sends) see every byte late instead of losing them, as the chip does.
+#define UART_RX_BUFFER 2
+static avr_uart_t* uart0;
+static unsigned long long uart_overruns;
+
+static void find_uart(void) {
+    for (avr_io_t* io = avr->io_port; io; io = io->next) {
+        if (io->kind && strcmp(io->kind, "uart") == 0 && ((avr_uart_t*)io)->name == '0') uart0 = (avr_uart_t*)io;
+    }
+}
+
+static unsigned uart_unread(void) {
+    if (!uart0) return 0;
+    return ((unsigned)uart0->input.write + uart_fifo_fifo_size - uart0->input.read) & (uart_fifo_fifo_size - 1);
+}
+
 static void feed_uart(void) {
     // One byte per character time (10 bits at 250000 baud), as a real line delivers them.
-    if (rx_head == rx_tail || !uart_xon || avr->cycle < next_input_at) return;
-    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), rx_queue[rx_head]);
+    if (rx_head == rx_tail || avr->cycle < next_input_at) return;
+    if (!uart_xon || uart_unread() >= UART_RX_BUFFER) {
+        uart_overruns++;  // it arrived on the line and was lost
+    } else {
+        avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT), rx_queue[rx_head]);
+    }
     rx_head = (rx_head + 1) % sizeof rx_queue;
-    next_input_at = avr->cycle + avr_usec_to_cycles(avr, 40);
+    // simavr hands the CPU one byte per its own character time (11 bits): feed no faster, so that what waits
+    // in its model is what the chip would hold
+    avr_cycle_count_t gap = avr_usec_to_cycles(avr, 40);
+    if (uart0 && uart0->cycles_per_byte > gap) gap = uart0->cycles_per_byte;
+    next_input_at = avr->cycle + gap;
 }
 
 static void set_adc(const int* mv) {
@@ -302,10 +328,11 @@ static void write_stats(const char* path) {
     FILE* f = fopen(path, "w");
     if (!f) return;
     fprintf(f, "{\"sim_seconds\": %.6f, \"uart_bytes\": %llu, \"max_sck_high_us\": %.3f, \"pulses\": %llu, "
-               "\"powerdowns\": %llu, \"rate_hz\": %.3f, \"lowest_sp\": %u, \"ramend\": %u, \"chips\": [",
+               "\"powerdowns\": %llu, \"rate_hz\": %.3f, \"lowest_sp\": %u, \"ramend\": %u, \"uart_overruns\": %llu, "
+               "\"chips\": [",
             sim_seconds(), (unsigned long long)uart_bytes, hx711_max_high_us(&bank),
             (unsigned long long)bank.pulses, (unsigned long long)bank.powerdowns, bank.rate_hz, lowest_sp,
-            (unsigned)avr->ramend);
+            (unsigned)avr->ramend, uart_overruns);
     for (int c = 0; c < HX711_CHIPS; ++c) {
         const hx711_chip_t* k = &bank.chip[c];
         fprintf(f,
@@ -449,6 +476,7 @@ int main(int argc, char** argv) {
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
     flags &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);  // no console, no real sleep in polling loops
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    find_uart();
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_output, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_hook, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_hook, NULL);

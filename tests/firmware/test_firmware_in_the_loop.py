@@ -160,8 +160,9 @@ def test_the_sequence_goes_on_across_stop_and_start():
 
 
 def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
-    # 40 PINGs (520 bytes) at line rate: the harness feeds one byte per 40 us; the replies (17 bytes each)
-    # outrun the input, so the reply queue and the 256-byte receive buffer never overflow
+    # 40 PINGs (520 bytes) at line rate: the harness feeds one byte per simavr character time (11 bits, 44 us);
+    # the replies (17 bytes each) outrun the input, so the reply queue and the 256-byte receive buffer never
+    # overflow, and the USART's two-character buffer never loses a byte
     pings = [Injection.command(1.0, p.ping_command(1000 + i)).data for i in range(40)]
     run = run_for(1.4, injections=[START, Injection(1.0, b"".join(pings))])
     pongs = run.of_type(p.Pong)
@@ -169,9 +170,9 @@ def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
     assert not run.of_type(p.ErrorReply)
     assert run.decoder.stats.bad_frames == 0
     # each answer is computed within 10 ms (simulated) of its PING's last byte arriving
-    arrived_us = 1.0e6 + 40 * np.cumsum([len(f) for f in pings])
+    arrived_us = 1.0e6 + 44 * np.cumsum([len(f) for f in pings])
     latency_us = np.array([pong.mcu_time_us for pong in pongs]) - arrived_us
-    assert latency_us.max() < 10_000
+    assert latency_us.max() < 10_000 and run.stats["uart_overruns"] == 0
     assert run.samples()[-1].mcu_time_us > 1.3e6  # streaming went on
 
 
@@ -183,7 +184,7 @@ def test_commands_right_behind_a_stored_setting_are_answered_within_ten_ms():
     assert replies[1] == p.Ack(pc.CMD_SET_PATCH_ID)  # after START's
     pongs = run.of_type(p.Pong)
     assert [pong.host_time for pong in pongs] == [50 + i for i in range(6)]
-    # the last PING arrives ~ (17 + 6 · 14) bytes · 40 us after 1.0 s; its answer is computed at once
+    # the last PING arrives ~ (17 + 6 · 14) bytes · 44 us after 1.0 s; its answer is computed at once
     assert all(pong.mcu_time_us < 1.0e6 + 10_000 for pong in pongs)
     assert not run.of_type(p.ErrorReply)
 

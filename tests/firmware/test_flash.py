@@ -46,6 +46,9 @@ def test_make_flash_writes_a_changed_image_through_optiboot_and_the_board_then_r
         assert "behind optiboot_atmega328.hex" in board.stdout.readline()
         assert _hello(link).build_id != CHANGED_ID
         flash = ["make", "-s", "-C", str(FIRMWARE_DIR), "flash", f"PORT={link}", f"BUILD={tmp_path / 'build'}"]
+        # (a loaded machine runs the simulated board slower than real time, so Optiboot is still blinking its LED
+        # when avrdude's first syncs arrive: as on the chip, the USART keeps two and loses the rest, and avrdude
+        # gets in sync; with every byte kept and answered late, each reply was off by one)
         run = subprocess.run([*flash, f"BUILD_ID={CHANGED_ID:#x}"], capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stdout + run.stderr
         assert "bytes of flash verified" in run.stderr  # avrdude read the image back through Optiboot
