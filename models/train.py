@@ -211,6 +211,7 @@ def train(
         card = bundle.save(out, model, norm, card)
     if world > 1:
         checksum = torch.stack([p.detach().double().sum() for p in model.parameters()]).sum().item()
+        out.mkdir(parents=True, exist_ok=True)  # rank 0 may not have made it yet (one epoch: no checkpoint)
         (out / f"rank{rank}.json").write_text(json.dumps({"rank": rank, "world": world, "checksum": checksum}))
         dist.barrier()
         dist.destroy_process_group()
