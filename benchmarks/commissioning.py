@@ -22,6 +22,7 @@ import contextlib
 import hashlib
 import io
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -224,38 +225,86 @@ def _flow_result(code: int, installed: Path, session: Path, test, command_s: flo
         "samples": report.get("samples_adapted", report.get("presses")),
         "method": report.get("method"),
         "reasons": report.get("verdict_reasons", []),
+        "beyond_range": report.get("beyond_range") or [],  # cells the patch's gauges read saturated
         "command_s": round(command_s, 1),
     }
 
 
 def run_benchmark(quick: bool = False) -> dict:
-    """Every patch through both flows; the table and whether the targets hold."""
+    """Every patch through both flows; the table and whether the targets hold (written after every patch, so
+    a run stopped part-way leaves the patches it finished in the results file, marked partial).
+
+    A patch's row is kept in ROWS under the committed code's hash: a run of the same code reuses it, and a
+    second run of the same command started beside the first takes the patches the first has not claimed
+    (the full run is 13 patches of ~15 min; two share a 2-core machine)."""
     from shapesense.benchmarks.adaptation import cached_dataset
+    from shapesense.benchmarks.commissioning_report import line, result_of, results_markdown
     from shapesense.host.registry import SHIPPED_BASE_MODEL
 
-    rows, version = [], code_version()
-    for i, params in enumerate(patches(quick)):
-        saved = ROWS / f"{params.array_id}-{i}-{version}.json" if version else None
-        if saved and saved.exists():  # finished by an earlier run of the same code: a 13-patch run takes hours
-            rows.append(json.loads(saved.read_text()))
-            print(f"   {_line(rows[-1])} (from {saved})", flush=True)
+    version, arrays = code_version(), patches(quick)
+    saved = [ROWS / f"{p.array_id}-{i}-{version}.json" if version else None for i, p in enumerate(arrays)]
+
+    def finished() -> list[dict]:
+        return [json.loads(path.read_text()) for path in saved if path and path.exists()]
+
+    rows = []
+    for i, params in enumerate(arrays):
+        if saved[i] and saved[i].exists():  # finished by an earlier run of the same code: a 13-patch run takes hours
+            rows.append(json.loads(saved[i].read_text()))
+            print(f"   {line(rows[-1])} (from {saved[i]})", flush=True)
             continue
-        test = cached_dataset(params, TEST_SAMPLES, 7000 + i)
-        with tempfile.TemporaryDirectory() as name:
-            tmp = Path(name)
-            row = {"array": params.array_id, "reference_170": _reference(SHIPPED_BASE_MODEL, params, i, test, tmp)}
-            for flow, run_flow in (("camera", camera_flow), ("jig", jig_flow)):
-                (tmp / flow).mkdir()
-                row[flow] = run_flow(params, 100 + i, SHIPPED_BASE_MODEL, test, tmp / flow)
-        rows.append(_ratios(row))
-        if saved:
-            ROWS.mkdir(parents=True, exist_ok=True)
-            saved.write_text(json.dumps(rows[-1]))
-        print(f"   {_line(rows[-1])}", flush=True)
-    result = {"quick": quick, "rows": rows, "summary": summarise(rows), "table_markdown": table_markdown(rows)}
-    result["range_table_markdown"] = range_table_markdown(rows)
+        claim = saved[i].with_suffix(".claim") if saved[i] else None
+        if claim and not _claim(claim):
+            print(f"   {params.array_id}: being run by another run of this benchmark ({claim})", flush=True)
+            continue
+        try:
+            test = cached_dataset(params, TEST_SAMPLES, 7000 + i)
+            with tempfile.TemporaryDirectory() as name:
+                tmp = Path(name)
+                row = {"array": params.array_id, "reference_170": _reference(SHIPPED_BASE_MODEL, params, i, test, tmp)}
+                for flow, run_flow in (("camera", camera_flow), ("jig", jig_flow)):
+                    (tmp / flow).mkdir()
+                    row[flow] = run_flow(params, 100 + i, SHIPPED_BASE_MODEL, test, tmp / flow)
+            rows.append(_ratios(row))
+            if saved[i]:
+                saved[i].write_text(json.dumps(rows[-1]))
+        finally:
+            if claim:
+                claim.unlink(missing_ok=True)
+        print(f"   {line(rows[-1])}", flush=True)
+        done = finished() if version else rows
+        if len(done) < len(arrays):
+            RESULTS.write_text(results_markdown(result_of(done, quick, len(arrays), version)))
+    result = result_of(finished() if version else rows, quick, len(arrays), version)
     RESULTS.write_text(results_markdown(result))
     return result
+
+
+def _claim(path: Path) -> bool:
+    """Claims a patch for this process (a file holding its pid); False while another live process holds it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        try:
+            holder = int(path.read_text() or 0)
+            os.kill(holder, 0)  # raises when no such process: a run that died left its claim
+            return holder == os.getpid()
+        except (ValueError, ProcessLookupError, FileNotFoundError):
+            path.unlink(missing_ok=True)
+            return _claim(path)
+        except PermissionError:  # a live process of another user
+            return False
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    return True
+
+
+def summary(result: dict) -> str:
+    """The figures in a few lines (for `shapesense bench`)."""
+    from shapesense.benchmarks.commissioning_report import summary_line
+
+    return summary_line(result)
 
 
 def code_version(root: Path = RESULTS.parents[1]) -> str | None:
@@ -267,42 +316,6 @@ def code_version(root: Path = RESULTS.parents[1]) -> str | None:
     if listed.returncode or not listed.stdout or dirty.stdout.strip():
         return None
     return hashlib.sha256(listed.stdout.encode()).hexdigest()[:12]
-
-
-def results_markdown(result: dict) -> str:
-    """calibration/commissioning_results.md: what was run, the table, the targets and whether each holds."""
-    s = result["summary"]
-    run = "`shapesense bench --only commissioning" + (" --quick`" if result["quick"] else "`")
-    met = "\n".join(f"- {name.replace('_', ' ')}: {'met' if ok else 'MISSED'}" for name, ok in s["met"].items())
-    return (
-        "# Commissioning as a technician runs it (generated by the commissioning benchmark)\n\n"
-        f"Written by {run} (benchmarks/commissioning.py; calibration/README.md says what it runs). Mean point"
-        f' error (mm) on {TEST_SAMPLES} independent twin samples of every family and level; "reported" is what'
-        " the tool's report said (camera: every sample's error when not fitted on, by cross-validation over time"
-        ' blocks and on held-out blocks; jig: left-out formers); "jig, its range" is the jig\'s model on the test'
-        f" samples of the kind its whole-width formers press (bends along any axis at levels {_levels()}, the"
-        ' formers\' radii), "jig reported, bends" what its report states for those formers; times in seconds,'
-        " the whole command.\n\n"
-        f"{result['table_markdown']}\n\n"
-        f"Camera flow / adapt on {REFERENCE_SAMPLES}: median {s['camera_over_adapt_170_median']}, worst"
-        f" {s['camera_over_adapt_170_worst']}; jig / camera: median {s['jig_over_camera_median']}; reported /"
-        f" independent: {s['reported_over_installed_range'][0]}–{s['reported_over_installed_range'][1]}; jig"
-        f" reported (bends) / jig on its range: {s['jig_reported_over_its_range'][0]}–"
-        f"{s['jig_reported_over_its_range'][1]}; command"
-        f" time median: camera {s['camera_command_s_median']} s (of it guided bending"
-        f" {s.get('camera_guidance_s_median')} s), jig {s['jig_command_s_median']} s.\n\n"
-        f"{met}\n\n"
-        "What the daemon serves as in range (SHAPE `in_range`: every used gauge within the range the model was"
-        " commissioned on, host/SOCKET_API.md) under each installed model: the share of the test samples, and"
-        " the installed error on them and on the rest; reported / the error in range: camera"
-        f" {_span(s['reported_over_in_range']['camera'])}, jig {_span(s['reported_over_in_range']['jig'])}.\n\n"
-        f"{result.get('range_table_markdown') or range_table_markdown(result['rows'])}\n"
-    )
-
-
-def _levels() -> str:
-    levels = jig_levels()
-    return f"L{levels[0]}–L{levels[-1]}" if len(levels) > 1 else f"L{levels[0]}"
 
 
 def _ratios(row: dict) -> dict:
@@ -321,127 +334,3 @@ def _ratios(row: dict) -> dict:
     row["jig_over_camera"] = round(jig / cam, 3) if cam and jig else None
     row["jig_below_paper_170"] = bool(jig is not None and jig < paper)
     return row
-
-
-def summarise(rows: list[dict]) -> dict:
-    """Medians and the issue's targets."""
-
-    def values(get):
-        found = [get(r) for r in rows]
-        return [v for v in found if v is not None]
-
-    cam_ratio = values(lambda r: r["camera"]["ratio_to_adapt_170"])
-    jig_cam = values(lambda r: r["jig_over_camera"])
-    honest_camera = values(lambda r: r["camera"]["reported_over_installed"])
-    honest_jig = values(lambda r: r["jig"]["reported_over_installed"])
-    honest_jig_range = values(lambda r: r["jig"]["reported_over_jig_range"])
-    honest_in_range = {f: values(lambda r, f=f: r[f].get("reported_over_in_range")) for f in ("camera", "jig")}
-    honest = honest_camera + honest_jig
-    camera_s = values(lambda r: r["camera"]["command_s"])
-    guidance_s = values(lambda r: r["camera"].get("guidance_s"))
-    jig_s = values(lambda r: r["jig"]["command_s"])
-    summary = {
-        "camera_over_adapt_170_median": _median(cam_ratio),
-        "camera_over_adapt_170_worst": max(cam_ratio, default=None),
-        "jig_over_camera_median": _median(jig_cam),
-        "reported_over_installed_range": [min(honest, default=None), max(honest, default=None)],
-        "jig_reported_over_its_range": [min(honest_jig_range, default=None), max(honest_jig_range, default=None)],
-        "reported_over_in_range": {f: [min(v, default=None), max(v, default=None)] for f, v in honest_in_range.items()},
-        "camera_command_s_median": _median(camera_s),
-        "camera_guidance_s_median": _median(guidance_s),
-        "jig_command_s_median": _median(jig_s),
-        "installed_every_patch": all(r[f]["installed_mm"] is not None for r in rows for f in ("camera", "jig")),
-    }
-    summary["met"] = {
-        "camera_median_within_1.15": bool(cam_ratio) and _median(cam_ratio) <= 1.15,
-        "camera_every_patch_within_1.5": bool(cam_ratio) and max(cam_ratio) <= 1.5,
-        "jig_median_within_1.2_of_camera": bool(jig_cam) and _median(jig_cam) <= 1.2,
-        "jig_below_paper_170_every_patch": all(r["jig_below_paper_170"] for r in rows),
-        "camera_reported_within_0.75_1.33": _within(honest_camera, 0.75, 1.33),
-        "jig_reported_within_0.75_1.33": _within(honest_jig, 0.75, 1.33),
-        "jig_reported_within_0.75_1.33_on_its_range": _within(honest_jig_range, 0.75, 1.33),
-        "camera_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["camera"], 0.75, 1.33),
-        "jig_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["jig"], 0.75, 1.33),
-        "camera_guidance_under_10_min": bool(guidance_s) and max(guidance_s) <= 600,
-        "jig_under_5_min": bool(jig_s) and max(jig_s) <= 300,
-    }
-    return summary
-
-
-def _span(pair: list) -> str:
-    return "–" if pair[0] is None else f"{pair[0]}–{pair[1]}"
-
-
-def _within(values: list[float], low: float, high: float) -> bool:
-    return bool(values) and low <= min(values) and max(values) <= high
-
-
-def _median(values: list[float]) -> float | None:
-    return round(float(np.median(values)), 3) if values else None
-
-
-def _fmt(value, digits: int = 3) -> str:
-    return "–" if value is None else f"{value:.{digits}f}"
-
-
-def _line(r: dict) -> str:
-    c, j = r["camera"], r["jig"]
-    return (
-        f"{r['array']:>9}: adapt170 {r['reference_170']['auto']:.3f}, paper170 {r['reference_170']['paper']:.3f};"
-        f" camera {_fmt(c['installed_mm'])} (reported {_fmt(c['reported_mm'])}, {c['verdict']}, {c['command_s']} s);"
-        f" jig {_fmt(j['installed_mm'])} (reported {_fmt(j['reported_mm'])}, {j['verdict']}, {j['command_s']} s)"
-    )
-
-
-def table_markdown(rows: list[dict]) -> str:
-    """The table for calibration/README.md."""
-    lines = [
-        "| patch | adapt, 170 | paper, 170 | camera installed | camera reported | camera / adapt | camera s |"
-        " camera guided s | jig installed | jig reported | jig, its range | jig reported, bends | jig / camera |"
-        " jig s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        c, j, ref = r["camera"], r["jig"], r["reference_170"]
-        lines.append(
-            f"| {r['array']} | {ref['auto']:.3f} | {ref['paper']:.3f} | {_fmt(c['installed_mm'])} |"
-            f" {_fmt(c['reported_mm'])} | {_fmt(c['ratio_to_adapt_170'], 2)} | {c['command_s']:.0f} |"
-            f" {_fmt(c.get('guidance_s'), 0)} |"
-            f" {_fmt(j['installed_mm'])} | {_fmt(j['reported_mm'])} | {_fmt(j['installed_jig_range_mm'])} |"
-            f" {_fmt(j.get('reported_bends_mm'))} |"
-            f" {_fmt(r['jig_over_camera'], 2)} |"
-            f" {j['command_s']:.0f} |"
-        )
-    return "\n".join(lines)
-
-
-def range_table_markdown(rows: list[dict]) -> str:
-    """What the daemon serves as `in_range` under each installed model: the share of the test samples, and the
-    installed error on those and on the others."""
-    lines = [
-        "| patch | camera in range | camera, in range | camera, beyond | jig in range | jig, in range | jig, beyond |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        cells = []
-        for flow in ("camera", "jig"):
-            f = r[flow]
-            share = f.get("in_range_fraction")
-            cells += [
-                "–" if share is None else f"{100 * share:.0f} %",
-                _fmt(f.get("installed_in_range_mm")),
-                _fmt(f.get("installed_beyond_range_mm")),
-            ]
-        lines.append(f"| {r['array']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
-def summary(result: dict) -> str:
-    """The figures in a few lines."""
-    s = result["summary"]
-    camera = f"median {s['camera_over_adapt_170_median']}, worst {s['camera_over_adapt_170_worst']}"
-    return (
-        f"camera / adapt on 170: {camera}; jig / camera median {s['jig_over_camera_median']};"
-        f" reported / installed {s['reported_over_installed_range']};"
-        f" command s: camera {s['camera_command_s_median']}, jig {s['jig_command_s_median']}; met {s['met']}"
-    )

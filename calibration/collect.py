@@ -5,7 +5,8 @@ the ping clock sync. Each used camera frame (every second one by default, as in 
 from the stereo pair and gets the strain counts interpolated at its time. Rejected, and counted by
 reason: `detection` (the board was not found in a view), `gap` (no good strain sample within
 MAX_GAP_S on either side), `motion` (the points moved faster than `max_speed_mm_s` since the last used frame:
-the patch was not held still), `before`
+the patch was not held still), `saturated` (the strain samples around it have a gauge at the ADC's limit:
+no reading to label; counted per family × level cell, coverage.beyond_range), `before`
 (earlier than the first strain sample), `duplicate` (within DISTINCT_COUNTS of a sample already taken:
 a held shape gives one sample, not hundreds). Flat shapes are kept but do not count towards the target.
 The strain of the flattest sample (the smallest largest |z|, under 0.2 mm) is the patch's rest reading:
@@ -19,6 +20,7 @@ from __future__ import annotations
 import json
 import time
 import zipfile
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +29,7 @@ import numpy as np
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration import rig_check
 from shapesense.calibration.camera_sources import CameraFrame
-from shapesense.calibration.coverage import classify
+from shapesense.calibration.coverage import beyond_range, cell_name, classify
 from shapesense.calibration.sample_rules import DISTINCT_COUNTS, HOLD_SPEED_MM_S, MAX_GAP_S, REST_FLAT_MM
 from shapesense.calibration.strain_recorder import StrainLog, StreamLostError
 from shapesense.host.gauge_health import fourth_difference_noise
@@ -46,13 +48,21 @@ def strain_at(log: StrainLog, t: float) -> tuple[np.ndarray | None, str]:
     if i == 0:
         return None, "before"
     if i >= len(times):
-        return None, "gap"
+        return None, "saturated" if _saturated_near(log, t) else "gap"
     t0, t1 = times[i - 1], times[i]
     if t - t0 > MAX_GAP_S or t1 - t > MAX_GAP_S:
-        return None, "gap"
+        return None, "saturated" if _saturated_near(log, t) else "gap"
     w = (t - t0) / (t1 - t0) if t1 > t0 else 0.0
     c0, c1 = log.counts[good[i - 1]], log.counts[good[i]]
     return (1 - w) * c0 + w * c1, ""
+
+
+def _saturated_near(log: StrainLog, t: float) -> bool:
+    """Whether a sample within MAX_GAP_S of host time t has a gauge at the ADC's limit."""
+    if log.saturated is None:
+        return False
+    lo, hi = np.searchsorted(log.times_s, [t - MAX_GAP_S, t + MAX_GAP_S])
+    return bool(np.asarray(log.saturated[lo:hi]).any())
 
 
 def stream_noise(log: StrainLog) -> np.ndarray | None:
@@ -78,8 +88,10 @@ class Session:
     rest_flatness_mm: float = float("inf")  # that sample's largest |z|
     noise_counts: np.ndarray | None = None  # (6,) each gauge's white noise in the strain stream (host/gauge_health.py)
     rejected: dict[str, int] = field(
-        default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "before": 0, "duplicate": 0}
+        default_factory=lambda: {"detection": 0, "gap": 0, "motion": 0, "saturated": 0, "before": 0, "duplicate": 0}
     )
+    saturated_cells: Counter = field(default_factory=Counter)  # held-still frames read saturated, per cell
+    read_cells: Counter = field(default_factory=Counter)  # held-still frames with a reading, per cell
     counts: list[np.ndarray] = field(default_factory=list)
     points: list[np.ndarray] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
@@ -102,6 +114,10 @@ class Session:
         taken = np.asarray(self.counts, np.float64)[:, used]  # (N, used)
         return bool(np.linalg.norm(taken - np.asarray(counts, np.float64)[used], axis=1).min() < DISTINCT_COUNTS)
 
+    def beyond_range(self) -> list[tuple[str, int]]:
+        """The cells beyond the patch's range so far (coverage.beyond_range)."""
+        return beyond_range(self.saturated_cells, self.read_cells)
+
     @staticmethod
     def open(folder: Path) -> Session:
         """Opens (resumes) a session folder, creating it if needed."""
@@ -120,6 +136,8 @@ class Session:
             session.rejected.update(doc["rejected"])
             session.noise_counts = np.asarray(doc["noise_counts"]) if doc.get("noise_counts") else None
             session.excluded_gauges = list(doc.get("excluded_gauges") or [])
+            for name, kept in (("saturated_cells", session.saturated_cells), ("read_cells", session.read_cells)):
+                kept.update({(f, int(lv)): n for f, lv, n in doc.get(name) or []})
         for chunk in sorted(folder.glob("chunk-*.npz")):
             try:
                 with np.load(chunk) as z:
@@ -185,6 +203,8 @@ class Session:
             "samples": self.saved,
             "distinct": self.distinct,
             "excluded_gauges": self.excluded_gauges,
+            "saturated_cells": [[f, lv, n] for (f, lv), n in sorted(self.saturated_cells.items())],
+            "read_cells": [[f, lv, n] for (f, lv), n in sorted(self.read_cells.items())],
         }
         tmp = self.folder / "session.json.tmp"
         tmp.write_text(json.dumps(state, indent=1))
@@ -197,7 +217,11 @@ class Session:
             np.array(self.points, np.float32).reshape(-1, 20, 3),
             np.array(self.times),
             self.patch_id,
-            metadata={"source": "stereo", "rejected": self.rejected},
+            metadata={
+                "source": "stereo",
+                "rejected": self.rejected,
+                "beyond_range": [cell_name(f, lv) for f, lv in self.beyond_range()],
+            },
         )
 
 
@@ -282,7 +306,10 @@ def collect(
         counts, reason = strain_at(current, frame.time_s)
         if counts is None:
             session.rejected[reason] += 1
+            if reason == "saturated":
+                session.saturated_cells[classify(labels)] += 1
             continue
+        session.read_cells[classify(labels)] += 1
         flatness = float(np.abs(labels[:, 2]).max())
         if flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest sample so far: the tare
             session.rest_counts, session.rest_flatness_mm = np.asarray(counts, np.float64), flatness

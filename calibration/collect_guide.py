@@ -12,7 +12,7 @@ import shutil
 import sys
 import textwrap
 
-from shapesense.calibration.coverage import LEVELS, Coverage
+from shapesense.calibration.coverage import LEVELS, Coverage, cell_name
 
 EXPLAINED = (
     "what to bend: the six families counted are bend long and bend short (along the patch's long or short"
@@ -85,6 +85,14 @@ class Guide:
         for points in session.points[self.seen :]:
             self.coverage.add(points)
         self.seen = len(session.points)
+        beyond = set(session.beyond_range()) - self.coverage.beyond
+        if beyond:
+            self.coverage.beyond |= beyond
+            self.say(
+                f"{', '.join(cell_name(*c) for c in sorted(beyond))}: this patch's gauges read at the ADC's limit"
+                " (saturated) in nearly every frame of it, so it is beyond the range this patch senses and is not"
+                " asked for any more; the daemon serves such shapes flagged `saturated`"
+            )
         before, self.counted = self.counted, session.distinct
         if self.counted <= before:
             return

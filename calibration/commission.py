@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.calibration import report_html, report_plots
-from shapesense.calibration.coverage import ASKED, Coverage
+from shapesense.calibration.coverage import ASKED, LEVELS, Coverage, cell_name
 from shapesense.calibration.range_figure import over_range
 from shapesense.host import model_card as mc
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
@@ -69,6 +69,7 @@ def judge(
     gauge_ranges: list[float] | None = None,
     excluded: tuple[int, ...] = (),
     scratch_uncertainty_mm: dict[str, float] | None = None,
+    beyond_range: list[str] | None = None,
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
     from-scratch fit's held-out error and, when cell_counts ({family: samples at levels 1..5}) are given,
@@ -81,6 +82,7 @@ def judge(
     scratch_uncertainty_mm: per from-scratch fit, the standard error of the paired held-out difference; the
     adapted model fails the comparison only when the fit is better by more than twice it (a held-out set of a
     few stretches cannot tell 0.269 from 0.264 mm).
+    beyond_range: cells ('twist L5') the patch's gauges read saturated (coverage.beyond_range): not required.
     """
     scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
     reasons = []
@@ -90,7 +92,11 @@ def judge(
             " (`shapesense calibrate stereo`, then collect again), check the gauges, or try another base model"
         )
     thin = {
-        f: [lv for lv, n in enumerate(counts, start=1) if n < min_cell_samples]
+        f: [
+            lv
+            for lv, n in enumerate(counts, start=1)
+            if n < min_cell_samples and cell_name(f, lv) not in (beyond_range or ())
+        ]
         for f, counts in (cell_counts or {}).items()
         if f in ASKED
     }
@@ -153,6 +159,7 @@ def verify(
         held_out = _held_out_plots(model_dir, base, dataset, adaptation, report_dir, served, min_cell_samples)
     cells = {f: held_out["coverage"][f] for f in ASKED} if held_out else None
     spans = [g["range_counts"] for g in held_out["gauges"]] if held_out else None
+    beyond = list((dataset.metadata.get("beyond_range") or []) if dataset is not None else [])
     verdict, reasons = judge(
         after["mean_distance_mm"],
         scratch,
@@ -163,6 +170,7 @@ def verify(
         spans,
         tuple(card.get(mc.EXCLUDED_GAUGES) or ()),
         {k: v for k, v in paired.items() if v is not None},
+        beyond,
     )
     report = {
         "patch_id": card.get(mc.ARRAY_ID),
@@ -185,6 +193,7 @@ def verify(
         "fraction_under_5mm": {"before": before["samples_under_5mm"], "after": after["samples_under_5mm"]},
         "finetune_s": adaptation["finetune_s"],
         "min_cell_samples": min_cell_samples,
+        "beyond_range": beyond,  # cells the gauges read saturated: outside the range the model is verified for
     }
     report_plots.error_bars(report, report_dir / "errors.png")
     report.update(held_out)
@@ -262,6 +271,8 @@ def _held_out_plots(
     for gauge in gauges:  # the session's noise per gauge, when the collection measured it
         gauge["noise_counts"] = None if noise is None else round(float(noise[gauge["gauge"]]), 1)
     coverage = Coverage(len(dataset), per_cell=min_cell_samples)
+    beyond = set(dataset.metadata.get("beyond_range") or ())
+    coverage.beyond = {(f, lv) for f in ASKED for lv in range(1, LEVELS + 1) if cell_name(f, lv) in beyond}
     for points in dataset.points_mm:
         coverage.add(points)
     errors = np.linalg.norm(after - test.points_mm, axis=-1).mean(axis=1)  # (T,) mm

@@ -284,6 +284,10 @@ def _verify_step(args: argparse.Namespace) -> dict:
         f" from-scratch fit {min(report['from_scratch_mm'].values(), default=float('nan')):.2f} mm);"
         f"{_over_range(report)} report: {report_dir / 'report.html'}"
     )
+    if report.get("beyond_range"):
+        from shapesense.calibration.report_html import beyond_range_sentence
+
+        print(beyond_range_sentence(report["beyond_range"]))
     return report
 
 

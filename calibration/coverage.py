@@ -17,6 +17,12 @@ works on real and simulated sessions:
   lift (two or more corners, not a whole edge) or a fold (a lifted strip).
 - otherwise the eigenvalues of H decide: opposite signs of similar size are a twist, two of the same sign
   a combined shape, one dominant a bend whose axis angle picks long, short or diagonal.
+
+A cell can lie beyond what a patch's gauges read: on some patches a twist at L5 drives a gauge to the ADC's
+limit in nearly every frame (its strain at ±45° to the twist's axes is the largest). Such frames have no
+reading to label (collect.py rejects them as `saturated`); a cell whose frames read saturated in
+BEYOND_RANGE_SHARE of BEYOND_RANGE_FRAMES or more is beyond the patch's range (`beyond_range`): it is not
+asked for, and the verdict names it as outside the range the model is verified for.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ from collections import Counter
 
 import numpy as np
 from shapesense.calibration.ground_truth import design_points
+from shapesense.calibration.sample_rules import BEYOND_RANGE_FRAMES, BEYOND_RANGE_SHARE
 from shapesense.host.point_grid import COLUMNS, CORNERS, ROWS, SPACING_MM
 
 FAMILIES = ("bend_long", "bend_short", "diagonal", "twist", "corner", "multi_corner", "fold", "combined")
@@ -114,6 +121,20 @@ def _localised(z: np.ndarray) -> str:
     return "multi_corner"
 
 
+def cell_name(family: str, level: int) -> str:
+    """'twist L5': a cell as the guide and the verdict name it."""
+    return f"{family.replace('_', ' ')} L{level}"
+
+
+def beyond_range(saturated: Counter, read: Counter) -> list[tuple[str, int]]:
+    """Cells whose held-still frames mostly read saturated: saturated and read are frame counts per cell."""
+    return sorted(
+        cell
+        for cell, n in saturated.items()
+        if n >= BEYOND_RANGE_FRAMES and n >= BEYOND_RANGE_SHARE * (n + read.get(cell, 0))
+    )
+
+
 class Coverage:
     """Counts of collected shapes per (family, level), and what is still missing for a target."""
 
@@ -122,6 +143,7 @@ class Coverage:
         share = max(1, target_samples // (2 * len(families) * LEVELS))  # half a uniform share
         self.per_cell = share if per_cell is None else per_cell  # 0: nothing is ever missing
         self.counts: Counter[tuple[str, int]] = Counter()
+        self.beyond: set[tuple[str, int]] = set()  # cells beyond the patch's range (beyond_range): never missing
 
     def add(self, points: np.ndarray) -> tuple[str, int]:
         """Classifies and counts one shape; returns its (family, level)."""
@@ -135,7 +157,7 @@ class Coverage:
             (f, lv, self.per_cell - self.counts[(f, lv)])
             for f in self.families
             for lv in range(1, LEVELS + 1)
-            if self.counts[(f, lv)] < self.per_cell
+            if self.counts[(f, lv)] < self.per_cell and (f, lv) not in self.beyond
         ]
 
     def guidance(self, limit: int = 4) -> str:

@@ -1,5 +1,8 @@
 """report.html: the commissioning report a technician reads, one self-contained file (the PNGs embedded).
 
+One page layout for both flows: `heading`, `reasons` and `finish` are the jig's report's too
+(calibration/jig/report_html.py adds its formers where this adds the camera session's plots).
+
 Headline first (verdict, error before and after, samples, model id, patch id), then what to do on a FAIL,
 the plots (calibration/report_plots.py), the typical samples with their comments, the coverage table and
 each gauge's spread. Everything shown is read from report.json; nothing is computed here.
@@ -11,7 +14,7 @@ import base64
 import html
 from pathlib import Path
 
-from shapesense.calibration.coverage import ASKED
+from shapesense.calibration.coverage import ASKED, cell_name
 
 PLOTS = (
     ("errors.png", "Held-out error before and after adapting"),
@@ -24,7 +27,7 @@ body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 60em; co
 .verdict { font-size: 1.6em; font-weight: bold; padding: .3em .6em; border-radius: .3em; display: inline-block; }
 .PASS { background: #d8f0d0; color: #1b5e20; } .FAIL { background: #fbd5d5; color: #8b1111; }
 table { border-collapse: collapse; margin: .5em 0; } td, th { border: 1px solid #ccc; padding: .2em .6em; }
-td.n { text-align: right; } .low { background: #fde2c8; } img { max-width: 100%; }
+td.n { text-align: right; } .low { background: #fde2c8; } .beyond { background: #e4e4e4; } img { max-width: 100%; }
 """
 
 
@@ -63,10 +66,7 @@ def write(report: dict, report_dir: Path) -> Path:
     )
     served_by = f": {e(str(report['before_model']))}" if report.get("before_model") else ""
     parts = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>Commissioning {e(str(report['patch_id']))}"
-        f"</title><style>{STYLE}</style></head><body>",
-        f"<h1>Patch {e(str(report['patch_id']))}: <span class='verdict {e(report['verdict'])}'>verdict "
-        f"{e(report['verdict'])}</span></h1>",
+        *heading("Commissioning", report),
         "<table>",
         _row(
             "held-out mean error",
@@ -96,10 +96,7 @@ def write(report: dict, report_dir: Path) -> Path:
         ),
         "</table>",
     ]
-    if report["verdict_reasons"]:
-        parts.append("<h2>Why it failed, and what to do</h2><ul>")
-        parts += [f"<li>{e(reason)}</li>" for reason in report["verdict_reasons"]]
-        parts.append("</ul>")
+    parts += reasons(report)
     for name, title in PLOTS:
         path = report_dir / name
         if path.exists():
@@ -108,7 +105,14 @@ def write(report: dict, report_dir: Path) -> Path:
             if name == "shapes.png":
                 parts += _typical(report.get("typical", []))
     if report.get("coverage"):
-        parts += _coverage(report["coverage"], report.get("coverage_missing", ""), report.get("min_cell_samples"))
+        parts += _coverage(
+            report["coverage"],
+            report.get("coverage_missing", ""),
+            report.get("min_cell_samples"),
+            report.get("beyond_range"),
+        )
+    if report.get("beyond_range"):
+        parts.append(f"<p>{e(beyond_range_sentence(report['beyond_range']))}</p>")
     if report.get("gauges"):
         parts.append("<h2>Gauges</h2><table><tr><th>gauge</th><th>1 %</th><th>99 %</th><th>range (counts)</th></tr>")
         parts += [
@@ -117,12 +121,45 @@ def write(report: dict, report_dir: Path) -> Path:
             for g in report["gauges"]
         ]
         parts.append("</table>")
-    parts.append("</body></html>\n")
-    out = report_dir / "report.html"
+    return finish(parts, report_dir)
+
+
+def heading(title: str, report: dict) -> list[str]:
+    """The page's head and its verdict headline (every flow's report starts so)."""
+    e, patch, verdict = html.escape, str(report["patch_id"]), report["verdict"]
+    return [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{e(title)} {e(patch)}</title>"
+        f"<style>{STYLE}</style></head><body>",
+        f"<h1>Patch {e(patch)}: <span class='verdict {e(verdict)}'>verdict {e(verdict)}</span></h1>",
+    ]
+
+
+def reasons(report: dict) -> list[str]:
+    """What to do, on a FAIL: the verdict's reasons, each with its next action."""
+    if not report["verdict_reasons"]:
+        return []
+    return [
+        "<h2>Why it failed, and what to do</h2><ul>",
+        *(f"<li>{html.escape(r)}</li>" for r in report["verdict_reasons"]),
+        "</ul>",
+    ]
+
+
+def finish(parts: list[str], report_dir: Path) -> Path:
+    """Ends the page and writes report_dir/report.html atomically; returns its path."""
+    out = Path(report_dir) / "report.html"
     tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text("\n".join(parts), encoding="utf-8")
+    tmp.write_text("\n".join([*parts, "</body></html>\n"]), encoding="utf-8")
     tmp.replace(out)
     return out
+
+
+def beyond_range_sentence(cells: list[str]) -> str:
+    """What the verdict says of the cells beyond the patch's range (one wording for the report and the line)."""
+    return (
+        f"Verified for every family and level but {', '.join(cells)}: this patch's gauges read at the ADC's limit"
+        " there, so no sample of it could be labelled; the daemon serves such shapes flagged `saturated`."
+    )
 
 
 def _row(name: str, value: str) -> str:
@@ -138,18 +175,27 @@ def _typical(typical: list[dict]) -> list[str]:
     return lines + ["</ul>"]
 
 
-def _coverage(table: dict[str, list[int]], missing: str, minimum: int | None) -> list[str]:
-    """The coverage table: samples per family and level; asked-for cells under the minimum marked."""
+def _coverage(
+    table: dict[str, list[int]], missing: str, minimum: int | None, beyond: list[str] | None = None
+) -> list[str]:
+    """The coverage table: samples per family and level; asked-for cells under the minimum marked, and the
+    cells beyond the patch's range (its gauges saturated) marked `beyond`."""
     lines = ["<h2>Coverage</h2><table><tr><th>family</th>"]
     lines += [f"<th>L{level}</th>" for level in range(1, 6)] + ["<th>total</th></tr>"]
     for family, counts in table.items():
         if family == "flat":
             continue
         asked = family in ASKED
-        low = " class='low'" if asked and minimum and min(counts) < minimum else ""
+        outside = [cell_name(family, lv) in (beyond or ()) for lv in range(1, len(counts) + 1)]
+        short = [asked and bool(minimum) and n < minimum and not o for n, o in zip(counts, outside, strict=True)]
+        low = " class='low'" if any(short) else ""
         cells = "".join(
-            f"<td class='n low'>{n}</td>" if asked and minimum and n < minimum else f"<td class=n>{n}</td>"
-            for n in counts
+            f"<td class='n beyond' title='beyond the patch&#39;s range: its gauges saturate'>{n}</td>"
+            if o
+            else f"<td class='n low'>{n}</td>"
+            if s
+            else f"<td class=n>{n}</td>"
+            for n, s, o in zip(counts, short, outside, strict=True)
         )
         lines.append(
             f"<tr{low}><td>{html.escape(family.replace('_', ' '))}</td>{cells}<td class=n>{sum(counts)}</td></tr>"

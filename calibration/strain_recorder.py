@@ -47,6 +47,7 @@ class StrainLog:
     mcu_s: np.ndarray  # the firmware's timestamps, unwrapped within each connection, s
     patch_id: str
     sync_uncertainty_s: float
+    saturated: np.ndarray | None = None  # (N,) bool: a channel (but the ignored ones) at the ADC's limit
 
 
 class _Samples:
@@ -54,7 +55,7 @@ class _Samples:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._rows: list[tuple[int, int, float, float, tuple[int, ...], int, bool]] = []
+        self._rows: list[tuple[int, int, float, float, tuple[int, ...], int, bool, bool]] = []
         self._columns: tuple | None = None  # the rows converted so far, as arrays (log)
         self._unwrap: dict[int, ClockSync] = {}
         self.mappings: dict[int, ClockMapping] = {}
@@ -86,7 +87,7 @@ class _Samples:
             if unwrap is None:  # a new connection (not setdefault: that builds a ClockSync for every sample)
                 unwrap = self._unwrap[connection] = ClockSync()
             mcu_s = unwrap.unwrap(mcu_us)
-            self._rows.append((connection, mcu_us, mcu_s, arrival, tuple(counts), sequence, ok))
+            self._rows.append((connection, mcu_us, mcu_s, arrival, tuple(counts), sequence, ok, bool(saturated & used)))
 
     def log(self) -> StrainLog:
         """The samples whose connection has a clock mapping, in time order (ValueError when none has).
@@ -102,7 +103,7 @@ class _Samples:
             raise ValueError("clock sync needs at least two PING/PONG round trips")
         if not columns:
             columns = _append_columns(None, [])
-        connection, raw, mcu_s, arrival, counts, sequence, ok = columns
+        connection, raw, mcu_s, arrival, counts, sequence, ok, saturated = columns
         mapped = np.isin(connection, list(mappings))
         times = np.zeros(int(mapped.sum()))
         for c, mapping in mappings.items():
@@ -118,11 +119,13 @@ class _Samples:
             mcu_s[mapped][order],
             self.patch_id,
             uncertainty,
+            saturated[mapped][order],
         )
 
 
 def _append_columns(columns: tuple | None, rows: list[tuple]) -> tuple:
-    """The rows (connection, raw µs, mcu s, arrival, counts, sequence, ok) appended to the column arrays."""
+    """The rows (connection, raw µs, mcu s, arrival, counts, sequence, ok, saturated) appended to the column
+    arrays."""
     fresh = (
         np.array([r[0] for r in rows], np.int64),
         np.array([r[1] for r in rows], np.int64),
@@ -131,6 +134,7 @@ def _append_columns(columns: tuple | None, rows: list[tuple]) -> tuple:
         np.array([r[4] for r in rows], np.int64).reshape(-1, 6),
         np.array([r[5] for r in rows], np.int64),
         np.array([r[6] for r in rows], bool),
+        np.array([r[7] for r in rows], bool),
     )
     if columns is None:
         return fresh

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from shapesense.host import model_card as mc
 from shapesense.host.imputation import InputImputer, input_statistics
 from shapesense.host.inference import tared_counts
 from shapesense.models import baselines, bundle
@@ -206,24 +205,17 @@ def adapt_and_save(
         "excluded_gauges": list(excluded_gauges),
     }
     used = np.r_[train.strain_counts, test.strain_counts]  # (N, 6): every sample adapted on or held out
-    card = bundle.make_card(
+    card = bundle.adapted_card(
         model,
-        base.norm,
-        kind="adapted",
+        base,
         data_hash=data.content_hash(),
-        base_hash=base.card.get("onnx_sha256"),
-        metrics={"adaptation": report},
-        cfg=base.model.cfg,
-        extra={
-            "array_id": data.array_id,
-            mc.BASE_MODEL_ID: base.card.get(mc.MODEL_ID),
-            mc.TARE_COUNTS: None if rest_counts is None else np.asarray(rest_counts, np.float64).round(1).tolist(),
-            mc.NOISE_COUNTS: None if noise_counts is None else np.asarray(noise_counts, np.float64).round(1).tolist(),
-            mc.INPUT_STATISTICS: input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
-            mc.EXCLUDED_GAUGES: list(excluded_gauges),  # always filled from the others (host/inference.py)
-            # every sample's input (adapted on or held out): the daemon's SHAPE `in_range`
-            mc.COMMISSIONED_RANGE: mc.commissioned_range(base.norm.inputs(tared(used, base.norm, rest_counts))),
-        },
+        report=report,
+        array_id=data.array_id,
+        inputs=base.norm.inputs(tared(used, base.norm, rest_counts)),  # every sample: the daemon's `in_range`
+        tare_counts=rest_counts,
+        noise_counts=noise_counts,
+        excluded_gauges=excluded_gauges,
+        statistics=input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
     )
     bundle.save(out, model, base.norm, card)
     report["total_s"] = time.perf_counter() - t0

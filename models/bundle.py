@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from shapesense.host import model_card as mc
 from shapesense.host.model_card import INPUT_NAME, OUTPUT_NAME
@@ -104,6 +105,51 @@ def make_card(
         "metrics": metrics,
         **(extra or {}),
     }
+
+
+def adapted_card(
+    module: nn.Module,
+    base: Bundle,
+    *,
+    data_hash: str,
+    report: dict,
+    array_id: str,
+    inputs,
+    tare_counts=None,
+    noise_counts=None,
+    excluded_gauges: tuple[int, ...] = (),
+    statistics: dict | None = None,
+) -> dict:
+    """The card of a model adapted from `base` for one patch, whichever flow fitted it (camera or jig).
+
+    inputs (N, 6): the normalised, tared inputs of every sample adapted on or held out: the commissioned range
+    (the daemon's SHAPE `in_range`). tare_counts, noise_counts (6,): the patch's rest reading and its gauges'
+    noise, for the daemon; statistics: the inputs' statistics for degraded inference (host/imputation.py).
+    """
+
+    def rounded(values):
+        return None if values is None else np.asarray(values, np.float64).round(1).tolist()
+
+    extra = {
+        "array_id": array_id,
+        mc.BASE_MODEL_ID: base.card.get(mc.MODEL_ID),
+        mc.TARE_COUNTS: rounded(tare_counts),
+        mc.NOISE_COUNTS: rounded(noise_counts),
+        mc.EXCLUDED_GAUGES: list(excluded_gauges),  # always filled from the others (host/inference.py)
+        mc.COMMISSIONED_RANGE: mc.commissioned_range(inputs),
+    }
+    if statistics is not None:
+        extra[mc.INPUT_STATISTICS] = statistics
+    return make_card(
+        module,
+        base.norm,
+        kind="adapted",
+        data_hash=data_hash,
+        base_hash=base.card.get("onnx_sha256"),
+        metrics={"adaptation": report},
+        cfg=base.model.cfg,
+        extra=extra,
+    )
 
 
 def save(out: Path, model: nn.Module, norm: Normalisation, card: dict) -> dict:

@@ -140,22 +140,14 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
         "finetune_s": fit_s,
         "array_id": session.patch_id,
     }
-    card = bundle.make_card(
+    card = bundle.adapted_card(
         module,
-        base.norm,
-        kind="adapted",
+        base,
         data_hash=_presses_hash(presses),
-        base_hash=base.card.get("onnx_sha256"),
-        metrics={"adaptation": report},
-        cfg=base.model.cfg,
-        extra={
-            "array_id": session.patch_id,
-            mc.BASE_MODEL_ID: base.card.get(mc.MODEL_ID),
-            mc.TARE_COUNTS: np.asarray(fit.rest, np.float64).round(1).tolist(),
-            mc.NOISE_COUNTS: None,
-            mc.EXCLUDED_GAUGES: [],
-            mc.COMMISSIONED_RANGE: mc.commissioned_range(fit.x),  # every accepted press: SHAPE `in_range`
-        },
+        report=report,
+        array_id=session.patch_id,
+        inputs=fit.x,  # every accepted press: SHAPE `in_range`
+        tare_counts=fit.rest,
     )
     bundle.save(out, module, base.norm, card)
     report["total_s"] = time.perf_counter() - t0

@@ -8,8 +8,8 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
+from shapesense.calibration import report_html
 from shapesense.calibration.jig.formers import Jig
-from shapesense.calibration.report_html import STYLE
 
 
 def write(report: dict, report_dir: Path, jig: Jig) -> Path:
@@ -19,10 +19,7 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
     left_out = report["selection"]["left_out_mm"]
     kinds = report["after_by_kind"]
     parts = [
-        f"<!doctype html><html><head><meta charset='utf-8'><title>Jig commissioning {e(str(report['patch_id']))}"
-        f"</title><style>{STYLE}</style></head><body>",
-        f"<h1>Patch {e(str(report['patch_id']))}: <span class='verdict {e(report['verdict'])}'>verdict"
-        f" {e(report['verdict'])}</span></h1>",
+        *report_html.heading("Jig commissioning", report),
         "<p>Camera-free commissioning on the printed jig (calibration/JIG.md). Errors are mean point distances"
         " to each former's shape; the adapted model's are measured with that former left out of the fit.</p>",
         "<table>",
@@ -45,9 +42,7 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
         f"<tr><th>model id</th><td>{e(str(report['model_id']))}</td></tr>",
         "</table>",
     ]
-    if report["verdict_reasons"]:
-        parts.append("<h2>What to do</h2><ul>" + "".join(f"<li>{e(r)}</li>" for r in report["verdict_reasons"]))
-        parts.append("</ul>")
+    parts += report_html.reasons(report)
     parts.append("<h2>Each former</h2><table><tr><th>former</th><th>base, tared (mm)</th>")
     parts.append("".join(f"<th>{e(c)}, left out (mm)</th>" for c in left_out) + "</tr>")
     for former_id in sorted(after["per_former"], key=int):
@@ -62,9 +57,4 @@ def write(report: dict, report_dir: Path, jig: Jig) -> Path:
         parts.append("<h2>Rejected presses</h2><table><tr><th>former</th><th>why</th></tr>")
         parts += [f"<tr><td>{r['former_id']}</td><td>{e(r['reason'])}</td></tr>" for r in report["rejected"]]
         parts.append("</table>")
-    parts.append("</body></html>\n")
-    path = Path(report_dir) / "report.html"
-    tmp = path.with_suffix(".html.tmp")
-    tmp.write_text("".join(parts))
-    tmp.replace(path)
-    return path
+    return report_html.finish(parts, report_dir)

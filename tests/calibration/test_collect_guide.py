@@ -43,6 +43,9 @@ def test_the_guide_fits_an_80_column_terminal_and_asks_for_larger_bends_when_the
         points, flat, rejected = [], [], {"detection": 1, "gap": 2, "duplicate": 300}
         distinct = 0
 
+        def beyond_range(self):
+            return []
+
     session = Collected()
     for points in _shapes(rng, 60, level=1):
         session.points.append(points)
@@ -68,6 +71,9 @@ def test_a_session_resumed_past_its_limit_with_cells_still_wanted_collects_on():
     class Collected:
         points, flat, rejected = [], [], {}
         distinct = 0
+
+        def beyond_range(self):
+            return []
 
     session = Collected()
     for points in _shapes(rng, 80, level=1):  # the first run stopped at its limit, the tight cells still empty
@@ -117,3 +123,43 @@ def test_only_frames_of_a_patch_held_still_are_labelled(tmp_path):
     assert speed[at].max() < 2 * HOLD_SPEED_MM_S  # the held and slowest frames only (speeds over two used frames)
     assert speed[np.searchsorted(frame_t, anyhow.times)].max() > 2.5 * HOLD_SPEED_MM_S  # the rise too, at any speed
     assert still.distinct > 0 and anyhow.distinct > still.distinct
+
+
+def test_a_cell_whose_frames_read_saturated_is_beyond_the_patchs_range_and_not_asked_for(tmp_path, capsys):
+    from shapesense.calibration.camera_sources import CameraFrame
+    from shapesense.calibration.collect import collect
+    from shapesense.calibration.commission import judge
+    from shapesense.calibration.coverage import classify
+    from shapesense.calibration.strain_recorder import StrainLog
+    from shapesense.sim.physics.sensor_array import Electronics, builtin_array, gauge_strains
+
+    rng = np.random.default_rng(5)
+    params = builtin_array("d")  # its twists at L5 drive gauges to the ADC's limit (nearly every one)
+    holds = [plate.FLAT] + [plate.random_deformation(rng, f, lv) for f, lv in [("bend_long", 3), ("twist", 5)] * 12]
+    strain_t = np.arange(0.0, len(holds), 1 / 80)  # each shape held for 1 s
+    shapes = [holds[int(t)] for t in strain_t]
+    counts = Electronics(params, rng).counts(np.array([gauge_strains(d, params) for d in shapes]))
+    saturated = (np.abs(counts) >= 2**23 - 1).any(axis=1)  # what the firmware's saturated mask says
+    n = len(strain_t)
+    log = StrainLog(strain_t, counts, np.arange(n), ~saturated, strain_t, strain_t, "T", 0.0, saturated)
+    frame_t = np.arange(0.0, len(holds) - 0.05, 1 / 30)
+    frames = [
+        CameraFrame(float(t), None, None, str(k), plate.feature_points(holds[int(t)]), measured=True)
+        for k, t in enumerate(frame_t)
+    ]
+    session = collect(iter(frames), log, None, Session.open(tmp_path / "s"), 10**6, check_rig=False)
+    assert session.rejected["saturated"] >= 20 and session.rejected["gap"] == 0
+    assert session.beyond_range() == [("twist", 5)]
+    assert ("twist", 5) not in {classify(p) for p in session.points}  # no twist L5 could be labelled
+    guide = Guide(40, per_cell=3)
+    assert ("twist", 5, 3) in guide.coverage.missing()
+    guide(session)
+    assert all((f, lv) != ("twist", 5) for f, lv, _ in guide.coverage.missing())
+    assert "twist L5: this patch's gauges read at the ADC's limit" in capsys.readouterr().err
+    guide.close()
+    session.flush()
+    again = Session.open(tmp_path / "s")  # a resumed session knows it too
+    assert again.beyond_range() == [("twist", 5)] and again.dataset().metadata["beyond_range"] == ["twist L5"]
+    cells = {"twist": [3, 3, 3, 3, 0]}
+    assert judge(0.1, {}, 5.0, cells, 3)[0] == "FAIL"  # a cell merely not collected still fails
+    assert judge(0.1, {}, 5.0, cells, 3, beyond_range=["twist L5"]) == ("PASS", [])

@@ -6,6 +6,7 @@ from __future__ import annotations
 import atexit
 import dataclasses
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -179,6 +180,20 @@ def test_a_stuck_gauge_fails_the_verdict_and_names_the_gauge(collected, tmp_path
     assert [r for r in report["verdict_reasons"] if r.startswith("gauge")][0].startswith("gauge 2 barely moved")
     page = (tmp_path / "report" / "report.html").read_text()
     assert "gauge 2 barely moved" in page and "<td>2</td>" in page  # the report's gauge table: the same number
+
+
+def test_the_report_names_the_cells_beyond_the_patchs_range_and_does_not_ask_for_them(collected, tmp_path):
+    base = train_tiny_model(tmp_path / "base")
+    data = _copy_of(collected, tmp_path).dataset()
+    data.metadata["beyond_range"] = ["twist L5"]  # as a session whose twists at L5 all read saturated
+    commission.adapt_session(data, base, tmp_path / "adapted")
+    report = commission.verify(tmp_path / "adapted", tmp_path / "report", data, base)
+    assert report["beyond_range"] == ["twist L5"]
+    asked = re.compile(r"twist L[\d,]*5")  # "twist L1,2,5": L5 still wanted
+    assert not asked.search(report["coverage_missing"]) and not asked.search(" ".join(report["verdict_reasons"]))
+    assert "too few samples of" in " ".join(report["verdict_reasons"])  # a 3 s session: the other cells are thin
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert "Verified for every family and level but twist L5" in page and "class='n beyond'" in page
 
 
 def test_commission_steps_from_the_command_line(recording, collected, tmp_path, capsys):

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from shapesense.benchmarks import commissioning as bench
+from shapesense.benchmarks import commissioning_report as report
 from shapesense.calibration.jig.formers import BEND_KINDS, Jig
 from shapesense.models.dataset import Dataset
 from shapesense.sim.physics import plate
@@ -60,28 +61,28 @@ def _row(camera_mm, jig_mm, jig_range_mm, reported_jig, adapt_mm=0.2, paper_mm=0
 
 def test_the_summary_judges_each_target_from_the_rows():
     rows = [bench._ratios(_row(0.21, 0.22, 0.14, 0.13)), bench._ratios(_row(0.26, 0.25, 0.15, 0.14))]
-    s = bench.summarise(rows)
+    s = report.summarise(rows)
     assert s["camera_over_adapt_170_median"] == 1.175 and s["met"]["camera_every_patch_within_1.5"]
     assert not s["met"]["camera_median_within_1.15"]
     assert not s["met"]["jig_reported_within_0.75_1.33"]  # 0.13 / 0.22: the full range is beyond the jig
     assert s["met"]["jig_reported_within_0.75_1.33_on_its_range"]  # 0.13 / 0.14 on the shapes it presses
     assert s["jig_reported_over_its_range"] == [0.929, 0.933]
-    table = bench.table_markdown(rows)
+    table = report.table_markdown(rows)
     assert table.count("\n") == 3 and "| 0.140 |" in table
 
 
 def test_the_jig_on_its_range_is_judged_by_its_bends_figure_not_its_overall_one():
     row = bench._ratios(_row(0.21, 0.22, 0.10, 0.13, bends=0.30))  # edges pull the overall figure away
     assert row["jig"]["reported_over_jig_range"] == 3.0
-    assert not bench.summarise([row])["met"]["jig_reported_within_0.75_1.33_on_its_range"]
-    assert "| 0.300 |" in bench.table_markdown([row])
+    assert not report.summarise([row])["met"]["jig_reported_within_0.75_1.33_on_its_range"]
+    assert "| 0.300 |" in report.table_markdown([row])
 
 
 def test_the_range_table_gives_each_flows_in_range_share_and_errors():
     row = _row(0.21, 0.22, 0.10, 0.13)
     row["camera"] |= {"in_range_fraction": 0.97, "installed_in_range_mm": 0.2, "installed_beyond_range_mm": 0.5}
     row["jig"] |= {"in_range_fraction": 0.6, "installed_in_range_mm": 0.1, "installed_beyond_range_mm": None}
-    table = bench.range_table_markdown([row])
+    table = report.range_table_markdown([row])
     assert "| x | 97 % | 0.200 | 0.500 | 60 % | 0.100 | – |" in table
 
 
@@ -91,21 +92,21 @@ def test_each_flows_report_is_judged_against_its_error_on_what_the_daemon_serves
     row["jig"] |= {"installed_in_range_mm": 0.10}  # reported 0.13
     row = bench._ratios(row)
     assert row["camera"]["reported_over_in_range"] == 0.8 and row["jig"]["reported_over_in_range"] == 1.3
-    s = bench.summarise([row])
+    s = report.summarise([row])
     assert s["met"]["camera_reported_within_0.75_1.33_of_its_error_in_range"]
     assert s["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
     row["jig"]["installed_in_range_mm"] = 0.05
-    assert not bench.summarise([bench._ratios(row)])["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
+    assert not report.summarise([bench._ratios(row)])["met"]["jig_reported_within_0.75_1.33_of_its_error_in_range"]
 
 
 def test_the_camera_time_target_is_the_guided_bending_and_the_whole_command_is_shown_beside_it():
     row = _row(0.21, 0.22, 0.10, 0.13)
     row["camera"] |= {"command_s": 650.0, "guidance_s": 590.0}
-    s = bench.summarise([bench._ratios(row)])
+    s = report.summarise([bench._ratios(row)])
     assert s["met"]["camera_guidance_under_10_min"] and s["camera_command_s_median"] == 650.0
     row["camera"]["guidance_s"] = 601.0
-    assert not bench.summarise([bench._ratios(row)])["met"]["camera_guidance_under_10_min"]
-    assert "| 650 | 601 |" in bench.table_markdown([row])
+    assert not report.summarise([bench._ratios(row)])["met"]["camera_guidance_under_10_min"]
+    assert "| 650 | 601 |" in report.table_markdown([row])
 
 
 def test_the_timed_frames_note_when_the_last_frame_was_taken():
@@ -136,3 +137,24 @@ def test_a_finished_patchs_row_is_reused_only_by_a_run_of_the_same_committed_cod
     assert bench.code_version(tmp_path) is None  # edited, not committed: nothing cached, nothing reused
     git("commit", "-qam", "two")
     assert bench.code_version(tmp_path) not in (None, first)
+
+
+def test_a_run_stopped_part_way_says_so_and_names_the_cells_beyond_a_patchs_range():
+    row = bench._ratios(_row(None, 0.22, 0.14, 0.13))
+    row["camera"] |= {"verdict": "FAIL", "beyond_range": ["twist L5"], "guidance_s": 500.0}
+    partial = report.results_markdown(report.result_of([row], False, 13, "abc123"))
+    assert "**Partial: 1 of 13 patches finished** (code abc123)" in partial
+    assert "x: twist L5" in partial and "| – (FAIL) |" in partial
+    whole = report.results_markdown(report.result_of([row], False, 1, "abc123"))
+    assert "Partial" not in whole
+
+
+def test_a_second_run_beside_the_first_takes_only_the_patches_nobody_holds(tmp_path):
+    import os
+
+    held = tmp_path / "rows" / "b-0-abc.claim"
+    assert bench._claim(held) and held.read_text() == str(os.getpid())
+    held.write_text(str(os.getppid()))  # another live process (the first run) holds it
+    assert not bench._claim(held)
+    held.write_text("999999999")  # a run that died: its claim is taken over
+    assert bench._claim(held) and held.read_text() == str(os.getpid())

@@ -88,6 +88,9 @@ def test_collection_goes_on_past_the_target_until_covered_or_at_the_limit(capsys
         def distinct(self):
             return len(self.points)
 
+        def beyond_range(self):
+            return []
+
     rng = np.random.default_rng(1)
     mild = [plate.feature_points(plate.random_deformation(rng, "bend_long", 1)) for _ in range(16)]
     guide = Guide(target=10, limit=15)
