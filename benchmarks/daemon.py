@@ -20,11 +20,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+from shapesense.host import protocol_constants as pc
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.host.run_cli import spawn_daemon
 
 BASE_MODEL = Path(os.environ.get("SHAPESENSE_BENCH_MODEL", SHIPPED_BASE_MODEL))
-SERIAL_LIMIT_FPS = 250000 / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
+SERIAL_LIMIT_FPS = pc.BAUD_RATE / 10 / 32  # 8N1 at 250000 baud, 32-byte sample frames: 781 frames/s
+RATE_HZ = 80
+RUN_S = 10.0  # each run (3 s in a quick one)
+RUNS = 3  # per case, the median reported (one in a quick run)
+CLIENTS = (1, 50)  # the cases (1 and 5 in a quick run)
 
 
 class DeviceProcess:
@@ -206,14 +211,13 @@ def _median_run(runs: list[dict]) -> dict:
 
 def run_benchmark(quick: bool = False) -> dict:
     """80 Hz with 1 and 50 clients (three runs each, the median run reported); a rate sweep for drops."""
-    seconds = 3.0 if quick else 10.0
+    seconds, runs = (3.0, 1) if quick else (RUN_S, RUNS)
+    few, many = (1, 5) if quick else CLIENTS
     with tempfile.TemporaryDirectory(prefix="shapesense-bench-") as tmp:
         tmp_path = Path(tmp)
         result = {
-            "at_80hz_1_client": _median_run([_session(tmp_path, 80, 1, seconds) for _ in range(1 if quick else 3)]),
-            "at_80hz_50_clients": _median_run(
-                [_session(tmp_path, 80, 5 if quick else 50, seconds) for _ in range(1 if quick else 3)]
-            ),
+            "at_80hz_1_client": _median_run([_session(tmp_path, RATE_HZ, few, seconds) for _ in range(runs)]),
+            "at_80hz_50_clients": _median_run([_session(tmp_path, RATE_HZ, many, seconds) for _ in range(runs)]),
         }
         sweep = {}
         for rate in (400, 800) if quick else (200, 400, 600, 800, 1000, 1500):

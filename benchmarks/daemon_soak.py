@@ -29,6 +29,7 @@ RECORDING = 10
 RATE_HZ = 80.0
 REPLUG_EVERY_S = 60.0
 FLOOD_EVERY_S = 30.0
+SOAK_S = 600.0  # the run (70 s in a quick one)
 SHAPE_PREFIX = b'{"class":"SHAPE","seq":'
 
 
@@ -84,7 +85,7 @@ def _flood(path: Path) -> socket.socket:
 
 def run_benchmark(quick: bool = False) -> dict:
     """The soak; quick: 70 s with one replug."""
-    duration = 70.0 if quick else 600.0
+    duration = 70.0 if quick else SOAK_S
     with tempfile.TemporaryDirectory(prefix="shapesense-soak-") as tmp:
         tmp_path = Path(tmp)
         link, sock = tmp_path / "tty", tmp_path / "s.sock"

@@ -33,6 +33,8 @@ VALUES = {"noise": 3000.0, "drift": 40_000.0, "intermittent": 3.0, "bond_loss": 
 
 
 REST_S = 9.0  # the rest-then-motion runs: held flat this long
+FAULT_FREE_S = 600.0  # the fault-free run (60 s in a quick run)
+TARGET_NAMED_S = 1.0  # a fault is named within this of its start (host/README.md; a lost bond excepted)
 CLOCK_SPREAD = 0.02  # the HX711s' conversion rates, ± (relative, 1 σ): each chip runs on its own clock
 
 
@@ -104,7 +106,7 @@ def run_benchmark(quick: bool = False) -> dict:
             others = np.delete(states, c, axis=1)
             false_flags += int((states[~after] != "ok").any(axis=1).sum() + (others[after] != "ok").any(axis=1).sum())
         table[kind] = row
-    clean_s = 60.0 if quick else 600.0
+    clean_s = 60.0 if quick else FAULT_FREE_S
     t, x, to, sat = frames(clean_s, 7, [])
     clean = replay(t, x, to, sat, tare)
     update_us = _update_cost_us(x[:4000], tare)
@@ -157,7 +159,8 @@ def summary(result: dict) -> str:
     for kind, row in result["detection_s"].items():
         lines.append(f"  {kind:13s} " + " ".join(f"{c}:{v if v is not None else 'MISSED'}" for c, v in row.items()))
     lines.append(
-        f"worst {result['worst_detection_s']} s, missed {result['missed']}; false-flag frames in the fault runs "
+        f"worst {result['worst_detection_s']} s, missed {result['missed']}; named within {TARGET_NAMED_S:g} s:"
+        f" {_within_target(result)}; false-flag frames in the fault runs "
         f"{result['false_flag_frames_in_fault_runs']}; fault-free {result['fault_free_s']:.0f} s: "
         f"{result['fault_free_flagged_frames']} flagged frames {result['fault_free_flags_by_state']}; "
         f"{result['update_us_per_frame_median']} µs per frame (median)"
@@ -171,3 +174,13 @@ def summary(result: dict) -> str:
         )
     )
     return "\n".join(lines)
+
+
+def _within_target(result: dict) -> str:
+    """The kinds whose every channel was named within TARGET_NAMED_S, and the others with their worst time."""
+    late = {
+        kind: max((v for v in row.values() if v is not None), default=None)
+        for kind, row in result["detection_s"].items()
+        if any(v is None or v > TARGET_NAMED_S for v in row.values())
+    }
+    return "every kind" if not late else "all but " + ", ".join(f"{k} ({v} s)" for k, v in late.items())

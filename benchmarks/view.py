@@ -22,6 +22,8 @@ from shapesense.benchmarks.daemon import proc_cpu_s
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 
 WINDOW_S = 10.0
+TARGET_UPDATES_PER_S = 60  # shapes the page applies a second
+TARGET_VIEW_CPU_PERCENT = 5.0  # the view server's CPU with a page open, % of a core
 
 
 def _free_port() -> int:
@@ -106,7 +108,7 @@ def run_benchmark(quick: bool = False) -> dict:
         },
         "cpu_percent_of_a_core": {"view_with_page": cpu["view"], "daemon": cpu["daemon"]},
         "cpu_percent_idle": {"view_no_page": idle["view"], "daemon": idle["daemon"]},
-        "targets": {"page_updates_per_s": 60, "view_cpu_percent": 5.0},
+        "targets": {"page_updates_per_s": TARGET_UPDATES_PER_S, "view_cpu_percent": TARGET_VIEW_CPU_PERCENT},
     }
 
 
@@ -116,8 +118,9 @@ def summary(result: dict) -> str:
     return (
         f"page (headless Chromium): {page['shapes_received_per_s']} shapes/s received, "
         f"{page['shapes_applied_per_s']} applied, {page['frames_drawn_per_s']} frames drawn/s "
-        f"(target ≥ 60 updates/s); latency from the daemon median {page['latency_ms']['median']} ms, "
+        f"(target ≥ {TARGET_UPDATES_PER_S} updates/s); latency from the daemon median"
+        f" {page['latency_ms']['median']} ms, "
         f"p95 {page['latency_ms']['p95']} ms; console errors {len(page['console_errors'])}\n"
-        f"view server CPU {cpu['view_with_page']} % of a core with the page (target < 5 %), "
+        f"view server CPU {cpu['view_with_page']} % of a core with the page (target < {TARGET_VIEW_CPU_PERCENT:g} %), "
         f"{idle['view_no_page']} % with none; the daemon {cpu['daemon']} % in the same window"
     )

@@ -9,6 +9,7 @@ MAX_PAYLOAD_BYTES = 61  # largest payload
 MAX_ENCODED_BYTES = 66  # largest frame on the wire: COBS overhead 1 byte + delimiter
 CHANNELS = 6  # bridge channels per patch
 PATCH_ID_BYTES = 16  # patch id field: `[A-Za-z0-9._-]`, NUL-padded
+REPLY_WITHIN_US = 10000  # every command is answered within this of its last byte arriving (µs), also back to back
 CRC_POLY = 0x1021  # CRC-16/CCITT-FALSE polynomial
 CRC_INIT = 0xFFFF  # CRC-16/CCITT-FALSE initial value (no reflection, no final xor)
 

@@ -29,7 +29,8 @@ USB_IDS = {
     (0x0403, 0x6001),
     (0x10C4, 0xEA60),
 }  # Arduino, CH340, FTDI, CP210x
-HELLO_TIMEOUT_S = 3.0  # the bootloader holds the board for up to ~2 s after the reset that opening causes
+HELLO_TIMEOUT_S = 3.0  # the bootloader holds the board for a second or two after the reset that opening causes
+HELLO_RETRY_S = 0.25  # CMD_HELLO is sent again this often until a MSG_HELLO comes
 SILENCE_S = 1.0  # streaming but no byte for this long: the link is re-established
 
 
@@ -136,7 +137,7 @@ class PatchLink:
                 raise TimeoutError(f"no HELLO from {port} within {HELLO_TIMEOUT_S} s")
             if now >= next_ask:
                 self._serial.write(p.encode_frame(p.hello_command()))
-                next_ask = now + 0.25
+                next_ask = now + HELLO_RETRY_S
             for message in decoder.feed(self._serial.read(256)):
                 if isinstance(message, p.Hello):
                     hello = message

@@ -377,7 +377,7 @@ void loop() {
     }
     flush_reply();
     poll_serial();
-    settings::poll();  // one EEPROM byte when the EEPROM is ready (3.4 ms a byte); never waits
+    settings::poll();  // one EEPROM byte when the EEPROM is ready (3.3 ms a byte); never waits
     if (config.backend == BACKEND_HX711) {
         poll_hx711();
     } else {

@@ -169,10 +169,10 @@ def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
     assert [pong.host_time for pong in pongs] == [1000 + i for i in range(40)]
     assert not run.of_type(p.ErrorReply)
     assert run.decoder.stats.bad_frames == 0
-    # each answer is computed within 10 ms (simulated) of its PING's last byte arriving
+    # each answer is computed within REPLY_WITHIN_US (simulated) of its PING's last byte arriving
     arrived_us = 1.0e6 + 44 * np.cumsum([len(f) for f in pings])
     latency_us = np.array([pong.mcu_time_us for pong in pongs]) - arrived_us
-    assert latency_us.max() < 10_000 and run.stats["uart_overruns"] == 0
+    assert latency_us.max() < pc.REPLY_WITHIN_US and run.stats["uart_overruns"] == 0
     assert run.samples()[-1].mcu_time_us > 1.3e6  # streaming went on
 
 
@@ -185,7 +185,7 @@ def test_commands_right_behind_a_stored_setting_are_answered_within_ten_ms():
     pongs = run.of_type(p.Pong)
     assert [pong.host_time for pong in pongs] == [50 + i for i in range(6)]
     # the last PING arrives ~ (17 + 6 · 14) bytes · 44 us after 1.0 s; its answer is computed at once
-    assert all(pong.mcu_time_us < 1.0e6 + 10_000 for pong in pongs)
+    assert all(pong.mcu_time_us < 1.0e6 + pc.REPLY_WITHIN_US for pong in pongs)
     assert not run.of_type(p.ErrorReply)
 
 

@@ -76,8 +76,9 @@ for (let i = 0; i < COLUMNS * ROWS; i++) {
 
 // axes in mm through point 11; a 10 mm grid, with its tick labels, as a floor below the patch
 const FLOOR_MM = -20;
+const GRID_SIZE_MM = 80, GRID_DIVISIONS = 8;  // the floor grid: 10 mm squares
 scene.add(new THREE.AxesHelper(45));
-const grid = new THREE.GridHelper(80, 8, 0x3a4652, 0x26303a);
+const grid = new THREE.GridHelper(GRID_SIZE_MM, GRID_DIVISIONS, 0x3a4652, 0x26303a);
 grid.rotation.x = Math.PI / 2;
 grid.position.z = FLOOR_MM;
 scene.add(grid);
@@ -98,7 +99,7 @@ for (let t = -40; t <= 40; t += 20) {
   axisLabel(String(t), t, -44, FLOOR_MM);
   axisLabel(String(t), -44, t, FLOOR_MM);
 }
-axisLabel(`floor grid: 10 mm, at z = ${FLOOR_MM} mm`, 0, -52, FLOOR_MM);
+axisLabel(`floor grid: ${GRID_SIZE_MM / GRID_DIVISIONS} mm, at z = ${FLOOR_MM} mm`, 0, -52, FLOOR_MM);
 
 function zColour(z, out, k) {
   const t = Math.max(-1, Math.min(1, z / Z_RANGE_MM));  // blue - white - red
@@ -287,11 +288,12 @@ client.on('state', (open) => {  // the view server restarted or went away: the c
   view.socketOpen = open;
   if (!open) lastSeq = null;
 });
-let retryMs = 250;
+const RETRY_FIRST_MS = 250, RETRY_MAX_MS = 2000;  // the page's reconnects back off between these
+let retryMs = RETRY_FIRST_MS;
 function connect() {
-  client.connect().then(() => { retryMs = 250; }, () => {
+  client.connect().then(() => { retryMs = RETRY_FIRST_MS; }, () => {
     setTimeout(connect, retryMs);
-    retryMs = Math.min(2 * retryMs, 2000);
+    retryMs = Math.min(2 * retryMs, RETRY_MAX_MS);
   });
 }
 connect();

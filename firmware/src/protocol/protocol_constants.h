@@ -13,6 +13,7 @@ constexpr uint8_t MAX_PAYLOAD_BYTES = 61;  // largest payload
 constexpr uint8_t MAX_ENCODED_BYTES = 66;  // largest frame on the wire: COBS overhead 1 byte + delimiter
 constexpr uint8_t CHANNELS = 6;  // bridge channels per patch
 constexpr uint8_t PATCH_ID_BYTES = 16;  // patch id field: `[A-Za-z0-9._-]`, NUL-padded
+constexpr uint16_t REPLY_WITHIN_US = 10000;  // every command is answered within this of its last byte arriving (µs), also back to back
 constexpr uint16_t CRC_POLY = 0x1021;  // CRC-16/CCITT-FALSE polynomial
 constexpr uint16_t CRC_INIT = 0xFFFF;  // CRC-16/CCITT-FALSE initial value (no reflection, no final xor)
 

@@ -1,0 +1,72 @@
+"""A number a doc states is generated or checked: every figure with a unit in the docs below is a claim of
+tests/doc_claims.py, and each claim's numbers are what the code says (its constants, or a formula over them).
+
+A doc sentence that drifts from the code fails here: the phrase is gone (reworded: update the claim), a
+number in it differs from the code's (the doc is wrong, or the code changed), or a new number has no claim
+(bind it to the code, move a measured figure to a generated results file, or drop it).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from doc_claims import CLAIMS, COVERED  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+UNIT = r"(?:mm|ms|s|%|B|kB|KB|MB|GB|×|Hz|µs|us|SPS|min|counts|baud|bytes?|px|kHz|MHz|µε|Ω)"
+CODE_SPAN = re.compile(r"`[^`]*`")
+NUMBER = re.compile(rf"(?<![\w.·/^])([−+-]?\d+(?:[  ]\d{{3}})*(?:\.\d+)?)(?=(?:–\d+(?:\.\d+)?)?[\s-]?{UNIT}(?!\w))")
+
+
+def text_of(doc: str) -> str:
+    """The doc's text with its whitespace runs made single spaces (a claim may span a line break)."""
+    return " ".join((ROOT / doc).read_text(encoding="utf-8").split())
+
+
+def numbers_in(text: str) -> list[tuple[int, float, int]]:
+    """(position, value, decimals) of every number followed by a unit, outside `code spans` (examples)."""
+    found = []
+    masked = CODE_SPAN.sub(lambda m: " " * len(m.group()), text)
+    for m in NUMBER.finditer(masked):
+        digits = m.group(1).replace(" ", "").replace(" ", "").replace("−", "-").lstrip("+")
+        decimals = len(digits.split(".")[1]) if "." in digits else 0
+        found.append((m.start(1), float(digits), decimals))
+    return found
+
+
+def agrees(stated: float, decimals: int, value: float) -> bool:
+    """Whether the code's value, rounded as the doc prints it, is the stated number."""
+    return abs(stated - value) <= 0.5 * 10.0**-decimals + 1e-9
+
+
+@pytest.mark.parametrize("doc", COVERED)
+def test_every_number_in_the_doc_is_a_claim_that_holds(doc):
+    text = text_of(doc)
+    spans, wrong = [], []
+    for claim in (c for c in CLAIMS if c.doc == doc):
+        at = text.find(claim.phrase)
+        assert at >= 0, f"{doc}: the claim's phrase is gone (reworded?): {claim.phrase!r}"
+        assert text.find(claim.phrase, at + 1) < 0, f"{doc}: the phrase is not unique: {claim.phrase!r}"
+        spans.append((at, at + len(claim.phrase)))
+        stated = numbers_in(claim.phrase)
+        values = claim.values()
+        assert len(stated) == len(values), f"{doc}: {claim.phrase!r} states {len(stated)} numbers, the claim {values}"
+        wrong += [
+            f"{claim.phrase!r}: {s:g} stated, the code says {v:g} ({claim.source})"
+            for (_, s, d), v in zip(stated, values, strict=True)
+            if not agrees(s, d, v)
+        ]
+    assert not wrong, f"{doc}: numbers that are not the code's: {wrong}"
+    unclaimed = [
+        text[max(0, pos - 40) : pos + 20] for pos, _, _ in numbers_in(text) if not any(a <= pos < b for a, b in spans)
+    ]
+    assert not unclaimed, f"{doc}: numbers no claim checks (tests/doc_claims.py): {unclaimed}"
+
+
+def test_the_check_sees_a_drifted_number_and_an_unclaimed_one():
+    stated = numbers_in("every 0.25 s, a 128-byte queue, 1 500 frames, HX711 counts, v1.4, `### X, 4-byte payload`")
+    assert [v for _, v, _ in stated] == [0.25, 128.0]
+    assert [v for _, v, _ in numbers_in("from −3 mm to +3 mm, every 0.25–2 s")] == [-3.0, 3.0, 0.25, 2.0]
+    assert agrees(0.7, 1, 0.704) and not agrees(0.7, 1, 0.76) and agrees(72, 0, 71.6) and not agrees(75, 0, 71.4)
