@@ -11,8 +11,12 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import doc_claims_apps
+import doc_claims_wire
 import pytest
-from doc_claims import CLAIMS, COVERED  # noqa: E402
+from doc_claim import COVERED
+
+CLAIMS = doc_claims_apps.claims() + doc_claims_wire.claims()
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = r"(?:mm|ms|s|%|B|kB|KB|MB|GB|×|Hz|µs|us|SPS|min|counts|baud|bytes?|px|kHz|MHz|µε|Ω)"

@@ -299,6 +299,9 @@ def test_a_hung_firmware_is_reset_by_its_watchdog_and_says_so():
     assert 0.8 + 0.25 <= reset_s <= 0.8 + 0.55, reset_s
 
 
+OPTIBOOT_START_S = (1.3, 1.45)  # Optiboot 4.4's three LED flashes and its wait for avrdude (firmware/README.md)
+
+
 @pytest.mark.parametrize("bootloader", [False, True], ids=["bare", "optiboot"])
 def test_reset_cause_is_power_on_then_reset_pin_also_behind_debians_optiboot(bootloader):
     from shapesense.sim.firmware.board import OPTIBOOT_HEX
@@ -313,5 +316,6 @@ def test_reset_cause_is_power_on_then_reset_pin_also_behind_debians_optiboot(boo
     # times and waits 1 s for avrdude after a reset; the first frame after START tells when that was
     app_start_s = 2.0 - run.samples()[0].mcu_time_us / 1e6
     delay_s = app_start_s - 0.5
-    assert (1.3 < delay_s < 1.45) if bootloader else (-0.02 < delay_s < 0.02)
+    low, high = OPTIBOOT_START_S if bootloader else (-0.02, 0.02)
+    assert low < delay_s < high, delay_s
     assert not run.wrong_values() and run.samples()[0].fresh_mask == 0x3F  # the chips read right after it
