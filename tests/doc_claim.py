@@ -26,6 +26,7 @@ COVERED = [
     "DEVELOPERS.md",
     "README.md",
     "firmware/README.md",
+    "calibration/JIG.md",
 ]
 
 

@@ -12,11 +12,12 @@ import re
 from pathlib import Path
 
 import doc_claims_apps
+import doc_claims_calibration
 import doc_claims_wire
 import pytest
 from doc_claim import COVERED
 
-CLAIMS = doc_claims_apps.claims() + doc_claims_wire.claims()
+CLAIMS = doc_claims_apps.claims() + doc_claims_wire.claims() + doc_claims_calibration.claims()
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = r"(?:mm|ms|s|%|B|kB|KB|MB|GB|×|Hz|µs|us|SPS|min|counts|baud|bytes?|px|kHz|MHz|µε|Ω)"
@@ -66,7 +67,7 @@ def test_every_number_in_the_doc_is_a_claim_that_holds(doc):
     unclaimed = [
         text[max(0, pos - 40) : pos + 20] for pos, _, _ in numbers_in(text) if not any(a <= pos < b for a, b in spans)
     ]
-    assert not unclaimed, f"{doc}: numbers no claim checks (tests/doc_claims.py): {unclaimed}"
+    assert not unclaimed, f"{doc}: numbers no claim checks (tests/doc_claims_*.py): {unclaimed}"
 
 
 def test_the_check_sees_a_drifted_number_and_an_unclaimed_one():

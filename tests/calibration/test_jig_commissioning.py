@@ -16,6 +16,9 @@ from shapesense.sim.devices.virtual_device import VirtualPatch
 from shapesense.sim.physics.jig import JigTechnician, Placement, press_schedule
 from shapesense.sim.physics.sensor_array import random_array
 
+INSTALLED_MM = 0.35  # the installed model's error on the twin's truth, at most (calibration/JIG.md)
+INSTALLED_OVER_TARED = 0.85  # ... and against the base tared with the session's flat press
+
 
 @pytest.mark.slow
 def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_accurate_model(tmp_path, capsys):
@@ -62,4 +65,4 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     after = np.linalg.norm(installed.predict(data.strain_counts) - data.points_mm, axis=-1).mean()
     tared = OnnxModel(base).predict(data.strain_counts, installed.model.card_tare)
     before = np.linalg.norm(tared - data.points_mm, axis=-1).mean()
-    assert after < 0.85 * before and after < 0.35, (after, before)
+    assert after < INSTALLED_OVER_TARED * before and after < INSTALLED_MM, (after, before)
