@@ -47,6 +47,7 @@ def _opencv_to_dataset() -> np.ndarray:
 # corners that refine cleanly (median 3.4 ms), the SB one at ~427 px all 32 (33 ms); at 640 px the classic
 # one found only 24 and sometimes took 90 ms.
 ROUGH_PASSES = (("classic", 320), ("sb", 427))
+SUBPIX_HALF_WINDOW_PX = (3, 11)  # cornerSubPix's half window, a quarter of the corner spacing within these
 SUBPIX = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-4)
 
 
@@ -96,7 +97,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, cols: int) -> tuple[np
     0.45 px, 15 px gave 0.20 px); returns the refined corners and the half window."""
     grid = corners.reshape(-1, cols, 2)
     spacing = float(np.median(np.linalg.norm(np.diff(grid, axis=1), axis=-1)))  # px between neighbours
-    half = int(np.clip(0.25 * spacing, 3, 11))  # the search window must not reach the next corner
+    half = int(np.clip(0.25 * spacing, *SUBPIX_HALF_WINDOW_PX))  # the search window must not reach the next corner
     return cv2.cornerSubPix(gray, corners.astype(np.float32), (half, half), (-1, -1), SUBPIX), half
 
 

@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+GAUGE_PERCENTILES = (1, 99)  # a gauge's range over the session: between these percentiles of its readings
+
 BEFORE, TARED, AFTER, TRUTH, SCRATCH = "#d62728", "#ff9896", "#2ca02c", "#222222", "#1f77b4"
 _DPI = 110
 
@@ -132,7 +134,7 @@ def gauge_ranges(counts: np.ndarray, rest: np.ndarray | None, path: Path) -> lis
     tared = counts - (rest if rest is not None else np.median(counts, axis=0))
     fig = Figure(figsize=(7.0, 3.4))
     ax = fig.add_subplot()
-    ax.boxplot([tared[:, g] for g in range(tared.shape[1])], whis=(1, 99), showfliers=False)
+    ax.boxplot([tared[:, g] for g in range(tared.shape[1])], whis=GAUGE_PERCENTILES, showfliers=False)
     ax.set_xticks(range(1, tared.shape[1] + 1), [f"gauge {g}" for g in range(tared.shape[1])])
     ax.set_ylabel("reading − rest (counts)")
     ax.set_title("each gauge's readings over the session (box: quartiles, whiskers: 1–99 %)", fontsize=9)
@@ -141,9 +143,9 @@ def gauge_ranges(counts: np.ndarray, rest: np.ndarray | None, path: Path) -> lis
     return [
         {
             "gauge": g,  # 0..5, as the socket API, `shapesense watch` and --exclude-gauge number them
-            "p1_counts": int(np.percentile(tared[:, g], 1)),
-            "p99_counts": int(np.percentile(tared[:, g], 99)),
-            "range_counts": int(np.percentile(tared[:, g], 99) - np.percentile(tared[:, g], 1)),
+            "p1_counts": int(np.percentile(tared[:, g], GAUGE_PERCENTILES[0])),
+            "p99_counts": int(np.percentile(tared[:, g], GAUGE_PERCENTILES[1])),
+            "range_counts": int(np.ptp(np.percentile(tared[:, g], GAUGE_PERCENTILES))),
         }
         for g in range(tared.shape[1])
     ]

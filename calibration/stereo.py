@@ -21,6 +21,7 @@ from shapesense.host.errors import ShapeSenseError
 MIN_PAIRS = 6
 MAX_STEREO_RMS_PX = 0.5
 MIN_COVERAGE = 0.25
+COVERAGE_GRID = 10  # image cells a side, for the coverage gate
 
 
 class CalibrationRefused(ShapeSenseError, RuntimeError):  # noqa: N818 - a verdict, not a failure of the code
@@ -118,7 +119,7 @@ def _coverage(corners: list[np.ndarray], size: tuple[int, int]) -> float:
     mask = np.zeros((h, w), np.uint8)
     for c in corners:
         cv2.fillConvexPoly(mask, cv2.convexHull(c.reshape(-1, 2)).astype(np.int32), 1)
-    cells = cv2.resize(mask.astype(np.float32), (10, 10), interpolation=cv2.INTER_AREA)
+    cells = cv2.resize(mask.astype(np.float32), (COVERAGE_GRID,) * 2, interpolation=cv2.INTER_AREA)
     return float((cells > 0.05).mean())
 
 

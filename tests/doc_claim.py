@@ -27,6 +27,7 @@ COVERED = [
     "README.md",
     "firmware/README.md",
     "calibration/JIG.md",
+    "calibration/README.md",
 ]
 
 

@@ -1,10 +1,11 @@
-"""The technician's docs in numbers: calibration/JIG.md (tests/doc_claim.py)."""
+"""The technician's docs in numbers: calibration/JIG.md and calibration/README.md (tests/doc_claim.py)."""
 
 from __future__ import annotations
 
 from doc_claim import Claim, asserted_constant, module
 
 JIG = "calibration/JIG.md"
+README = "calibration/README.md"
 
 
 def _jig():
@@ -151,5 +152,176 @@ def claims() -> list[Claim]:
             "within 0.35 mm and 0.85× the base tared",
             lambda: (*asserted_constant(test, "INSTALLED_MM"), *asserted_constant(test, "INSTALLED_OVER_TARED")),
             "what the end-to-end test asserts",
+        ),
+    ]
+
+
+def readme_claims() -> list[Claim]:
+    """Every claim of calibration/README.md."""
+    stereo, gt, rules = (
+        module("calibration.stereo"),
+        module("calibration.ground_truth"),
+        module("calibration.sample_rules"),
+    )
+    rig, gauge, recorder, coll = (
+        module("calibration.rig_check"),
+        module("calibration.gauge_check"),
+        module("calibration.strain_recorder"),
+        module("calibration.collect"),
+    )
+    blocks, verdict, cover, grid = (
+        module("models.time_blocks"),
+        module("calibration.commission"),
+        module("calibration.coverage"),
+        module("host.point_grid"),
+    )
+    plots, labelling, plate = (
+        module("calibration.report_plots"),
+        module("benchmarks.labelling"),
+        module("sim.physics.plate"),
+    )
+    commissioning, coverage_test = "tests/calibration/test_commissioning.py", "tests/calibration/test_coverage.py"
+    jig = _jig()
+    bends = [abs(f.radius_mm) for f in jig.formers if f.kind in module("calibration.jig.formers").BEND_KINDS]
+    return [
+        Claim(README, "(3–11 px half-size", lambda: gt.SUBPIX_HALF_WINDOW_PX, "ground_truth.py"),
+        Claim(
+            README,
+            "| stereo RMS | ≤ 0.5 px | beyond this the triangulated labels lose the 0.2 mm the commissioning needs |"
+            " | coverage | ≥ 25 % of a 10 × 10 grid",
+            lambda: (
+                stereo.MAX_STEREO_RMS_PX,
+                labelling.TARGET_ERROR_MM,
+                100 * stereo.MIN_COVERAGE,
+                stereo.COVERAGE_GRID,
+            ),
+            "calibration/stereo.py's gates, the labelling target",
+        ),
+        Claim(
+            README,
+            "scaled to ~320 px wide (the SB detector at ~427 px",
+            lambda: tuple(width for _, width in gt.ROUGH_PASSES),
+            "ground_truth.py ROUGH_PASSES",
+        ),
+        Claim(README, "it has 6 × 5 squares", lambda: (gt.PATTERN[0] + 1,), "the checker's inner corners, + 1"),
+        Claim(
+            README,
+            "(x along the 65 mm side, y along the 53 mm side",
+            lambda: (plate.PLATE_LENGTH_MM, plate.PLATE_WIDTH_MM),
+            "sim/physics/plate.py",
+        ),
+        Claim(
+            README,
+            "Target: ≥ 15 pairs/s at ≤ 0.2 mm label error",
+            lambda: (labelling.TARGET_ERROR_MM,),
+            "benchmarks/labelling.py",
+        ),
+        Claim(README, "(largest |z| under 0.2 mm)", lambda: (rules.REST_FLAT_MM,), "sample_rules.REST_FLAT_MM"),
+        Claim(README, "that bracket it within 50 ms", lambda: (1000 * rules.MAX_GAP_S,), "sample_rules.MAX_GAP_S"),
+        Claim(README, "`--max-speed`, 4 mm/s by default", lambda: (rules.HOLD_SPEED_MM_S,), "sample_rules"),
+        Claim(
+            README,
+            "held-still frames read saturated in 80 % of 20 or more",
+            lambda: (100 * rules.BEYOND_RANGE_SHARE,),
+            "sample_rules.BEYOND_RANGE_SHARE",
+        ),
+        Claim(
+            README,
+            "clock-sync error median under 2 ms, at most 10 ms",
+            lambda: tuple(1000 * v for v in asserted_constant(commissioning, "SYNC_MEDIAN_S, SYNC_MAX_S")),
+            "what the commissioning test asserts",
+        ),
+        Claim(
+            README,
+            "match the twin's ground truth within 0.3 mm per point",
+            lambda: asserted_constant(commissioning, "LABEL_MAX_MM"),
+            "what the commissioning test asserts",
+        ),
+        Claim(
+            README,
+            "(within 10 %, plus the labels' noise)",
+            lambda: tuple(100 * v for v in asserted_constant(commissioning, "LABEL_ADAPT_RATIO")),
+            "what the commissioning test asserts",
+        ),
+        Claim(
+            README,
+            "puts the twin's frames within 5 ms of their true times",
+            lambda: tuple(
+                1000 * v for v in asserted_constant("tests/host/test_daemon_hardening.py", "CLOCK_MAPPING_S")
+            ),
+            "what the daemon test asserts",
+        ),
+        Claim(README, "is waited for (up to 5 s)", lambda: (coll.LIVE_LEAD_S,), "collect.LIVE_LEAD_S"),
+        Claim(
+            README,
+            "(stereo RMS ≤ 0.5 px, not written with `--force`)",
+            lambda: (stereo.MAX_STEREO_RMS_PX,),
+            "stereo.MAX_STEREO_RMS_PX",
+        ),
+        Claim(
+            README,
+            "must measure the printed 12 mm spacing within 2 %",
+            lambda: (grid.SPACING_MM, 100 * rig.MAX_SPACING_ERROR),
+            "rig_check.py",
+        ),
+        Claim(README, "and be flat within 0.3 mm rms", lambda: (rig.MAX_FLATNESS_MM,), "rig_check.MAX_FLATNESS_MM"),
+        Claim(README, "During the first 2 s (the flat hold)", lambda: (gauge.CHECK_S,), "gauge_check.CHECK_S"),
+        Claim(
+            README, "a sample within 150 000 counts", lambda: (rules.DISTINCT_COUNTS,), "sample_rules.DISTINCT_COUNTS"
+        ),
+        Claim(README, "no strain frame for 2 s", lambda: (recorder.STALL_S,), "strain_recorder.STALL_S"),
+        Claim(
+            README,
+            "cut into blocks of 4 s (shorter for a session under 80 s: 20 blocks)",
+            lambda: (blocks.BLOCK_S, blocks.BLOCK_S * blocks.MIN_BLOCKS),
+            "models/time_blocks.py",
+        ),
+        Claim(
+            README,
+            "the training samples within 1 s of a held-out one",
+            lambda: (blocks.BUFFER_S,),
+            "time_blocks.BUFFER_S",
+        ),
+        Claim(README, "(the 5 × 4 grid of per-point", lambda: (grid.COLUMNS,), "host/point_grid.py"),
+        Claim(
+            README,
+            "and each gauge's 1–99 % range",
+            lambda: plots.GAUGE_PERCENTILES,
+            "report_plots.GAUGE_PERCENTILES",
+        ),
+        Claim(README, "(default 5.0 mm, the paper's criterion)", lambda: (verdict.PASS_THRESHOLD_MM,), "commission.py"),
+        Claim(
+            README,
+            "(its 1–99 % span of readings over the session at least 0.5 % of the median gauge's",
+            lambda: (*plots.GAUGE_PERCENTILES, 100 * verdict.DEAD_GAUGE_FRACTION),
+            "report_plots.GAUGE_PERCENTILES, commission.DEAD_GAUGE_FRACTION",
+        ),
+        Claim(
+            README,
+            "the running daemon notices it within 0.5 s",
+            lambda: (module("host.daemon").MODEL_POLL_S,),
+            "host/daemon.py MODEL_POLL_S",
+        ),
+        Claim(README, "L2–L3 for R 80–140 mm", lambda: (min(bends), max(bends)), "the jig's whole-width formers"),
+        Claim(README, "a large residual (> 30 %", lambda: (100 * cover.LOCAL_RESIDUAL,), "coverage.LOCAL_RESIDUAL"),
+        Claim(
+            README,
+            "(second differences over 12 mm spans) as a fraction of the family's full scale, the R 45 mm bend",
+            lambda: (grid.SPACING_MM, cover.TIGHTEST_RADIUS_MM),
+            "host/point_grid.py, coverage.TIGHTEST_RADIUS_MM",
+        ),
+        Claim(
+            README,
+            "recognised ≥ 95 % of the time, multi-corner ≥ 70 % (two adjacent corners look like one wide lift); bend"
+            " levels are within one of the generated level ≥ 95 %",
+            lambda: tuple(
+                100 * v
+                for v in (
+                    *asserted_constant(coverage_test, "RECOGNISED"),
+                    *asserted_constant(coverage_test, "MULTI_CORNER_RECOGNISED"),
+                    *asserted_constant(coverage_test, "RECOGNISED"),
+                )
+            ),
+            "what tests/calibration/test_coverage.py asserts",
         ),
     ]

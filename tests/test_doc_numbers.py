@@ -18,6 +18,7 @@ import pytest
 from doc_claim import COVERED
 
 CLAIMS = doc_claims_apps.claims() + doc_claims_wire.claims() + doc_claims_calibration.claims()
+CLAIMS += doc_claims_calibration.readme_claims()
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = r"(?:mm|ms|s|%|B|kB|KB|MB|GB|×|Hz|µs|us|SPS|min|counts|baud|bytes?|px|kHz|MHz|µε|Ω)"

@@ -29,6 +29,10 @@ from shapesense.models.dataset import Dataset
 from shapesense.sim.devices.virtual_device import VirtualPatch
 from shapesense.sim.physics.sensor_array import builtin_array
 
+SYNC_MEDIAN_S, SYNC_MAX_S = 0.002, 0.01  # the clock sync's error on the twin, median and worst (calibration/README.md)
+LABEL_MAX_MM = 0.3  # a rendered video's labels against the twin's truth, per point
+LABEL_ADAPT_RATIO = 0.1  # adapting on stereo labels against exact ones: this much worse at most (+ the labels' noise)
+
 pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not in make test-fast
 
 SEED = 7
@@ -105,10 +109,10 @@ def _copy_of(collected, tmp_path) -> Session:
 def test_clock_sync_maps_firmware_time_to_host_time_within_a_millisecond(recording):
     log, t0 = recording["log"], recording["t0"]
     errors = np.abs(log.times_s - (t0 + log.mcu_s))  # the virtual patch's MCU clock is monotonic() - t0
-    assert len(errors) > 150 and errors.max() < 0.01  # the issue's bound: 10 ms
-    assert np.median(errors) < 0.002
+    assert len(errors) > 150 and errors.max() < SYNC_MAX_S
+    assert np.median(errors) < SYNC_MEDIAN_S
     arrival_lag = np.median(log.arrival_s - (t0 + log.mcu_s))
-    assert errors.max() < 0.01 and arrival_lag > 0  # arrival times lag; the sync removes the lag
+    assert errors.max() < SYNC_MAX_S and arrival_lag > 0  # arrival times lag; the sync removes the lag
     assert log.patch_id == "NEWC" and log.sync_uncertainty_s < 0.005
 
 
@@ -118,7 +122,7 @@ def test_collected_labels_match_the_twins_truth(recording, collected):
     assert len(data) >= 20  # every second of 90 frames; the rest (strain gaps under load) rejected and counted
     truth = {round(r["time_s"] + recording["t0"], 6): np.array(r["points_mm"]) for r in recording["truth"]["records"]}
     errors = [np.abs(p - truth[round(t, 6)]).max() for p, t in zip(data.points_mm, data.timestamps_s, strict=True)]
-    assert max(errors) < 0.3  # mm
+    assert max(errors) < LABEL_MAX_MM
     assert data.array_id == "NEWC" and sum(session.rejected.values()) + len(data) == 45
     assert session.rotation is not None and session.rest_counts is not None  # the rest capture, saved
     noise = builtin_array("c").noise_counts  # the strain stream's noise, measured for the daemon's gauge health
@@ -147,7 +151,7 @@ def test_adapt_verify_install_and_the_daemon_switches(recording, collected, tmp_
     a, b = stereo_report["after"]["mean_distance_mm"], exact_report["after"]["mean_distance_mm"]
     # stereo labels adapt as well as exact ones: within 10 %, plus the labels' own noise (held-out samples of this
     # short recording neighbour adapted ones, so an exact-label fit is near perfect and the gap is the label noise)
-    assert abs(a - b) <= 0.1 * b + 0.03
+    assert abs(a - b) <= LABEL_ADAPT_RATIO * b + 0.03
     report = commission.verify(tmp_path / "adapted", tmp_path / "report")
     assert report["verdict"] == "PASS", report["verdict_reasons"]
     assert (tmp_path / "report" / "errors.png").stat().st_size > 1000

@@ -17,6 +17,9 @@ from shapesense.calibration.coverage import (
 )
 from shapesense.sim.physics import plate
 
+RECOGNISED = 0.95  # bends, diagonal, twist, single corners: their family, and their level within one (README)
+MULTI_CORNER_RECOGNISED = 0.7
+
 
 def _shapes(family: str, count: int, seed: int) -> list[tuple[np.ndarray, int]]:
     rng = np.random.default_rng(seed)
@@ -37,10 +40,10 @@ def test_the_paper_families_are_recognised_from_the_labels_alone():
             [abs(lv - true) <= 1 for (_, lv), (_, true) in zip(results, shapes, strict=True)]
         )
     for family in ("bend_long", "bend_short", "diagonal", "twist", "corner"):
-        assert accuracy[family] >= 0.95, (family, accuracy)
-    assert accuracy["multi_corner"] >= 0.7  # two adjacent corners can look like one wide corner lift
+        assert accuracy[family] >= RECOGNISED, (family, accuracy)
+    assert accuracy["multi_corner"] >= MULTI_CORNER_RECOGNISED  # two adjacent corners can look like one wide lift
     for family in ("bend_long", "bend_short", "diagonal"):
-        assert level_within_one[family] >= 0.95, (family, level_within_one)
+        assert level_within_one[family] >= RECOGNISED, (family, level_within_one)
 
 
 def test_flat_and_levels():

@@ -22,6 +22,8 @@ from shapesense.host.daemon import Daemon, DaemonConfig
 from shapesense.host.socket_server import API_VERSION
 from shapesense.sim.devices.virtual_device import VirtualPatch
 
+CLOCK_MAPPING_S = 0.005  # the daemon's CLOCK mapping puts frames this near their true times (calibration/README.md)
+
 pytestmark = pytest.mark.slow  # real-time daemon runs: not in make test-fast
 
 
@@ -378,7 +380,7 @@ def test_clock_maps_the_firmwares_time_to_the_host_clock_per_connection(tmp_path
         got = _shapes(client, 20)
         mapped = mapping.to_host([m["mcu_time_us"] for m in got])
         truth = patch._t0 + np.array([m["mcu_time_us"] for m in got]) * 1e-6  # the twin's MCU clock
-        assert np.abs(mapped - truth).max() < 0.005
+        assert np.abs(mapped - truth).max() < CLOCK_MAPPING_S
         patch.unplug()
         time.sleep(0.5)
         patch.plug()
