@@ -15,7 +15,7 @@ import doc_claims_apps
 import doc_claims_calibration
 import doc_claims_wire
 import pytest
-from doc_claim import COVERED
+from doc_claim import COVERED, NOT_YET, UNBOUND
 
 CLAIMS = doc_claims_apps.claims() + doc_claims_wire.claims() + doc_claims_calibration.claims()
 CLAIMS += doc_claims_calibration.readme_claims()
@@ -69,6 +69,16 @@ def test_every_number_in_the_doc_is_a_claim_that_holds(doc):
         text[max(0, pos - 40) : pos + 20] for pos, _, _ in numbers_in(text) if not any(a <= pos < b for a, b in spans)
     ]
     assert not unclaimed, f"{doc}: numbers no claim checks (tests/doc_claims_*.py): {unclaimed}"
+
+
+def test_every_doc_is_checked_or_says_why_not():
+    import subprocess
+
+    listed = subprocess.run(["git", "ls-files", "*.md"], cwd=ROOT, capture_output=True, text=True, check=True)
+    docs = {d for d in listed.stdout.split() if not d.startswith("benchmarks/results/")}
+    unaccounted = docs - set(COVERED) - set(NOT_YET) - set(UNBOUND)
+    assert not unaccounted, f"docs whose numbers nothing checks (add them to tests/doc_claim.py): {unaccounted}"
+    assert not set(COVERED) & set(NOT_YET)
 
 
 def test_the_check_sees_a_drifted_number_and_an_unclaimed_one():
