@@ -9,7 +9,8 @@ the patch was not held still), `saturated` (the strain samples around it have a 
 no reading to label; counted per family × level cell, coverage.beyond_range), `before`
 (earlier than the first strain sample), `duplicate` (within DISTINCT_COUNTS of a sample already taken:
 a held shape gives one sample, not hundreds). Flat shapes are kept but do not count towards the target.
-The strain of the flattest sample (the smallest largest |z|, under 0.2 mm) is the patch's rest reading:
+The strain of the flattest sample held still (the smallest largest |z|, under 0.2 mm, moving under
+HOLD_SPEED_MM_S whatever `max_speed_mm_s` lets through) is the patch's rest reading:
 adaptation tares with it, as the daemon does. (The first flat-looking sample is not enough: a gauge reads
 hundreds of thousands of counts at a bend of 0.1 mm.) Samples are saved as they come, in chunks written
 atomically, so an interrupted session loses at most the chunk in progress and resumes where it stopped.
@@ -289,6 +290,7 @@ def collect(
                 rig_check.check_rest(points)
             session.rotation = gt.rest_frame(points)
         labels = gt.to_patch_frame(points, session.rotation)
+        speed = 0.0  # the rest capture, and a frame at the same time as the last: held still
         if previous is not None and frame.time_s > previous[0]:
             speed = np.linalg.norm(labels - previous[1], axis=1).max() / (frame.time_s - previous[0])
             if speed > max_speed_mm_s:
@@ -311,7 +313,8 @@ def collect(
             continue
         session.read_cells[classify(labels)] += 1
         flatness = float(np.abs(labels[:, 2]).max())
-        if flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest sample so far: the tare
+        still = speed <= HOLD_SPEED_MM_S  # (also with a larger --max-speed) a patch passing flat is not at rest
+        if still and flatness < min(REST_FLAT_MM, session.rest_flatness_mm):  # the flattest still sample: the tare
             session.rest_counts, session.rest_flatness_mm = np.asarray(counts, np.float64), flatness
         if session.is_duplicate(counts):  # a held or repeated shape: one sample of it is enough
             session.rejected["duplicate"] += 1

@@ -38,6 +38,7 @@ pytestmark = pytest.mark.slow  # trains models, renders or drives a browser: not
 SEED = 7
 SECONDS = 3.0
 REST_S = 0.6  # held flat first, as the technician is told to (the rest capture)
+LEAD_S = 4.0  # a live patch plays the recording's motion this much later: the tool is up before its rest frames
 ANY_SPEED = BLUR_SPEED_MM_S  # the rendered motion never holds still: every unblurred frame is labelled
 
 
@@ -269,14 +270,19 @@ def test_commission_all_through_the_running_daemon_while_an_app_watches(recordin
     rig_file.write_text(json.dumps(recording["truth"]["rig"]))
     session, registry, sock = tmp_path / "session", tmp_path / "registry", tmp_path / "s.sock"
     with (
-        VirtualPatch(
-            tmp_path / "tty", array=builtin_array("c"), seed=SEED, patch_id="NEWC", rest_s=REST_S, history=50_000
+        VirtualPatch(  # the recording's motion, LEAD_S later: its rest frames come after the tool is up, however slow
+            tmp_path / "tty",
+            array=builtin_array("c"),
+            seed=SEED,
+            patch_id="NEWC",
+            rest_s=REST_S + LEAD_S,
+            history=50_000,
         ) as patch,
         DaemonThread(DaemonConfig(str(tmp_path / "tty"), sock, base, registry, tmp_path)),
     ):
         app = _Watcher(sock)
         args = ["--socket", str(sock), "--video", str(recording["video"])]
-        args += ["--video-start", str(patch._t0), "--rig", str(rig_file), "--session", str(session)]
+        args += ["--video-start", str(patch._t0 + LEAD_S), "--rig", str(rig_file), "--session", str(session)]
         args += ["--base", str(base), "--min-cell-samples", "0", "--every", "1"]  # every frame: 20 or more samples
         args += ["--max-speed", str(ANY_SPEED)]
         code = main(["commission", *args])  # the daemon's own registry: no --registry
