@@ -29,10 +29,9 @@ COVERED = [
     "calibration/JIG.md",
     "calibration/README.md",
     "host/APP_GUIDE.md",
+    "sim/README.md",
 ]
 NOT_YET = {  # docs whose numbers are not bound yet, and why
-    "sim/README.md": "its calibration against the paper and the physics v1/v2 table are hand-copied measurements:"
-    " they belong in a generated results file (`shapesense bench --only twin`)",
     "models/MODEL.md": "its paper table, ablations and sweeps are hand-copied: `shapesense bench --only paper_table`"
     " should write them to a committed results file, as `baselines` does",
 }

@@ -5,13 +5,15 @@ from __future__ import annotations
 import numpy as np
 from shapesense.sim.physics import plate
 
+HOLD_S = 1.5  # a new random shape this often, blended into from the last
+
 
 class DeformationSequence:
     """A smooth random sequence: blends from one random deformation to the next over `hold_s` seconds.
 
     rest_s: held flat this long first (what a technician does for the rest capture of commissioning)."""
 
-    def __init__(self, rng: np.random.Generator, hold_s: float = 1.5, rest_s: float = 0.0):
+    def __init__(self, rng: np.random.Generator, hold_s: float = HOLD_S, rest_s: float = 0.0):
         self.rng = rng
         self.hold_s = hold_s
         self._from, self._to = plate.FieldCache(plate.FLAT), plate.FieldCache(plate.random_deformation(rng))

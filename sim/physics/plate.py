@@ -27,6 +27,8 @@ FAMILIES = ("bend_long", "bend_short", "corner", "multi_corner", "diagonal", "tw
 LEVELS = 5  # graded bending levels, as on the paper's bending platform
 MIN_RADIUS_MM = 45.0  # the tightest bend (level 5): strain 0.67 % on the bottom face
 LEVEL_SPREAD = (0.75, 1.0)  # a level's bends reach this fraction of its curvature (a hand's spread)
+BEND_GRADIENT = 0.6  # a bend's curvature gradient g is drawn in ±this
+COMBINED_SCALE = 0.6  # a combined shape: this much of each of two other families' terms
 
 
 def feature_points_flat() -> np.ndarray:
@@ -54,7 +56,7 @@ class Deformation:
         return tuple(out)
 
 
-_HALF_LENGTH = 32.5  # mm: the curvature gradient g of a bend is relative to this distance
+BEND_GRADIENT_LENGTH_MM = 32.5  # the curvature gradient g of a bend is relative to this distance
 
 
 def _term(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -64,9 +66,9 @@ def _term(kind: str, a: float, params: tuple[float, ...], s: np.ndarray, t: np.n
         phi, g = params if len(params) == 2 else (params[0], 0.0)
         c, d = np.cos(phi), np.sin(phi)
         u = c * s + d * t
-        w = a * (0.5 * u**2 + g * u**3 / (6 * _HALF_LENGTH))
-        wu = a * (u + g * u**2 / (2 * _HALF_LENGTH))
-        wuu = a * (1 + g * u / _HALF_LENGTH)
+        w = a * (0.5 * u**2 + g * u**3 / (6 * BEND_GRADIENT_LENGTH_MM))
+        wu = a * (u + g * u**2 / (2 * BEND_GRADIENT_LENGTH_MM))
+        wuu = a * (1 + g * u / BEND_GRADIENT_LENGTH_MM)
         return (w, wu * c, wu * d, wuu * c * c, wuu * c * d, wuu * d * d)
     if kind == "lift":  # a corner lifted beyond a fold line: w = a/2 softplus(n.p - d0)^2, smooth fold
         phi, d0, width = params
@@ -110,7 +112,7 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
     jitter = rng.uniform(*LEVEL_SPREAD)
     k = sign * kappa_max * jitter
     half_s, half_t = PLATE_LENGTH_MM / 2, PLATE_WIDTH_MM / 2
-    g = rng.uniform(-0.6, 0.6)  # hand bends are not uniform: curvature changes along the bend
+    g = rng.uniform(-BEND_GRADIENT, BEND_GRADIENT)  # hand bends are not uniform: curvature changes along the bend
     kb = k / (1 + abs(g))  # keeps the tightest radius at MIN_RADIUS_MM
     if family == "bend_long":
         terms = [("bend", kb, (rng.normal(0, 0.08), g))]
@@ -136,7 +138,7 @@ def random_deformation(rng: np.random.Generator, family: str | None = None, leve
             terms.append(("lift", 2.0 * k * rng.uniform(0.7, 1.0), (phi, d0, rng.uniform(2, 8))))
     elif family == "combined":
         parts = [random_deformation(rng, f, level) for f in rng.choice(FAMILIES[:-1], size=2, replace=False)]
-        terms = [(kind, 0.6 * a, p) for part in parts for kind, a, p in part.terms]
+        terms = [(kind, COMBINED_SCALE * a, p) for part in parts for kind, a, p in part.terms]
     else:
         raise ValueError(f"unknown family {family!r}")
     return Deformation(family, level, tuple((kind, float(a), tuple(float(x) for x in p)) for kind, a, p in terms))
@@ -190,7 +192,8 @@ class Blend(Deformation):
         return tuple((1 - self.weight) * f + self.weight * g for f, g in zip(first, second, strict=True))
 
 
-_U_TABLE = np.linspace(-50.0, 50.0, 2001)  # mm along a term's direction (covers the plate's ±42 mm), 0.05 mm steps
+MAPPING_STEP_MM = 0.05  # the pull-in of one bend or lift is tabulated at this step and interpolated
+_U_TABLE = np.linspace(-50.0, 50.0, round(100.0 / MAPPING_STEP_MM) + 1)  # mm along a term (the plate's ±42 mm)
 
 
 def _direction(kind: str, params: tuple[float, ...]) -> np.ndarray | None:

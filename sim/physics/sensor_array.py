@@ -83,7 +83,8 @@ def make_array(array_id: str, seed: int, severity: float, offset_rms_counts: flo
 # of the bridge excitation, about 0.35 M counts); c and d add bonding pre-strain of about 0.2 % (2–3 M counts).
 # Calibrated against the paper (see sim/README.md): untared, the shipped base is off by about 2.8× its own
 # error on b (paper 6.25 / 2.21 mm) and 8–9× on c and d (paper 23 / 2.21 mm).
-OHM_SPREAD_COUNTS = 0.4 / np.sqrt(3) / 350 * COUNTS_PER_STRAIN / GAUGE_FACTOR
+GAUGE_OHMS, OHM_SPREAD = 350.0, 0.4  # the paper's gauges: within ±0.4 Ω of their average
+OHM_SPREAD_COUNTS = OHM_SPREAD / np.sqrt(3) / GAUGE_OHMS * COUNTS_PER_STRAIN / GAUGE_FACTOR
 BUILTIN_SEVERITY = {
     "a": (11, 0.15, None),
     "b": (22, 0.6, OHM_SPREAD_COUNTS),
@@ -123,8 +124,9 @@ def gauge_layout(params: ArrayParams) -> tuple[np.ndarray, np.ndarray]:
     return centres, axis + np.deg2rad(params.angle_error_deg)
 
 
-_GRID_U = np.linspace(-0.5, 0.5, 5) * GAUGE_LENGTH_MM  # along the gauge axis
-_GRID_V = np.linspace(-0.5, 0.5, 3) * GAUGE_WIDTH_MM  # across it
+GAUGE_GRID = (5, 3)  # points along and across a gauge's grid over which its strain is averaged
+_GRID_U = np.linspace(-0.5, 0.5, GAUGE_GRID[0]) * GAUGE_LENGTH_MM  # along the gauge axis
+_GRID_V = np.linspace(-0.5, 0.5, GAUGE_GRID[1]) * GAUGE_WIDTH_MM  # across it
 
 
 def gauge_strains(deformation: plate.Deformation, params: ArrayParams) -> np.ndarray:

@@ -17,6 +17,8 @@ from shapesense.sim.physics import plate
 from shapesense.sim.render.stereo_rig import Camera, Pose, StereoRig
 
 MESH_STEP_MM = 0.5
+BLUR_PX = (0.5, 1.2)  # a view's Gaussian lens blur, sigma drawn in this range
+NOISE_GREY = (1.0, 3.5)  # its sensor noise, sigma in grey levels
 NEWTON_STEPS = 4
 
 
@@ -66,8 +68,8 @@ class Look:
             rng.uniform(0.75, 1.15),
             light,
             tuple(rng.uniform(-0.25, 0.25, 2)),
-            rng.uniform(0.5, 1.2),
-            rng.uniform(1.0, 3.5),
+            rng.uniform(*BLUR_PX),
+            rng.uniform(*NOISE_GREY),
         )
 
 

@@ -72,6 +72,9 @@ class StereoRig:
         Path(path).write_text(self.to_json() + "\n")
 
 
+FOCAL_SPREAD = 0.01  # the two lenses' focal lengths differ by this (relative, 1 σ)
+
+
 def default_rig(
     width: int = 1280, height: int = 720, focal_px: float = 1050.0, baseline_mm: float = 60.0, seed: int = 0
 ) -> StereoRig:
@@ -79,7 +82,7 @@ def default_rig(
     rng = np.random.default_rng(seed)
 
     def lens() -> tuple[np.ndarray, np.ndarray]:
-        f = focal_px * (1 + rng.normal(0, 0.01))
+        f = focal_px * (1 + rng.normal(0, FOCAL_SPREAD))
         K = np.array(
             [
                 [f, 0, width / 2 + rng.normal(0, 4)],

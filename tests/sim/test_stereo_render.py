@@ -14,6 +14,9 @@ from shapesense.sim.physics.motion import DeformationSequence
 from shapesense.sim.render import renderer, stereo_capture
 from shapesense.sim.render.stereo_rig import calibration_pose, default_rig, patch_pose
 
+CORNER_MEDIAN_PX = 0.1  # findChessboardCornersSB on the renders against the truth, median (sim/README.md)
+CALIBRATION_RMS_PX, FOCAL_WITHIN, K1_WITHIN = 0.15, 0.01, 0.03  # calibrateCamera on rendered board views
+
 RIG = default_rig()
 SB_FLAGS = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 
@@ -56,7 +59,7 @@ def test_patch_corners_are_found_in_both_views_and_match_the_truth():
                 errors.append(matched_error(corners.reshape(-1, 2), truth, (5, 4)))
         found += both
     assert found >= pairs - 1
-    assert np.median(errors) < 0.1  # px: the rendered board sits where the ground truth says
+    assert np.median(errors) < CORNER_MEDIAN_PX  # the rendered board sits where the ground truth says
     assert max(errors) < 0.5
 
 
@@ -97,10 +100,10 @@ def test_calibrating_on_rendered_boards_recovers_the_lens():
             img.append(corners)
     assert len(obj) >= 9
     rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, RIG.left.size, None, None)
-    assert rms < 0.15
-    assert abs(K[0, 0] / RIG.left.K[0, 0] - 1) < 0.01
+    assert rms < CALIBRATION_RMS_PX
+    assert abs(K[0, 0] / RIG.left.K[0, 0] - 1) < FOCAL_WITHIN
     assert np.abs(K[:2, 2] - RIG.left.K[:2, 2]).max() < 5.0
-    assert abs(dist[0, 0] - RIG.left.dist[0]) < 0.03
+    assert abs(dist[0, 0] - RIG.left.dist[0]) < K1_WITHIN
 
 
 @pytest.mark.slow

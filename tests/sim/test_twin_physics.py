@@ -9,6 +9,8 @@ from shapesense.sim import dataset_gen
 from shapesense.sim.physics import plate
 from shapesense.sim.physics.sensor_array import ArrayParams, Electronics, builtin_array, gauge_layout, gauge_strains
 
+NEIGHBOUR_STRETCH = 0.01  # a doubly curved level-5 shape keeps neighbour distances within this of h (sim/README.md)
+
 REFERENCE = ArrayParams()  # the ideal layout, no variations
 
 
@@ -89,8 +91,8 @@ def test_inextensibility_keeps_neighbour_distances_within_one_percent(family):
         grid = points.reshape(plate.GRID_COLUMNS, plate.GRID_ROWS, 3)
         along_s = np.linalg.norm(np.diff(grid, axis=0), axis=-1)
         along_t = np.linalg.norm(np.diff(grid, axis=1), axis=-1)
-        assert np.allclose(along_s, plate.GRID_SPACING_MM, rtol=0.01)
-        assert np.allclose(along_t, plate.GRID_SPACING_MM, rtol=0.01)
+        assert np.allclose(along_s, plate.GRID_SPACING_MM, rtol=NEIGHBOUR_STRETCH)
+        assert np.allclose(along_t, plate.GRID_SPACING_MM, rtol=NEIGHBOUR_STRETCH)
 
 
 def test_bending_moves_points_in_plane_too():
