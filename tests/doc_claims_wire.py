@@ -80,8 +80,11 @@ def claims() -> list[Claim]:
         ),
         Claim(
             PROTOCOL,
-            "(stuck high: 2 periods, 25 ms at 80/s",
-            lambda: (pc().CHANNEL_TIMEOUT_PERIODS * 1000 / 80,),
+            "(stuck high: 2 periods, 25 ms at 80/s, and 200 ms in the first second after boot",
+            lambda: (
+                pc().CHANNEL_TIMEOUT_PERIODS * 1000 / 80,
+                pc().CHANNEL_TIMEOUT_PERIODS * firmware_constant("DEFAULT_HX711_PERIOD_US") / 1000,
+            ),
             "CHANNEL_TIMEOUT_PERIODS sample periods",
         ),
         Claim(
@@ -152,7 +155,7 @@ def _firmware_readme() -> list[Claim]:
         ),
         Claim(
             doc,
-            "(25 ms at 80/s; at 10/s, 200 ms: a conversion takes 100 ms)",
+            "(25 ms at 80/s; at 10/s, 200 ms: a conversion takes 100 ms;",
             lambda: (
                 pc().CHANNEL_TIMEOUT_PERIODS * period_ms[80],
                 pc().CHANNEL_TIMEOUT_PERIODS * period_ms[10],

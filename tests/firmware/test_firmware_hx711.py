@@ -15,6 +15,7 @@ from shapesense.sim.firmware.board import ChipFaults, Injection, run_for, start_
 
 pytestmark = pytest.mark.firmware
 START = Injection.command(0.2, p.start_command())
+BOOT_TIMEOUT_S = 0.2  # a chip lost before the rate is measured: CHANNEL_TIMEOUT_PERIODS of 10/s (firmware/README.md)
 # Half a simulated minute: the closest pair of these clocks (−5 % and −3.7 %) beats once a second, so every
 # phase of every pair against the others and the firmware's loop comes round about 30 times. The 10-minute
 # soak is `shapesense bench --only firmware` (benchmarks/firmware.py `soak`).
@@ -103,6 +104,14 @@ def test_line_faults_are_flagged_within_100_ms_and_cleared_when_the_chip_recover
     assert _first_after(samples, 5.0, lambda s: s.fresh_mask & short and not s.timeout_mask) < 0.1
     assert all(s.fresh_mask == 0x3F and not s.timeout_mask for s in samples if s.mcu_time_us > 5.2e6)
     assert p.frames_lost(samples) == 0
+
+
+def test_a_chip_lost_in_the_first_second_is_timed_out_at_the_slow_rates_timeout():
+    run = run_for(1.2, injections=[START], dead={2: 0.4})  # the rate is measured over the first second
+    samples = run.samples()
+    late = _first_after(samples, 0.4, lambda s: s.timeout_mask & (1 << 2))  # 2 periods of 10/s, not of 80/s
+    assert BOOT_TIMEOUT_S - 0.05 < late < BOOT_TIMEOUT_S + 0.05, late
+    assert all(s.fresh_mask == 0x3F & ~(1 << 2) for s in samples if s.mcu_time_us > (0.4 + late) * 1e6)
 
 
 def test_half_a_simulated_minute_with_spread_oscillators_has_no_wrong_value(soak):
