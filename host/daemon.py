@@ -73,6 +73,7 @@ CAPABILITIES = (
     "patch-id",
     "commissioned-range",
     "poll",
+    "poll-fresh",
     "fresh-shapes",
 )
 

@@ -20,6 +20,7 @@ import pwd
 import socket
 import stat
 import struct
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,12 +29,14 @@ from shapesense.host.socket_json import encode, error, parse_request
 from shapesense.host.socket_session import REQUEST_RATE, Client, compact_shape, fields_valid
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.7"
+API_VERSION = "1.8"
 MAX_LINE = 64 * 1024
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
 SEND_BUFFER_BYTES = 16 * 1024  # Linux doubles it: about 27 whole SHAPE lines in the kernel at most
+POLL_FRESH_PERIODS = 0.5  # a POLL whose newest shape is older than this (frame periods) gets the next one
+STREAM_STOPPED_PERIODS = 3.0  # no shape for this long: the stream has stopped, a POLL gets the newest at once
 
 
 class ShapeServer:
@@ -61,6 +64,10 @@ class ShapeServer:
         self.socket_path: Path | None = None
         self._count = 0
         self.latest: bytes | None = None  # the newest SHAPE line published (POLL)
+        self._published_at = 0.0  # monotonic time it was published
+        self._frame_us: int | None = None  # its frame's time on the patch's clock
+        self.frame_period_s: float | None = None  # the stream's frame period, smoothed (POLL's freshness)
+        self._next_shape: asyncio.Future | None = None  # set when the next shape is published (waiting POLLs)
         self.departed = {"drops": 0, "event_drops": 0, "request_waits": 0}  # of clients gone
 
     def client_totals(self) -> dict[str, int]:
@@ -113,7 +120,17 @@ class ShapeServer:
     def publish_shape(self, line: bytes, frame_time_us: int) -> None:
         """Fans one encoded SHAPE line, of the frame taken at `frame_time_us` on the patch's clock, out to
         every watching client (event-loop thread)."""
-        self.latest = line
+        self.latest, self._published_at = line, time.monotonic()
+        if self._frame_us is not None:
+            step_s = ((frame_time_us - self._frame_us) % 2**32) / 1e6  # the patch's µs clock wraps at 32 bits
+            if 0 < step_s < 1.0:
+                self.frame_period_s = (
+                    step_s if self.frame_period_s is None else 0.9 * self.frame_period_s + 0.1 * step_s
+                )
+        self._frame_us = frame_time_us
+        if self._next_shape is not None:
+            self._next_shape.set_result(None)
+            self._next_shape = None
         for client in self.clients:
             client.offer_shape(line, frame_time_us)
 
@@ -123,6 +140,21 @@ class ShapeServer:
         for client in self.clients:
             if client.watching and client not in skip:
                 client.offer_event(line)
+
+    async def fresh_for_poll(self) -> None:
+        """Waits until the newest shape is at most POLL_FRESH_PERIODS frame periods old: when it is older, the next
+        one is due within the rest of the period, so a POLL is answered with that (at most a period later); at
+        once before the first shape and when the stream has stopped (STREAM_STOPPED_PERIODS without a shape)."""
+        period = self.frame_period_s
+        if self.latest is None or period is None:
+            return
+        age = time.monotonic() - self._published_at
+        if age <= POLL_FRESH_PERIODS * period or age > STREAM_STOPPED_PERIODS * period:
+            return
+        if self._next_shape is None:
+            self._next_shape = asyncio.get_running_loop().create_future()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(asyncio.shield(self._next_shape), period)
 
     def poll(self, request: dict) -> dict:
         """A POLL request: the newest shape (all its fields, or those of `fields`), null before the first."""
@@ -176,6 +208,8 @@ class ShapeServer:
                     break
                 if line.strip():
                     await asyncio.sleep(client.budget.wait())  # beyond its budget, a client's next line waits
+                    if b'"POLL"' in line:  # (a hint: the request is parsed below) its shape is to be fresh
+                        await self.fresh_for_poll()
                     reply = self._dispatch(client, line)
                     client.offer(encode(reply))
                     if reply["class"] == "WATCH" and reply["enable"] and self.on_watch is not None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from shapesense.host.socket_json import encode, parse_request
-from shapesense.host.socket_server import ShapeServer
+from shapesense.host.socket_server import STREAM_STOPPED_PERIODS, ShapeServer
 from shapesense.host.socket_session import MAX_UNREAD_S
 
 
@@ -292,6 +292,30 @@ def test_poll_answers_the_newest_shape_whole_or_with_its_fields(tmp_path):
         assert client.ask(b'{"class": "POLL", "fields": ["seq"]}\n')["shape"] == {"class": "SHAPE", "seq": 2}
         reply = client.ask(b'{"class": "POLL", "fields": ["nope"]}\n')
         assert reply["class"] == "ERROR" and "POLL takes" in reply["message"]
+
+
+def test_a_poll_gets_the_next_shape_when_the_newest_is_older_than_half_a_frame_period(tmp_path):
+    period_us = 400_000  # a slow stream, so that this machine's scheduling cannot blur the halves of a period
+    with ServerThread(tmp_path / "s.sock") as server:
+        client = Plain(tmp_path / "s.sock")
+        client.line()
+
+        def publish(seq: int) -> None:
+            server.call(server.server.publish_shape, encode({"class": "SHAPE", "seq": seq}), seq * period_us)
+
+        for seq in range(4):
+            publish(seq)
+        assert client.ask(b'{"class": "PING"}\n') == {"class": "PONG"}  # published
+        assert server.server.frame_period_s == pytest.approx(period_us / 1e6)
+        time.sleep(0.6 * period_us / 1e6)  # the newest is now more than half a period old
+        threading.Timer(0.1, publish, (4,)).start()  # the next frame comes within the period
+        assert client.ask(b'{"class": "POLL"}\n')["shape"]["seq"] == 4  # not the stale 3: the reply waited
+        time.sleep(0.6 * period_us / 1e6)
+        start = time.monotonic()
+        assert client.ask(b'{"class": "POLL"}\n')["shape"]["seq"] == 4  # no next frame: the newest, a period on
+        assert time.monotonic() - start < 5 * period_us / 1e6  # (it does not wait for ever)
+        time.sleep(STREAM_STOPPED_PERIODS * period_us / 1e6)  # the stream has stopped (an unplug)
+        assert client.ask(b'{"class": "POLL", "fields": ["seq"]}\n')["shape"] == {"class": "SHAPE", "seq": 4}
 
 
 def test_the_totals_count_the_clients_that_left(tmp_path):
