@@ -12,8 +12,8 @@ second, full or compact (`fields` seq, host_time) shapes, WATCH at the full rate
   shown for its bound, it has no target.
 Age = the wall clock at the read minus the shape's `host_time` (when its frame reached the host); the readers
 are threads of one Python process, so the age also holds their wait for the interpreter. Targets (issue 35):
-p99 ≤ 45 ms for the first and third kinds, POLL ≤ 15 ms (a POLL's shape is by construction up to one frame
-period old, 12.5 ms at 80 Hz, plus the pipeline's latency: its p99 sits near that bound); none grows.
+p99 ≤ 45 ms for the first and third kinds, POLL ≤ 15 ms (a POLL's shape is at most about half a frame period
+old when the daemon sends it: SOCKET_API.md); none grows.
 """
 
 from __future__ import annotations

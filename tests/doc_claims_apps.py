@@ -117,7 +117,7 @@ def _host_readme() -> list[Claim]:
         Claim(doc, "no frame lost at 80 Hz to any client", lambda: (fresh.RATE_HZ,), "the streams' rate"),
         Claim(
             doc,
-            "at most 45 ms old at p99 (POLL: 15 ms,",
+            "at most 45 ms old at p99 (POLL: 15 ms;",
             lambda: (fresh.TARGET_P99_MS["newest waiting"], fresh.TARGET_P99_MS["POLL"]),
             "benchmarks/freshness.py TARGET_P99_MS",
         ),
