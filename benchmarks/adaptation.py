@@ -43,6 +43,13 @@ RANDOM_ARRAYS = 20
 # per point (calibration/README.md, tests/calibration/test_commissioning.py); taken as 3 σ of the point distance,
 # σ ≈ 0.06 mm per coordinate (a 3-D Gaussian's distance has mean 1.6 σ: 0.1 mm mean point error).
 LABEL_NOISE_MM = 0.06
+TARGETS = {  # models/MODEL.md, in the ratios the tables give (installed / ...)
+    "best_from_scratch_median_170": 0.8,
+    "best_from_scratch_worst_170": 1.0,
+    "base_a_median_170": 1.6,
+    "base_a_median_50": 2.0,
+    "best_method_worst": 1.05,  # the selection's regret
+}
 
 
 def patches(quick: bool) -> list:

@@ -21,6 +21,8 @@ from shapesense.host.imputation import InputImputer
 from shapesense.host.inference import load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 
+TARGET_ONE_RATIO = 2.0  # one gauge out: at most this times the six-gauge error, every patch and gauge
+
 ADAPT_SAMPLES = 510
 HELD_OUT = 1500
 
@@ -89,7 +91,7 @@ def run_benchmark(quick: bool = False) -> dict:
     return {
         "patches": rows,
         "worst_one_ratio": max(r["worst_one_ratio"] for r in rows),
-        "target_one_ratio": 2.0,
+        "target_one_ratio": TARGET_ONE_RATIO,
         "imputer": InputImputer.__doc__,
     }
 

@@ -30,11 +30,9 @@ COVERED = [
     "calibration/README.md",
     "host/APP_GUIDE.md",
     "sim/README.md",
+    "models/MODEL.md",
 ]
-NOT_YET = {  # docs whose numbers are not bound yet, and why
-    "models/MODEL.md": "its paper table, ablations and sweeps are hand-copied: `shapesense bench --only paper_table`"
-    " should write them to a committed results file, as `baselines` does",
-}
+NOT_YET: dict[str, str] = {}  # docs whose numbers are not bound yet, and why
 UNBOUND = {  # docs that hold measured figures by design
     "DECISIONS.md": "a decision log: what, the figure, why",
     "calibration/DECISIONS.md": "a decision log",

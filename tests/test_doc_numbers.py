@@ -13,18 +13,19 @@ from pathlib import Path
 
 import doc_claims_apps
 import doc_claims_calibration
+import doc_claims_models
 import doc_claims_sim
 import doc_claims_wire
 import pytest
 from doc_claim import COVERED, NOT_YET, UNBOUND
 
 CLAIMS = doc_claims_apps.claims() + doc_claims_wire.claims() + doc_claims_calibration.claims()
-CLAIMS += doc_claims_calibration.readme_claims() + doc_claims_sim.claims()
+CLAIMS += doc_claims_calibration.readme_claims() + doc_claims_sim.claims() + doc_claims_models.claims()
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = r"(?:mm|ms|s|%|B|kB|KB|MB|GB|×|Hz|µs|us|SPS|min|counts|baud|bytes?|px|kHz|MHz|µε|Ω)"
 CODE_SPAN = re.compile(r"`[^`]*`")
-NUMBER = re.compile(rf"(?<![\w.·/^])([−+-]?\d+(?:[  ]\d{{3}})*(?:\.\d+)?)(?=(?:–\d+(?:\.\d+)?)?[\s-]?{UNIT}(?!\w))")
+NUMBER = re.compile(rf"(?<![\w.·/^−+-])([−+-]?\d+(?:[  ]\d{{3}})*(?:\.\d+)?)(?=(?:–\d+(?:\.\d+)?)?[\s-]?{UNIT}(?!\w))")
 
 
 def text_of(doc: str) -> str:

@@ -21,6 +21,8 @@ from shapesense.models.selection import cross_validate, fold_of, parse_blend, se
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
+JACOBIAN_WITHIN = 0.05  # the forward-difference input Jacobian against forward-mode autodiff (models/MODEL.md)
+
 
 @pytest.fixture(scope="module")
 def base() -> bundle.Bundle:
@@ -267,7 +269,7 @@ def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
         out, approx = input_jacobian(form, x)
         out_exact, exact = input_jacobian_exact(form, x)
     assert torch.allclose(out, out_exact, atol=1e-5)
-    assert float((approx - exact).norm() / exact.norm()) < 0.05
+    assert float((approx - exact).norm() / exact.norm()) < JACOBIAN_WITHIN
     with torch.no_grad():  # the fit's form: the outputs already known, 6 forwards instead of 7
         _, reused = input_jacobian(form, x, out=form(x).reshape(len(x), -1))
     assert torch.allclose(reused, approx, atol=2e-3)
