@@ -13,7 +13,6 @@ import collections
 import dataclasses
 import json
 import logging
-import os
 import signal
 import threading
 import time
@@ -34,6 +33,7 @@ from shapesense.host.shape_message import ALL_OK, ALL_USED, ShapeContext, shape_
 from shapesense.host.socket_json import encode, error
 from shapesense.host.socket_server import API_VERSION, IDLE_TIMEOUT_S, MAX_CLIENTS, ShapeServer
 from shapesense.host.socket_session import REQUEST_RATE, Client
+from shapesense.host.tare_store import TareStore
 
 log = logging.getLogger("shapesense.daemon")
 TARE_FRAMES = 40
@@ -110,6 +110,7 @@ class Daemon:
         self.latencies_ms: collections.deque[float] = collections.deque(maxlen=2000)
         self.shapes_published = 0
         self.tare: np.ndarray | None = None
+        self.tares = TareStore(cfg.state_dir)  # stored tares by patch id, across restarts
         self.frozen = FrozenChannels()
         self.health = GaugeHealth()
         self._health_json = ALL_OK
@@ -207,7 +208,7 @@ class Daemon:
                 self.tare = None
                 self._select_model("")
                 return
-            self.tare = self._load_tare(details["patch_id"])
+            self.tare = self.tares.load(details["patch_id"])
             self._select_model(details["patch_id"])
         elif kind == "disconnected":
             log.warning("patch disconnected from %s", details["port"])
@@ -225,7 +226,7 @@ class Daemon:
         if problem is None and self.link.hello is not None:
             self.link.hello = dataclasses.replace(self.link.hello, patch_id=patch_id)
             log.info("patch id set to %r", patch_id)
-            self.tare = self._load_tare(patch_id)
+            self.tare = self.tares.load(patch_id)
             self._select_model(patch_id)
         if self.loop is None:
             return
@@ -319,7 +320,7 @@ class Daemon:
             self._tare_frames, waiters, self._tare_waiters = None, self._tare_waiters, []
         self.tare = tare
         patch_id = self.link.hello.patch_id if self.link.hello else ""
-        self._save_tare(patch_id, tare)
+        self.tares.save(patch_id, tare)
         reply = {"class": "TARE", "status": "done", "patch_id": patch_id, "tare_counts": np.round(tare, 1).tolist()}
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self._announce, reply, waiters)
@@ -331,30 +332,6 @@ class Daemon:
         self.server.publish_event(reply, skip=asked)
         for client, request_id in waiters:
             client.offer(encode(reply if request_id is None else {**reply, "id": request_id}))
-
-    def _tare_path(self, patch_id: str) -> Path | None:
-        if self.cfg.state_dir is None or (patch_id and not safe_patch_id(patch_id)):
-            return None
-        return self.cfg.state_dir / f"tare-{patch_id or 'unnamed'}.json"
-
-    def _save_tare(self, patch_id: str, tare: np.ndarray) -> None:
-        path = self._tare_path(patch_id)
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o640)  # not world-readable
-            with os.fdopen(fd, "w") as f:
-                f.write(json.dumps({"patch_id": patch_id, "tare_counts": tare.tolist(), "time": time.time()}))
-            os.chmod(tmp, 0o640)
-            tmp.replace(path)
-
-    def _load_tare(self, patch_id: str) -> np.ndarray | None:
-        path = self._tare_path(patch_id)
-        try:
-            values = np.asarray(json.loads(path.read_text())["tare_counts"], np.float64) if path else None
-        except (OSError, ValueError, KeyError):
-            return None
-        return values if values is not None and values.shape == (6,) else None
 
     # ------------------------------------------------------------ commands (event-loop thread)
 
@@ -411,9 +388,7 @@ class Daemon:
     def _clear_tare(self) -> dict:
         """Forgets the stored tare of the connected patch: back to the model card's (or none)."""
         patch_id = self.link.hello.patch_id if self.link.hello else ""
-        path = self._tare_path(patch_id)
-        if path is not None:
-            path.unlink(missing_ok=True)
+        self.tares.clear(patch_id)
         self.tare = None
         model = self.registry.model
         card = None if model is None or model.card_tare is None else np.round(model.card_tare, 1).tolist()
