@@ -19,7 +19,7 @@ works on real and simulated sessions:
   a combined shape, one dominant a bend whose axis angle picks long, short or diagonal.
 
 A cell can lie beyond what a patch's gauges read: on some patches a twist at L5 drives a gauge to the ADC's
-limit in nearly every frame (its strain at ±45° to the twist's axes is the largest). Such frames have no
+limit in every frame (its strain at ±45° to the twist's axes is the largest). Such frames have no
 reading to label (collect.py rejects them as `saturated`); a cell whose frames read saturated in
 BEYOND_RANGE_SHARE of BEYOND_RANGE_FRAMES or more is beyond the patch's range (`beyond_range`): it is not
 asked for, and the verdict names it as outside the range the model is verified for.

@@ -11,5 +11,5 @@ MAX_GAP_S = 0.05  # the strain samples bracketing a camera frame must be this cl
 HOLD_SPEED_MM_S = 4.0  # moving faster than this between used frames, the patch is not held still: no label
 BLUR_SPEED_MM_S = 400.0  # faster than this a frame is blurred (the rule for a rendered test video: held or not)
 REST_FLAT_MM = 0.2  # a sample this close to flat (every |z|) gives the patch's rest reading
-BEYOND_RANGE_SHARE = 0.8  # a cell whose held-still frames read saturated this often is beyond the patch's range
-BEYOND_RANGE_FRAMES = 20  # ... once this many of its frames were seen saturated
+BEYOND_RANGE_SHARE = 0.98  # a cell whose held-still frames read saturated this often is beyond the patch's range
+BEYOND_RANGE_FRAMES = 50  # ... once this many of its frames were seen saturated (a few attempts at it)

@@ -221,7 +221,7 @@ def readme_claims() -> list[Claim]:
         Claim(README, "`--max-speed`, 4 mm/s by default", lambda: (rules.HOLD_SPEED_MM_S,), "sample_rules"),
         Claim(
             README,
-            "held-still frames read saturated in 80 % of 20 or more",
+            "held-still frames read saturated in 98 % of 50 or more",
             lambda: (100 * rules.BEYOND_RANGE_SHARE,),
             "sample_rules.BEYOND_RANGE_SHARE",
         ),
