@@ -60,7 +60,8 @@ def _partial(result: dict) -> str:
     """A line saying the run stopped part-way, and how to finish it, when it did."""
     done, total = len(result["rows"]), result.get("patches", len(result["rows"]))
     if done >= total:
-        return ""
+        version = result.get("code_version")
+        return f"All {total} patches, from the code whose hash is {version} (`code_version`).\n\n" if version else ""
     return (
         f"**Partial: {done} of {total} patches finished** (code {result.get('code_version')}); the targets below"
         " are judged on those alone. The same command, run again on the same code, goes on from the next patch.\n\n"

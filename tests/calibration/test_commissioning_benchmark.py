@@ -146,7 +146,7 @@ def test_a_run_stopped_part_way_says_so_and_names_the_cells_beyond_a_patchs_rang
     assert "**Partial: 1 of 13 patches finished** (code abc123)" in partial
     assert "x: twist L5" in partial and "| – (FAIL) |" in partial
     whole = report.results_markdown(report.result_of([row], False, 1, "abc123"))
-    assert "Partial" not in whole
+    assert "Partial" not in whole and "from the code whose hash is abc123" in whole
 
 
 def test_a_second_run_beside_the_first_takes_only_the_patches_nobody_holds(tmp_path):
