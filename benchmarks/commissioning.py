@@ -308,14 +308,17 @@ def summary(result: dict) -> str:
 
 
 def code_version(root: Path = RESULTS.parents[1]) -> str | None:
-    """A hash of the committed code a row's figures depend on (`CODE`), or None outside git or when the working
-    tree changes that code: a finished row is kept, and reused, only for a run of the same commit's code."""
-    git = ["git", "-C", str(root)]
-    listed = subprocess.run([*git, "ls-tree", "HEAD", "--", *CODE], capture_output=True, text=True)
-    dirty = subprocess.run([*git, "status", "--porcelain", "--", *CODE], capture_output=True, text=True)
-    if listed.returncode or not listed.stdout or dirty.stdout.strip():
+    """A hash of the committed code a row's figures depend on (`CODE`, but the results file the run itself
+    rewrites), or None outside git or when the working tree changes that code: a finished row is kept, and
+    reused, only for a run of the same commit's code."""
+    git, written = ["git", "-C", str(root)], str(RESULTS.relative_to(RESULTS.parents[1]))  # the run's own output
+    listed = subprocess.run([*git, "ls-tree", "-r", "HEAD", "--", *CODE], capture_output=True, text=True)
+    files = [line for line in listed.stdout.splitlines() if not line.endswith("\t" + written)]
+    exclude = f":(exclude){written}"
+    dirty = subprocess.run([*git, "status", "--porcelain", "--", *CODE, exclude], capture_output=True, text=True)
+    if listed.returncode or not files or dirty.stdout.strip():
         return None
-    return hashlib.sha256(listed.stdout.encode()).hexdigest()[:12]
+    return hashlib.sha256("\n".join(files).encode()).hexdigest()[:12]
 
 
 def _ratios(row: dict) -> dict:

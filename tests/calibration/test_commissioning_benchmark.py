@@ -136,7 +136,13 @@ def test_a_finished_patchs_row_is_reused_only_by_a_run_of_the_same_committed_cod
     (tmp_path / "calibration" / "collect.py").write_text("A = 2\n")
     assert bench.code_version(tmp_path) is None  # edited, not committed: nothing cached, nothing reused
     git("commit", "-qam", "two")
-    assert bench.code_version(tmp_path) not in (None, first)
+    second = bench.code_version(tmp_path)
+    assert second not in (None, first)
+    (tmp_path / "calibration" / "commissioning_results.md").write_text("partial\n")  # what a run rewrites
+    assert bench.code_version(tmp_path) == second  # a second run beside the first still shares its rows
+    git("add", ".")
+    git("commit", "-qm", "results")
+    assert bench.code_version(tmp_path) == second  # committing the results keeps the rows too
 
 
 def test_a_run_stopped_part_way_says_so_and_names_the_cells_beyond_a_patchs_range():
