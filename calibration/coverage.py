@@ -127,7 +127,7 @@ def cell_name(family: str, level: int) -> str:
 
 
 def beyond_range(saturated: Counter, read: Counter) -> list[tuple[str, int]]:
-    """Cells whose held-still frames mostly read saturated: saturated and read are frame counts per cell."""
+    """Cells whose held-still frames nearly all read saturated (BEYOND_RANGE_*): frame counts per cell."""
     return sorted(
         cell
         for cell, n in saturated.items()
