@@ -5,7 +5,7 @@ Patches: the twin's b, c, d and 20 random arrays (`sim.sensor_array.random_array
 the adaptation samples are used, untared (as `shapesense adapt` runs), with exact labels and with the stereo
 rig's label noise (LABEL_NOISE_MM per coordinate). Held-out errors are always against the exact labels.
 
-Measured per case: every method (models/adapt_methods.py) with the meta-learned shipped base and, exact
+Measured per case: every method (models/fits.py, models/adapt_methods.py) with the meta-learned shipped base and, exact
 labels, with the no-meta base; the installed model (`auto`); the from-scratch fits a sceptic tries first
 (quadratic ridge at a fixed alpha and with leave-one-out alpha, the 600-step MLP of models/baselines.py).
 Reported per sample count: median and worst ratio of the installed model's error to the best from-scratch
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -26,12 +27,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from shapesense.host.registry import SHIPPED_BASE_MODEL
-from shapesense.models import baselines, bundle
-from shapesense.models.adapt_methods import fit_methods, predict
-from shapesense.models.adapt_methods import fit_ridge as fit_ridge_loo
+from shapesense.models import baselines
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
+from shapesense.models.fits import fit_methods, fit_ridge
 from shapesense.models.method_names import METHODS
 from shapesense.models.selection import parse_blend, select_and_fit
 
@@ -78,32 +78,33 @@ def point_error(pred: np.ndarray, truth: np.ndarray) -> float:
     return round(float(np.linalg.norm(pred - truth, axis=-1).mean()), 4)
 
 
-def _no_meta_base(quick: bool) -> bundle.Bundle | None:
+def _no_meta_base(quick: bool) -> BaseRuntime:
     """The no-meta base of the paper table (same data and preset as the shipped base), trained once and cached."""
     from shapesense.benchmarks import paper_table
     from shapesense.models.network import ModelConfig
 
     volumes = paper_table.QUICK_DATA if quick else paper_table.DATA
     data_a = paper_table.paper_dataset("a", *volumes["a"])
-    return paper_table.trained_model("no-meta", data_a, "ci" if quick else "paper", False, ModelConfig())
+    trained = paper_table.trained_model("no-meta", data_a, "ci" if quick else "paper", False, ModelConfig())
+    return BaseRuntime(trained.directory)
 
 
 def _case(base, no_meta, x, y, xt, yt, noisy: bool) -> dict:
     """Every method, auto and the from-scratch fits on one patch, sample count and label condition."""
     row: dict = {"methods": {}, "methods_no_meta": {}}
-    for name, module in fit_methods(METHODS, base.model, x, y).items():
-        row["methods"][name] = point_error(predict(module, xt), yt)
+    for name, form in fit_methods(METHODS, base, x, y).items():
+        row["methods"][name] = point_error(form.predict(xt), yt)
     if no_meta is not None and not noisy:
-        for name, module in fit_methods(METHODS, no_meta.model, x, y).items():
-            row["methods_no_meta"][name] = point_error(predict(module, xt), yt)
+        for name, form in fit_methods(METHODS, no_meta, x, y).items():
+            row["methods_no_meta"][name] = point_error(form.predict(xt), yt)
     t = time.perf_counter()
-    module, record = select_and_fit(base.model, x, y)
+    form, record = select_and_fit(base, x, y)
     row["auto_s"] = round(time.perf_counter() - t, 3)
-    row["installed"] = point_error(predict(module, xt), yt)
+    row["installed"] = point_error(form.predict(xt), yt)
     row["winner"] = record["winner"]
     row["from_scratch"] = {
         "ridge": point_error(baselines.ridge(x, y)(xt), yt),
-        "ridge_loo": point_error(predict(fit_ridge_loo(x, y), xt), yt),
+        "ridge_loo": point_error(fit_ridge(x, y).predict(xt), yt),
         "mlp": point_error(baselines.small_mlp(x, y)(xt), yt),
     }
     row["best_from_scratch"] = min(row["from_scratch"].values())
@@ -113,20 +114,19 @@ def _case(base, no_meta, x, y, xt, yt, noisy: bool) -> dict:
 
 def run_benchmark(quick: bool = False) -> dict:
     """Runs every case; returns the figures (and writes the plot)."""
-    torch.backends.mha.set_fastpath_enabled(False)
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     no_meta = _no_meta_base(quick)
     from shapesense.sim.physics.sensor_array import builtin_array
 
     fresh_a = cached_dataset(builtin_array("a"), 1500, 99)
-    base_a = point_error(predict(base.model, base.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
+    base_a = point_error(base(base.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
     rng = np.random.default_rng(0)
     cases = []
     for i, params in enumerate(patches(quick)):
         data = cached_dataset(params, 510 + HELD_OUT, 500 + i)
         x_all, y_all = base.norm.inputs(data.strain_counts), data.points_mm
         xt, yt = x_all[510:], y_all[510:]
-        before = point_error(predict(base.model, xt), yt)
+        before = point_error(base(xt), yt)
         for n in SAMPLES[:2] if quick else SAMPLES:
             for noisy in (False, True):
                 y = y_all[:n] + (rng.normal(0, LABEL_NOISE_MM, y_all[:n].shape) if noisy else 0.0)
@@ -195,7 +195,7 @@ def _count(items) -> dict:
     return counts
 
 
-def adaptation_timings(base: bundle.Bundle, quick: bool, repeats: int | None = None) -> dict:
+def adaptation_timings(base: BaseRuntime, quick: bool, repeats: int | None = None) -> dict:
     """Median times on 510 samples of c: the winner's fit alone, auto (cross-validation and fit), adapt end to end."""
     from shapesense.sim.physics.sensor_array import builtin_array
 
@@ -205,13 +205,13 @@ def adaptation_timings(base: bundle.Bundle, quick: bool, repeats: int | None = N
     auto, winner_fit, record = [], [], {}
     for _ in range(repeats):
         t = time.perf_counter()
-        _, record = select_and_fit(base.model, x, y)
+        _, record = select_and_fit(base, x, y)
         auto.append(time.perf_counter() - t)
     blend = parse_blend(record["winner"])
     parts = [blend[0], blend[1]] if blend else [record["winner"]]
     for _ in range(repeats):
         t = time.perf_counter()
-        fit_methods(parts, base.model, x, y)
+        fit_methods(parts, base, x, y)
         winner_fit.append(time.perf_counter() - t)
     command = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -233,7 +233,7 @@ def adaptation_timings(base: bundle.Bundle, quick: bool, repeats: int | None = N
         "auto_median_s": _r(statistics.median(auto)),
         "adapt_command_median_s": _r(statistics.median(command)),
         "all_s": {"winner_fit": winner_fit, "auto": auto, "adapt_command": command},
-        "threads": torch.get_num_threads(),
+        "threads": os.cpu_count(),
     }
 
 

@@ -12,14 +12,14 @@ import json
 
 from shapesense.benchmarks.adaptation import adaptation_timings
 from shapesense.host.registry import SHIPPED_BASE_MODEL
-from shapesense.models import bundle
+from shapesense.models.base_runtime import BaseRuntime
 
 TARGETS_S = {"winner_fit_median_s": 1.0, "auto_median_s": 3.0, "adapt_command_median_s": 6.0}
 
 
 def run_benchmark(quick: bool = False) -> dict:
     """The three medians and their targets."""
-    result = adaptation_timings(bundle.load(SHIPPED_BASE_MODEL), quick, repeats=1 if quick else 5)
+    result = adaptation_timings(BaseRuntime(SHIPPED_BASE_MODEL), quick, repeats=1 if quick else 5)
     result["targets_s"] = TARGETS_S
     result["met"] = {key: result[key] < limit for key, limit in TARGETS_S.items()}
     return result

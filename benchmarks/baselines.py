@@ -11,12 +11,11 @@ subtracted first, as commissioning does). Mean point distance in mm.
 
 from __future__ import annotations
 
-import copy
-
 from shapesense.benchmarks.paper_table import DATA, QUICK_DATA, adapted, paper_dataset, rest_reading
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt import AdaptConfig
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.evaluate import metrics_of
 
 ROWS = {
@@ -47,8 +46,8 @@ def _figures(base: bundle.Bundle, data, tare: bool) -> dict:
         "held_out": len(xt),
         "before": error(through(base.model.eval())),
         "decoder_adaptation": error(through(model.eval())),
-        "affine_recalibration": error(baselines.affine_recalibration(copy.deepcopy(base.model), x_ad, y_ad)),
-        "linear_recalibration": error(baselines.linear_recalibration(copy.deepcopy(base.model), x_ad, y_ad)),
+        "affine_recalibration": error(baselines.affine_recalibration(BaseRuntime(base.directory), x_ad, y_ad)),
+        "linear_recalibration": error(baselines.linear_recalibration(BaseRuntime(base.directory), x_ad, y_ad)),
         "ridge_from_scratch": error(baselines.ridge(x_ad, y_ad)),
         "mlp_from_scratch": error(baselines.small_mlp(x_ad, y_ad)),
     }

@@ -49,7 +49,6 @@ def _jig_error(base, jig, array, presses: int, tolerance: dict, seed: int, x_cou
 
 def _camera_errors(base, data, held) -> dict:
     """The camera flow's installed (auto, 510 samples) and paper-method (170 samples) held-out errors."""
-    import torch
     from shapesense.models.adapt import AdaptConfig, fit, tared
 
     rest = data.strain_counts[data.level == 0].mean(axis=0)
@@ -57,11 +56,8 @@ def _camera_errors(base, data, held) -> dict:
     xt, yt = x_all[held], data.points_mm[held]
     out = {}
     for name, n, method in (("camera_auto_510", 510, "auto"), ("camera_paper_170", 170, "paper")):
-        import copy
-
-        model, _ = fit(copy.deepcopy(base.model), x_all[:n], data.points_mm[:n], AdaptConfig(method=method))
-        with torch.no_grad():
-            pred = model(torch.from_numpy(xt)).numpy()
+        form, _ = fit(base, x_all[:n], data.points_mm[:n], AdaptConfig(method=method))
+        pred = form.predict(xt)
         out[name] = float(np.linalg.norm(pred - yt, axis=-1).mean())
     return out
 
@@ -71,9 +67,9 @@ def run_benchmark(quick: bool = False) -> dict:
     from shapesense.benchmarks.adaptation import cached_dataset
     from shapesense.calibration.jig.formers import Jig
     from shapesense.host.registry import SHIPPED_BASE_MODEL
-    from shapesense.models import bundle
+    from shapesense.models.base_runtime import BaseRuntime
 
-    base, jig = bundle.load(SHIPPED_BASE_MODEL), Jig.load()
+    base, jig = BaseRuntime(SHIPPED_BASE_MODEL), Jig.load()
     rows = []
     t0 = time.perf_counter()
     for i, array in enumerate(_patches(quick)):

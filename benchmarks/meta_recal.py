@@ -14,10 +14,10 @@ import hashlib
 import json
 
 import numpy as np
-import torch
 from shapesense.benchmarks import adaptation as ab
 from shapesense.benchmarks import paper_table
-from shapesense.models.adapt_methods import fit_methods, predict
+from shapesense.models.base_runtime import BaseRuntime
+from shapesense.models.fits import fit_methods
 from shapesense.models.network import ModelConfig
 from shapesense.models.selection import select_and_fit
 
@@ -38,14 +38,11 @@ def _base(inner: str | None, data_a) -> object:
     if not (out / "card.json").exists():
         print(f"   training the quick base, inner loop {inner} ...", flush=True)
         train(data_a, out, cfg, ModelConfig(), resume=True, progress=False)
-    from shapesense.models import bundle
-
-    return bundle.load(out)
+    return BaseRuntime(out)
 
 
 def run_benchmark(quick: bool = False) -> dict:
     """Trains (or loads) the three bases and adapts each on every patch."""
-    torch.backends.mha.set_fastpath_enabled(False)
     data_a = paper_table.paper_dataset("a", *(paper_table.QUICK_DATA if quick else {"a": (6400, 1)})["a"])
     bases = {name: _base(inner, data_a) for name, inner in VARIANTS.items()}
     from shapesense.sim.physics.sensor_array import builtin_array
@@ -54,17 +51,17 @@ def run_benchmark(quick: bool = False) -> dict:
     patches = ab.patches(True)[: 5 if quick else 9]
     rows: dict = {name: {"base_a": None, "arrays": {}} for name in bases}
     for name, b in bases.items():
-        rows[name]["base_a"] = ab.point_error(predict(b.model, b.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
+        rows[name]["base_a"] = ab.point_error(b(b.norm.inputs(fresh_a.strain_counts)), fresh_a.points_mm)
     for i, params in enumerate(patches):
         data = ab.cached_dataset(params, 510 + ab.HELD_OUT, 500 + i)
         for name, b in bases.items():
             x_all, y_all = b.norm.inputs(data.strain_counts), data.points_mm
             x, y, xt, yt = x_all[:SAMPLES], y_all[:SAMPLES], x_all[510:], y_all[510:]
-            fitted = fit_methods(("recal", "recal+residual"), b.model, x, y)
-            module, record = select_and_fit(b.model, x, y)
+            fitted = fit_methods(("recal", "recal+residual"), b, x, y)
+            form, record = select_and_fit(b, x, y)
             rows[name]["arrays"][params.array_id] = {
-                **{m: ab.point_error(predict(f, xt), yt) for m, f in fitted.items()},
-                "auto": ab.point_error(predict(module, xt), yt),
+                **{m: ab.point_error(f.predict(xt), yt) for m, f in fitted.items()},
+                "auto": ab.point_error(form.predict(xt), yt),
                 "winner": record["winner"],
             }
         done = ", ".join(f"{n} {rows[n]['arrays'][params.array_id]['auto']:.3f}" for n in bases)

@@ -21,6 +21,7 @@ from shapesense.host import model_card as mc
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import baselines, bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune, tared
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
 from shapesense.models.network import ModelConfig
@@ -134,10 +135,10 @@ def run_benchmark(quick: bool = False) -> dict:
             "mae_after_mm": after["mae_mm"],
             "baselines": {
                 "affine_recalibration": _err(
-                    baselines.affine_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt
+                    baselines.affine_recalibration(BaseRuntime(meta.directory), x_ad, y_ad)(xt), yt
                 ),
                 "linear_recalibration": _err(
-                    baselines.linear_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt
+                    baselines.linear_recalibration(BaseRuntime(meta.directory), x_ad, y_ad)(xt), yt
                 ),
                 "ridge_from_scratch": _err(baselines.ridge(x_ad, y_ad)(xt), yt),
                 "mlp_from_scratch": _err(baselines.small_mlp(x_ad, y_ad)(xt), yt),
@@ -171,7 +172,9 @@ def _tared(meta: bundle.Bundle, no_meta: bundle.Bundle, data: dict) -> dict:
             "before": _err(_predict(meta.model, xt), yt),
             "after": _err(_predict(model, xt), yt),
             "after_no_meta": _err(_predict(model_nm, xt_nm), yt),
-            "linear_recalibration": _err(baselines.linear_recalibration(copy.deepcopy(meta.model), x_ad, y_ad)(xt), yt),
+            "linear_recalibration": _err(
+                baselines.linear_recalibration(BaseRuntime(meta.directory), x_ad, y_ad)(xt), yt
+            ),
             "ridge_from_scratch": _err(baselines.ridge(x_ad, y_ad)(xt), yt),
             "mlp_from_scratch": _err(baselines.small_mlp(x_ad, y_ad)(xt), yt),
         }

@@ -26,6 +26,7 @@ from shapesense.calibration.range_figure import over_range
 from shapesense.host import model_card as mc
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.dataset import Dataset
+from shapesense.models.model_files import ADAPTED_FILES
 from shapesense.models.time_blocks import BLOCK_S, block_length, blocks_of
 
 PASS_THRESHOLD_MM = 5.0
@@ -305,7 +306,8 @@ def install(model_dir: Path, registry: Path, patch_id: str, report: dict, force:
         raise ValueError("the patch has no id: set one (SET_PATCH_ID) before installing its model")
     target = registry / patch_id
     target.mkdir(parents=True, exist_ok=True)
-    for name in ("card.json", "model.pt", "model.onnx"):  # model.onnx last: the daemon watches it
+    (target / "model.pt").unlink(missing_ok=True)  # an earlier version's torch weights: not this model's
+    for name in ADAPTED_FILES:  # model.onnx last: the daemon watches it
         fd, tmp = tempfile.mkstemp(dir=target, prefix=f".{name}.")
         os.close(fd)
         shutil.copyfile(model_dir / name, tmp)

@@ -3,10 +3,14 @@
 A method (models/adapt_methods.py) is fitted on the new patch's samples: the paper's decoder fine-tuning
 (`paper`, the reproduction), an input recalibration in front of the frozen base and its combinations, or a
 from-scratch fit. `auto` (the default) picks among them by K-fold cross-validation on the same samples
-(models/selection.py) and records every candidate's error in the card. Whatever wins is exported as one
+(models/selection.py) and records every candidate's error in the card. Whatever wins is written as one
 ONNX graph with the base's card contract (input `strain` normalised with the base's normalisation, output
 `points` in mm), so the daemon runs it unchanged. Given the patch's rest reading (a tare), inputs are
 tared first, as the daemon tares them, so that bridge offsets never reach the model.
+
+No torch here: the base runs in onnxruntime (models/base_runtime.py), the fits are numpy
+(models/fits.py), the graph is composed (models/onnx_compose.py); torch is imported only by the methods
+that fine-tune the network (`paper`, `recal+decoder`, models/adapt_methods.py).
 """
 
 from __future__ import annotations
@@ -16,19 +20,17 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from shapesense.host.imputation import InputImputer, input_statistics
 from shapesense.host.inference import tared_counts
-from shapesense.models import baselines, bundle
-from shapesense.models.adapt_methods import FinetuneSettings, finetune_decoder, fit_methods
+from shapesense.models import baselines, model_files
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
+from shapesense.models.fits import fit_methods
 from shapesense.models.method_names import AUTO_CANDIDATES, METHODS
-from shapesense.models.network import ShapeNet
 from shapesense.models.normalise import Normalisation, split
 from shapesense.models.selection import select_and_fit
 from shapesense.models.time_blocks import block_errors, block_length, block_split, blocks_of
-from torch import nn
 
 
 @dataclass
@@ -64,31 +66,43 @@ def choose_samples(data: Dataset, cfg: AdaptConfig) -> tuple[np.ndarray, np.ndar
     return train_idx[:count], test_idx
 
 
-def settings_of(cfg: AdaptConfig) -> FinetuneSettings:
-    """The paper's fine-tuning settings of a config."""
+def settings_of(cfg: AdaptConfig):
+    """The paper's fine-tuning settings of a config (models/adapt_methods.FinetuneSettings: needs torch)."""
+    from shapesense.models.adapt_methods import FinetuneSettings
+
     return FinetuneSettings(cfg.steps, cfg.lr, cfg.unfreeze_ratio)
 
 
-def finetune(model: ShapeNet, x: torch.Tensor, y: torch.Tensor, cfg: AdaptConfig) -> ShapeNet:
-    """The paper's method: fine-tunes `model`'s decoder tail in place on x (B, 6) normalised, y (B, 20, 3) mm."""
+def finetune(model, x, y, cfg: AdaptConfig):
+    """The paper's method on a torch ShapeNet: fine-tunes its decoder tail in place on x (B, 6) normalised,
+    y (B, 20, 3) mm (torch tensors)."""
+    from shapesense.models.adapt_methods import finetune_decoder
+
     return finetune_decoder(model, x, y, settings_of(cfg))
 
 
+def needs_torch(cfg: AdaptConfig) -> bool:
+    """Whether cfg's method (or one of auto's candidates) fine-tunes the network with torch."""
+    from shapesense.models.method_names import TORCH_METHODS
+
+    names = (cfg.candidates or AUTO_CANDIDATES) if cfg.method == "auto" else (cfg.method,)
+    return any(n in TORCH_METHODS for n in names)
+
+
 def fit(
-    base: ShapeNet, x: np.ndarray, y: np.ndarray, cfg: AdaptConfig, groups: np.ndarray | None = None
-) -> tuple[nn.Module, dict]:
-    """The adapted module for normalised x (B, 6), y (B, 20, 3) mm by cfg.method, and how it was chosen;
-    groups (B,): auto's cross-validation folds whole groups (a session's time blocks)."""
-    torch.backends.mha.set_fastpath_enabled(False)
+    base: BaseRuntime, x: np.ndarray, y: np.ndarray, cfg: AdaptConfig, groups: np.ndarray | None = None
+) -> tuple[object, dict]:
+    """The adapted model (a models/fitted.py form) for normalised x (B, 6), y (B, 20, 3) mm by cfg.method,
+    and how it was chosen; groups (B,): auto's cross-validation folds whole groups (a session's time blocks)."""
+    settings = settings_of(cfg) if needs_torch(cfg) else None
     if cfg.method == "auto":
         candidates = cfg.candidates or AUTO_CANDIDATES
         unknown = [n for n in candidates if n not in METHODS]
         if unknown or len(candidates) < 2:
             raise ValueError(f"auto needs two or more candidates from {', '.join(METHODS)}, got {','.join(candidates)}")
-        settings = settings_of(cfg)
         return select_and_fit(base, x, y, tuple(candidates), cfg.folds, cfg.seed, settings, groups)
-    module = fit_methods([cfg.method], base, x, y, settings_of(cfg), cfg.seed)[cfg.method]
-    return module, {"method": cfg.method, "winner": cfg.method, "why": "chosen with --method"}
+    form = fit_methods([cfg.method], base, x, y, settings, cfg.seed)[cfg.method]
+    return form, {"method": cfg.method, "winner": cfg.method, "why": "chosen with --method"}
 
 
 def from_scratch_held_out(
@@ -110,12 +124,12 @@ def from_scratch_held_out(
     return out
 
 
-def predict(model: nn.Module, norm: Normalisation, counts: np.ndarray, fill=None) -> np.ndarray:
-    """Points (B, 20, 3) mm from counts (B, 6), with torch; fill: a function of the inputs (B, 6), e.g.
-    gauge_filler's."""
+def predict(model, norm: Normalisation, counts: np.ndarray, fill=None) -> np.ndarray:
+    """Points (B, 20, 3) mm from counts (B, 6) of a fitted form or the base runtime (anything with
+    `predict`, or callable); fill: a function of the inputs (B, 6), e.g. gauge_filler's."""
     inputs = norm.inputs(counts)
-    with torch.no_grad():
-        return model(torch.from_numpy(fill(inputs) if fill else inputs)).numpy()
+    inputs = fill(inputs) if fill else inputs
+    return model.predict(inputs) if hasattr(model, "predict") else model(inputs)
 
 
 def gauge_filler(base_card: dict, excluded: tuple[int, ...]):
@@ -144,7 +158,7 @@ def adapt_and_save(
     noise_counts: np.ndarray | None = None,
     excluded_gauges: tuple[int, ...] = (),
 ) -> dict:
-    """Loads the base, adapts it on the new data, writes out/ (weights, ONNX, card); returns the report.
+    """Loads the base, adapts it on the new data, writes out/ (ONNX and card); returns the report.
 
     rest_counts (6,), the patch's reading when flat (commissioning's rest capture), tares every input as
     the daemon does; it goes into the card as `tare_counts`, which the daemon applies to this model.
@@ -156,25 +170,23 @@ def adapt_and_save(
     daemon to fill them too.
     """
     t0 = time.perf_counter()
-    base = bundle.load(base_dir)
-    if not isinstance(base.model, ShapeNet):
-        raise ValueError(f"{base_dir} is an adapted model ({base.card.get('model_id')}): adapt from a base model")
+    base = BaseRuntime(base_dir)
     adapt_idx, test_idx = choose_samples(data, cfg)
     train, test = data.subset(adapt_idx), data.subset(test_idx)
     excluded_gauges = tuple(sorted(set(excluded_gauges)))
     fill = gauge_filler(base.card, excluded_gauges)
     test_counts = tared(test.strain_counts, base.norm, rest_counts)
-    before = metrics_of(predict(base.model, base.norm, test_counts, fill), test.points_mm) if len(test) else None
+    before = metrics_of(predict(base, base.norm, test_counts, fill), test.points_mm) if len(test) else None
     untared = None
     if rest_counts is not None and len(test):
-        untared = metrics_of(predict(base.model, base.norm, test.strain_counts, fill), test.points_mm)
+        untared = metrics_of(predict(base, base.norm, test.strain_counts, fill), test.points_mm)
     x = base.norm.inputs(tared(train.strain_counts, base.norm, rest_counts))
     x = fill(x) if fill else x
     y = train.points_mm
     t1 = time.perf_counter()
     length = block_length(data.timestamps_s, cfg.block_s) if cfg.block_s else None
     groups = blocks_of(train.timestamps_s, length) if length else None
-    model, selection = fit(base.model, x, y, cfg, groups)
+    model, selection = fit(base, x, y, cfg, groups)
     finetune_s = time.perf_counter() - t1
     after, paired = None, None
     if len(test):
@@ -205,8 +217,7 @@ def adapt_and_save(
         "excluded_gauges": list(excluded_gauges),
     }
     used = np.r_[train.strain_counts, test.strain_counts]  # (N, 6): every sample adapted on or held out
-    card = bundle.adapted_card(
-        model,
+    card = model_files.adapted_card(
         base,
         data_hash=data.content_hash(),
         report=report,
@@ -217,6 +228,6 @@ def adapt_and_save(
         excluded_gauges=excluded_gauges,
         statistics=input_statistics(x, "adaptation samples"),  # degraded inference (host/imputation.py)
     )
-    bundle.save(out, model, base.norm, card)
+    model_files.save_adapted(out, model, card)
     report["total_s"] = time.perf_counter() - t0
     return report

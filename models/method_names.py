@@ -10,4 +10,7 @@ METHODS = ("paper", "recal", "recal+decoder", "recal+residual", "ridge", "mlp")
 # won selection by chance at 50 samples (10 % regret) and their fine-tunes cost 0.9 s of auto.
 AUTO_CANDIDATES = ("recal", "recal+residual", "ridge", "mlp")
 FROM_SCRATCH = ("ridge", "mlp")
+# The methods that fine-tune the network need torch (models/adapt_methods.py); the others are numpy and
+# onnxruntime (models/fits.py), so commissioning and `auto` run without torch.
+TORCH_METHODS = ("paper", "recal+decoder")
 CHOICES = ("auto", *METHODS)  # what `--method` takes

@@ -190,7 +190,7 @@ def configure_statistics(parser: argparse.ArgumentParser) -> None:
 def run_statistics(args: argparse.Namespace) -> int:
     """Writes a base model's `input_statistics` (degraded inference) from its training split into its card."""
     from shapesense.host.imputation import input_statistics
-    from shapesense.models import bundle
+    from shapesense.models import model_files
     from shapesense.models.dataset import Dataset, DatasetError
     from shapesense.models.normalise import Normalisation, split
 
@@ -202,7 +202,7 @@ def run_statistics(args: argparse.Namespace) -> int:
         norm = Normalisation.from_dict(card[mc.NORMALISATION])
         train_idx = split(len(data), args.split_seed)[0]
         stats = input_statistics(norm.inputs(data.strain_counts[train_idx]), "training samples")
-        card = bundle.update_card(args.model, {mc.INPUT_STATISTICS: stats})
+        card = model_files.update_card(args.model, {mc.INPUT_STATISTICS: stats})
     except (DatasetError, OSError, ValueError, KeyError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

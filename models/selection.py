@@ -15,28 +15,12 @@ import itertools
 import time
 
 import numpy as np
-import torch
-from shapesense.models.adapt_methods import (
-    FinetuneSettings,
-    fit_methods,
-    fit_mlps,
-    frozen_features,
-    predict,
-)
-from shapesense.models.adapters import Blend
-from shapesense.models.export import InferenceForm
+from shapesense.models.fits import fit_methods, fit_recal
+from shapesense.models.fitted import Blend, Recalibrated
 from shapesense.models.method_names import AUTO_CANDIDATES, FROM_SCRATCH
-from shapesense.models.network import ShapeNet
-from shapesense.models.recalibration import (
-    damped_step,
-    fit_recalibration,
-    input_gradients,
-    input_jacobian,
-    normal_equations,
-    parameter_gradient,
-)
+from shapesense.models.mlp_fit import fit_mlps
+from shapesense.models.recalibration import damped_step, input_jacobian, normal_equations
 from shapesense.models.time_blocks import block_folds
-from torch import nn
 
 BLEND_WEIGHTS = (0.2, 0.35, 0.5, 0.65, 0.8)
 MIN_SAMPLES = 10
@@ -62,23 +46,24 @@ def folds_for(samples: int, folds: int, groups: np.ndarray | None = None) -> int
 
 
 def cross_validate(
-    base: ShapeNet,
+    base,
     x: np.ndarray,
     y: np.ndarray,
     candidates: tuple[str, ...] = AUTO_CANDIDATES,
     folds: int = 5,
     seed: int = 0,
-    settings: FinetuneSettings | None = None,
+    settings=None,
     groups: np.ndarray | None = None,
 ) -> tuple[dict, dict]:
     """Out-of-fold errors of every candidate and two-method blend ({name: {mean_mm, std_mm}}), and the
     all-sample fits cross-validation computed on the way (reused by the final fit).
 
-    Two shortcuts keep it within a few seconds: the MLPs of all folds (and of all the samples) train side
-    by side as one batched network, and each fold's recalibration is one Gauss–Newton step from the
-    all-sample fit on the fold's own samples (the fold's fit is a small move from it; the step uses only
-    the fold's training samples, so no held-out sample informs its own prediction). groups (B,): samples of
-    one group (a session's time block, models/time_blocks.py) go to one fold together.
+    base: models/base_runtime.BaseRuntime. Two shortcuts keep it within a few seconds: the MLPs of all folds
+    (and of all the samples) train side by side as one batched network, and each fold's recalibration is
+    one Gauss–Newton step from the all-sample fit on the fold's own samples (the fold's fit is a small move
+    from it; the step uses only the fold's training samples, so no held-out sample informs its own
+    prediction). groups (B,): samples of one group (a session's time block, models/time_blocks.py) go to
+    one fold together. settings: the paper's fine-tuning, for the candidates that need torch.
     """
     if len(x) < MIN_SAMPLES:
         raise ValueError(f"auto needs at least {MIN_SAMPLES} samples to cross-validate, got {len(x)}")
@@ -94,25 +79,16 @@ def cross_validate(
         masks = np.stack([fold != k for k in range(folds)] + [np.ones(len(x), bool)])
         mlps = fit_mlps(np.repeat(x[None], folds + 1, 0), np.repeat(y[None], folds + 1, 0), masks, seed=seed)
         fold_mlp, shared["mlp"] = mlps[:folds], mlps[folds]
-    features = None
-    if "paper" in candidates:  # the base's frozen features do not depend on the fold: computed once
-        features = frozen_features(base, torch.from_numpy(x), settings or FinetuneSettings())
     oof = {name: np.zeros_like(y) for name in candidates}
+    paper = "paper" in candidates
+    plain = tuple(n for n in candidates if n != "paper")
     for k in range(folds):
         train, held = fold != k, fold == k
-        fitted = fit_methods(
-            candidates,
-            base,
-            x[train],
-            y[train],
-            settings,
-            seed,
-            recal=fold_recal[k],
-            mlp=fold_mlp[k],
-            base_features=None if features is None else features[torch.from_numpy(train)],
-        )
-        for name, module in fitted.items():
-            oof[name][held] = predict(module, x[held])
+        fitted = fit_methods(plain, base, x[train], y[train], settings, seed, recal=fold_recal[k], mlp=fold_mlp[k])
+        for name, form in fitted.items():
+            oof[name][held] = form.predict(x[held])
+    if paper:
+        oof["paper"] = _paper_out_of_fold(base, x, y, fold, folds, settings)
     errors = {name: _distance(oof[name], y) for name in candidates}  # (B,) per-sample out-of-fold errors
     for (a, b), w in itertools.product(itertools.combinations(candidates, 2), BLEND_WEIGHTS):
         errors[blend_name(a, b, w)] = _distance(w * oof[a] + (1 - w) * oof[b], y)
@@ -140,42 +116,45 @@ def choose(candidates: tuple[str, ...], errors: dict[str, np.ndarray]) -> tuple[
 
 
 def fold_recal_fits(
-    base: ShapeNet, x: np.ndarray, y: np.ndarray, fold: np.ndarray, folds: int, seed: int, out: list
-) -> tuple[torch.Tensor, torch.Tensor]:
+    base, x: np.ndarray, y: np.ndarray, fold: np.ndarray, folds: int, seed: int, out: list
+) -> Recalibrated:
     """The all-sample recalibration (returned) and, in `out`, each fold's: one Levenberg–Marquardt step from it.
 
-    The step's gradient is exact over the fold's training samples (per-sample input gradients from one
-    backward pass); its Gauss–Newton matrix comes from a subset of up to 160 of them. A step that does
-    not lower the fold's training cost is retried with more damping (and dropped after four tries).
+    The step's gradient and Gauss–Newton matrix are exact over the fold's training samples (the base's
+    input Jacobian at every sample, by forward differences, once for all folds). A step that does not lower
+    the fold's training cost is retried with more damping (and dropped after four tries).
     """
-    form = InferenceForm(base).eval()
-    a, b = fit_recalibration(form, x, y, seed=seed)
-    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
-    grads = input_gradients(form, xt @ a.T + b, yt)  # (B, 6)
-    pick = torch.from_numpy(np.random.default_rng(seed).permutation(len(x))[:160])
-    with torch.no_grad():
-        outputs, jac = input_jacobian(form, xt[pick] @ a.T + b)  # (K, 60), (K, 60, 6)
-    residual = outputs - yt[pick].reshape(len(pick), -1)
+    recal = fit_recal(base, x, y, seed)
+    a, b = recal.matrix, recal.offset
+    outputs, jac = input_jacobian(base, recal.recalibrate(x))  # (B, 60), (B, 60, 6)
+    residual = outputs - y.reshape(len(y), -1)
     for k in range(folds):
-        train = torch.from_numpy(fold != k)
-        sub = train[pick]
-        hessian, _ = normal_equations(jac[sub], residual[sub], xt[pick][sub])
-        hessian = hessian * (float(train.sum()) / max(int(sub.sum()), 1))
-        gradient = parameter_gradient(grads[train], xt[train])
-        out[k] = (a, b)
-        start_cost = _cost(form, xt[train], yt[train], a, b)
+        train = fold != k
+        hessian, gradient = normal_equations(jac[train], residual[train], x[train])
+        out[k] = recal
+        start_cost = float((residual[train] ** 2).mean())
         for damping in (1e-3, 1e-2, 1e-1, 1.0):
-            step = damped_step(a, b, hessian, gradient, damping)
-            if _cost(form, xt[train], yt[train], *step) < start_cost:
+            step = Recalibrated(base, *damped_step(a, b, hessian, gradient, damping))
+            if float(((step.predict(x[train]) - y[train]) ** 2).mean()) < start_cost:
                 out[k] = step
                 break
-    return a, b
+    return recal
 
 
-def _cost(form: nn.Module, x: torch.Tensor, y: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> float:
-    """Mean squared point error of the recalibrated network."""
-    with torch.no_grad():
-        return float(((form(x @ a.T + b) - y) ** 2).mean())
+def _paper_out_of_fold(base, x: np.ndarray, y: np.ndarray, fold: np.ndarray, folds: int, settings) -> np.ndarray:
+    """The paper's decoder fine-tuning's out-of-fold predictions (B, 20, 3), with torch: the base's frozen
+    features do not depend on the fold, so they are computed once."""
+    import torch
+    from shapesense.models.adapt_methods import FinetuneSettings, fit_torch_method, frozen_features
+
+    settings = settings or FinetuneSettings()
+    features = frozen_features(base.torch_bundle.model, torch.from_numpy(x), settings)
+    predicted = np.zeros_like(y)
+    for k in range(folds):
+        train, held = fold != k, fold == k
+        form = fit_torch_method("paper", base, x[train], y[train], settings, None, features[torch.from_numpy(train)])
+        predicted[held] = form.predict(x[held])
+    return predicted
 
 
 def _score(per_sample: np.ndarray, fold: np.ndarray, folds: int) -> dict:
@@ -199,17 +178,17 @@ def parse_blend(name: str) -> tuple[str, str, float] | None:
 
 
 def select_and_fit(
-    base: ShapeNet,
+    base,
     x: np.ndarray,
     y: np.ndarray,
     candidates: tuple[str, ...] = AUTO_CANDIDATES,
     folds: int = 5,
     seed: int = 0,
-    settings: FinetuneSettings | None = None,
+    settings=None,
     groups: np.ndarray | None = None,
-) -> tuple[nn.Module, dict]:
-    """Cross-validates (folding by groups when given), then fits the winner on all samples: (module, selection
-    record for the card)."""
+) -> tuple[object, dict]:
+    """Cross-validates (folding by groups when given), then fits the winner on all samples: (fitted form,
+    models/fitted.py, and the selection record for the card)."""
     t0 = time.perf_counter()
     scores, shared = cross_validate(base, x, y, candidates, folds, seed, settings, groups)
     folds = folds_for(len(x), folds, groups)
@@ -242,4 +221,4 @@ def select_and_fit(
         "cross_validation_s": round(cv_s, 3),
         "winner_fit_s": round(fit_s, 3),
     }
-    return module.eval(), record
+    return module, record

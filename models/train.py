@@ -18,7 +18,7 @@ import torch
 import torch.distributed as dist
 from shapesense.host import model_card as mc
 from shapesense.host.imputation import input_statistics
-from shapesense.models import bundle
+from shapesense.models import bundle, model_files
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import metrics_of
 from shapesense.models.meta import MetaConfig, meta_gradients
@@ -194,9 +194,9 @@ def train(
             "split_seed": cfg.seed,
             "samples": {"train": len(train_idx), "validation": len(val_idx), "test": len(test_idx)},
         }
-        card = bundle.make_card(
-            model,
+        card = model_files.make_card(
             norm,
+            model.cfg.to_dict(),
             kind="base",
             data_hash=data.content_hash(),
             base_hash=None,

@@ -29,14 +29,12 @@ PRESS_TIMEOUT_S = 120.0  # waiting this long for one press stops the session (it
 def guide(session: JigSession, jig: Jig, recorder, base, presses: int, say=print, check: bool = True) -> JigSession:
     """Guides the technician through the presses still to do, reading the recorder's strain stream.
 
-    recorder: a (Daemon)StrainRecorder already started; base: the base model's bundle (its card holds the
-    reference recording). check=False: no reference to check against (recording the reference patch
+    recorder: a (Daemon)StrainRecorder already started; base: the base model (models/base_runtime.py; its
+    card holds the reference recording). check=False: no reference to check against (recording the reference patch
     itself; saturation is still caught). Each accepted press is saved at once; TimeoutError when no press comes.
     """
-    from shapesense.models.export import InferenceForm
-
     reference = reference_inputs(base.card, jig, base.norm) if check else None
-    form = InferenceForm(base.model.eval())
+    form = base  # the frozen base's points of normalised inputs (B, 6)
     plan = session.plan(jig, presses)
     total = len(session.former_ids) + len(plan)
     last = np.asarray(session.counts[-1]) if session.counts else None
@@ -108,10 +106,11 @@ def _check(
 
 def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
     """Fits every candidate, picks the one with the lowest left-out error, writes out/; returns the report."""
-    from shapesense.models import bundle
+    from shapesense.models import model_files
+    from shapesense.models.base_runtime import BaseRuntime
 
     t0 = time.perf_counter()
-    base = bundle.load(base_dir)
+    base = BaseRuntime(base_dir)
     presses = session.presses()
     if len(set(presses.former_ids.tolist())) < 8:
         raise ValueError(f"presses on {len(set(presses.former_ids.tolist()))} formers: at least 8 are needed")
@@ -119,8 +118,7 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
     scores = {c: fit.left_out_errors(c) for c in (*CANDIDATES, "ridge")}
     means = {c: float(np.mean(list(v.values()))) for c, v in scores.items()}
     winner = min(CANDIDATES, key=means.get)
-    fitted = fit.fit(winner, np.ones(len(presses.former_ids), bool))
-    module = fit.module(fitted)
+    fitted = fit.fit(winner, np.ones(len(presses.former_ids), bool))  # a models/fitted.py Recalibrated form
     fit_s = time.perf_counter() - t0
     before = fit.base_errors()
     report = {
@@ -140,8 +138,7 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
         "finetune_s": fit_s,
         "array_id": session.patch_id,
     }
-    card = bundle.adapted_card(
-        module,
+    card = model_files.adapted_card(
         base,
         data_hash=_presses_hash(presses),
         report=report,
@@ -149,7 +146,7 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
         inputs=fit.x,  # every accepted press: SHAPE `in_range`
         tare_counts=fit.rest,
     )
-    bundle.save(out, module, base.norm, card)
+    model_files.save_adapted(out, fitted, card)
     report["total_s"] = time.perf_counter() - t0
     return report
 
@@ -157,14 +154,14 @@ def adapt(session: JigSession, jig: Jig, base_dir: Path, out: Path) -> dict:
 def record_reference(session: JigSession, jig: Jig, base_dir: Path) -> dict:
     """Writes the session's presses (the reference patch's, the one the base was trained on) into the base
     model's card as its jig reference recording, with the jig's fingerprint."""
-    from shapesense.models import bundle
+    from shapesense.models import model_files
 
     presses = session.presses()
     missing = sorted({f.id for f in jig.formers} - set(presses.former_ids.tolist()))
     if missing:
         raise ValueError(f"the reference recording needs a press on every former; none on {missing}")
     doc = presses.to_dict() | {"source": f"patch {session.patch_id or '?'} on the jig", "jig": jig.fingerprint()}
-    bundle.update_card(base_dir, {mc.JIG_REFERENCE: doc})
+    model_files.update_card(base_dir, {mc.JIG_REFERENCE: doc})
     return doc
 
 

@@ -14,7 +14,7 @@ def run_jig(args: argparse.Namespace) -> int:
     from shapesense.calibration.jig.formers import Jig
     from shapesense.calibration.jig.session import JigSession
     from shapesense.host.registry import SHIPPED_BASE_MODEL
-    from shapesense.models import bundle
+    from shapesense.models.base_runtime import BaseRuntime
 
     model_dir, report_dir = args.session / "model", args.session / "report"
     base_dir = args.base or SHIPPED_BASE_MODEL
@@ -54,7 +54,7 @@ def run_jig(args: argparse.Namespace) -> int:
                 if not args.record_reference:  # the reference patch's model is the base: no install
                     common.check_identity(recorder.samples.patch_id, session, args)
                 say, check = jig_commission.say_to_stderr, not args.record_reference
-                jig_commission.guide(session, jig, recorder, bundle.load(base_dir), presses, say, check)
+                jig_commission.guide(session, jig, recorder, BaseRuntime(base_dir), presses, say, check)
             finally:
                 recorder.stop()
         return record_reference() if args.record_reference else None

@@ -91,9 +91,7 @@ class JigFit:
     """Fits the candidates on a session's presses and scores them by leaving formers out."""
 
     def __init__(self, base, jig: Jig, presses: Presses):
-        from shapesense.models.adapt_methods import frozen_copy
-        from shapesense.models.adapters import NetworkAdapter
-
+        """base: the base model (models/base_runtime.BaseRuntime)."""
         self.base, self.jig, self.presses = base, jig, presses
         self.rest = presses.rest(jig)
         self.x = base.norm.inputs(tared_counts(presses.counts, self.rest, base.norm.rest))  # (P, 6)
@@ -103,21 +101,19 @@ class JigFit:
         if missing:
             raise ValueError(f"the reference recording has no presses on former(s) {missing}")
         self.x_ref = np.stack([ref[int(k)] for k in presses.former_ids])  # (P, 6)
-        self.adapter = NetworkAdapter(frozen_copy(base.model))
 
-    def fit(self, candidate: str, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray] | object:
-        """The candidate fitted on the presses `keep` (bool (P,)): (A, b) for the map candidates, else a module."""
-        import torch
+    def fit(self, candidate: str, keep: np.ndarray):
+        """The candidate fitted on the presses `keep` (bool (P,)): a models/fitted.py form for the map
+        candidates, a predictor function for the ridge."""
+        from shapesense.models.fitted import Recalibrated
         from shapesense.models.recalibration import fit_recalibration
 
         a, b = fit_map(self.x[keep], self.x_ref[keep])
         if candidate == "map":
-            return a, b
+            return Recalibrated(self.base, a.astype(np.float32), b.astype(np.float32))
         if candidate == "map+shape":
-            start = (torch.from_numpy(a.astype(np.float32)), torch.from_numpy(b.astype(np.float32)))
-            a2, b2 = fit_recalibration(self.adapter.form, self.x[keep], self.y[keep], start=start)
-            return a2.numpy(), b2.numpy()
-        if candidate == "ridge":
+            return Recalibrated(self.base, *fit_recalibration(self.base, self.x[keep], self.y[keep], start=(a, b)))
+        if candidate == "ridge":  # the sceptic's fixed-alpha ridge (a predictor function)
             from shapesense.models import baselines
 
             return baselines.ridge(self.x[keep], self.y[keep])
@@ -125,13 +121,7 @@ class JigFit:
 
     def predict(self, fitted, x: np.ndarray) -> np.ndarray:
         """Points (B, 20, 3) mm for normalised inputs x (B, 6) of a fitted candidate."""
-        import torch
-
-        if callable(fitted):
-            return np.asarray(fitted(x))
-        a, b = fitted
-        with torch.no_grad():
-            return self.adapter.form(torch.from_numpy((x @ a.T + b).astype(np.float32))).numpy()
+        return np.asarray(fitted(x)) if callable(fitted) else fitted.predict(x)
 
     def left_out_errors(self, candidate: str) -> dict[int, float]:
         """Per former: the mean point error (mm) on its presses when fitted without them."""
@@ -145,21 +135,7 @@ class JigFit:
 
     def base_errors(self) -> dict[int, float]:
         """Per former: the frozen base's error on its presses, tared (what the patch got before)."""
-        pred = self.predict((np.eye(6), np.zeros(6)), self.x)
-        distance = np.linalg.norm(pred - self.y, axis=-1).mean(axis=1)
+        distance = np.linalg.norm(self.base(self.x) - self.y, axis=-1).mean(axis=1)
         return {
             int(k): float(distance[self.presses.former_ids == k].mean()) for k in np.unique(self.presses.former_ids)
         }
-
-    def module(self, fitted):
-        """The installable module (models/adapters.py) of a fitted map candidate."""
-        import copy
-
-        import torch
-
-        a, b = fitted
-        module = copy.deepcopy(self.adapter)
-        with torch.no_grad():
-            module.recal_matrix.copy_(torch.from_numpy(np.asarray(a, np.float32)))
-            module.recal_offset.copy_(torch.from_numpy(np.asarray(b, np.float32)))
-        return module

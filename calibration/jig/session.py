@@ -154,12 +154,9 @@ def _cosine(a: np.ndarray, b: np.ndarray) -> float:
 
 def _map_check(jig: Jig, former_id: int, x: np.ndarray, reference: dict, accepted: list, base_form) -> str | None:
     """The press through the map fitted on the presses so far: does it land nearer another former's shape?"""
-    import torch
-
     xs = np.array([xa for _, xa in accepted])
     a, b = fit_map(xs, np.array([reference[k] for k, _ in accepted]))
-    with torch.no_grad():
-        pred = base_form(torch.from_numpy((x @ a.T + b)[None].astype(np.float32))).numpy()[0]
+    pred = np.asarray(base_form((x @ a.T + b)[None].astype(np.float32)))[0]
     errors = {
         f.id: float(np.linalg.norm(pred - pressed_points(f, jig.patch_mm[2]), axis=-1).mean()) for f in jig.formers
     }

@@ -134,7 +134,7 @@ def record_reference(base_dir, jig_path=None, presses: int | None = None, seed: 
     """Records the reference patch (array a, the base model's) on every former of the jig, `presses` times
     each with its own placement error, and writes the recording into the base model's card."""
     from shapesense.calibration.jig.fit import Presses
-    from shapesense.models import bundle
+    from shapesense.models import model_files
     from shapesense.sim.physics.sensor_array import builtin_array
 
     jig = Jig.load(jig_path)
@@ -143,5 +143,5 @@ def record_reference(base_dir, jig_path=None, presses: int | None = None, seed: 
     doc = Presses(np.array([f.id for f, _ in schedule]), counts).to_dict()
     doc["source"] = f"twin array a, seed {seed}, tolerance {jig.tolerance}"
     doc["jig"] = jig.fingerprint()
-    bundle.update_card(base_dir, {mc.JIG_REFERENCE: doc})
+    model_files.update_card(base_dir, {mc.JIG_REFERENCE: doc})
     return doc

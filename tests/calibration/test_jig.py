@@ -13,6 +13,7 @@ from shapesense.host import model_card as mc
 from shapesense.host.inference import tared_counts
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models import bundle
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.sim import dataset_gen
 from shapesense.sim.physics import plate
 from shapesense.sim.physics.jig import Placement, press_schedule, pressed_deformation, record_presses
@@ -129,14 +130,14 @@ def test_the_press_detector_finds_each_steady_hold_once_and_ignores_short_ones()
 
 
 def _session_inputs(array, schedule, seed=9):
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     counts = record_presses(array, schedule, seed)
     x = base.norm.inputs(tared_counts(counts, counts[0], base.norm.rest))
     return base, x
 
 
 def test_check_press_accepts_pressed_presses_and_names_what_is_wrong_with_the_others():
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     reference = reference_inputs(base.card, JIG, base.norm)
     rng = np.random.default_rng(1)
     array = random_array(31, 1.4)
@@ -153,7 +154,7 @@ def test_check_press_accepts_pressed_presses_and_names_what_is_wrong_with_the_ot
 
 
 def test_every_flat_press_after_the_first_is_checked_against_it():
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     reference = reference_inputs(base.card, JIG, base.norm)
     rng = np.random.default_rng(4)
     array = random_array(32, 1.6)
@@ -169,7 +170,7 @@ def test_every_flat_press_after_the_first_is_checked_against_it():
 
 
 def test_a_wrong_press_with_a_saturated_gauge_is_judged_on_the_others_and_asked_again():
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     reference = reference_inputs(base.card, JIG, base.norm)
     rng = np.random.default_rng(6)
     schedule = [(JIG.flat_former, Placement())] + [(JIG.former(k), Placement.draw(rng, JIG.tolerance)) for k in (3, 6)]
@@ -214,7 +215,7 @@ def test_a_press_at_the_adc_limit_is_saturated():
 
 
 def test_the_map_from_presses_alone_beats_the_tared_base_on_every_family():
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     array = random_array(41, 1.6)  # a patch the project never tuned to
     schedule = press_schedule(JIG, 3, np.random.default_rng(5))
     counts = record_presses(array, schedule, 3)
@@ -225,12 +226,12 @@ def test_the_map_from_presses_alone_beats_the_tared_base_on_every_family():
     data = dataset_gen.generate(array, 600, seed=8)
     x = base.norm.inputs(tared_counts(data.strain_counts, fit.rest, base.norm.rest))
     mapped = np.linalg.norm(fit.predict(a_b, x) - data.points_mm, axis=-1).mean()
-    tared = np.linalg.norm(fit.predict((np.eye(6), np.zeros(6)), x) - data.points_mm, axis=-1).mean()
+    tared = np.linalg.norm(base(x) - data.points_mm, axis=-1).mean()
     assert mapped < 0.8 * tared and mapped < 0.35, (mapped, tared)
 
 
 def test_a_reference_recorded_on_another_jig_is_refused():
-    base = bundle.load(SHIPPED_BASE_MODEL)
+    base = BaseRuntime(SHIPPED_BASE_MODEL)
     assert base.card[mc.JIG_REFERENCE]["jig"] == JIG.fingerprint()  # the shipped base matches the shipped jig
     doc = dict(base.card[mc.JIG_REFERENCE], jig="0" * 16)
     with pytest.raises(ValueError, match="another jig"):

@@ -15,7 +15,7 @@ from shapesense.host.inference import LoadedModel, ModelError, load_model
 from shapesense.host.messages import SHAPE_FIELDS
 from shapesense.host.protocol import Sample
 from shapesense.host.shape_message import ShapeContext, shape_line
-from shapesense.models import bundle
+from shapesense.models import model_files
 from shapesense.sim.devices.virtual_device import VirtualPatch
 
 
@@ -51,7 +51,7 @@ def test_the_shape_line_carries_in_range_and_every_field_a_watcher_may_name():
 
 def test_a_card_with_a_malformed_range_is_refused(tmp_path):
     model_dir = shipped_base_copy(tmp_path / "m")
-    bundle.update_card(model_dir, {mc.COMMISSIONED_RANGE: {mc.RANGE_LOW: [1] * 6, mc.RANGE_HIGH: [0] * 6}})
+    model_files.update_card(model_dir, {mc.COMMISSIONED_RANGE: {mc.RANGE_LOW: [1] * 6, mc.RANGE_HIGH: [0] * 6}})
     with pytest.raises(ModelError, match="commissioned_range"):
         load_model(model_dir)
 
@@ -60,7 +60,7 @@ def test_a_card_with_a_malformed_range_is_refused(tmp_path):
 def test_the_daemon_marks_each_shape_by_its_models_commissioned_range(tmp_path):
     model_dir = shipped_base_copy(tmp_path / "m")
     half = {mc.RANGE_LOW: [-0.05] * 6, mc.RANGE_HIGH: [0.05] * 6}  # a narrow range: a moving patch leaves it
-    bundle.update_card(model_dir, {mc.COMMISSIONED_RANGE: half})
+    model_files.update_card(model_dir, {mc.COMMISSIONED_RANGE: half})
     config = DaemonConfig(str(tmp_path / "tty"), tmp_path / "s.sock", model_dir, tmp_path / "reg", tmp_path)
     with VirtualPatch(tmp_path / "tty", seed=3), DaemonThread(config):
         client = LineClient(tmp_path / "s.sock")

@@ -14,7 +14,7 @@ from shapesense.host.daemon import DaemonConfig
 from shapesense.host.imputation import ImputationError, InputImputer, input_statistics
 from shapesense.host.inference import ModelError, load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
-from shapesense.models import bundle
+from shapesense.models import model_files
 from shapesense.sim.devices.virtual_device import VirtualPatch
 from shapesense.sim.physics.gauge_faults import GaugeFault
 
@@ -46,14 +46,14 @@ def test_a_card_with_unusable_statistics_is_refused_and_one_without_loads_withou
     shutil.copytree(SHIPPED_BASE_MODEL, model_dir)
     assert load_model(model_dir).imputer is not None  # the shipped base carries its training statistics
     card = json.loads((model_dir / "card.json").read_text())
-    bundle.update_card(
+    model_files.update_card(
         model_dir, {mc.INPUT_STATISTICS: {**card[mc.INPUT_STATISTICS], "covariance": np.zeros((6, 6)).tolist()}}
     )
     with pytest.raises(ModelError, match="positive definite"):
         load_model(model_dir)
     card.pop(mc.INPUT_STATISTICS)
     (model_dir / "card.json").write_text(json.dumps(card))
-    bundle.update_card(model_dir, {})
+    model_files.update_card(model_dir, {})
     assert load_model(model_dir).imputer is None
 
 

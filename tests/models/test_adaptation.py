@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 import torch
 from shapesense.host import model_card as mc
@@ -12,10 +13,11 @@ from shapesense.host.inference import load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.main import main
 from shapesense.models import bundle
-from shapesense.models.adapt import AdaptConfig, adapt_and_save
-from shapesense.models.adapt_methods import fit_methods, predict
+from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import OnnxModel, metrics_of
+from shapesense.models.fits import fit_methods
 from shapesense.models.method_names import AUTO_CANDIDATES, METHODS
 from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
 from shapesense.sim import dataset_gen
@@ -25,7 +27,12 @@ JACOBIAN_WITHIN = 0.05  # the forward-difference input Jacobian against forward-
 
 
 @pytest.fixture(scope="module")
-def base() -> bundle.Bundle:
+def base() -> BaseRuntime:
+    return BaseRuntime(SHIPPED_BASE_MODEL)
+
+
+@pytest.fixture(scope="module")
+def torch_base() -> bundle.Bundle:
     return bundle.load(SHIPPED_BASE_MODEL)
 
 
@@ -34,7 +41,7 @@ def patch_c() -> Dataset:
     return dataset_gen.generate(builtin_array("c"), 700, seed=5)
 
 
-def _xy(base: bundle.Bundle, data: Dataset) -> tuple[np.ndarray, np.ndarray]:
+def _xy(base: BaseRuntime, data: Dataset) -> tuple[np.ndarray, np.ndarray]:
     return base.norm.inputs(data.strain_counts), data.points_mm
 
 
@@ -46,9 +53,9 @@ def _error(pred: np.ndarray, truth: np.ndarray) -> float:
 def test_every_method_beats_the_unadapted_base_on_a_strongly_different_patch(base, patch_c):
     x, y = _xy(base, patch_c)
     xa, ya, xt, yt = x[:170], y[:170], x[200:], y[200:]
-    fitted = fit_methods(METHODS, base.model, xa, ya)
-    before = _error(predict(base.model, xt), yt)
-    errors = {name: _error(predict(module, xt), yt) for name, module in fitted.items()}
+    fitted = fit_methods(METHODS, base, xa, ya)
+    before = _error(base(xt), yt)
+    errors = {name: _error(form.predict(xt), yt) for name, form in fitted.items()}
     assert before > 0.9  # c untared: the base alone is about 1.2 mm off
     assert all(e < 0.75 * before for e in errors.values()), errors
     # the recalibration undoes what the paper's decoder subset cannot: the input side of the difference
@@ -59,20 +66,21 @@ def test_every_method_beats_the_unadapted_base_on_a_strongly_different_patch(bas
 
 def test_the_base_is_never_modified_by_fitting(base, patch_c):
     x, y = _xy(base, patch_c)
-    before = {n: p.detach().clone() for n, p in base.model.named_parameters()}
-    fit_methods(("paper", "recal+decoder"), base.model, x[:60], y[:60])
-    assert all(torch.equal(p, before[n]) for n, p in base.model.named_parameters())
+    net = base.torch_bundle.model  # the torch methods fine-tune copies of it
+    before = {n: p.detach().clone() for n, p in net.named_parameters()}
+    fit_methods(("paper", "recal+decoder"), base, x[:60], y[:60])
+    assert all(torch.equal(p, before[n]) for n, p in net.named_parameters())
 
 
 def test_recalibration_recovers_a_known_input_distortion(base):
     rng = np.random.default_rng(3)
     x_true = rng.normal(0, 1, (300, 6)).astype(np.float32)
-    y = predict(base.model, x_true)  # what the base says for the reference patch
+    y = base(x_true)  # what the base says for the reference patch
     mix = np.eye(6) + 0.2 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))
     x_seen = ((x_true - 0.4) @ np.linalg.inv(mix).T).astype(np.float32)  # cross-talk and an offset
-    module = fit_methods(["recal"], base.model, x_seen, y)["recal"]
-    assert _error(predict(module, x_seen), y) < 0.02 * _error(predict(base.model, x_seen), y)
-    recovered = module.recal_matrix.detach().numpy()
+    form = fit_methods(["recal"], base, x_seen, y)["recal"]
+    assert _error(form.predict(x_seen), y) < 0.02 * _error(base(x_seen), y)
+    recovered = form.matrix
     assert np.abs(recovered - mix).max() < 0.05
 
 
@@ -82,21 +90,21 @@ def test_cross_validation_picks_a_from_scratch_fit_when_the_base_has_nothing_to_
     x = rng.normal(0, 1, (120, 6)).astype(np.float32)
     weights = rng.normal(0, 2, (6, 60))
     y = (x @ weights + 0.5 * (x[:, :1] * x[:, 1:2])).reshape(-1, 20, 3).astype(np.float32)  # quadratic, exact
-    module, record = select_and_fit(base.model, x, y)
+    form, record = select_and_fit(base, x, y)
     assert record["winner"] == "ridge" or (parse_blend(record["winner"]) or ("",))[:2].count("ridge") == 1
     assert record["candidates"]["ridge"]["mean_mm"] < 0.5 * record["candidates"]["recal"]["mean_mm"]
     assert set(record["candidates"]) == set(AUTO_CANDIDATES)
-    assert _error(predict(module, x), y) < 0.05
+    assert _error(form.predict(x), y) < 0.05
 
 
 @pytest.mark.slow  # training or fitting: not in make test-fast
 def test_cross_validation_picks_the_recalibration_when_the_patch_is_the_base_behind_a_matrix(base):
     rng = np.random.default_rng(1)
     x_true = rng.normal(0, 1, (150, 6)).astype(np.float32)
-    y = predict(base.model, x_true)
+    y = base(x_true)
     mix = np.eye(6) + 0.3 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))
     x_seen = (x_true @ np.linalg.inv(mix).T).astype(np.float32)
-    scores, _ = cross_validate(base.model, x_seen, y, METHODS, folds=5)  # every method, paper's included
+    scores, _ = cross_validate(base, x_seen, y, METHODS, folds=5)  # every method, paper's included
     best = min(("paper", "recal", "ridge", "mlp"), key=lambda n: scores[n]["mean_mm"])
     assert best == "recal"
     assert scores["recal"]["mean_mm"] < 0.25 * scores["mlp"]["mean_mm"]
@@ -112,27 +120,90 @@ def test_folds_cover_every_sample_once_and_are_balanced():
 def test_auto_needs_enough_samples(base, patch_c):
     x, y = _xy(base, patch_c)
     with pytest.raises(ValueError, match="at least 10 samples"):
-        select_and_fit(base.model, x[:6], y[:6])
+        select_and_fit(base, x[:6], y[:6])
 
 
 @pytest.mark.slow  # training or fitting: not in make test-fast
 @pytest.mark.parametrize("method", ["auto", "recal+residual", "mlp", "ridge", "paper"])
-def test_the_adapted_model_exports_as_one_onnx_graph_that_matches_torch(method, patch_c, tmp_path):
-    report = adapt_and_save(SHIPPED_BASE_MODEL, patch_c, tmp_path / "m", AdaptConfig(method=method, samples=170))
-    loaded = bundle.load(tmp_path / "m")  # rebuilt from model.pt's adapter spec
+def test_the_adapted_model_is_one_onnx_graph_the_daemon_runs_as_evaluated(method, patch_c, tmp_path):
+    cfg = AdaptConfig(method=method, samples=170)
+    report = adapt_and_save(SHIPPED_BASE_MODEL, patch_c, tmp_path / "m", cfg)
+    assert sorted(p.name for p in (tmp_path / "m").iterdir()) == ["card.json", "model.onnx"]  # no torch weights
     onnx = OnnxModel(tmp_path / "m")  # the daemon's runtime
     counts = patch_c.strain_counts[:1000]
-    with torch.no_grad():
-        torch_points = loaded.model(torch.from_numpy(loaded.norm.inputs(counts))).numpy()
-    for batch in (1, 3, 1000):
-        assert np.abs(onnx.predict(counts[:batch]) - torch_points[:batch]).max() < 1e-4
+    every = onnx.predict(counts)
+    for batch in (1, 3):
+        assert np.abs(onnx.predict(counts[:batch]) - every[:batch]).max() < 1e-4
     card = json.loads((tmp_path / "m" / "card.json").read_text())
     assert card["input"]["name"] == "strain" and card["output"]["shape"] == ["batch", 20, 3]
     assert card["kind"] == "adapted" and card["metrics"]["adaptation"]["installed"] == report["installed"]
+    assert card[mc.MODEL_ID] == load_model(tmp_path / "m").model_id
     if method != "auto":
         assert report["installed"] == method
-    evaluated = json.loads(json.dumps(report["after"]))["mean_distance_mm"]
-    assert abs(_error(onnx.predict(patch_c.strain_counts), patch_c.points_mm) - evaluated) < 0.15
+    _, test_idx = choose_samples(patch_c, cfg)  # the held-out split the report's `after` was measured on
+    served = _error(onnx.predict(patch_c.strain_counts[test_idx]), patch_c.points_mm[test_idx])
+    assert abs(served - report["after"]["mean_distance_mm"]) < 1e-3
+
+
+@pytest.mark.slow  # training or fitting: not in make test-fast
+def test_every_fitted_form_composes_into_a_graph_that_computes_it(base, torch_base, patch_c):
+    from shapesense.models.adapt_methods import network_module
+    from shapesense.models.fitted import Blend
+    from shapesense.models.onnx_compose import compose
+
+    x, y = _xy(base, patch_c)
+    forms = fit_methods(("recal", "recal+residual", "ridge", "mlp", "paper"), base, x[:170], y[:170])
+    forms["blend, one recalibration"] = Blend(forms["recal"], forms["recal+residual"], 0.35)
+    forms["blend from scratch"] = Blend(forms["mlp"], forms["ridge"], 0.65)
+    xt = x[200:700]
+    for name, form in forms.items():
+        session = ort.InferenceSession(compose(form).SerializeToString(), providers=["CPUExecutionProvider"])
+        composed = session.run(None, {"strain": xt})[0]
+        assert np.abs(composed - form.predict(xt)).max() < 1e-4, name
+    shared = compose(forms["blend, one recalibration"]).graph.initializer  # one copy of the base, not two
+    assert len(shared) < 1.2 * len(compose(forms["recal+residual"]).graph.initializer)
+    # independent implementations of the same functions in torch: the recalibrated network with its
+    # residual (models/adapters.py), and the MLP as torch layers with torch's GELU
+    with torch.no_grad():
+        module = network_module(torch_base.model, forms["recal+residual"])
+        assert np.abs(module(torch.from_numpy(xt)).numpy() - forms["recal+residual"].predict(xt)).max() < 1e-3
+        mlp = forms["mlp"]
+        h = torch.from_numpy(xt)
+        for layer, (w, c) in enumerate(zip(mlp.weights, mlp.biases, strict=True)):
+            h = h @ torch.from_numpy(w) + torch.from_numpy(c)
+            h = torch.nn.functional.gelu(h) if layer < 2 else h
+        reference = (h.reshape(-1, 20, 3) * mlp.scale + torch.from_numpy(mlp.mean)).numpy()
+    assert np.abs(reference - mlp.predict(xt)).max() < 1e-4
+
+
+def test_the_mlp_fit_takes_torch_adams_steps_on_torch_gelu_layers():
+    from shapesense.models.mlp_fit import LR, WEIGHT_DECAY, fit_mlps, initial_parameters
+
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(2, 40, 6)).astype(np.float32)  # two models side by side, a mask each
+    y = rng.normal(size=(2, 40, 20, 3)).astype(np.float32)
+    masks = rng.random((2, 40)) < 0.7
+    steps = 25
+    ours = fit_mlps(x, y, masks, steps=steps, seed=4)
+    for m in range(2):
+        start = [p[m] for p in initial_parameters(2, 6, 60, 4)]
+        params = [torch.from_numpy(p.copy()).requires_grad_(True) for p in start]
+        chosen = y[m][masks[m]].reshape(-1, 60)
+        mean = torch.from_numpy(chosen.mean(axis=0))
+        scale = float(max((chosen - chosen.mean(axis=0)).std(), 1e-3))
+        optimiser = torch.optim.Adam(params, lr=LR, weight_decay=WEIGHT_DECAY)
+        xm, ym = torch.from_numpy(x[m][masks[m]]), torch.from_numpy(chosen)
+        for _ in range(steps):
+            optimiser.zero_grad()
+            h = torch.nn.functional.gelu(xm @ params[0] + params[1])
+            h = torch.nn.functional.gelu(h @ params[2] + params[3])
+            (((h @ params[4] + params[5]) * scale + mean - ym) ** 2).mean().backward()
+            optimiser.step()
+        trained = [p.detach().numpy() for p in params]
+        assert not np.allclose(trained[0], start[0], atol=1e-3)  # it moved
+        np.testing.assert_allclose(ours[m].weights[0], trained[0], atol=2e-4)
+        np.testing.assert_allclose(ours[m].weights[2], trained[4], atol=2e-4)
+        np.testing.assert_allclose(ours[m].biases[2], trained[5][0], atol=2e-4)
 
 
 @pytest.mark.slow  # training or fitting: not in make test-fast
@@ -259,28 +330,33 @@ def test_judge_rules():
     assert verdict == "FAIL" and "twice its uncertainty (0.010 mm)" in reasons[0]
 
 
-def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base):
+def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base, torch_base):
     from shapesense.models.export import InferenceForm
-    from shapesense.models.recalibration import input_jacobian, input_jacobian_exact
+    from shapesense.models.recalibration import input_jacobian
+    from torch.func import jvp, vmap
 
-    form = InferenceForm(base.model).eval()
-    x = torch.from_numpy(np.random.default_rng(4).normal(0, 1, (40, 6)).astype(np.float32))
-    with torch.no_grad():
-        out, approx = input_jacobian(form, x)
-        out_exact, exact = input_jacobian_exact(form, x)
-    assert torch.allclose(out, out_exact, atol=1e-5)
-    assert float((approx - exact).norm() / exact.norm()) < JACOBIAN_WITHIN
-    with torch.no_grad():  # the fit's form: the outputs already known, 6 forwards instead of 7
-        _, reused = input_jacobian(form, x, out=form(x).reshape(len(x), -1))
-    assert torch.allclose(reused, approx, atol=2e-3)
+    x = np.random.default_rng(4).normal(0, 1, (40, 6)).astype(np.float32)
+    out, approx = input_jacobian(base, x)  # forward differences through the ONNX graph
+    form = InferenceForm(torch_base.model).eval()
+
+    def along(direction: torch.Tensor):
+        xt = torch.from_numpy(x)
+        return jvp(lambda z: form(z).reshape(len(z), -1), (xt,), (direction.expand_as(xt),))
+
+    outputs, tangents = vmap(along)(torch.eye(6))  # (6, B, 60) each: forward-mode autodiff through torch
+    exact = tangents.permute(1, 2, 0).detach().numpy()
+    assert np.abs(out - outputs[0].detach().numpy()).max() < 1e-4
+    assert float(np.linalg.norm(approx - exact) / np.linalg.norm(exact)) < JACOBIAN_WITHIN
+    _, reused = input_jacobian(base, x, out=base(x).reshape(len(x), -1))  # the outputs already known
+    assert np.abs(reused - approx).max() < 2e-3
 
 
-def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradients(base, monkeypatch):
+def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradients(torch_base, monkeypatch):
     from shapesense.models import dense_products
     from shapesense.models.export import InferenceForm
     from torch.func import jvp
 
-    form = InferenceForm(base.model).eval()
+    form = InferenceForm(torch_base.model).eval()
     x = torch.from_numpy(np.random.default_rng(6).normal(0, 1, (120, 6)).astype(np.float32))  # 2400 node rows
     with torch.no_grad():
         fast = form(x)
@@ -306,9 +382,10 @@ def test_the_onednn_products_compute_torchs_products_and_step_aside_for_gradient
     assert torch.allclose(tangent, weight.detach()[:, 2].expand(len(x), 4), atol=1e-6)
 
 
-def test_the_inference_form_decodes_as_the_network_at_every_stage(base):
+def test_the_inference_form_decodes_as_the_network_at_every_stage(torch_base):
     from shapesense.models.export import InferenceForm
 
+    base = torch_base
     form = InferenceForm(base.model).eval()
     x = torch.from_numpy(np.random.default_rng(5).normal(0, 1, (30, 6)).astype(np.float32))
     with torch.no_grad():
@@ -336,20 +413,20 @@ def test_light_adam_takes_torch_adams_steps():
 
 
 def test_an_adaptation_method_without_a_fit_is_an_error_never_an_mlp(monkeypatch):
-    from shapesense.models import adapt_methods
+    from shapesense.models import fits
 
-    monkeypatch.setattr(adapt_methods, "METHODS", (*METHODS, "new-method"))
+    monkeypatch.setattr(fits, "METHODS", (*METHODS, "new-method"))
     x, y = np.zeros((30, 6), np.float32), np.zeros((30, 20, 3), np.float32)
     with pytest.raises(ValueError, match="'new-method' has no fit"):
         fit_methods(("new-method",), None, x, y)
 
 
 def test_the_sceptics_ridge_is_the_adaptations_ridge_at_one_alpha(monkeypatch):
-    from shapesense.models import adapt_methods, baselines
+    from shapesense.models import baselines, fits
 
     rng = np.random.default_rng(5)
     x, y = rng.normal(size=(120, 6)).astype(np.float32), rng.normal(size=(120, 20, 3)).astype(np.float32)
     xt = rng.normal(size=(30, 6)).astype(np.float32)
-    monkeypatch.setattr(adapt_methods, "RIDGE_ALPHAS", (3e-2,))  # the leave-one-out choice among one alpha
-    ours = adapt_methods.predict(adapt_methods.fit_ridge(x, y), xt)
+    monkeypatch.setattr(fits, "RIDGE_ALPHAS", (3e-2,))  # the leave-one-out choice among one alpha
+    ours = fits.fit_ridge(x, y).predict(xt)
     np.testing.assert_allclose(baselines.ridge(x, y, alpha=3e-2)(xt), ours, atol=1e-4)

@@ -14,6 +14,7 @@ import torch
 from shapesense.main import main
 from shapesense.models import bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples, finetune
+from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
 from shapesense.models.train import learning_rate, preset, train
 from shapesense.sim import dataset_gen
@@ -207,34 +208,30 @@ def test_a_tared_adaptation_does_not_see_the_bridge_offsets(tmp_path):
 def test_linear_recalibration_undoes_cross_talk_that_per_channel_gains_cannot(base):
     from shapesense.models import baselines
 
-    model = bundle.load(base).model.eval()
+    model = BaseRuntime(base)
     rng = np.random.default_rng(3)
     x_true = rng.normal(0, 1, (96, 6)).astype(np.float32)  # 42 parameters: 96 samples pin them (and cost a third)
-    with torch.no_grad():
-        y = model(torch.from_numpy(x_true)).numpy()  # what the base says for the reference patch
+    y = model(x_true)  # what the base says for the reference patch
     mix = np.eye(6) + 0.25 * rng.normal(0, 1, (6, 6)) * (1 - np.eye(6))  # another patch's cross-talk
     x_seen = (x_true @ np.linalg.inv(mix).T + 0.3).astype(np.float32)
 
     def error(predict) -> float:
         return float(np.linalg.norm(predict(x_seen) - y, axis=-1).mean())
 
-    with torch.no_grad():
-        untouched = float(np.linalg.norm(model(torch.from_numpy(x_seen)).numpy() - y, axis=-1).mean())
+    untouched = float(np.linalg.norm(model(x_seen) - y, axis=-1).mean())
     linear = error(baselines.linear_recalibration(model, x_seen, y))
     affine = error(baselines.affine_recalibration(model, x_seen, y))
     assert linear < 0.2 * untouched and linear < 0.5 * affine and affine < untouched
-    assert all(p.requires_grad for p in model.parameters())  # the base is left trainable, unchanged in use
 
 
 def test_the_per_channel_recalibration_moves_only_gains_and_offsets(base):
     from shapesense.models.recalibration import fit_recalibration
 
-    model = bundle.load(base).model.eval()
+    model = BaseRuntime(base)
     rng = np.random.default_rng(4)
     x_true = rng.normal(0, 1, (64, 6)).astype(np.float32)
-    with torch.no_grad():
-        y = model(torch.from_numpy(x_true)).numpy()
+    y = model(x_true)
     gains = rng.uniform(0.7, 1.3, 6).astype(np.float32)
     a, b = fit_recalibration(model, x_true / gains - 0.2, y, diagonal=True)
-    assert torch.count_nonzero(a - torch.diag(torch.diag(a))) == 0  # no cross-talk term was fitted
-    np.testing.assert_allclose(torch.diag(a).numpy(), gains, rtol=0.1)  # the gains it undoes
+    assert np.count_nonzero(a - np.diag(np.diag(a))) == 0  # no cross-talk term was fitted
+    np.testing.assert_allclose(np.diag(a), gains, rtol=0.1)  # the gains it undoes
