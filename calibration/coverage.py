@@ -31,8 +31,8 @@ import math
 from collections import Counter
 
 import numpy as np
-from shapesense.calibration.ground_truth import design_points
 from shapesense.calibration.sample_rules import BEYOND_RANGE_FRAMES, BEYOND_RANGE_SHARE
+from shapesense.host import point_grid
 from shapesense.host.point_grid import COLUMNS, CORNERS, ROWS, SPACING_MM
 
 FAMILIES = ("bend_long", "bend_short", "diagonal", "twist", "corner", "multi_corner", "fold", "combined")
@@ -77,7 +77,7 @@ def level_of(kappa: float, family: str = "bend_long") -> int:
 
 def classify(points: np.ndarray) -> tuple[str, int]:
     """(family, level) of one labelled shape (20, 3) mm; ("flat", 0) for a shape at rest."""
-    st = design_points()[:, :2]
+    st = point_grid.flat_points()[:, :2]
     z = np.asarray(points, np.float64)[:, 2]
     s, t = st[:, 0], st[:, 1]
     plane = np.stack([np.ones(20), s, t], axis=1)

@@ -67,9 +67,17 @@ def choose_samples(data: Dataset, cfg: AdaptConfig) -> tuple[np.ndarray, np.ndar
 
 
 def settings_of(cfg: AdaptConfig):
-    """The paper's fine-tuning settings of a config (models/adapt_methods.FinetuneSettings: needs torch)."""
-    from shapesense.models.adapt_methods import FinetuneSettings
+    """The paper's fine-tuning settings of a config (models/adapt_methods.FinetuneSettings: needs torch);
+    ValueError saying which install has torch where this one has none."""
+    try:
+        from shapesense.models.adapt_methods import FinetuneSettings
+    except ImportError as exc:
+        from shapesense.models.method_names import TORCH_METHODS
 
+        raise ValueError(
+            f"{' and '.join(TORCH_METHODS)} fine-tune the network and need torch, which this install lacks"
+            f" ({exc}): install the training extra, pip install 'shapesense[train]', or choose another method"
+        ) from exc
     return FinetuneSettings(cfg.steps, cfg.lr, cfg.unfreeze_ratio)
 
 

@@ -9,7 +9,7 @@ import onnxruntime as ort
 import pytest
 import torch
 from shapesense.host.registry import SHIPPED_BASE_MODEL
-from shapesense.models import bundle
+from shapesense.models import bundle, model_files
 from shapesense.models.evaluate import OnnxModel, curvature_metric
 from shapesense.models.export import export_onnx
 from shapesense.models.meta import MetaConfig, first_trainable_stage, meta_gradients, trainable_names, virtual_tasks
@@ -147,7 +147,7 @@ def test_shipped_onnx_matches_shipped_weights_and_card():
     shipped = bundle.load(SHIPPED_BASE_MODEL)
     card = json.loads((SHIPPED_BASE_MODEL / "card.json").read_text())
     assert card["kind"] == "base" and card["output"]["units"] == "mm" and card["protocol_version"] >= 1
-    assert card["weights_sha256"] == bundle.file_sha256(SHIPPED_BASE_MODEL / "model.pt")
+    assert card["weights_sha256"] == model_files.file_sha256(SHIPPED_BASE_MODEL / "model.pt")
     onnx_model = OnnxModel(SHIPPED_BASE_MODEL)
     assert onnx_model.card["model_id"] == card["model_id"]  # the card travels inside the ONNX file too
     counts = np.random.default_rng(3).normal(0, 2e6, (1000, 6))
