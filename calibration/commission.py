@@ -36,6 +36,10 @@ MIN_CELL_SAMPLES = 3  # distinct samples in each family × level cell asked for 
 # corner lift barely reaches the far gauges); a stuck or open channel spans its noise, a few hundred counts
 # against hundreds of thousands.
 DEAD_GAUGE_FRACTION = 0.005
+# Held-out errors are measured against labels that are themselves off by about this much (the stereo labels'
+# mean error on the twin's renders: benchmarks/results/labelling.md, 0.022 mm): a from-scratch fit closer
+# than this to the adapted model is not told apart from it by them, and does not fail the verdict.
+LABEL_RESOLUTION_MM = 0.02
 
 
 def adapt_session(
@@ -82,7 +86,8 @@ def judge(
     excluded: channels (0..5) the technician left out (calibration/gauge_check.py): not judged.
     scratch_uncertainty_mm: per from-scratch fit, the standard error of the paired held-out difference; the
     adapted model fails the comparison only when the fit is better by more than twice it (a held-out set of a
-    few stretches cannot tell 0.269 from 0.264 mm).
+    few stretches cannot tell 0.269 from 0.264 mm), and never by less than LABEL_RESOLUTION_MM (nor can
+    labels that are that far off themselves).
     beyond_range: cells ('twist L5') the patch's gauges read saturated (coverage.beyond_range): not required.
     """
     scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
@@ -121,10 +126,10 @@ def judge(
                 )
     if scratch_mm:
         name = min(scratch_mm, key=scratch_mm.get)
-        margin = (scratch_uncertainty_mm or {}).get(name)
-        margin = 2 * margin if margin is not None else 0.0
+        uncertainty = (scratch_uncertainty_mm or {}).get(name)
+        margin = max(2 * uncertainty if uncertainty is not None else 0.0, LABEL_RESOLUTION_MM)
         if not after_mm < scratch_mm[name] + margin:
-            beyond = f", by more than twice its uncertainty ({margin / 2:.3f} mm)" if margin else ""
+            beyond = f", by more than {margin:.3f} mm: twice its uncertainty and at least the labels' resolution"
             reasons.append(
                 f"the adapted model ({after_mm:.3f} mm) is not better than a {name} fitted from scratch on the same"
                 f" samples ({scratch_mm[name]:.3f} mm{beyond}): check the base model, the labels and the gauges"

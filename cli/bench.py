@@ -22,6 +22,7 @@ BENCHMARKS = {
     "baselines": "shapesense.benchmarks.baselines",
     "adaptation": "shapesense.benchmarks.adaptation",
     "adaptation_timing": "shapesense.benchmarks.adaptation_timing",
+    "commission_install": "shapesense.benchmarks.commission_install",
     "meta_recal": "shapesense.benchmarks.meta_recal",
     "labelling": "shapesense.benchmarks.labelling",
     "gauge_health": "shapesense.benchmarks.gauge_health",

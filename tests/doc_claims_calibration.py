@@ -292,6 +292,12 @@ def readme_claims() -> list[Claim]:
         Claim(README, "(default 5.0 mm, the paper's criterion)", lambda: (verdict.PASS_THRESHOLD_MM,), "commission.py"),
         Claim(
             README,
+            "(`LABEL_RESOLUTION_MM`, 0.02 mm)",
+            lambda: (verdict.LABEL_RESOLUTION_MM,),
+            "commission.py LABEL_RESOLUTION_MM",
+        ),
+        Claim(
+            README,
             "(its 1–99 % span of readings over the session at least 0.5 % of the median gauge's",
             lambda: (*plots.GAUGE_PERCENTILES, 100 * verdict.DEAD_GAUGE_FRACTION),
             "report_plots.GAUGE_PERCENTILES, commission.DEAD_GAUGE_FRACTION",

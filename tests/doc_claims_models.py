@@ -13,10 +13,11 @@ def claims() -> list[Claim]:
     """Every claim of models/MODEL.md."""
     pc, grid, train = module("host.protocol_constants"), module("host.point_grid"), module("models.train")
     adapt, recal, health = module("models.adapt"), module("models.recalibration"), module("host.gauge_health")
-    bench, timing, degraded = (
+    bench, timing, degraded, install = (
         module("benchmarks.adaptation"),
         module("benchmarks.adaptation_timing"),
         module("benchmarks.degraded_inference"),
+        module("benchmarks.commission_install"),
     )
     channels = lambda: (pc.CHANNELS,)  # noqa: E731 (the 6 × 6 of a recalibration, and the like)
     jacobian_samples = inspect.signature(recal.fit_recalibration).parameters["jacobian_samples"].default
@@ -69,7 +70,7 @@ def claims() -> list[Claim]:
         Claim(
             MODEL,
             "≤ 5 % worse; - time, 510 samples of c on this 2-core machine: the winner's fit < 1 s, `auto` < 3 s,"
-            " `shapesense adapt` command to ONNX written < 6 s",
+            " `shapesense adapt` command to ONNX written < 2 s",
             lambda: (
                 100 * (bench.TARGETS["best_method_worst"] - 1),
                 timing.TARGETS_S["winner_fit_median_s"],
@@ -77,6 +78,12 @@ def claims() -> list[Claim]:
                 timing.TARGETS_S["adapt_command_median_s"],
             ),
             "benchmarks/adaptation.py TARGETS, adaptation_timing.py TARGETS_S",
+        ),
+        Claim(
+            MODEL,
+            "a fresh venv with `.[commission]`) ≤ 350 MB on disk",
+            lambda: (install.TARGETS["commission_install_mb"],),
+            "benchmarks/commission_install.py TARGETS",
         ),
         Claim(
             MODEL,

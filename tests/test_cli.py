@@ -36,7 +36,12 @@ def test_help_does_not_import_torch_or_opencv():
 def test_bench_writes_its_figures_as_json(tmp_path):
     import json
 
-    assert main(["bench", "--only", "twin", "--quick", "--out", str(tmp_path)]) == 0
+    from shapesense.bench import RESULTS
+
+    committed = (RESULTS / "twin.md").read_text()
+    assert main(["bench", "--only", "twin", "--quick", "--out", str(tmp_path), "--results", str(tmp_path)]) == 0
+    assert (RESULTS / "twin.md").read_text() == committed  # a test never rewrites the committed results
+    assert "--only twin --quick" in (tmp_path / "twin.md").read_text()
     result = json.loads((tmp_path / "twin.json").read_text())
     assert result["a"]["samples"] == 1285 and result["a"]["seconds"] > 0
     assert result["_meta"]["benchmark"] == "twin"

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from daemon_helpers import DaemonThread, LineClient, train_tiny_model
+from daemon_helpers import DaemonThread, LineClient, shipped_base_copy, train_tiny_model
 from shapesense.calibration import commission
 from shapesense.calibration import ground_truth as gt
 from shapesense.calibration.camera_sources import CameraFrame, side_by_side_video
@@ -265,7 +265,7 @@ class _Watcher:
 def test_commission_all_through_the_running_daemon_while_an_app_watches(recording, tmp_path, capsys):
     from shapesense.main import main
 
-    base = train_tiny_model(tmp_path / "base")
+    base = shipped_base_copy(tmp_path / "base")  # a base the patch gains from, as a technician has
     rig_file = tmp_path / "rig.json"
     rig_file.write_text(json.dumps(recording["truth"]["rig"]))
     session, registry, sock = tmp_path / "session", tmp_path / "registry", tmp_path / "s.sock"

@@ -304,13 +304,16 @@ def test_judge_rules():
     from shapesense.calibration.commission import judge
 
     assert judge(0.2, {"ridge": 0.3, "mlp": 0.25}, 5.0) == ("PASS", [])
-    verdict, reasons = judge(0.26, {"ridge": 0.3, "mlp": 0.25}, 5.0)
+    verdict, reasons = judge(0.28, {"ridge": 0.3, "mlp": 0.25}, 5.0)
     assert verdict == "FAIL" and "mlp" in reasons[0]
+    # closer than the labels' own error: not told apart by them (LABEL_RESOLUTION_MM, with no uncertainty known)
+    assert judge(0.26, {"ridge": 0.3, "mlp": 0.25}, 5.0) == ("PASS", [])
+    assert judge(0.015, {"ridge": 0.014, "mlp": 0.05}, 5.0, scratch_uncertainty_mm={"ridge": 1e-4})[0] == "PASS"
     verdict, reasons = judge(6.0, None, 5.0)
     assert verdict == "FAIL" and "above the limit" in reasons[0]
     assert judge(float("nan"), None, 5.0)[0] == "FAIL"
     assert judge(0.3, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="ridge") == ("PASS", [])  # the ridge installed
-    assert judge(0.3, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="recal")[0] == "FAIL"
+    assert judge(0.33, {"ridge": 0.3, "mlp": 0.35}, 5.0, installed="recal")[0] == "FAIL"
     assert judge(0.3, {"ridge": 0.3, "mlp": 0.25}, 5.0, installed="ridge")[0] == "FAIL"  # the MLP was better
     spans = [1.1e5, 4.4e5, 300.0, 4.9e5, 1.7e5, 1.4e5]  # gauge 2 (0..5, as the socket API) spans only its noise
     verdict, reasons = judge(0.2, None, 5.0, gauge_ranges=spans)
@@ -327,7 +330,7 @@ def test_judge_rules():
     # "better than from scratch" within what a few held-out stretches can tell apart
     assert judge(0.269, {"mlp": 0.264}, 5.0, scratch_uncertainty_mm={"mlp": 0.01}) == ("PASS", [])
     verdict, reasons = judge(0.30, {"mlp": 0.264}, 5.0, scratch_uncertainty_mm={"mlp": 0.01})
-    assert verdict == "FAIL" and "twice its uncertainty (0.010 mm)" in reasons[0]
+    assert verdict == "FAIL" and "by more than 0.020 mm: twice its uncertainty" in reasons[0]
 
 
 def test_the_forward_difference_jacobian_matches_forward_mode_autodiff(base, torch_base):
