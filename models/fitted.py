@@ -39,12 +39,13 @@ def residual_inputs(xr: np.ndarray, latent: np.ndarray) -> np.ndarray:
     return np.concatenate([np.ones((len(xr), 1), xr.dtype), latent, quadratic_terms(xr)], axis=1)
 
 
-_ERF = (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429, 0.3275911)
+# erf(x) ≈ 1 − (a1 t + … + a5 t⁵) e^(−x²), t = 1 / (1 + p x), x ≥ 0: Abramowitz & Stegun, Handbook, 7.1.26
+ERF_COEFFICIENTS = (0.254829592, -0.284496736, 1.421413741, -1.453152027, 1.061405429, 0.3275911)
 
 
 def erf(z: np.ndarray) -> np.ndarray:
     """The error function (Abramowitz & Stegun 7.1.26: absolute error under 1.5e-7, float32's rounding)."""
-    a1, a2, a3, a4, a5, p = _ERF
+    a1, a2, a3, a4, a5, p = ERF_COEFFICIENTS
     s = np.sign(z)
     t = 1.0 / (1.0 + p * np.abs(z))
     return s * (1.0 - ((((a5 * t + a4) * t + a3) * t + a2) * t + a1) * t * np.exp(-z * z))

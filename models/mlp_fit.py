@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from shapesense.models.fitted import MLP, erf
+from shapesense.models.fitted import ERF_COEFFICIENTS, MLP
 
 HIDDEN = 64
 STEPS, LR, WEIGHT_DECAY = 150, 1e-2, 1e-4
@@ -21,10 +21,29 @@ BETAS, EPS = (0.9, 0.999), 1e-8
 
 
 def _gelu_and_slope(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """GELU(z) and its derivative at z."""
-    cdf = 0.5 * (1.0 + erf(z / math.sqrt(2.0)))
-    density = np.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
-    return z * cdf, cdf + z * density
+    """GELU(z) = z Φ(z) and its derivative Φ(z) + z φ(z) at z, with one exponential for both (erf by
+    Abramowitz & Stegun 7.1.26, as models/fitted.py `erf`; in place where it can: this is most of a step)."""
+    a1, a2, a3, a4, a5, p = ERF_COEFFICIENTS
+    e = z * z
+    e *= -0.5
+    np.exp(e, out=e)  # exp(-z²/2): φ's and erf(z/√2)'s exponential
+    t = np.abs(z)
+    t *= p / math.sqrt(2.0)
+    t += 1.0
+    np.reciprocal(t, out=t)
+    cdf = a5 * t
+    for a in (a4, a3, a2, a1):
+        cdf += a
+        cdf *= t
+    cdf *= e  # 1 − erf(|z|/√2)
+    np.subtract(1.0, cdf, out=cdf)
+    np.copysign(cdf, z, out=cdf)  # erf(z/√2)
+    cdf += 1.0
+    cdf *= 0.5  # Φ(z)
+    slope = z * e
+    slope *= 1.0 / math.sqrt(2.0 * math.pi)
+    slope += cdf
+    return z * cdf, slope
 
 
 def initial_parameters(models: int, sensors: int, outputs: int, seed: int) -> list[np.ndarray]:
