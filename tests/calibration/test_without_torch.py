@@ -53,6 +53,34 @@ def test_the_shims_really_keep_torch_and_opencv_out(tmp_path, name):
     assert probe.returncode != 0 and f"No module named '{name}'".encode() in probe.stderr
 
 
+TORCH_FREE = ("shapesense.calibration", "shapesense.host")  # every module of these imports on that install
+TORCH_FREE_MODULES = ("adapt", "base_runtime", "baselines", "fits", "fitted", "mlp_fit", "model_files", "onnx_compose")
+
+
+def test_every_commissioning_module_imports_without_torch_or_opencv(tmp_path):
+    camera = {  # the camera flow's modules: OpenCV is the camera install's
+        f"shapesense.calibration.{name}"
+        for name in ("camera_sources", "collect", "ground_truth", "rig_check", "stereo")
+    }
+    probe = f"""
+import importlib, pkgutil
+absent = []
+for package in {TORCH_FREE!r}:
+    for info in pkgutil.walk_packages(importlib.import_module(package).__path__, package + "."):
+        try:
+            importlib.import_module(info.name)
+        except ModuleNotFoundError as exc:
+            absent.append((info.name, exc.name))
+for name in {TORCH_FREE_MODULES!r}:
+    importlib.import_module("shapesense.models." + name)
+print(absent)
+"""
+    done = subprocess.run([sys.executable, "-c", probe], env=_without_torch(tmp_path), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    absent = dict(eval(done.stdout))  # noqa: S307 (our own probe's repr)
+    assert set(absent) <= camera and set(absent.values()) <= {"cv2"}, absent
+
+
 def test_adapt_auto_runs_without_torch_and_the_torch_methods_say_what_they_need(tmp_path):
     env = _without_torch(tmp_path)
     data = tmp_path / "c.npz"
