@@ -244,7 +244,8 @@ class SimulatedBoard:
     ``set_values`` feeds the emulated HX711s live (the digital twin's strain, in counts). bootloader: an
     Intel HEX file in the boot section (OPTIBOOT_HEX: an Uno's), so that avrdude can flash the board through
     the port; reset_on_open (the default with a bootloader): the board resets whenever a program opens the
-    port, as an Uno's DTR line resets it.
+    port, as an Uno's DTR line resets it. tx_log: a file that gets every byte the board sends, as it goes,
+    also while no program has the port open (what it said after a flash, before anyone opened it again).
     """
 
     def __init__(
@@ -255,10 +256,12 @@ class SimulatedBoard:
         eeprom: Path | None = None,
         bootloader: Path | None = None,
         reset_on_open: bool | None = None,
+        tx_log: Path | None = None,
     ):
         build()
         self.link = Path(link)
         args = [str(HARNESS), "--elf", str(ELF), "--pty", str(self.link), "--control"]
+        args += ["--out", str(tx_log)] if tx_log else []
         args += _options(rate_hz, [], [], [], {}, None, None, eeprom)
         args += ["--bootloader", str(bootloader)] if bootloader else []
         args += ["--reset-on-open"] if (bootloader is not None if reset_on_open is None else reset_on_open) else []

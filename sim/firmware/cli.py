@@ -33,6 +33,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     pty_p.add_argument(
         "--reset-on-open", action="store_true", help="reset whenever a program opens the port (an Uno's DTR line)"
     )
+    pty_p.add_argument(
+        "--tx-log", type=Path, help="write every byte the board sends here too, also while no program has the port open"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         reset = True if args.reset_on_open else None
         options = {"rate_hz": args.rate, "eeprom": args.eeprom, "bootloader": bootloader, "reset_on_open": reset}
+        options["tx_log"] = args.tx_log
         with SimulatedBoard(args.link, **options):
             behind = f", behind {bootloader.name}: `make flash PORT={args.link}` flashes it" if bootloader else ""
             print(f"simulated board on {args.link}{behind} (Ctrl-C to stop)", flush=True)

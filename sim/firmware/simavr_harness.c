@@ -4,7 +4,9 @@
 // Two modes:
 //   file: --seconds S --out FILE     run S simulated seconds, write the device's byte stream to FILE
 //   pty:  --pty LINK                 bridge the UART to a pseudo-terminal (LINK: a symlink to it),
-//                                    paced to real time, until SIGINT/SIGTERM or --seconds
+//                                    paced to real time, until SIGINT/SIGTERM or --seconds; with --out
+//                                    FILE too, every byte the board sent, flushed as it goes (what
+//                                    went out while no program had the port open, e.g. after a flash)
 // Options:
 //   --rate HZ            HX711 output rate (10 or 80; default 80)
 //   --values FILE        lines of six integers, one line per conversion (cycled); default: a hash
@@ -523,6 +525,7 @@ int main(int argc, char** argv) {
             next_poll = avr->cycle + poll_step;
             run_events();
             poll_io();
+            if (pty_master >= 0 && out_file) fflush(out_file);  // a live log of what the board sent
             if (pty_master >= 0) {  // pace to real time so that the host sees a live device
                 struct timespec now;
                 clock_gettime(CLOCK_MONOTONIC, &now);

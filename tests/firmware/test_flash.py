@@ -15,6 +15,12 @@ from shapesense.sim.firmware.board import FIRMWARE_DIR, OPTIBOOT_HEX, SimulatedB
 
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 CHANGED_ID = 0x5EED1E55  # the new image's build id (make's BUILD_ID, otherwise the source hash)
+AFTER_FLASH_RESET_CAUSE = 0x02  # Optiboot 4.4 leaves through its watchdog, which reads as the reset pin
+
+
+def _hellos(sent: bytes) -> list[p.Hello]:
+    """Every HELLO in what the board sent (Optiboot's STK500 replies in between are bytes no frame checks)."""
+    return [m for m in p.FrameDecoder().feed(sent) if isinstance(m, p.Hello)]
 
 
 def _hello(link: Path, timeout_s: float = 10.0) -> p.Hello:
@@ -35,10 +41,11 @@ def _hello(link: Path, timeout_s: float = 10.0) -> p.Hello:
 def test_make_flash_writes_a_changed_image_through_optiboot_and_the_board_then_runs_it(tmp_path):
     if not OPTIBOOT_HEX.exists():
         pytest.skip("Debian's arduino-core-avr (optiboot_atmega328.hex) is not installed")
-    link = tmp_path / "uno"
+    link, sent = tmp_path / "uno", tmp_path / "sent.bin"
     # as firmware/README.md gives it: the simulated Uno on a pty, then the Makefile's flash target on that port
     board = subprocess.Popen(
-        [sys.executable, "-m", "shapesense", "firmware", "pty", "--link", str(link), "--bootloader"],
+        [sys.executable, "-m", "shapesense", "firmware", "pty", "--link", str(link), "--bootloader"]
+        + ["--tx-log", str(sent)],
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -52,7 +59,14 @@ def test_make_flash_writes_a_changed_image_through_optiboot_and_the_board_then_r
         run = subprocess.run([*flash, f"BUILD_ID={CHANGED_ID:#x}"], capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stdout + run.stderr
         assert "bytes of flash verified" in run.stderr  # avrdude read the image back through Optiboot
-        assert _hello(link).build_id == CHANGED_ID  # the new image answers, after the reset its open causes
+        deadline = time.monotonic() + 10  # Optiboot leaves by its watchdog; the new image says HELLO unasked
+        while not (new := [h for h in _hellos(sent.read_bytes()) if h.build_id == CHANGED_ID]):
+            assert time.monotonic() < deadline, _hellos(sent.read_bytes())
+            time.sleep(0.1)
+        # its first boot, before any program opened the port again: the same static-RAM layout, so the marker
+        # the old image left in .noinit is where the new one looks (firmware/README.md, "Reset cause")
+        assert new[0].reset_cause == AFTER_FLASH_RESET_CAUSE, new[0]
+        assert _hello(link).build_id == CHANGED_ID  # and answers after the reset its open causes
         assert board.poll() is None
     finally:
         board.terminate()
