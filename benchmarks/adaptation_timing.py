@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from shapesense.benchmarks.adaptation import adaptation_timings, cached_dataset
-from shapesense.benchmarks.checkout import checkout
+from shapesense.benchmarks.checkout import PYTHON_FLAGS, checkout
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.models.base_runtime import BaseRuntime
 
@@ -29,13 +29,16 @@ TARGETS_S = {"winner_fit_median_s": 1.0, "auto_median_s": 3.0, "adapt_command_me
 BASELINE_COMMIT = "adcce0b04653b335e6129892889fec827f901773"  # the last commit with the torch fits
 
 
-def adapt_command(data: Path, out: Path, env: dict | None = None, python: Path | None = None) -> dict:
-    """`shapesense adapt` on every sample of `data` with the shipped base (by `python`, default this one): wall
-    time and the card's timings."""
+def adapt_command(
+    data: Path, out: Path, env: dict | None = None, python: Path | None = None, flags: tuple[str, ...] = ()
+) -> dict:
+    """`shapesense adapt` on every sample of `data` with the shipped base (by `python`, default this one, with
+    `flags`): wall time and the card's timings."""
     t = time.perf_counter()
     subprocess.run(
         [
             str(python or sys.executable),
+            *flags,
             "-m",
             "shapesense",
             "adapt",
@@ -66,7 +69,7 @@ def baseline_timings(repeats: int) -> dict:
         env = checkout(BASELINE_COMMIT, tmp / "baseline")
         for i in range(repeats):
             runs["current"].append(adapt_command(data, tmp / f"current{i}"))
-            runs["baseline"].append(adapt_command(data, tmp / f"baseline{i}", env))
+            runs["baseline"].append(adapt_command(data, tmp / f"baseline{i}", env, flags=PYTHON_FLAGS))
     return runs
 
 
