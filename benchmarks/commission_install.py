@@ -57,7 +57,10 @@ def first_prompt_s(python: Path, tmp: Path) -> float:
 
     sock, session = tmp / "s.sock", tmp / f"session-{time.monotonic_ns()}"
     with VirtualPatch(tmp / "tty", array=builtin_array("b"), seed=3, patch_id="B1"):
-        daemon = spawn_daemon(tmp / "tty", sock, SHIPPED_BASE_MODEL, tmp / "state", tmp / "daemon.log")
+        registry = tmp / "registry"  # the tool installs where the daemon serves: it checks that first
+        daemon = spawn_daemon(
+            tmp / "tty", sock, SHIPPED_BASE_MODEL, tmp / "state", tmp / "daemon.log", registry=registry
+        )
         try:
             command = [str(python), "-m", "shapesense", "commission", "--jig", "--session", str(session)]
             start = time.perf_counter()
