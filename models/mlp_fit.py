@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 from shapesense.models.fitted import ERF_COEFFICIENTS, MLP
+from threadpoolctl import threadpool_limits
 
 HIDDEN = 64
 STEPS, LR, WEIGHT_DECAY = 150, 1e-2, 1e-4
@@ -69,7 +70,11 @@ def fit_mlps(
 
     x (M, B, 6), y (M, B, 20, 3), masks (M, B) bool: the samples each model trains on (e.g. K folds at once).
     """
-    x = np.asarray(x, np.float32)
+    with threadpool_limits(limits=1, user_api="blas"):  # (B, 64) products: one thread is faster, and
+        return _fit_mlps(np.asarray(x, np.float32), y, masks, steps, lr, seed)  # leaves a core to onnxruntime
+
+
+def _fit_mlps(x: np.ndarray, y: np.ndarray, masks: np.ndarray, steps: int, lr: float, seed: int) -> list[MLP]:
     models, batch, sensors = x.shape
     target = np.asarray(y, np.float32).reshape(models, batch, -1)  # (M, B, 60)
     outputs = target.shape[2]

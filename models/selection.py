@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from shapesense.models.fits import fit_methods, fit_recal
@@ -21,6 +22,7 @@ from shapesense.models.method_names import AUTO_CANDIDATES, FROM_SCRATCH
 from shapesense.models.mlp_fit import fit_mlps
 from shapesense.models.recalibration import damped_step, input_jacobian, normal_equations
 from shapesense.models.time_blocks import block_folds
+from threadpoolctl import threadpool_limits
 
 BLEND_WEIGHTS = (0.2, 0.35, 0.5, 0.65, 0.8)
 MIN_SAMPLES = 10
@@ -71,14 +73,16 @@ def cross_validate(
     folds = folds_for(len(x), folds, groups)
     fold = fold_of(len(x), folds, seed) if groups is None else block_folds(groups, folds, seed)
     shared: dict = {}
-    fold_recal = [None] * folds
-    if any(name.startswith("recal") for name in candidates):
-        shared["recal"] = fold_recal_fits(base, x, y, fold, folds, seed, fold_recal)
-    fold_mlp = [None] * folds
-    if "mlp" in candidates:
-        masks = np.stack([fold != k for k in range(folds)] + [np.ones(len(x), bool)])
-        mlps = fit_mlps(np.repeat(x[None], folds + 1, 0), np.repeat(y[None], folds + 1, 0), masks, seed=seed)
-        fold_mlp, shared["mlp"] = mlps[:folds], mlps[folds]
+    fold_recal, fold_mlp, mlps = [None] * folds, [None] * folds, None
+    with ThreadPoolExecutor(1) as beside:  # numpy's MLP steps and onnxruntime's forwards on both cores at once
+        if "mlp" in candidates:
+            masks = np.stack([fold != k for k in range(folds)] + [np.ones(len(x), bool)])
+            stacked = np.repeat(x[None], folds + 1, 0), np.repeat(y[None], folds + 1, 0)
+            mlps = beside.submit(fit_mlps, *stacked, masks, seed=seed)
+        if any(name.startswith("recal") for name in candidates):
+            shared["recal"] = fold_recal_fits(base, x, y, fold, folds, seed, fold_recal)
+        if mlps is not None:
+            *fold_mlp, shared["mlp"] = mlps.result()
     oof = {name: np.zeros_like(y) for name in candidates}
     paper = "paper" in candidates
     plain = tuple(n for n in candidates if n != "paper")
@@ -190,6 +194,11 @@ def select_and_fit(
     """Cross-validates (folding by groups when given), then fits the winner on all samples: (fitted form,
     models/fitted.py, and the selection record for the card)."""
     t0 = time.perf_counter()
+    with threadpool_limits(limits=1, user_api="blas"):  # numpy's products here are small: one thread each is
+        return _select_and_fit(base, x, y, candidates, folds, seed, settings, groups, t0)  # faster, beside ORT
+
+
+def _select_and_fit(base, x, y, candidates, folds, seed, settings, groups, t0: float) -> tuple[object, dict]:
     scores, shared = cross_validate(base, x, y, candidates, folds, seed, settings, groups)
     folds = folds_for(len(x), folds, groups)
     cv_s = time.perf_counter() - t0
