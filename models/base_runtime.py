@@ -11,7 +11,9 @@ same base's weights (models/bundle.py), imported only then.
 
 from __future__ import annotations
 
+import hashlib
 import json
+from collections import OrderedDict
 from functools import cached_property
 from pathlib import Path
 
@@ -22,6 +24,7 @@ from shapesense.models.normalise import Normalisation
 LATENT_SCALE = "model.encoder.norm.weight"  # the encoder's final LayerNorm: its output is the latent (B, D)
 LATENT_NAME = "latent"
 FORWARD_BATCH = 8192  # rows per onnxruntime call: bounds the activations' memory at a few hundred MB
+RECENT = 8  # forward results kept for inputs asked again
 
 
 class BaseRuntime:
@@ -56,6 +59,7 @@ class BaseRuntime:
             with_latent.SerializeToString(), options, providers=["CPUExecutionProvider"]
         )
         self._outputs = [o.name for o in self.session.get_outputs()]
+        self._recent: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     @property
     def model_id(self) -> str | None:
@@ -63,13 +67,23 @@ class BaseRuntime:
         return self.card.get(mc.MODEL_ID)
 
     def points_and_latent(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(points (B, 20, 3) mm, latent (B, D)) of normalised strains x (B, 6)."""
+        """(points (B, 20, 3) mm, latent (B, D)) of normalised strains x (B, 6), read-only: the same inputs
+        asked again (cross-validation's methods on one recalibration) are answered from the last few."""
         x = np.ascontiguousarray(x, np.float32).reshape(-1, 6)
+        key = hashlib.blake2b(x.tobytes(), digest_size=16).digest()
+        if key in self._recent:
+            self._recent.move_to_end(key)
+            return self._recent[key]
         if len(x) <= FORWARD_BATCH:
             points, latent = self.session.run(self._outputs, {mc.INPUT_NAME: x})
-            return points, latent
-        parts = [self.points_and_latent(x[i : i + FORWARD_BATCH]) for i in range(0, len(x), FORWARD_BATCH)]
-        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        else:
+            parts = [self.points_and_latent(x[i : i + FORWARD_BATCH]) for i in range(0, len(x), FORWARD_BATCH)]
+            points, latent = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+        points.flags.writeable = latent.flags.writeable = False
+        self._recent[key] = points, latent
+        if len(self._recent) > RECENT:
+            self._recent.popitem(last=False)
+        return points, latent
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Points (B, 20, 3) mm of normalised strains x (B, 6)."""
