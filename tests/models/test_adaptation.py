@@ -17,6 +17,7 @@ from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
 from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import OnnxModel, metrics_of
+from shapesense.models.export import InferenceForm
 from shapesense.models.fits import fit_methods
 from shapesense.models.method_names import AUTO_CANDIDATES, METHODS
 from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
@@ -433,3 +434,20 @@ def test_the_sceptics_ridge_is_the_adaptations_ridge_at_one_alpha(monkeypatch):
     monkeypatch.setattr(fits, "RIDGE_ALPHAS", (3e-2,))  # the leave-one-out choice among one alpha
     ours = fits.fit_ridge(x, y).predict(xt)
     np.testing.assert_allclose(baselines.ridge(x, y, alpha=3e-2)(xt), ours, atol=1e-4)
+
+
+def test_the_base_runtime_answers_inputs_asked_again_from_its_recent_forwards(base, torch_base):
+    from shapesense.models.base_runtime import RECENT
+
+    x = np.random.default_rng(9).normal(size=(50, 6)).astype(np.float32)
+    points, latent = base.points_and_latent(x)
+    assert base.points_and_latent(x.copy())[0] is points  # the same inputs: no second forward
+    with pytest.raises(ValueError):
+        points[0, 0, 0] = 1.0  # read-only: a caller cannot spoil what the next one gets
+    with torch.no_grad():
+        form = InferenceForm(torch_base.model).eval()
+        assert np.abs(points - form(torch.from_numpy(x)).numpy()).max() < 1e-4  # the base's function
+        assert np.abs(latent - form.encode(torch.from_numpy(x)).numpy()).max() < 1e-4  # and its latent
+    for k in range(RECENT):
+        base.points_and_latent(x + k + 1)
+    assert base.points_and_latent(x)[0] is not points  # forgotten after RECENT others
