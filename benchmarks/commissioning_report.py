@@ -116,7 +116,10 @@ def summarise(rows: list[dict]) -> dict:
     }
     summary["met"] = {
         "camera_median_within_1.15": bool(cam_ratio) and _median(cam_ratio) <= 1.15,
-        "camera_every_patch_within_1.5": bool(cam_ratio) and max(cam_ratio) <= 1.5,
+        "every_flow_installed_on_every_patch": summary["installed_every_patch"],  # a FAIL installs nothing
+        "camera_every_patch_within_1.5": all(
+            r["camera"]["ratio_to_adapt_170"] is not None and r["camera"]["ratio_to_adapt_170"] <= 1.5 for r in rows
+        ),
         "jig_median_within_1.2_of_camera": bool(jig_cam) and _median(jig_cam) <= 1.2,
         "jig_below_paper_170_every_patch": all(r["jig_below_paper_170"] for r in rows),
         "camera_reported_within_0.75_1.33": _within(honest_camera, 0.75, 1.33),

@@ -69,6 +69,11 @@ def test_the_summary_judges_each_target_from_the_rows():
     assert s["jig_reported_over_its_range"] == [0.929, 0.933]
     table = report.table_markdown(rows)
     assert table.count("\n") == 3 and "| 0.140 |" in table
+    assert s["met"]["every_flow_installed_on_every_patch"]
+    failed = bench._ratios(_row(None, 0.22, 0.14, 0.13))  # the camera flow FAILed: nothing installed
+    s = report.summarise([*rows, failed])
+    assert not s["met"]["every_flow_installed_on_every_patch"] and not s["met"]["camera_every_patch_within_1.5"]
+    assert s["camera_over_adapt_170_median"] == 1.175  # the medians are of the patches with a model
 
 
 def test_the_jig_on_its_range_is_judged_by_its_bends_figure_not_its_overall_one():
