@@ -55,6 +55,8 @@ class BaseRuntime:
         )
         options = ort.SessionOptions()
         options.log_severity_level = 3
+        # no busy-waiting between the fits' calls: the MLPs train beside (a thread), and auto ran 14 % faster
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(
             with_latent.SerializeToString(), options, providers=["CPUExecutionProvider"]
         )
