@@ -99,6 +99,8 @@ def summary(result: dict) -> str:
     lines.append(
         f"side by side, interleaved, `shapesense adapt` medians (baseline: {side['baseline_commit'][:7]}, torch):"
     )
-    for key in ("command_median_s", "auto_median_s", "winner_fit_median_s"):
-        lines.append(f"  {key}: {side['current'][key]:.2f} s now, {side['baseline'][key]:.2f} s baseline")
+    names = {"command_median_s": "command to ONNX written", "auto_median_s": "auto (the card's finetune_s)"}
+    names["winner_fit_median_s"] = "auto's final fit, on cross-validation's all-sample fits"
+    for key, name in names.items():
+        lines.append(f"  {name}: {side['current'][key]:.2f} s now, {side['baseline'][key]:.2f} s baseline")
     return "\n".join(lines) + "\n" + json.dumps(result["all_s"])

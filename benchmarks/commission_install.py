@@ -129,7 +129,8 @@ def summary(result: dict) -> str:
         f" {TARGETS['commission_install_mb']:g} MB, {verdict['commission_install_mb']})",
         f"`shapesense adapt`, 510 samples of c, in the commission venv, command to ONNX written:"
         f" {result['adapt_command_median_s']:.2f} s median (target ≤ {TARGETS['adapt_command_median_s']:g} s,"
-        f" {verdict['adapt_command_median_s']}); auto {result['adapt']['auto_median_s']:.2f} s, the winner's fit"
+        f" {verdict['adapt_command_median_s']}); of it auto {result['adapt']['auto_median_s']:.2f} s (the card's"
+        f" `finetune_s`), its final fit on cross-validation's all-sample fits"
         f" {result['adapt']['winner_fit_median_s']:.2f} s",
         f"the jig tool's start-up to its first prompt: {result['first_prompt_median_s']:.2f} s median (target ≤"
         f" {TARGETS['first_prompt_median_s']:g} s, {verdict['first_prompt_median_s']})",
