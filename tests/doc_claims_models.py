@@ -41,7 +41,7 @@ def claims() -> list[Claim]:
         Claim(
             MODEL,
             "(within 5 % of forward-mode autodiff, tested)",
-            lambda: tuple(100 * v for v in asserted_constant("tests/models/test_adaptation.py", "JACOBIAN_WITHIN")),
+            lambda: tuple(100 * v for v in asserted_constant("tests/models/test_fitted_forms.py", "JACOBIAN_WITHIN")),
             "what test_adaptation.py asserts",
         ),
         Claim(
