@@ -5,9 +5,10 @@ this non-Intel CPU: the inference form's largest product, (B·N, 256) × (256, 1
 on 2 cores (numpy's OpenBLAS: about 140), against about 150 GFLOP/s through oneDNN
 (`torch.ops.mkldnn._linear_pointwise`, the op torch's own compiler emits for CPU linears; float32
 throughout, the same rounding level: 4e-5 against 2e-5 on sums of 256 products of unit scale).
-Levenberg–Marquardt and cross-validation run the form thousands of times without gradients, so they take
-the oneDNN path; anything that needs a gradient (meta-learning's inner loop, a forward-mode Jacobian), a
-trace (ONNX export) or a build of torch without the op takes torch's.
+Large batches of the form without gradients (the paper's fine-tuning's frozen features, evaluation in
+torch, the benchmarks) take the oneDNN path; anything that needs a gradient (meta-learning's inner loop, a
+forward-mode Jacobian), a trace (ONNX export) or a build of torch without the op takes torch's. (The
+adaptation `auto` installs runs the base in onnxruntime, models/base_runtime.py.)
 """
 
 from __future__ import annotations

@@ -63,8 +63,8 @@ class InferenceForm(nn.Module):
         and so do its attention scores; since every row of the attention sums to one, its output is
         α (E W) + l W, and the (B, N, 2D) projection is never formed. Both layers score nodes with one
         matrix product (B·N, H·F) × (H·F, 2H) instead of elementwise products and sums. Together about 2.5×
-        fewer operations per sample than the decoder's training form, which Levenberg–Marquardt fits and
-        cross-validation evaluate thousands of times.
+        fewer operations per sample than the decoder's training form; the exported base graph is this form,
+        which adaptation's fits evaluate thousands of times (in onnxruntime, models/base_runtime.py).
         """
         dec = self.model.decoder
         after_gat1 = Decoder.STAGES.index("gat2")
