@@ -7,40 +7,19 @@ import json
 import numpy as np
 import pytest
 import torch
+from adaptation_fixtures import base, patch_c, torch_base, xy  # noqa: F401 (fixtures)
 from shapesense.host import model_card as mc
 from shapesense.host.inference import load_model
 from shapesense.host.registry import SHIPPED_BASE_MODEL
 from shapesense.main import main
-from shapesense.models import bundle
 from shapesense.models.adapt import AdaptConfig, adapt_and_save, choose_samples
-from shapesense.models.base_runtime import BaseRuntime
 from shapesense.models.dataset import Dataset
 from shapesense.models.evaluate import OnnxModel, metrics_of
 from shapesense.models.export import InferenceForm
 from shapesense.models.fits import fit_methods
 from shapesense.models.method_names import AUTO_CANDIDATES, METHODS
 from shapesense.models.selection import cross_validate, fold_of, parse_blend, select_and_fit
-from shapesense.sim import dataset_gen
-from shapesense.sim.physics.sensor_array import builtin_array, random_array
-
-
-@pytest.fixture(scope="module")
-def base() -> BaseRuntime:
-    return BaseRuntime(SHIPPED_BASE_MODEL)
-
-
-@pytest.fixture(scope="module")
-def torch_base() -> bundle.Bundle:
-    return bundle.load(SHIPPED_BASE_MODEL)
-
-
-@pytest.fixture(scope="module")
-def patch_c() -> Dataset:
-    return dataset_gen.generate(builtin_array("c"), 700, seed=5)
-
-
-def _xy(base: BaseRuntime, data: Dataset) -> tuple[np.ndarray, np.ndarray]:
-    return base.norm.inputs(data.strain_counts), data.points_mm
+from shapesense.sim.physics.sensor_array import random_array
 
 
 def _error(pred: np.ndarray, truth: np.ndarray) -> float:
@@ -49,7 +28,7 @@ def _error(pred: np.ndarray, truth: np.ndarray) -> float:
 
 @pytest.mark.slow  # training or fitting: not in make test-fast
 def test_every_method_beats_the_unadapted_base_on_a_strongly_different_patch(base, patch_c):
-    x, y = _xy(base, patch_c)
+    x, y = xy(base, patch_c)
     xa, ya, xt, yt = x[:170], y[:170], x[200:], y[200:]
     fitted = fit_methods(METHODS, base, xa, ya)
     before = _error(base(xt), yt)
@@ -63,7 +42,7 @@ def test_every_method_beats_the_unadapted_base_on_a_strongly_different_patch(bas
 
 
 def test_the_base_is_never_modified_by_fitting(base, patch_c):
-    x, y = _xy(base, patch_c)
+    x, y = xy(base, patch_c)
     net = base.torch_bundle.model  # the torch methods fine-tune copies of it
     before = {n: p.detach().clone() for n, p in net.named_parameters()}
     fit_methods(("paper", "recal+decoder"), base, x[:60], y[:60])
@@ -116,7 +95,7 @@ def test_folds_cover_every_sample_once_and_are_balanced():
 
 
 def test_auto_needs_enough_samples(base, patch_c):
-    x, y = _xy(base, patch_c)
+    x, y = xy(base, patch_c)
     with pytest.raises(ValueError, match="at least 10 samples"):
         select_and_fit(base, x[:6], y[:6])
 

@@ -7,35 +7,11 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
-from shapesense.host.registry import SHIPPED_BASE_MODEL
-from shapesense.models import bundle
-from shapesense.models.base_runtime import BaseRuntime
-from shapesense.models.dataset import Dataset
+from adaptation_fixtures import base, patch_c, torch_base, xy  # noqa: F401 (fixtures)
 from shapesense.models.export import InferenceForm
 from shapesense.models.fits import fit_methods
-from shapesense.sim import dataset_gen
-from shapesense.sim.physics.sensor_array import builtin_array
 
 JACOBIAN_WITHIN = 0.05  # the forward-difference input Jacobian against forward-mode autodiff (models/MODEL.md)
-
-
-@pytest.fixture(scope="module")
-def base() -> BaseRuntime:
-    return BaseRuntime(SHIPPED_BASE_MODEL)
-
-
-@pytest.fixture(scope="module")
-def torch_base() -> bundle.Bundle:
-    return bundle.load(SHIPPED_BASE_MODEL)
-
-
-@pytest.fixture(scope="module")
-def patch_c() -> Dataset:
-    return dataset_gen.generate(builtin_array("c"), 700, seed=5)
-
-
-def _xy(base: BaseRuntime, data: Dataset) -> tuple[np.ndarray, np.ndarray]:
-    return base.norm.inputs(data.strain_counts), data.points_mm
 
 
 @pytest.mark.slow  # training or fitting: not in make test-fast
@@ -44,7 +20,7 @@ def test_every_fitted_form_composes_into_a_graph_that_computes_it(base, torch_ba
     from shapesense.models.fitted import Blend
     from shapesense.models.onnx_compose import compose
 
-    x, y = _xy(base, patch_c)
+    x, y = xy(base, patch_c)
     forms = fit_methods(("recal", "recal+residual", "ridge", "mlp", "paper"), base, x[:170], y[:170])
     forms["blend, one recalibration"] = Blend(forms["recal"], forms["recal+residual"], 0.35)
     forms["blend from scratch"] = Blend(forms["mlp"], forms["ridge"], 0.65)
