@@ -32,6 +32,7 @@ def _figures(base: bundle.Bundle, data, tare: bool) -> dict:
     """Every row's held-out error on one array, on the same samples."""
     import torch
 
+    runtime = BaseRuntime(base.directory)  # the same base in onnxruntime, as the fits run it
     rest = rest_reading(data) if tare else None
     model, xt, yt, x_ad, y_ad = adapted(base, data, AdaptConfig(), rest)
 
@@ -46,8 +47,8 @@ def _figures(base: bundle.Bundle, data, tare: bool) -> dict:
         "held_out": len(xt),
         "before": error(through(base.model.eval())),
         "decoder_adaptation": error(through(model.eval())),
-        "affine_recalibration": error(baselines.affine_recalibration(BaseRuntime(base.directory), x_ad, y_ad)),
-        "linear_recalibration": error(baselines.linear_recalibration(BaseRuntime(base.directory), x_ad, y_ad)),
+        "affine_recalibration": error(baselines.affine_recalibration(runtime, x_ad, y_ad)),
+        "linear_recalibration": error(baselines.linear_recalibration(runtime, x_ad, y_ad)),
         "ridge_from_scratch": error(baselines.ridge(x_ad, y_ad)),
         "mlp_from_scratch": error(baselines.small_mlp(x_ad, y_ad)),
     }

@@ -134,12 +134,3 @@ class TorchModule:
 
         with torch.no_grad():
             return self.module(torch.from_numpy(np.asarray(x, np.float32))).numpy()
-
-
-def describe(form) -> dict:
-    """A plain description of a fitted form for the card: its kind and parts."""
-    if isinstance(form, Recalibrated):
-        return {"kind": "recalibrated", "residual": form.residual is not None}
-    if isinstance(form, Blend):
-        return {"kind": "blend", "weight": form.weight, "parts": [describe(form.first), describe(form.second)]}
-    return {"kind": {Ridge: "ridge", MLP: "mlp", TorchModule: "torch"}[type(form)]}

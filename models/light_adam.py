@@ -1,9 +1,9 @@
-"""Adam for the adaptation fits without `torch.optim.Adam`'s start-up cost.
+"""Adam for the paper's decoder fine-tuning without `torch.optim.Adam`'s start-up cost.
 
 `torch.optim.Optimizer` imports torch._dynamo on construction (3–4 s on this machine, once per process),
-which is most of what `shapesense adapt` spent before it fitted anything. `torch.optim.adam.adam`, the
-functional form the class itself calls, does not; this keeps its state and calls it, so the steps are
-the class's steps (tests compare the two).
+which would be most of what `shapesense adapt --method paper` spends before it fits anything.
+`torch.optim.adam.adam`, the functional form the class itself calls, does not; this keeps its state and
+calls it, so the steps are the class's steps (tests compare the two).
 """
 
 from __future__ import annotations
