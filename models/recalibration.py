@@ -12,6 +12,7 @@ numpy only: the network is any function of (B, 6) arrays, the base's ONNX graph 
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,7 +39,24 @@ def input_jacobian(net: Net, x: np.ndarray, out: np.ndarray | None = None) -> tu
     return out, ((moved - out) / FD_STEP).transpose(1, 2, 0)
 
 
-def fit_recalibration(
+class RecalibrationFit(NamedTuple):
+    """A fitted recalibration and what its last iterations computed through the network."""
+
+    matrix: np.ndarray  # A (6, 6) float32
+    offset: np.ndarray  # b (6,) float32
+    kept: np.ndarray  # (K,) the indices of the samples the fit ran on (all of them up to `cost_samples`)
+    outputs: np.ndarray  # (K, 60) net(A x + b) of those samples
+    jacobian: np.ndarray | None  # (K, 60, 6) the input Jacobian at the last full-sample iterate, if one ran
+
+
+def fit_recalibration(net: Net, x: np.ndarray, y: np.ndarray, **settings) -> tuple[np.ndarray, np.ndarray]:
+    """(A (6, 6), b (6,)) float32 minimising the squared point error of net(A x + b) against y (see
+    recalibration_fit for x, y and the settings)."""
+    fit = recalibration_fit(net, x, y, **settings)
+    return fit.matrix, fit.offset
+
+
+def recalibration_fit(
     net: Net,
     x: np.ndarray,
     y: np.ndarray,
@@ -48,17 +66,20 @@ def fit_recalibration(
     start: tuple[np.ndarray, np.ndarray] | None = None,
     cost_samples: int = 1024,
     diagonal: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(A (6, 6), b (6,)) float32 minimising the squared point error of net(A x + b) against y; x (B, 6),
+    full_iterations: int = 2,
+) -> RecalibrationFit:
+    """The recalibration minimising the squared point error of net(A x + b) against y; x (B, 6),
     y (B, 20, 3). diagonal: A stays diagonal (a gain and an offset per channel, 12 parameters: the
     per-channel baseline).
 
     Starts from `start`, else from the identity or, when it fits better, the identity with the inputs' mean
     removed (an untared patch's bridge offsets). 42 parameters need far fewer samples than a few hundred
-    to be determined, so the fit runs on up to `cost_samples` of them (a seeded draw), and each
-    iteration's Gauss–Newton matrix on `jacobian_samples` of those, drawn afresh (its Jacobian reuses the
-    outputs of the last cost evaluation: 6 forwards per sample, not 7); it stops when an iteration gains
-    less than 0.1 %.
+    to be determined, so the fit runs on up to `cost_samples` of them (a seeded draw). Far from the
+    optimum, each iteration's Gauss–Newton matrix comes from `jacobian_samples` of those, drawn afresh (its
+    Jacobian reuses the outputs of the last cost evaluation: 6 forwards per sample, not 7); once such a
+    step fails to lower the cost or gains less than 0.1 % (near the optimum a subsample's gradient is
+    mostly its own noise), up to `full_iterations` iterations use every sample's Jacobian, their damping
+    set by how well the quadratic model predicted the last gain (Nielsen's rule).
     """
     rng = np.random.default_rng(seed)
     keep = np.sort(rng.permutation(len(x))[:cost_samples])
@@ -79,24 +100,34 @@ def fit_recalibration(
         offsets = (np.zeros(channels, np.float32), -xs.mean(axis=0))
         b, current, outputs = min(((o, *evaluate(a, o)) for o in offsets), key=lambda s: s[1])
     free = diagonal_parameters(channels) if diagonal else None
-    damping = 1e-2
+    full = jacobian_samples >= len(xs)  # a few samples: every iteration on all of them
+    damping, full_left, jacobian = 1e-2, iterations if full else full_iterations, None
     for _ in range(iterations):
-        pick = rng.permutation(len(xs))[:jacobian_samples]
+        if full and full_left == 0:
+            break
+        pick = np.arange(len(xs)) if full else rng.permutation(len(xs))[:jacobian_samples]
         out, jac = input_jacobian(net, recalibrated(xs[pick], a, b), outputs[pick])  # (K, 60), (K, 60, 6)
         hessian, gradient = normal_equations(jac, out - ys[pick], xs[pick])
-        improved = False
-        for _ in range(8):
+        if full:
+            jacobian, full_left = jac, full_left - 1
+        gain = 0.0
+        for _ in range(8 if full else 1):
             a2, b2 = damped_step(a, b, hessian, gradient, damping, free)
             trial, trial_outputs = evaluate(a2, b2)
             if trial < current:
-                improvement = (current - trial) / current
-                a, b, current, outputs, improved = a2, b2, trial, trial_outputs, True
-                damping = max(damping / 3, 1e-7)
+                step = np.concatenate([a2 - a, (b2 - b)[:, None]], axis=1).reshape(-1).astype(np.float64)
+                predicted = -(2 * gradient @ step + step @ hessian @ step) / out.size  # of the mean squared error
+                ratio = (current - trial) / max(predicted, 1e-30)
+                damping = max(damping * max(1 / 3, 1 - (2 * ratio - 1) ** 3), 1e-7)
+                gain = (current - trial) / current
+                a, b, current, outputs = a2, b2, trial, trial_outputs
                 break
             damping *= 4
-        if not improved or improvement < 1e-3:
-            break
-    return a, b
+        if gain < 1e-3:
+            if full:
+                break
+            full = True
+    return RecalibrationFit(a, b, keep, outputs, jacobian)
 
 
 def recalibrated(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

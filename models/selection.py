@@ -16,11 +16,11 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from shapesense.models.fits import fit_methods, fit_recal
+from shapesense.models.fits import fit_methods
 from shapesense.models.fitted import Blend, Recalibrated
 from shapesense.models.method_names import AUTO_CANDIDATES, FROM_SCRATCH
 from shapesense.models.mlp_fit import fit_mlps
-from shapesense.models.recalibration import damped_step, input_jacobian, normal_equations
+from shapesense.models.recalibration import damped_step, input_jacobian, normal_equations, recalibration_fit
 from shapesense.models.time_blocks import block_folds
 from threadpoolctl import threadpool_limits
 
@@ -124,13 +124,18 @@ def fold_recal_fits(
 ) -> Recalibrated:
     """The all-sample recalibration (returned) and, in `out`, each fold's: one Levenberg–Marquardt step from it.
 
-    The step's gradient and Gauss–Newton matrix are exact over the fold's training samples (the base's
-    input Jacobian at every sample, by forward differences, once for all folds). A step that does not lower
+    The step's gradient and Gauss–Newton matrix come from every training sample of the fold: the residuals
+    at the all-sample fit and the base's input Jacobian from the fit's last full-sample iteration (one
+    small step back; computed afresh when the fit ran on a subset). A step that does not lower
     the fold's training cost is retried with more damping (and dropped after four tries).
     """
-    recal = fit_recal(base, x, y, seed)
+    fit = recalibration_fit(base, x, y, seed=seed)
+    recal = Recalibrated(base, fit.matrix, fit.offset)
     a, b = recal.matrix, recal.offset
-    outputs, jac = input_jacobian(base, recal.recalibrate(x))  # (B, 60), (B, 60, 6)
+    if fit.jacobian is not None and len(fit.kept) == len(x):  # the fit's last full Jacobian, one small step back
+        outputs, jac = fit.outputs, fit.jacobian  # (B, 60), (B, 60, 6)
+    else:
+        outputs, jac = input_jacobian(base, recal.recalibrate(x))
     residual = outputs - y.reshape(len(y), -1)
     for k in range(folds):
         train = fold != k

@@ -20,7 +20,7 @@ def claims() -> list[Claim]:
         module("benchmarks.commission_install"),
     )
     channels = lambda: (pc.CHANNELS,)  # noqa: E731 (the 6 × 6 of a recalibration, and the like)
-    jacobian_samples = inspect.signature(recal.fit_recalibration).parameters["jacobian_samples"].default
+    jacobian_samples = inspect.signature(recal.recalibration_fit).parameters["jacobian_samples"].default
     return [
         Claim(MODEL, "| the 6 × 6 + offset input recalibration", channels, "CHANNELS"),
         Claim(MODEL, "per-channel and 6 × 6 recalibration", channels, "CHANNELS"),

@@ -326,3 +326,41 @@ def test_the_sceptics_ridge_is_the_adaptations_ridge_at_one_alpha(monkeypatch):
     monkeypatch.setattr(fits, "RIDGE_ALPHAS", (3e-2,))  # the leave-one-out choice among one alpha
     ours = fits.fit_ridge(x, y).predict(xt)
     np.testing.assert_allclose(baselines.ridge(x, y, alpha=3e-2)(xt), ours, atol=1e-4)
+
+
+@pytest.mark.slow  # training or fitting: not in make test-fast
+def test_the_recalibration_ends_on_every_samples_jacobian_and_converges(base, patch_c):
+    from shapesense.models.recalibration import recalibrated, recalibration_fit
+
+    x, y = xy(base, patch_c)
+    x, y = x[:510], y[:510]
+    rows = []
+    counted = lambda z: rows.append(len(z)) or base(z)  # noqa: E731
+
+    def cost(fit) -> float:
+        predicted = base(recalibrated(x, fit.matrix, fit.offset))  # (B, 20, 3)
+        return float(((predicted - y) ** 2).mean())
+
+    fit = recalibration_fit(counted, x, y)
+    fast_rows = sum(rows)
+    subsample_only = recalibration_fit(base, x, y, full_iterations=0)
+    rows.clear()
+    converged = recalibration_fit(counted, x, y, jacobian_samples=len(x), iterations=30)
+    assert fit.jacobian is not None and fit.jacobian.shape == (len(x), 60, 6)
+    assert cost(fit) < 1.01 * cost(converged)  # the full-sample iterations finish what the subsample's began
+    assert cost(subsample_only) > cost(fit)
+    assert fast_rows < 0.75 * sum(rows)  # fewer forwards than full Jacobians all the way
+
+
+@pytest.mark.slow  # training or fitting: not in make test-fast
+def test_each_folds_recalibration_step_lowers_its_own_training_cost(base, patch_c):
+    from shapesense.models.selection import fold_recal_fits
+
+    x, y = xy(base, patch_c)
+    x, y = x[:300], y[:300]
+    fold, out = fold_of(len(x), 5, 0), [None] * 5
+    everything = fold_recal_fits(base, x, y, fold, 5, 0, out)
+    for k, step in enumerate(out):
+        train = fold != k
+        assert _error(step.predict(x[train]), y[train]) <= _error(everything.predict(x[train]), y[train])
+    assert sum(step is not everything for step in out) >= 3  # most folds take their step
