@@ -20,6 +20,7 @@ Net = Callable[[np.ndarray], np.ndarray]  # normalised strains (B, 6) float32 ->
 
 
 FD_STEP = 1e-2  # forward-difference step in normalised input units (readings span about ±3)
+SMALL_GAIN = 1e-3  # an iteration lowering the cost by less than this share: the subsample phase ends, then the fit
 
 
 def input_jacobian(net: Net, x: np.ndarray, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -123,7 +124,7 @@ def recalibration_fit(
                 a, b, current, outputs = a2, b2, trial, trial_outputs
                 break
             damping *= 4
-        if gain < 1e-3:
+        if gain < SMALL_GAIN:
             if full:
                 break
             full = True

@@ -51,6 +51,12 @@ def claims() -> list[Claim]:
             f"CHANNELS; {jacobian_samples} samples: fit_recalibration's jacobian_samples",
         ),
         Claim(MODEL, "(a 6 × 6 + offset recalibration from the identity", channels, "CHANNELS"),
+        Claim(
+            MODEL,
+            "once such a step fails or gains under 0.1 %, up to two",
+            lambda: (100 * recal.SMALL_GAIN,),
+            "models/recalibration.py SMALL_GAIN",
+        ),
         Claim(MODEL, "`output_mean_mm` (20 × 3)", lambda: (grid.COLUMNS * grid.ROWS,), "the 20 feature points"),
         Claim(MODEL, "the patch's rest reading (6 counts", channels, "CHANNELS"),
         Claim(MODEL, "strain stream (6 counts, fourth differences)", channels, "CHANNELS"),
