@@ -246,6 +246,7 @@ class SimulatedBoard:
     the port; reset_on_open (the default with a bootloader): the board resets whenever a program opens the
     port, as an Uno's DTR line resets it. tx_log: a file that gets every byte the board sends, as it goes,
     also while no program has the port open (what it said after a flash, before anyone opened it again).
+    elf: another firmware image to run (default: this checkout's, built first).
     """
 
     def __init__(
@@ -257,10 +258,11 @@ class SimulatedBoard:
         bootloader: Path | None = None,
         reset_on_open: bool | None = None,
         tx_log: Path | None = None,
+        elf: Path | None = None,
     ):
         build()
         self.link = Path(link)
-        args = [str(HARNESS), "--elf", str(ELF), "--pty", str(self.link), "--control"]
+        args = [str(HARNESS), "--elf", str(elf or ELF), "--pty", str(self.link), "--control"]
         args += ["--out", str(tx_log)] if tx_log else []
         args += _options(rate_hz, [], [], [], {}, None, None, eeprom)
         args += ["--bootloader", str(bootloader)] if bootloader else []
