@@ -3,6 +3,7 @@ port (an Uno's DTR line), avrdude writes a changed image through the bootloader,
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import time
@@ -16,6 +17,27 @@ from shapesense.sim.firmware.board import FIRMWARE_DIR, OPTIBOOT_HEX, SimulatedB
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 CHANGED_ID = 0x5EED1E55  # the new image's build id (make's BUILD_ID, otherwise the source hash)
 AFTER_FLASH_RESET_CAUSE = 0x02  # Optiboot 4.4 leaves through its watchdog, which reads as the reset pin
+OTHER_LAYOUT_ID = 0x0DD1A40D  # an image whose static RAM is laid out otherwise
+POWER_ON = 0x01  # what its first boot after the flash says (firmware/README.md, "Reset cause")
+TOOLS = ("build_id.py", "arduino_sketch.py", "firmware_size.py")  # what firmware/Makefile runs
+
+
+def _firmware_with_another_ram_layout(where: Path) -> Path:
+    """A copy of the firmware (and the tools its Makefile runs) with 16 more bytes of static RAM in front of
+    `.noinit`, as a developer's change that adds a buffer makes it."""
+    shutil.copytree(FIRMWARE_DIR, where / "firmware", ignore=shutil.ignore_patterns("build"))
+    (where / "tools").mkdir()
+    for tool in TOOLS:
+        shutil.copy(FIRMWARE_DIR.parent / "tools" / tool, where / "tools" / tool)
+    app = where / "firmware" / "src" / "app.cpp"
+    text = app.read_text()
+    assert text.count("void setup() {") == 1
+    app.write_text(
+        text.replace(
+            "void setup() {", "static volatile uint8_t added_buffer[16];\n\nvoid setup() {\n    added_buffer[0] = 1;"
+        )
+    )
+    return where / "firmware"
 
 
 def _hellos(sent: bytes) -> list[p.Hello]:
@@ -67,6 +89,16 @@ def test_make_flash_writes_a_changed_image_through_optiboot_and_the_board_then_r
         # the old image left in .noinit is where the new one looks (firmware/README.md, "Reset cause")
         assert new[0].reset_cause == AFTER_FLASH_RESET_CAUSE, new[0]
         assert _hello(link).build_id == CHANGED_ID  # and answers after the reset its open causes
+        # then an image with another static-RAM layout: its first boot finds no marker where it looks
+        other = _firmware_with_another_ram_layout(tmp_path / "other")
+        flash[3], flash[-1] = str(other), f"BUILD={tmp_path / 'build-other'}"
+        run = subprocess.run([*flash, f"BUILD_ID={OTHER_LAYOUT_ID:#x}"], capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stdout + run.stderr
+        deadline = time.monotonic() + 10
+        while not (new := [h for h in _hellos(sent.read_bytes()) if h.build_id == OTHER_LAYOUT_ID]):
+            assert time.monotonic() < deadline, _hellos(sent.read_bytes())
+            time.sleep(0.1)
+        assert new[0].reset_cause == POWER_ON, new[0]
         assert board.poll() is None
     finally:
         board.terminate()
