@@ -75,6 +75,7 @@ def judge(
     excluded: tuple[int, ...] = (),
     scratch_uncertainty_mm: dict[str, float] | None = None,
     beyond_range: list[str] | None = None,
+    compared_mm: float | None = None,
 ) -> tuple[str, list[str]]:
     """(verdict, reasons, each with the next action): PASS needs after ≤ max_error_mm, after < every
     from-scratch fit's held-out error and, when cell_counts ({family: samples at levels 1..5}) are given,
@@ -89,6 +90,8 @@ def judge(
     few stretches cannot tell 0.269 from 0.264 mm), and never by less than LABEL_RESOLUTION_MM (nor can
     labels that are that far off themselves).
     beyond_range: cells ('twist L5') the patch's gauges read saturated (coverage.beyond_range): not required.
+    compared_mm: the adapted model's figure that scratch_mm's are on the same footing with (held out, every
+    level weighted alike: verify's range comparison); after_mm when None.
     """
     scratch_mm = {k: v for k, v in (scratch_mm or {}).items() if k != installed}
     reasons = []
@@ -128,11 +131,14 @@ def judge(
         name = min(scratch_mm, key=scratch_mm.get)
         uncertainty = (scratch_uncertainty_mm or {}).get(name)
         margin = max(2 * uncertainty if uncertainty is not None else 0.0, LABEL_RESOLUTION_MM)
-        if not after_mm < scratch_mm[name] + margin:
+        adapted_mm = after_mm if compared_mm is None else compared_mm
+        if not adapted_mm < scratch_mm[name] + margin:
             beyond = f", by more than {margin:.3f} mm: twice its uncertainty and at least the labels' resolution"
+            footing = "" if compared_mm is None else ", held out, every level weighted alike"
             reasons.append(
-                f"the adapted model ({after_mm:.3f} mm) is not better than a {name} fitted from scratch on the same"
-                f" samples ({scratch_mm[name]:.3f} mm{beyond}): check the base model, the labels and the gauges"
+                f"the adapted model ({adapted_mm:.3f} mm{footing}) is not better than a {name} fitted from scratch on"
+                f" the same samples ({scratch_mm[name]:.3f} mm{beyond}): check the base model, the labels and the"
+                " gauges"
             )
     return ("PASS" if not reasons else "FAIL"), reasons
 
@@ -163,20 +169,24 @@ def verify(
     held_out = {}
     if dataset is not None and base is not None:
         held_out = _held_out_plots(model_dir, base, dataset, adaptation, report_dir, served, min_cell_samples)
+    compared, judged, judged_paired = None, scratch, paired
+    if held_out:  # the from-scratch fits against the installed model over the range the card claims
+        compared, judged, judged_paired = over_the_range(held_out.pop("held_out_errors"), adaptation, scratch, paired)
     cells = {f: held_out["coverage"][f] for f in ASKED} if held_out else None
     spans = [g["range_counts"] for g in held_out["gauges"]] if held_out else None
     beyond = list((dataset.metadata.get("beyond_range") or []) if dataset is not None else [])
     verdict, reasons = judge(
         after["mean_distance_mm"],
-        scratch,
+        judged,
         max_error_mm,
         cells,
         min_cell_samples,
         adaptation.get("installed"),
         spans,
         tuple(card.get(mc.EXCLUDED_GAUGES) or ()),
-        {k: v for k, v in paired.items() if v is not None},
+        {k: v for k, v in judged_paired.items() if v is not None},
         beyond,
+        compared,
     )
     report = {
         "patch_id": card.get(mc.ARRAY_ID),
@@ -188,6 +198,7 @@ def verify(
         "method": adaptation.get("installed", "paper"),
         "selection": adaptation.get("selection"),
         "from_scratch_mm": scratch,
+        "from_scratch_over_range_mm": judged if compared is not None else None,  # what the verdict compared
         "samples_adapted": adaptation["samples"],
         "samples_held_out": adaptation["held_out"],
         # before: what the daemon served this patch before (the base with its own card's tare), when the
@@ -208,6 +219,26 @@ def verify(
     tmp.replace(report_dir / "report.json")
     report_html.write(report, report_dir)
     return report
+
+
+def over_the_range(held_out: tuple, adaptation: dict, scratch: dict, paired: dict) -> tuple[float | None, dict, dict]:
+    """(the installed model's held-out error with every level weighted alike, the from-scratch fits' on the
+    same footing, the standard errors of their differences), from held_out: (the installed model's errors
+    (T,) mm, the labelled shapes (T, 20, 3), their time blocks (T,)) and the fits' per-sample held-out
+    errors in the card. A session holds mostly mild shapes, where a fit from scratch does as well as any;
+    the card claims every level. (None, scratch, paired) unchanged when the card has no per-sample errors."""
+    errors, points, blocks = held_out
+    fits = {k: np.asarray(v.get("per_sample_mm") or []) for k, v in (adaptation.get("from_scratch") or {}).items()}
+    if not fits or any(len(e) != len(errors) for e in fits.values()) or not len(errors):
+        return None, scratch, paired
+    installed = over_range(errors, points, blocks)
+    if not installed["per_level"]:
+        return None, scratch, paired
+    differences = {k: over_range(errors - e, points, blocks) for k, e in fits.items()}  # the figure is linear
+    weighted = {k: installed["mean_distance_mm"] - d["mean_distance_mm"] for k, d in differences.items()}
+    spread = {k: d["standard_error_mm"] for k, d in differences.items()}
+    spread = {k: paired.get(k) if v is None else v for k, v in spread.items()}  # too few blocks to redraw
+    return installed["mean_distance_mm"], weighted, spread
 
 
 def reported_figure(adaptation: dict, pooled: tuple | None = None) -> dict:
@@ -291,6 +322,7 @@ def _held_out_plots(
         pooled = (np.r_[out_of_fold, errors], dataset.points_mm[order], blocks_of(dataset.timestamps_s[order], length))
     return {
         "pooled": pooled,
+        "held_out_errors": (errors, test.points_mm, blocks),
         "after_over_range": over_range(errors, test.points_mm, blocks),
         "typical_samples": [t["index"] for t in typical],
         "typical": typical,

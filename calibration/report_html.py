@@ -39,6 +39,15 @@ def _reported(figure: dict | None) -> str:
     return f"<b>{figure['mean_distance_mm']:.3f}{spread} mm</b> ({html.escape(figure['from'])})"
 
 
+def _scratch_over_range(report: dict) -> str:
+    """What the verdict compared: the from-scratch fits' held-out errors with every level weighted alike."""
+    weighted = report.get("from_scratch_over_range_mm")
+    if not weighted:
+        return ""
+    listed = ", ".join(f"{html.escape(k)} {v:.3f} mm" for k, v in weighted.items())
+    return f" held out; over the range, as compared: {listed}"
+
+
 def _range_figure(figure: dict | None) -> str:
     """The held-out error with every level weighted alike, as the card claims the range (range_figure.py)."""
     if not figure:
@@ -82,7 +91,8 @@ def write(report: dict, report_dir: Path) -> Path:
         _row(
             "PASS limit",
             f"{report['threshold_mm']:g} mm, and better than every from-scratch fit: "
-            + ", ".join(f"{e(k)} {v:.3f} mm" for k, v in (report.get("from_scratch_mm") or {}).items()),
+            + ", ".join(f"{e(k)} {v:.3f} mm" for k, v in (report.get("from_scratch_mm") or {}).items())
+            + _scratch_over_range(report),
         ),
         _row("samples", f"{report['samples_adapted']} adapted on, {report['samples_held_out']} held out"),
         _row(

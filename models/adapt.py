@@ -116,7 +116,8 @@ def fit(
 def from_scratch_held_out(
     x: np.ndarray, y: np.ndarray, xt: np.ndarray, yt: np.ndarray, paired: tuple | None = None
 ) -> dict:
-    """Held-out metrics of the from-scratch fits a sceptic tries first (quadratic ridge, small MLP), same samples.
+    """Held-out metrics of the from-scratch fits a sceptic tries first (quadratic ridge, small MLP), same samples,
+    with each sample's error (`per_sample_mm`).
 
     paired: (the installed model's per-sample held-out errors (T,), the samples' times (T,), the block length):
     each fit's `paired_standard_error_mm` is then the standard error, over the held-out blocks, of the
@@ -125,9 +126,11 @@ def from_scratch_held_out(
     for name, fit in (("ridge", baselines.ridge), ("mlp", baselines.small_mlp)):
         predicted = fit(x, y)(xt)  # (T, 20, 3) mm
         out[name] = metrics_of(predicted, yt)
+        per_sample = np.linalg.norm(predicted - yt, axis=-1).mean(axis=1)  # (T,)
+        out[name]["per_sample_mm"] = np.round(per_sample, 4).tolist()  # the verdict weighs them over the range
         if paired is not None:
             installed, times, length = paired
-            difference = installed - np.linalg.norm(predicted - yt, axis=-1).mean(axis=1)  # (T,)
+            difference = installed - per_sample  # (T,)
             out[name]["paired_standard_error_mm"] = block_errors(difference, times, length)["standard_error_mm"]
     return out
 
