@@ -40,8 +40,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }  # "module" has configure/run; "module:name" has configure_name/run_name
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Builds the argument parser with every registered subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Builds the argument parser with every registered subcommand (only: configures that one alone, so that a
+    command imports its own module and no other's)."""
     parser = argparse.ArgumentParser(
         prog="shapesense", description="ShapeSense: the 3-D shape of a strain-gauge patch, live."
     )
@@ -49,10 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
+        command_parser = sub.add_parser(name, help=help_text, description=help_text)
+        if only is not None and name != only:
+            continue
         module_path, _, entry = module_name.partition(":")
         module = importlib.import_module(module_path)
         suffix = f"_{entry}" if entry else ""
-        command_parser = sub.add_parser(name, help=help_text, description=help_text)
         getattr(module, f"configure{suffix}")(command_parser)
         command_parser.set_defaults(_run=getattr(module, f"run{suffix}"))
     return parser
@@ -60,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Runs the command line; returns the process exit status."""
-    parser = build_parser()
+    words = [a for a in (sys.argv[1:] if argv is None else argv) if not a.startswith("-")]
+    parser = build_parser(words[0] if words and words[0] in COMMANDS else None)
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,

@@ -32,6 +32,21 @@ def test_help_does_not_import_torch_or_opencv():
     assert out.split() == ["False", "False"]
 
 
+def test_a_command_imports_its_own_module_and_no_other_commands():
+    others = ("shapesense.demo", "shapesense.calibration.commission_cli", "shapesense.host.run_cli")
+    probe = "\n".join(
+        [
+            "import contextlib, io, sys",
+            "from shapesense.main import main",
+            "with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):",
+            "    main(['-v', 'adapt', '--help'])",
+            f"print(sorted(m for m in {others + ('shapesense.models.model_cli',)!r} if m in sys.modules))",
+        ]
+    )
+    out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True).stdout
+    assert out.strip() == "['shapesense.models.model_cli']"
+
+
 @pytest.mark.slow
 def test_bench_writes_its_figures_as_json(tmp_path):
     import json
