@@ -43,9 +43,9 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
         code = main([*args, "--socket", str(sock), "--base", str(base), "--registry", str(registry)])
         installed_id = json.loads((registry / "JIG7" / "card.json").read_text())["model_id"] if code == 0 else None
         deadline = time.monotonic() + 10
-        while daemon.registry.model.model_id != installed_id and time.monotonic() < deadline:
+        while daemon.channel.registry.model.model_id != installed_id and time.monotonic() < deadline:
             time.sleep(0.1)
-        served_id = daemon.registry.model.model_id  # the running daemon switched to the installed model
+        served_id = daemon.channel.registry.model.model_id  # the running daemon switched to the installed model
     out, err = capsys.readouterr()
     assert code == 0, err
     assert "place the patch on former 12" in err and "hold 1.2 s" in err  # the guidance

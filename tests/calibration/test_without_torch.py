@@ -115,9 +115,9 @@ def test_a_whole_jig_commissioning_runs_without_torch_through_the_daemon(tmp_pat
         installed = registry / "NT12" / "card.json"
         installed_id = json.loads(installed.read_text())["model_id"] if installed.exists() else None
         deadline = time.monotonic() + 10
-        while daemon.registry.model.model_id != installed_id and time.monotonic() < deadline:
+        while daemon.channel.registry.model.model_id != installed_id and time.monotonic() < deadline:
             time.sleep(0.1)
-        served_id = daemon.registry.model.model_id
+        served_id = daemon.channel.registry.model.model_id
     assert done.returncode == 0, done.stderr
     report = json.loads((tmp_path / "session" / "report" / "report.json").read_text())
     assert report["verdict"] == "PASS" and served_id == installed_id == report["model_id"]

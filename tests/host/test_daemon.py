@@ -243,12 +243,12 @@ def test_a_patch_with_another_protocol_version_is_a_clear_error(tmp_path, models
     ):
         client = LineClient(tmp_path / "run" / "s.sock")
         deadline = time.monotonic() + 8
-        while daemon.last_error is None and time.monotonic() < deadline:
+        while daemon.channel.last_error is None and time.monotonic() < deadline:
             time.sleep(0.05)
         client.send({"class": "INFO"})
         info = client.until(lambda m: m["class"] == "INFO")
         assert "protocol v99" in info["error"] and "update the firmware" in info["error"]
-        assert not info["connected"] and not daemon.link.connected
+        assert not info["connected"] and not daemon.channel.link.connected
         client.send({"class": "STATS"})
         assert client.until(lambda m: m["class"] == "STATS")["frames"] == 0
 
@@ -310,7 +310,7 @@ def test_a_patch_is_named_through_the_daemon_and_then_served_its_own_model(tmp_p
         assert "NEWP stored" in capsys.readouterr().out
         assert patch.patch_id == "NEWP"  # in the board's EEPROM
         deadline = time.monotonic() + 10
-        while daemon.registry.model.model_id != load_model(models["other"]).model_id and time.monotonic() < deadline:
+        while daemon.channel.registry.model.model_id != load_model(models["other"]).model_id and time.monotonic() < deadline:
             time.sleep(0.05)
         client.send({"class": "WATCH", "enable": True})
         shape = shapes(client, 1)[0]

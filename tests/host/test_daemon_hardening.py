@@ -313,7 +313,7 @@ def test_a_failing_link_stops_the_daemon_with_a_failure_status(tmp_path, base):
     def broken(*args, **kwargs) -> None:
         raise RuntimeError("injected fault in the link thread")
 
-    daemon.link.run = broken
+    daemon.channel.link.run = broken
     asyncio.run(asyncio.wait_for(daemon.serve(), 20))
     assert daemon.exit_code == 1 and not (tmp_path / "run" / "s.sock").exists()
 

@@ -134,9 +134,9 @@ def test_the_page_shows_every_shape_follows_the_patch_and_survives_a_daemon_rest
             time.sleep(0.6)
             still_b = _canvas(browser)
             # every shape the daemon serves at 80/s reaches the page
-            r0, p0, t0 = _state(browser, "received"), first.daemon.shapes_published, time.monotonic()
+            r0, p0, t0 = _state(browser, "received"), first.daemon.channel.shapes_published, time.monotonic()
             time.sleep(2.0)
-            r1, p1 = _state(browser, "received"), first.daemon.shapes_published
+            r1, p1 = _state(browser, "received"), first.daemon.channel.shapes_published
             rate = (r1 - r0) / (time.monotonic() - t0)
             # the numbers shown are the daemon's
             client = LineClient(sock)
