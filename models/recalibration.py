@@ -47,7 +47,7 @@ class RecalibrationFit(NamedTuple):
     offset: np.ndarray  # b (6,) float32
     kept: np.ndarray  # (K,) the indices of the samples the fit ran on (all of them up to `cost_samples`)
     outputs: np.ndarray  # (K, 60) net(A x + b) of those samples
-    jacobian: np.ndarray | None  # (K, 60, 6) the input Jacobian at the last full-sample iterate, if one ran
+    jacobian: np.ndarray | None  # (K, 60, 6) the input Jacobian of the last full-sample iteration, if it switched
 
 
 def fit_recalibration(net: Net, x: np.ndarray, y: np.ndarray, **settings) -> tuple[np.ndarray, np.ndarray]:
@@ -80,7 +80,9 @@ def recalibration_fit(
     Jacobian reuses the outputs of the last cost evaluation: 6 forwards per sample, not 7); once such a
     step fails to lower the cost or gains less than 0.1 % (near the optimum a subsample's gradient is
     mostly its own noise), up to `full_iterations` iterations use every sample's Jacobian, their damping
-    set by how well the quadratic model predicted the last gain (Nielsen's rule).
+    set by how well the quadratic model predicted the last gain (Nielsen's rule), and the last one's
+    Jacobian is returned. A fit on no more than `jacobian_samples` samples runs every iteration on all of
+    them (up to `iterations`, the damping a third after each accepted step) and returns no Jacobian.
     """
     rng = np.random.default_rng(seed)
     keep = np.sort(rng.permutation(len(x))[:cost_samples])
@@ -102,6 +104,7 @@ def recalibration_fit(
         b, current, outputs = min(((o, *evaluate(a, o)) for o in offsets), key=lambda s: s[1])
     free = diagonal_parameters(channels) if diagonal else None
     full = jacobian_samples >= len(xs)  # a few samples: every iteration on all of them
+    switched = False  # whether the fit went over from subsamples to every sample
     damping, full_left, jacobian = 1e-2, iterations if full else full_iterations, None
     for _ in range(iterations):
         if full and full_left == 0:
@@ -119,7 +122,8 @@ def recalibration_fit(
                 step = np.concatenate([a2 - a, (b2 - b)[:, None]], axis=1).reshape(-1).astype(np.float64)
                 predicted = -(2 * gradient @ step + step @ hessian @ step) / out.size  # of the mean squared error
                 ratio = (current - trial) / max(predicted, 1e-30)
-                damping = max(damping * max(1 / 3, 1 - (2 * ratio - 1) ** 3), 1e-7)
+                shrink = max(1 / 3, 1 - (2 * ratio - 1) ** 3) if switched else 1 / 3
+                damping = max(damping * shrink, 1e-7)
                 gain = (current - trial) / current
                 a, b, current, outputs = a2, b2, trial, trial_outputs
                 break
@@ -127,8 +131,8 @@ def recalibration_fit(
         if gain < SMALL_GAIN:
             if full:
                 break
-            full = True
-    return RecalibrationFit(a, b, keep, outputs, jacobian)
+            full = switched = True
+    return RecalibrationFit(a, b, keep, outputs, jacobian if switched else None)
 
 
 def recalibrated(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
