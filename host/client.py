@@ -55,12 +55,14 @@ def _next_id() -> str:
     return f"shapesense-client-{next(_ids)}"
 
 
-def _watch_request(rate: float | None, fields: list[str] | None) -> dict:
+def _watch_request(rate: float | None, fields: list[str] | None, patches: list[str] | None = None) -> dict:
     request: dict = {"class": "WATCH", "enable": True}
     if rate:
         request["rate"] = rate
     if fields:
         request["fields"] = list(fields)
+    if patches is not None:
+        request["patches"] = list(patches)
     return request
 
 
@@ -143,9 +145,12 @@ class ShapeClient:
             self._newest.take(reply)
         return reply if own else {k: v for k, v in reply.items() if k != "id"}
 
-    def watch(self, rate: float | None = None, fields: list[str] | None = None) -> Iterator[dict]:
-        """Starts watching and yields every object (SHAPE, DEVICE, MODEL, ...); reconnects with backoff."""
-        self._watching = _watch_request(rate, fields)
+    def watch(
+        self, rate: float | None = None, fields: list[str] | None = None, patches: list[str] | None = None
+    ) -> Iterator[dict]:
+        """Starts watching (every patch's shapes, or those of `patches`) and yields every object (SHAPE, DEVICE,
+        MODEL, ...); reconnects with backoff."""
+        self._watching = _watch_request(rate, fields, patches)
         backoff = 0.1
         while True:
             try:
@@ -163,9 +168,12 @@ class ShapeClient:
                 time.sleep(backoff)
                 backoff = min(backoff * 2, 2.0)
 
-    def start(self, rate: float | None = None, fields: list[str] | None = None) -> dict:
-        """Starts watching for `latest()` and returns the WATCH reply."""
-        self._watching = _watch_request(rate, fields)
+    def start(
+        self, rate: float | None = None, fields: list[str] | None = None, patches: list[str] | None = None
+    ) -> dict:
+        """Starts watching for `latest()` (with several patches, name one in `patches`) and returns the WATCH
+        reply."""
+        self._watching = _watch_request(rate, fields, patches)
         return self.request(self._watching)
 
     def latest(self, wait_s: float = 0.0) -> dict | None:
@@ -189,7 +197,9 @@ class ShapeClient:
                 self._fill()
             self._drained_at = time.monotonic()
             if away_s > MAX_UNREAD_S and self._newest.shape is not None:
-                polled = self.poll(fields=(self._watching or {}).get("fields"))
+                watching = self._watching or {}
+                patches = watching.get("patches") or [None]
+                polled = self.poll(fields=watching.get("fields"), patch=patches[0] if len(patches) == 1 else None)
                 if polled is not None:
                     self._newest.shape = polled
         except (ConnectionError, OSError):
@@ -204,9 +214,11 @@ class ShapeClient:
         self._newest.events.clear()
         return taken
 
-    def poll(self, fields: list[str] | None = None) -> dict | None:
-        """The daemon's newest shape, on request (POLL); None before its first."""
-        return self.request({"class": "POLL", **({"fields": list(fields)} if fields else {})}).get("shape")
+    def poll(self, fields: list[str] | None = None, patch: str | None = None) -> dict | None:
+        """The daemon's newest shape (of the patch id `patch`, else of any), on request (POLL); None before its
+        first."""
+        request = {"class": "POLL", **({"fields": list(fields)} if fields else {})}
+        return self.request({**request, **({"patch": patch} if patch is not None else {})}).get("shape")
 
     def close(self) -> None:
         """Closes the connection."""

@@ -33,7 +33,7 @@ MODEL_POLL_S = 0.5
 class DaemonConfig:
     """Where to read, serve and find models."""
 
-    port: str | None
+    port: str | None  # the (first) patch's serial port; None: auto-detect
     socket_path: Path | None
     base_model: Path
     registry_dir: Path | None = None
@@ -44,6 +44,11 @@ class DaemonConfig:
     max_clients: int = MAX_CLIENTS
     idle_timeout_s: float = IDLE_TIMEOUT_S
     request_rate: float = REQUEST_RATE  # requests per second per client (bursts of a tenth of it)
+    more_ports: tuple[str, ...] = ()  # further patches' serial ports: one channel each
+
+    def ports(self) -> tuple[str | None, ...]:
+        """Every patch's serial port, the first one first."""
+        return (self.port, *self.more_ports)
 
 
 CAPABILITIES = (
@@ -64,11 +69,12 @@ CAPABILITIES = (
     "poll",
     "poll-fresh",
     "fresh-shapes",
+    "patches",
 )
 
 
 class Daemon:
-    """One patch's channel, one model registry, one socket server."""
+    """A channel per patch (each with its own link thread and model selection), one socket server."""
 
     def __init__(self, cfg: DaemonConfig):
         from shapesense import __version__
@@ -87,11 +93,14 @@ class Daemon:
             cfg.idle_timeout_s,
             cfg.tcp_control,
             cfg.request_rate,
-            on_watch=lambda: [self.channel.device_state()],
+            on_watch=lambda: [channel.device_state() for channel in self.channels],
         )
         self.exit_code = 0  # non-zero when the daemon stopped on an error (systemd's Restart=on-failure)
-        registry = ModelRegistry(cfg.registry_dir, cfg.base_model)
-        self.channel = PatchChannel(cfg.port, registry, TareStore(cfg.state_dir), self)
+        tares = TareStore(cfg.state_dir)
+        self.channels = [
+            PatchChannel(port, ModelRegistry(cfg.registry_dir, cfg.base_model), tares, self) for port in cfg.ports()
+        ]
+        self.channel = self.channels[0]  # the first patch (what a one-patch daemon serves)
         self.stop_event = threading.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
         self._stopped: asyncio.Event | None = None
@@ -107,8 +116,9 @@ class Daemon:
                 self.loop.add_signal_handler(sig, self.stop)
             except (NotImplementedError, RuntimeError, ValueError):
                 pass  # not the main thread (tests run the daemon in a thread)
-        for event in self.channel.registry.poll(force=True):
-            log.info("model: %s", event.message)
+        for channel in self.channels:
+            for event in channel.registry.poll(force=True):
+                log.info("model: %s", event.message)
         await self.server.start(self.cfg.socket_path, self.cfg.tcp_port, self.cfg.tcp_host)
         log.info(
             "serving on %s%s",
@@ -118,12 +128,17 @@ class Daemon:
         self._stopped = asyncio.Event()
         if self.stop_event.is_set():
             self._stopped.set()
-        worker = threading.Thread(target=self._link_thread, name="patch-link", daemon=True)
-        worker.start()
+        workers = [
+            threading.Thread(target=self._link_thread, args=(channel,), name=f"patch-link-{i}", daemon=True)
+            for i, channel in enumerate(self.channels)
+        ]
+        for worker in workers:
+            worker.start()
         reloads = asyncio.create_task(self._reload_models())
         await self._stopped.wait()
         reloads.cancel()
-        await asyncio.get_running_loop().run_in_executor(None, worker.join, 3.0)
+        for worker in workers:
+            await asyncio.get_running_loop().run_in_executor(None, worker.join, 3.0)
         await self.server.close()
         log.info("stopped")
 
@@ -133,10 +148,10 @@ class Daemon:
         if self.loop is not None and self._stopped is not None:
             self.loop.call_soon_threadsafe(self._stopped.set)
 
-    def _link_thread(self) -> None:
-        """The worker: the patch's channel, until the daemon stops."""
+    def _link_thread(self, channel: PatchChannel) -> None:
+        """A worker: one patch's channel, until the daemon stops."""
         try:
-            self.channel.run(self.stop_event.is_set)
+            channel.run(self.stop_event.is_set)
         except Exception:
             log.exception("patch link failed; stopping with status 1 so that the service manager restarts it")
             self.exit_code = 1
@@ -147,7 +162,8 @@ class Daemon:
         streams, and never inside the serial loop (a load runs in a worker thread, not on the event loop)."""
         while True:
             await asyncio.sleep(MODEL_POLL_S)
-            await asyncio.get_running_loop().run_in_executor(None, self.channel.select_model, None)
+            for channel in self.channels:
+                await asyncio.get_running_loop().run_in_executor(None, channel.select_model, None)
 
     # ------------------------------------------------------------ the channel's outlet (any thread)
 
@@ -156,10 +172,10 @@ class Daemon:
         if self.loop is not None:
             self.loop.call_soon_threadsafe(self.server.publish_event, obj)
 
-    def shapes(self, lines: list[bytes], frame_times_us: list[int]) -> None:
-        """SHAPE lines for the watching clients, in order."""
+    def shapes(self, lines: list[bytes], frame_times_us: list[int], source: object, patch_id: str) -> None:
+        """One channel's SHAPE lines for the clients watching its patch, in order."""
         if self.loop is not None:
-            self.loop.call_soon_threadsafe(self._publish_lines, lines, frame_times_us)
+            self.loop.call_soon_threadsafe(self._publish_lines, lines, frame_times_us, source, patch_id)
 
     def announce(self, reply: dict, waiters: list[tuple[Client, object]]) -> None:
         """A late reply (a tare done, a patch id stored), on the event loop's thread."""
@@ -171,9 +187,9 @@ class Daemon:
         if self.loop is not None:
             self.loop.call_soon_threadsafe(client.offer, line)
 
-    def _publish_lines(self, lines: list[bytes], frame_times_us: list[int]) -> None:
+    def _publish_lines(self, lines: list[bytes], frame_times_us: list[int], source: object, patch_id: str) -> None:
         for line, frame_time_us in zip(lines, frame_times_us, strict=True):
-            self.server.publish_shape(line, frame_time_us)
+            self.server.publish_shape(line, frame_time_us, source, patch_id)
 
     def _announce(self, reply: dict, waiters: list[tuple[Client, object]]) -> None:
         """Every watcher hears of a new tare or patch id; whoever asked hears it as the reply to its request
@@ -186,36 +202,61 @@ class Daemon:
     # ------------------------------------------------------------ commands (event-loop thread)
 
     def _command(self, client: Client, request: dict) -> dict | None:
-        """INFO, TARE, PATCH_ID, STATS, CLOCK (WATCH is the socket server's); None for an unknown class."""
+        """INFO, TARE, PATCH_ID, STATS, CLOCK (WATCH and POLL are the socket server's); None for an unknown class."""
         kind = request["class"]
         if kind == "INFO":
-            return {"class": "INFO", **self.channel.info()}
+            patches = [{"port": channel.device_port, **channel.info()} for channel in self.channels]
+            return {"class": "INFO", **self.channel.info(), "patches": patches}
         if kind == "STATS":
             return self._stats()
+        if kind not in ("CLOCK", "TARE", "PATCH_ID"):
+            return None
+        channel = self._channel_named(request.get("patch"))
+        if isinstance(channel, dict):  # an ERROR
+            return channel
         if kind == "CLOCK":
-            return self.channel.clock()
-        if kind == "TARE":
-            if not client.may_control:
-                return error(
-                    "not_allowed",
-                    "TARE changes the daemon's state: it needs the Unix socket as root, the daemon's user or its"
-                    " group (or TCP with --tcp-control)",
-                )
-            if "clear" in request and request["clear"] is not True:
-                return error("bad_arguments", 'TARE takes no fields to start a tare, or "clear": true to forget it')
-            if request.get("clear") is True:
-                reply = self.channel.clear_tare()
-                self.server.publish_event(reply)
-                return reply
-            return self.channel.start_tare(client, request.get("id"))
+            return channel.clock()
+        if not client.may_control:
+            return error(
+                "not_allowed",
+                f"{kind} changes the daemon's state (PATCH_ID the patch's EEPROM): it needs the Unix socket as root,"
+                " the daemon's user or its group (or TCP with --tcp-control)",
+            )
         if kind == "PATCH_ID":
-            if not client.may_control:
-                return error("not_allowed", "PATCH_ID changes the patch's EEPROM: it needs the same rights as TARE")
-            return self.channel.set_patch_id(client, request)
-        return None
+            return channel.set_patch_id(client, request)
+        if "clear" in request and request["clear"] is not True:
+            return error("bad_arguments", 'TARE takes no fields to start a tare, or "clear": true to forget it')
+        if request.get("clear") is True:
+            reply = channel.clear_tare()
+            self.server.publish_event(reply)
+            return reply
+        return channel.start_tare(client, request.get("id"))
+
+    def _channel_named(self, patch: object) -> PatchChannel | dict:
+        """The channel a request names by `patch` (a patch id, or a serial port), else the only patch plugged
+        in (or the only one served); an ERROR when that is not one patch."""
+        if patch is not None:
+            if not isinstance(patch, str):
+                return error("bad_arguments", '"patch" is a patch id or a serial port (a string)')
+            named = [c for c in self.channels if c.link.connected and c.patch_id == patch]
+            named = named or [c for c in self.channels if patch in (c.patch_id, c.device_port, c.link.port_arg)]
+            if not named:
+                return error("no_such_patch", f"no patch {patch!r} is served here")
+            return named[0]
+        if len(self.channels) == 1:
+            return self.channel
+        connected = [c for c in self.channels if c.link.connected]
+        if len(connected) == 1:
+            return connected[0]
+        ids = ", ".join(repr(c.patch_id or c.device_port) for c in connected or self.channels)
+        return error(
+            "which_patch",
+            f'{len(connected)} of {len(self.channels)} patches are plugged in ({ids}): name one with "patch"',
+        )
 
     def _stats(self) -> dict:
         totals = self.server.client_totals()  # every client since start, gone ones too
+        patches = [{"port": channel.device_port, **channel.stats()} for channel in self.channels]
         return {
             "class": "STATS",
             **self.channel.stats(),
@@ -224,4 +265,5 @@ class Daemon:
             "client_event_drops": totals["event_drops"],
             "client_request_waits": totals["request_waits"],
             "uptime_s": round(time.time() - self.started, 1),
+            "patches": patches,
         }

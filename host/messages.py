@@ -52,20 +52,45 @@ MODEL = {"model_id": STRING, "path": STRING, "kind": nullable(STRING), "fallback
 POINT = array(NUMBER, 3)
 REQUEST_ID = {"anyOf": [{"type": "string", "maxLength": 64}, {"type": "integer"}]}
 
+# one patch's part of INFO and STATS (the first patch's at the top level, every patch's in `patches`)
+PATCH_INFO = {
+    "connected": (BOOL, True),
+    "patch": (nullable(obj(PATCH, tuple(PATCH))), True),
+    "model": (nullable(obj(MODEL, tuple(MODEL))), True),
+    "tare_counts": (nullable(array(NUMBER, 6)), True),
+    "tare_source": ({"enum": ["stored", "model card", None]}, True),
+    "registry": (nullable(STRING), True),
+    "health": (SIX_HEALTH, True),
+    "error": (nullable(STRING), True),
+}
+PATCH_STATS = {
+    **{k: (INT, True) for k in ("frames", "shapes", "line_drops", "drops", "crc_errors", "bad_frames", "resyncs")},
+    "recovered": (INT, True),
+    **{k: (INT, True) for k in ("connects", "disconnects")},
+    "inference_ms": (obj({"p50": NUMBER, "p99": NUMBER}, ("p50", "p99")), True),
+}
+
+
+def per_patch(fields: dict[str, tuple[dict, bool]]) -> dict:
+    """One entry of INFO's or STATS's `patches`: its serial port and the patch's fields, all there."""
+    return obj({"port": nullable(STRING), **{k: schema for k, (schema, _) in fields.items()}}, ("port", *fields))
+
+
 # name -> (schema, always there)
 REQUESTS: dict[str, dict[str, tuple[dict, bool]]] = {
     "WATCH": {
         "enable": (BOOL, False),
         "rate": ({"type": "number", "exclusiveMinimum": 0, "maximum": 1000}, False),
         "fields": (array(SHAPE_FIELD) | {"minItems": 1}, False),
+        "patches": (array(STRING) | {"maxItems": 64}, False),
     },
-    "POLL": {"fields": (array(SHAPE_FIELD) | {"minItems": 1}, False)},
+    "POLL": {"fields": (array(SHAPE_FIELD) | {"minItems": 1}, False), "patch": (STRING, False)},
     "VERSION": {},
     "INFO": {},
-    "TARE": {"clear": ({"const": True}, False)},
-    "PATCH_ID": {"set": (STRING, True)},
+    "TARE": {"clear": ({"const": True}, False), "patch": (STRING, False)},
+    "PATCH_ID": {"set": (STRING, True), "patch": (STRING, False)},
     "STATS": {},
-    "CLOCK": {},
+    "CLOCK": {"patch": (STRING, False)},
 }
 
 SHAPE = {
@@ -114,24 +139,19 @@ SENT: dict[str, dict[str, tuple[dict, bool]]] = {
         "event": ({"enum": ["loaded", "fallback", "error"]}, True),
         "model_id": (nullable(STRING), True),
         "message": (STRING, True),
+        "port": (nullable(STRING), False),
+        "patch_id": (STRING, False),
     },
     "INFO": {
-        "connected": (BOOL, True),
-        "patch": (nullable(obj(PATCH, tuple(PATCH))), True),
-        "model": (nullable(obj(MODEL, tuple(MODEL))), True),
-        "tare_counts": (nullable(array(NUMBER, 6)), True),
-        "tare_source": ({"enum": ["stored", "model card", None]}, True),
-        "registry": (nullable(STRING), True),
-        "health": (SIX_HEALTH, True),
-        "error": (nullable(STRING), True),
+        **PATCH_INFO,
+        "patches": (array(per_patch(PATCH_INFO)), True),
     },
     "STATS": {
-        **{k: (INT, True) for k in ("frames", "shapes", "line_drops", "drops", "crc_errors", "bad_frames", "resyncs")},
-        "recovered": (INT, True),
-        **{k: (INT, True) for k in ("connects", "disconnects", "clients", "client_drops", "client_request_waits")},
-        "inference_ms": (obj({"p50": NUMBER, "p99": NUMBER}, ("p50", "p99")), True),
+        **PATCH_STATS,
+        **{k: (INT, True) for k in ("clients", "client_drops", "client_request_waits")},
         "client_event_drops": (INT, True),
         "uptime_s": (NUMBER, True),
+        "patches": (array(per_patch(PATCH_STATS)), True),
     },
     "CLOCK": {
         "connection": (INT, True),
@@ -159,6 +179,7 @@ SENT: dict[str, dict[str, tuple[dict, bool]]] = {
         "enable": (BOOL, True),
         "rate": (nullable(NUMBER), True),
         "fields": (nullable(array(SHAPE_FIELD)), True),
+        "patches": (nullable(array(STRING)), True),
     },
     "ERROR": {"code": ({"enum": list(ERROR_CODES)}, True), "message": (STRING, True)},
 }  # fmt: skip

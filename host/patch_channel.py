@@ -42,8 +42,8 @@ class Outlet(Protocol):
     def event(self, obj: dict) -> None:
         """An event object for every watching client."""
 
-    def shapes(self, lines: list[bytes], frame_times_us: list[int]) -> None:
-        """Encoded SHAPE lines with their frames' times on the patch's clock."""
+    def shapes(self, lines: list[bytes], frame_times_us: list[int], source: object, patch_id: str) -> None:
+        """Encoded SHAPE lines of one channel (`source`, its patch's id) with their frames' times on its clock."""
 
     def announce(self, reply: dict, waiters: list[tuple[Client, object]]) -> None:
         """A late reply: to whoever asked (with its request's id) and, as an event, to every other watcher."""
@@ -90,8 +90,8 @@ class PatchChannel:
         with self._registry_lock:
             events = self.registry.poll() if patch_id is None else self.registry.select(patch_id)
         for event in events:
-            model = {"class": "MODEL", "event": event.kind, "model_id": event.model_id}
-            self.outlet.event({**model, "message": event.message})
+            model = {"class": "MODEL", "event": event.kind, "model_id": event.model_id, "message": event.message}
+            self.outlet.event({**model, "port": self.device_port, "patch_id": self.patch_id})
 
     # ------------------------------------------------------------ pipeline (worker thread)
 
@@ -168,7 +168,7 @@ class PatchChannel:
             for sample, pts, x, still, ok in zip(samples, points, inputs, frozen, inside, strict=True)
         ]
         self.shapes_published += len(lines)
-        self.outlet.shapes(lines, [s.mcu_time_us for s in samples])
+        self.outlet.shapes(lines, [s.mcu_time_us for s in samples], self, self.patch_id)
 
     def _leave_out(self, model, inputs: np.ndarray, used: tuple[bool, ...]) -> str:
         """Fills, in place, the inputs (B, 6) of the channels the model should not use (host/imputation.py):

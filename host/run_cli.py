@@ -68,7 +68,11 @@ def default_socket() -> Path:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Adds the subcommand's arguments."""
-    parser.add_argument("--port", help="serial port of the patch (default: auto-detect)")
+    parser.add_argument(
+        "--port",
+        action="append",
+        help="serial port of a patch; again for each further patch, all served at once (default: auto-detect one)",
+    )
     parser.add_argument("--socket", type=Path, default=None, help=f"Unix socket (default: {default_socket()})")
     parser.add_argument("--tcp", type=int, metavar="PORT", help="also serve TCP on 127.0.0.1:PORT")
     parser.add_argument("--tcp-host", default="127.0.0.1", help="TCP address (anything else needs --allow-remote)")
@@ -120,8 +124,12 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
     socket_path = args.socket or default_socket()
+    ports = args.port or [None]
+    if len(set(ports)) < len(ports):
+        print(f"error: a port is given twice: {' '.join(map(str, ports))}", file=sys.stderr)
+        return 2
     cfg = DaemonConfig(
-        args.port,
+        ports[0],
         socket_path,
         args.base_model,
         args.registry,
@@ -132,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         _client_limit(args.max_clients),
         args.idle_timeout,
         args.request_rate,
+        tuple(ports[1:]),
     )
     daemon = Daemon(cfg)
     started = time.time()

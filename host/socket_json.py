@@ -56,6 +56,8 @@ ERROR_CODES = {  # ERROR `code`: one stable name per kind of refusal (SOCKET_API
     "bad_arguments": "the request's fields are not what it takes (the message says what it takes)",
     "not_allowed": "a state-changing request from a client without the rights",
     "no_patch": "the request needs a connected patch and none is",
+    "which_patch": "several patches are served: the request must name one (`patch`: its id or port)",
+    "no_such_patch": "the request's `patch` names no patch this daemon serves",
     "patch_refused": "the patch refused the command (PATCH_ID)",
     "not_ready": "the daemon cannot answer yet (CLOCK right after a connect): ask again in a second",
     "too_many_clients": "the daemon serves its limit of clients: this connection is closed",

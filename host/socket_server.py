@@ -29,7 +29,7 @@ from shapesense.host.socket_json import encode, error, parse_request
 from shapesense.host.socket_session import REQUEST_RATE, Client, compact_shape, fields_valid
 
 log = logging.getLogger("shapesense.socket")
-API_VERSION = "1.8"
+API_VERSION = "1.9"
 MAX_LINE = 64 * 1024
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
@@ -63,11 +63,8 @@ class ShapeServer:
         self.servers: list[asyncio.base_events.Server] = []
         self.socket_path: Path | None = None
         self._count = 0
-        self.latest: bytes | None = None  # the newest SHAPE line published (POLL)
-        self._published_at = 0.0  # monotonic time it was published
-        self._frame_us: int | None = None  # its frame's time on the patch's clock
-        self.frame_period_s: float | None = None  # the stream's frame period, smoothed (POLL's freshness)
-        self._next_shape: asyncio.Future | None = None  # set when the next shape is published (waiting POLLs)
+        self.streams: dict[object, ShapeStream] = {}  # per patch (the daemon's source of its shapes)
+        self._newest: ShapeStream | None = None  # the stream that published last
         self.departed = {"drops": 0, "event_drops": 0, "request_waits": 0}  # of clients gone
 
     def client_totals(self) -> dict[str, int]:
@@ -117,22 +114,26 @@ class ShapeServer:
         if self.socket_path is not None:
             self.socket_path.unlink(missing_ok=True)
 
-    def publish_shape(self, line: bytes, frame_time_us: int) -> None:
-        """Fans one encoded SHAPE line, of the frame taken at `frame_time_us` on the patch's clock, out to
-        every watching client (event-loop thread)."""
-        self.latest, self._published_at = line, time.monotonic()
-        if self._frame_us is not None:
-            step_s = ((frame_time_us - self._frame_us) % 2**32) / 1e6  # the patch's µs clock wraps at 32 bits
-            if 0 < step_s < 1.0:
-                self.frame_period_s = (
-                    step_s if self.frame_period_s is None else 0.9 * self.frame_period_s + 0.1 * step_s
-                )
-        self._frame_us = frame_time_us
-        if self._next_shape is not None:
-            self._next_shape.set_result(None)
-            self._next_shape = None
+    @property
+    def latest(self) -> bytes | None:
+        """The newest SHAPE line published, of any patch."""
+        return None if self._newest is None else self._newest.latest
+
+    @property
+    def frame_period_s(self) -> float | None:
+        """The frame period of the stream that published last, smoothed."""
+        return None if self._newest is None else self._newest.frame_period_s
+
+    def publish_shape(self, line: bytes, frame_time_us: int, source: object = None, patch_id: str = "") -> None:
+        """Fans one encoded SHAPE line of one patch (`source`, its id `patch_id`), of the frame taken at
+        `frame_time_us` on the patch's clock, out to every client watching it (event-loop thread)."""
+        stream = self.streams.get(source)
+        if stream is None:
+            stream = self.streams[source] = ShapeStream()
+        stream.publish(line, frame_time_us, patch_id)
+        self._newest = stream
         for client in self.clients:
-            client.offer_shape(line, frame_time_us)
+            client.offer_shape(line, frame_time_us, source, patch_id)
 
     def publish_event(self, obj: dict, skip: set | frozenset = frozenset()) -> None:
         """Sends an event object to every watching client (but those in `skip`)."""
@@ -141,29 +142,34 @@ class ShapeServer:
             if client.watching and client not in skip:
                 client.offer_event(line)
 
-    async def fresh_for_poll(self) -> None:
-        """Waits until the newest shape is at most POLL_FRESH_PERIODS frame periods old: when it is older, the next
-        one is due within the rest of the period, so a POLL is answered with that (at most a period later); at
-        once before the first shape and when the stream has stopped (STREAM_STOPPED_PERIODS without a shape)."""
-        period = self.frame_period_s
-        if self.latest is None or period is None:
-            return
-        age = time.monotonic() - self._published_at
-        if age <= POLL_FRESH_PERIODS * period or age > STREAM_STOPPED_PERIODS * period:
-            return
-        if self._next_shape is None:
-            self._next_shape = asyncio.get_running_loop().create_future()
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(asyncio.shield(self._next_shape), period)
+    def _polled(self, patch: object) -> ShapeStream | None:
+        """The stream a POLL asks for: the named patch's, else the one that published last."""
+        if not isinstance(patch, str):
+            return self._newest
+        return next((st for st in self.streams.values() if st.patch_id == patch), None)
+
+    async def fresh_for_poll(self, patch: object = None) -> None:
+        """Waits until the polled stream's newest shape is at most POLL_FRESH_PERIODS frame periods old: when
+        it is older, the next one is due within the rest of the period, so a POLL is answered with that (at
+        most a period later); at once before the first shape and when the stream has stopped
+        (STREAM_STOPPED_PERIODS without a shape)."""
+        stream = self._polled(patch)
+        if stream is not None:
+            await stream.fresh()
 
     def poll(self, request: dict) -> dict:
-        """A POLL request: the newest shape (all its fields, or those of `fields`), null before the first."""
-        fields = request.get("fields")
-        if not fields_valid(fields):
-            return error("bad_arguments", f'POLL takes an optional "fields" list from {", ".join(SHAPE_FIELDS)}')
-        if self.latest is None:
+        """A POLL request: the newest shape (of the patch named by `patch`, else of any; all its fields, or
+        those of `fields`), null before the first."""
+        fields, patch = request.get("fields"), request.get("patch")
+        if not fields_valid(fields) or not (patch is None or isinstance(patch, str)):
+            return error(
+                "bad_arguments",
+                f'POLL takes an optional "fields" list from {", ".join(SHAPE_FIELDS)} and an optional "patch" id',
+            )
+        stream = self._polled(patch)
+        if stream is None or stream.latest is None:
             return {"class": "POLL", "shape": None}
-        line = self.latest if fields is None else compact_shape(self.latest, tuple(fields))
+        line = stream.latest if fields is None else compact_shape(stream.latest, tuple(fields))
         return {"class": "POLL", "shape": json.loads(line)}
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
@@ -209,7 +215,7 @@ class ShapeServer:
                 if line.strip():
                     await asyncio.sleep(client.budget.wait())  # beyond its budget, a client's next line waits
                     if b'"POLL"' in line:  # (a hint: the request is parsed below) its shape is to be fresh
-                        await self.fresh_for_poll()
+                        await self.fresh_for_poll(_patch_named(line))
                     reply = self._dispatch(client, line)
                     client.offer(encode(reply))
                     if reply["class"] == "WATCH" and reply["enable"] and self.on_watch is not None:
@@ -259,6 +265,54 @@ class ShapeServer:
         if reply is None:
             reply = error("unknown_class", f"unknown command {request['class'][:40]!r}")
         return reply if request_id is None else {**reply, "id": request_id}
+
+
+class ShapeStream:
+    """One patch's newest shape and its frame period (POLL, and POLL's freshness)."""
+
+    def __init__(self):
+        self.latest: bytes | None = None  # the newest SHAPE line published
+        self.patch_id = ""
+        self.published_at = 0.0  # monotonic time it was published
+        self.frame_us: int | None = None  # its frame's time on the patch's clock
+        self.frame_period_s: float | None = None  # the stream's frame period, smoothed
+        self.next_shape: asyncio.Future | None = None  # set when the next shape is published (waiting POLLs)
+
+    def publish(self, line: bytes, frame_time_us: int, patch_id: str) -> None:
+        """A new shape of this patch, of the frame taken at `frame_time_us` on its clock."""
+        self.latest, self.published_at, self.patch_id = line, time.monotonic(), patch_id
+        if self.frame_us is not None:
+            step_s = ((frame_time_us - self.frame_us) % 2**32) / 1e6  # the patch's µs clock wraps at 32 bits
+            if 0 < step_s < 1.0:
+                self.frame_period_s = (
+                    step_s if self.frame_period_s is None else 0.9 * self.frame_period_s + 0.1 * step_s
+                )
+        self.frame_us = frame_time_us
+        if self.next_shape is not None:
+            self.next_shape.set_result(None)
+            self.next_shape = None
+
+    async def fresh(self) -> None:
+        """Returns once the newest shape is fresh enough for a POLL (see ShapeServer.fresh_for_poll)."""
+        period = self.frame_period_s
+        if self.latest is None or period is None:
+            return
+        age = time.monotonic() - self.published_at
+        if age <= POLL_FRESH_PERIODS * period or age > STREAM_STOPPED_PERIODS * period:
+            return
+        if self.next_shape is None:
+            self.next_shape = asyncio.get_running_loop().create_future()
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(asyncio.shield(self.next_shape), period)
+
+
+def _patch_named(line: bytes) -> object:
+    """The `patch` a POLL line names (None when it names none or is not JSON: parsed properly later)."""
+    try:
+        request = json.loads(line)
+    except ValueError:
+        return None
+    return request.get("patch") if isinstance(request, dict) else None
 
 
 def may_control(writer: asyncio.StreamWriter, tcp_control: bool) -> bool:

@@ -1,9 +1,11 @@
 """One connected app's session state (host/SOCKET_API.md): its watch settings, its request budget, the replies
-and events waiting for it, and its one pending shape, written only while it keeps up (MAX_UNREAD_S).
+and events waiting for it, and one pending shape per patch, written only while it keeps up (MAX_UNREAD_S).
 
-A shape is conflated, never queued: a newer one replaces the pending one (counted in `dropped`, and in the
-next SHAPE's `drops`), and goes out only while the client has read everything sent to it within the last
-MAX_UNREAD_S (the kernel's count of unread bytes, TIOCOUTQ), so what a slow reader reads next is recent.
+A shape is conflated, never queued: a newer one of the same patch replaces the pending one (counted in
+`dropped`, and in that patch's next SHAPE's `drops`), and goes out only while the client has read
+everything sent to it within the last MAX_UNREAD_S (the kernel's count of unread bytes, TIOCOUTQ), so what
+a slow reader reads next is recent. Each patch has its own slot (its pending shape and its WATCH rate's
+token bucket on that patch's clock), so one patch's stream never takes the place of another's.
 Replies are never dropped: past QUEUE_EVENTS of them the session stops reading the client's requests.
 """
 
@@ -48,6 +50,25 @@ class RequestBudget:
         return -self.tokens / self.rate
 
 
+class ShapeSlot:
+    """One patch's shapes to one client: the pending shape, the conflated ones not yet reported, the rate's
+    token bucket on the patch's clock."""
+
+    def __init__(self):
+        self.pending: bytes | None = None  # the newest shape not yet written (one at most: conflation)
+        self.unreported = 0  # shapes conflated away since the last one sent: the next SHAPE says how many
+        self.tokens = 1.0
+        self.last_frame_us: int | None = None  # the patch clock's time of the last shape offered
+
+    def take(self) -> bytes:
+        """The pending shape, with `drops` when shapes were conflated away since the last one written."""
+        line, self.pending = self.pending, None
+        if self.unreported:  # '...,"degraded":false}\n' -> '...,"degraded":false,"drops":N}\n'
+            line = line[:-2] + b',"drops":%d}\n' % self.unreported
+            self.unreported = 0
+        return line
+
+
 class Client:
     """One connected app: its watch settings, its bounded queues and its sender task."""
 
@@ -65,13 +86,11 @@ class Client:
         self.watching = False
         self.rate: float | None = None  # shapes per second, a token bucket on the frame stream
         self.fields: tuple[str, ...] | None = None  # WATCH "fields": a compact SHAPE with just these
-        self.tokens = 1.0
-        self.last_frame_us: int | None = None  # the patch clock's time of the last shape offered
-        self.pending: bytes | None = None  # the newest shape not yet written (one at most: conflation)
+        self.patches: frozenset[str] | None = None  # WATCH "patches": the patch ids whose shapes it gets
+        self.slots: dict[object, ShapeSlot] = {}  # per patch (the daemon's source of its shapes)
         self.read_all_at = time.monotonic()  # when the client was last seen to have read all it was sent
         self.events: collections.deque[bytes] = collections.deque()
         self.dropped = 0
-        self.unreported = 0  # shapes conflated away since the last one sent: the next SHAPE says how many
         self.events_dropped = 0
         self.wakeup = asyncio.Event()
         self.room = asyncio.Event()  # set when the reply queue drains below QUEUE_EVENTS
@@ -86,47 +105,58 @@ class Client:
         rate_ok = rate is None or (
             isinstance(rate, (int, float)) and not isinstance(rate, bool) and 0 < rate <= MAX_WATCH_RATE
         )
-        fields = request.get("fields")
-        if not isinstance(enable, bool) or not rate_ok or not fields_valid(fields):
+        fields, patches = request.get("fields"), request.get("patches")
+        patches_ok = patches is None or (
+            isinstance(patches, list) and len(patches) <= 64 and all(isinstance(x, str) for x in patches)
+        )
+        if not isinstance(enable, bool) or not rate_ok or not fields_valid(fields) or not patches_ok:
             return error(
                 "bad_arguments",
                 f'WATCH takes "enable": true/false, an optional "rate", 0 < rate <= {MAX_WATCH_RATE:g}'
-                f' (shapes per second), and an optional "fields" list from {", ".join(SHAPE_FIELDS)}',
+                f' (shapes per second, per patch), an optional "fields" list from {", ".join(SHAPE_FIELDS)}'
+                ' and an optional "patches" list of patch ids',
             )
         self.watching = enable
-        if not enable:
-            self.pending = None  # a shape for a client that stopped watching is not sent
-        self.rate, self.tokens, self.last_frame_us = (float(rate) if rate else None), 1.0, None
+        self.slots = {}  # a shape for a client that stopped watching is not sent; the rate starts afresh
+        self.rate = float(rate) if rate else None
         self.fields = tuple(fields) if fields else None
-        return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields}
+        self.patches = None if patches is None else frozenset(patches)
+        return {"class": "WATCH", "enable": enable, "rate": rate, "fields": fields, "patches": patches}
 
-    def offer_shape(self, line: bytes, frame_time_us: int) -> None:
-        """Offers a shape if watching and not rate-limited: written now when the client keeps up, else it
-        becomes the pending shape (replacing an older one: conflated).
+    def offer_shape(self, line: bytes, frame_time_us: int, source: object = None, patch_id: str = "") -> None:
+        """Offers a shape of one patch (`source`, its id `patch_id`) if watching it and not rate-limited:
+        written now when the client keeps up, else it becomes that patch's pending shape (replacing an
+        older one: conflated).
 
         frame_time_us: the frame's `mcu_time_us`. The rate's token bucket runs on the patch's clock, not on
         when frames reach the host: a USB adapter, a busy host or a device catching up delivers frames in
         bursts, and a bucket on arrival times would let only 2 of a burst through (a rate of 60 got 52/s)."""
-        if not self.watching:
+        if not self.watching or (self.patches is not None and patch_id not in self.patches):
             return
+        slot = self.slots.get(source)
+        if slot is None:
+            slot = self.slots[source] = ShapeSlot()
         if self.rate:  # one token per shape, rate tokens a second: exact on average, at most 2 in a burst
-            if self.last_frame_us is not None:
-                step_us = (frame_time_us - self.last_frame_us + 2**31) % 2**32 - 2**31  # the 32-bit clock wraps
-                self.tokens = min(2.0, self.tokens + max(step_us, 0) * 1e-6 * self.rate)  # < 0: the patch restarted
-            self.last_frame_us = frame_time_us
-            if self.tokens < 1.0:
+            if slot.last_frame_us is not None:
+                step_us = (frame_time_us - slot.last_frame_us + 2**31) % 2**32 - 2**31  # the 32-bit clock wraps
+                slot.tokens = min(2.0, slot.tokens + max(step_us, 0) * 1e-6 * self.rate)  # < 0: the patch restarted
+            slot.last_frame_us = frame_time_us
+            if slot.tokens < 1.0:
                 return
-            self.tokens -= 1.0
+            slot.tokens -= 1.0
         if self.fields is not None:
             line = compact_shape(line, self.fields)
-        if self.pending is not None:  # never written: the newer one takes its place
+        if slot.pending is not None:  # never written: the newer one takes its place
             self.dropped += 1
-            self.unreported += 1
-        self.pending = line
+            slot.unreported += 1
+        slot.pending = line
         if not self.events and not self.wakeup.is_set() and self._transport_drained() and self.keeping_up():
-            self._write_now(self._take_pending())  # straight to the socket, no task switch
+            self._write_now(slot.take())  # straight to the socket, no task switch
         else:  # replies first, or a client behind: the sender writes it when it may
             self.wakeup.set()
+
+    def _has_pending(self) -> bool:
+        return any(slot.pending is not None for slot in self.slots.values())
 
     def keeping_up(self) -> bool:
         """Whether the client has read all it was sent within the last MAX_UNREAD_S (then a shape may go).
@@ -137,14 +167,6 @@ class Client:
         if since > MAX_UNREAD_S / 2 and _unread_bytes(self.fd) == 0:
             self.read_all_at, since = time.monotonic(), 0.0
         return since <= MAX_UNREAD_S
-
-    def _take_pending(self) -> bytes:
-        """The pending shape, with `drops` when shapes were conflated away since the last one written."""
-        line, self.pending = self.pending, None
-        if self.unreported:  # '...,"degraded":false}\n' -> '...,"degraded":false,"drops":N}\n'
-            line = line[:-2] + b',"drops":%d}\n' % self.unreported
-            self.unreported = 0
-        return line
 
     def _transport_drained(self) -> bool:
         transport = self.writer.transport
@@ -190,12 +212,12 @@ class Client:
             await asyncio.wait_for(self.room.wait(), timeout)
 
     async def sender(self) -> None:
-        """Writes the replies and events in order, then the pending shape once the client keeps up; waits on
-        the socket without holding anyone else up (a pending shape is looked at again every MAX_UNREAD_S / 4:
-        the last shape of a stream that stops still goes out)."""
+        """Writes the replies and events in order, then each patch's pending shape once the client keeps up;
+        waits on the socket without holding anyone else up (a pending shape is looked at again every
+        MAX_UNREAD_S / 4: the last shape of a stream that stops still goes out)."""
         try:
             while True:
-                if self.pending is None:
+                if not self._has_pending():
                     await self.wakeup.wait()
                 else:
                     with contextlib.suppress(TimeoutError):
@@ -207,9 +229,10 @@ class Client:
                         self.room.set()
                     self.writer.write(line)
                     await self.writer.drain()
-                if self.pending is not None and self.keeping_up():
-                    self.writer.write(self._take_pending())
-                    await self.writer.drain()
+                for slot in list(self.slots.values()):  # each patch's newest, while the client keeps up
+                    if slot.pending is not None and self.keeping_up():
+                        self.writer.write(slot.take())
+                        await self.writer.drain()
         except (ConnectionError, OSError):
             pass
         finally:  # the connection is gone: wake a session waiting for room, so that it ends

@@ -310,7 +310,8 @@ def test_a_patch_is_named_through_the_daemon_and_then_served_its_own_model(tmp_p
         assert "NEWP stored" in capsys.readouterr().out
         assert patch.patch_id == "NEWP"  # in the board's EEPROM
         deadline = time.monotonic() + 10
-        while daemon.channel.registry.model.model_id != load_model(models["other"]).model_id and time.monotonic() < deadline:
+        wanted = load_model(models["other"]).model_id
+        while daemon.channel.registry.model.model_id != wanted and time.monotonic() < deadline:
             time.sleep(0.05)
         client.send({"class": "WATCH", "enable": True})
         shape = shapes(client, 1)[0]

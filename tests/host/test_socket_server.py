@@ -99,7 +99,14 @@ def test_watch_is_answered_by_the_server_and_checked(tmp_path):
         client = Plain(tmp_path / "s.sock")
         client.line()
         reply = client.ask(b'{"class": "WATCH", "rate": 10, "fields": ["seq", "points"], "id": 3}\n')
-        assert reply == {"class": "WATCH", "enable": True, "rate": 10, "fields": ["seq", "points"], "id": 3}
+        assert reply == {
+            "class": "WATCH",
+            "enable": True,
+            "rate": 10,
+            "fields": ["seq", "points"],
+            "patches": None,
+            "id": 3,
+        }
         for bad in (
             b'{"class": "WATCH", "rate": 0}',
             b'{"class": "WATCH", "rate": true}',

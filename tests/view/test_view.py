@@ -194,5 +194,7 @@ def test_the_page_shows_every_shape_follows_the_patch_and_survives_a_daemon_rest
     assert set(asked[1]) == {"class", "seq"} and asked[2]["code"] == "not_allowed"  # the view is read-only
     assert text["patch-id"] == info["patch"]["patch_id"] == "VIEW1"
     assert text["model-id"] == info["model"]["model_id"] and text["daemon"] == "connected"
-    assert 0 < int(text["rate"]) <= 100  # shapes/s shown
+    # shapes/s shown: the arrivals of the last second, which after a stall of a loaded machine's browser hold
+    # the shapes the socket kept for it too (conflated: at most about a second's worth more), never double
+    assert 0 < int(text["rate"]) <= 2 * 80
     assert recording["format"] == "ndjson" and recording["shapes"] >= 20

@@ -114,9 +114,12 @@ export class ShapeClient {
     });
   }
 
-  // Starts watching (rate: shapes per second; fields: a compact SHAPE); kept across reconnects.
-  watch({ rate, fields } = {}) {
-    this.watching = { class: 'WATCH', enable: true, ...(rate ? { rate } : {}), ...(fields ? { fields } : {}) };
+  // Starts watching (rate: shapes per second; fields: a compact SHAPE; patches: only these patch ids' shapes);
+  // kept across reconnects.
+  watch({ rate, fields, patches } = {}) {
+    this.watching = {
+      class: 'WATCH', enable: true, ...(rate ? { rate } : {}), ...(fields ? { fields } : {}), ...(patches ? { patches } : {}),
+    };
     return this.request(this.watching);
   }
 

@@ -1,0 +1,110 @@
+"""Several patches, one daemon (`shapesense run --port A --port B …`): each patch has its own channel (link,
+model from the registry by its id, tare, health), apps see each shape tagged with its patch, can watch one
+patch or all, poll or tare a named one, and one patch's unplug leaves the others' shapes flowing."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+from daemon_helpers import DaemonThread, LineClient, shapes, train_tiny_model
+from shapesense.host.daemon import DaemonConfig
+from shapesense.host.inference import load_model
+from shapesense.sim.devices.virtual_device import VirtualPatch
+
+pytestmark = pytest.mark.slow  # trains models: not in make test-fast
+IDS = ("SLEEVE", "BACK", "GLOVE")
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("models")
+    return {"base": train_tiny_model(root / "base", 0), "other": train_tiny_model(root / "other", 1)}
+
+
+def _served(tmp_path: Path, models) -> tuple[DaemonConfig, Path]:
+    """Three patch ports; the registry has a model for SLEEVE only (the others fall back to the base)."""
+    registry = tmp_path / "registry"
+    shutil.copytree(models["other"], registry / "SLEEVE")
+    ports = [str(tmp_path / f"tty{i}") for i in range(len(IDS))]
+    cfg = DaemonConfig(ports[0], tmp_path / "run" / "s.sock", models["base"], registry, tmp_path / "state")
+    cfg.more_ports = tuple(ports[1:])
+    return cfg, registry
+
+
+def _client(tmp_path: Path) -> LineClient:
+    client = LineClient(tmp_path / "run" / "s.sock")
+    assert client.receive()["class"] == "VERSION"
+    return client
+
+
+def _info_when_served(client: LineClient, own_model: str, timeout_s: float = 15.0) -> dict:
+    """INFO once every patch is connected and SLEEVE's own model serves it (a patch's model is chosen just
+    after its HELLO: a MODEL event says when)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        client.send({"class": "INFO"})
+        info = client.until(lambda m: m["class"] == "INFO")
+        connected = all(p["connected"] for p in info["patches"])
+        if (connected and info["patches"][0]["model"]["model_id"] == own_model) or time.monotonic() > deadline:
+            return info
+        time.sleep(0.2)
+
+
+def test_one_daemon_serves_three_patches_each_with_its_own_model_and_keeps_the_rest_when_one_is_unplugged(
+    tmp_path, models
+):
+    cfg, _ = _served(tmp_path, models)
+    own, base = load_model(models["other"]).model_id, load_model(models["base"]).model_id
+    ports = zip(cfg.ports(), IDS, strict=True)
+    devices = [VirtualPatch(Path(port), seed=i, patch_id=pid) for i, (port, pid) in enumerate(ports)]
+    for device in devices:
+        device.__enter__()
+    try:
+        with DaemonThread(cfg):
+            every, glove = _client(tmp_path), _client(tmp_path)
+            info = _info_when_served(every, own)
+            assert [p["patch"]["patch_id"] for p in info["patches"]] == list(IDS)
+            assert [p["model"]["model_id"] for p in info["patches"]] == [own, base, base]
+            assert [p["model"]["fallback"] for p in info["patches"]] == [False, True, True]
+
+            every.send({"class": "WATCH"})
+            glove.send({"class": "WATCH", "patches": ["GLOVE"]})
+            assert glove.until(lambda m: m["class"] == "WATCH")["patches"] == ["GLOVE"]
+            seen = shapes(every, 120)
+            assert {s["patch_id"] for s in seen} == set(IDS)  # every patch's shapes, each tagged
+            assert {s["model_id"] for s in seen if s["patch_id"] == "SLEEVE"} == {own}
+            assert {s["model_id"] for s in seen if s["patch_id"] != "SLEEVE"} == {base}
+            assert {s["patch_id"] for s in shapes(glove, 40)} == {"GLOVE"}
+
+            every.send({"class": "POLL", "patch": "BACK", "id": 1})
+            assert every.until(lambda m: m.get("id") == 1)["shape"]["patch_id"] == "BACK"
+            every.send({"class": "TARE", "id": 2})  # which of three?
+            assert every.until(lambda m: m.get("id") == 2)["code"] == "which_patch"
+            every.send({"class": "TARE", "patch": "NOPE", "id": 3})
+            assert every.until(lambda m: m.get("id") == 3)["code"] == "no_such_patch"
+            every.send({"class": "TARE", "patch": "BACK", "id": 4})
+            assert every.until(lambda m: m.get("id") == 4)["status"] == "started"
+            done = every.until(lambda m: m["class"] == "TARE" and m.get("status") == "done", timeout=10)
+            assert done["patch_id"] == "BACK"
+
+            devices[1].__exit__(None, None, None)  # BACK unplugged
+            every.until(lambda m: m["class"] == "DEVICE" and m["event"] == "disconnected", timeout=10)
+            time.sleep(0.3)  # shapes of BACK already on their way
+            after = shapes(every, 120)
+            assert {s["patch_id"] for s in after} == {"SLEEVE", "GLOVE"}  # the others never stopped
+            every.send({"class": "STATS", "id": 5})
+            stats = every.until(lambda m: m.get("id") == 5)
+            assert [p["frames"] > 0 for p in stats["patches"]] == [True, True, True]
+            every.send({"class": "INFO", "id": 6})
+            assert [p["connected"] for p in every.until(lambda m: m.get("id") == 6)["patches"]] == [True, False, True]
+            every.send({"class": "TARE", "id": 7})
+            assert every.until(lambda m: m.get("id") == 7)["code"] == "which_patch"  # two are still plugged in
+            every.close()
+            glove.close()
+    finally:
+        for i, device in enumerate(devices):
+            if i != 1:
+                device.__exit__(None, None, None)
