@@ -302,9 +302,11 @@ class AsyncShapeClient:
                 self._newest.take(reply)
         return reply if own else {k: v for k, v in reply.items() if k != "id"}
 
-    async def watch(self, rate: float | None = None, fields: list[str] | None = None) -> AsyncIterator[dict]:
-        """Yields every object after WATCH; reconnects with backoff."""
-        self._watching = _watch_request(rate, fields)
+    async def watch(
+        self, rate: float | None = None, fields: list[str] | None = None, patches: list[str] | None = None
+    ) -> AsyncIterator[dict]:
+        """Yields every object after WATCH (every patch's shapes, or those of `patches`); reconnects with backoff."""
+        self._watching = _watch_request(rate, fields, patches)
         backoff = 0.1
         while True:
             try:
@@ -322,11 +324,14 @@ class AsyncShapeClient:
                 await asyncio.sleep(backoff)
                 backoff = min(backoff * 2, 2.0)
 
-    async def start(self, rate: float | None = None, fields: list[str] | None = None) -> dict:
-        """Starts watching and a reader task that keeps the newest shape for `latest()`; the WATCH reply."""
+    async def start(
+        self, rate: float | None = None, fields: list[str] | None = None, patches: list[str] | None = None
+    ) -> dict:
+        """Starts watching (with several patches, name one in `patches`) and a reader task that keeps the newest
+        shape for `latest()`; the WATCH reply."""
         if self.reader is None:
             await self.connect()
-        self._watching = _watch_request(rate, fields)
+        self._watching = _watch_request(rate, fields, patches)
         self._task = asyncio.create_task(self._keep_newest())
         return await self.request(self._watching)
 

@@ -13,6 +13,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print every object as the daemon sent it")
     parser.add_argument("--rate", type=float, help="at most this many shapes per second")
     parser.add_argument("--count", type=int, help="stop after this many shapes")
+    parser.add_argument(
+        "--patch", action="append", metavar="ID", help="only this patch's shapes (again for more; default: every patch)"
+    )
     parser.add_argument("--no-reconnect", action="store_true", help="exit when the daemon goes away")
 
 
@@ -32,7 +35,8 @@ def describe(message: dict) -> str:
             bad += " (left out)" if len(used) < 6 else " (still used: the model cannot leave it out)"
         return (
             f"seq {message['seq']:5d} {message['status']:9s} z min {min(z):+6.2f} max {max(z):+6.2f} mm; "
-            f"corners 1/4/17/20 {corners} mm [{message['model_id']}]" + (f" DEGRADED: {bad}" if bad else "")
+            f"corners 1/4/17/20 {corners} mm [{message.get('patch_id') or '-'}: {message['model_id']}]"
+            + (f" DEGRADED: {bad}" if bad else "")
         )
     if kind in ("DEVICE", "MODEL"):
         rest = {k: v for k, v in message.items() if k not in ("class", "event")}
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
             json.dumps(version) if args.json else f"daemon {version.get('release')} (api {version.get('api')})",
             flush=True,
         )
-        for message in client.watch(args.rate):
+        for message in client.watch(args.rate, patches=args.patch):
             if message.get("class") == "WATCH":
                 continue
             print(json.dumps(message, separators=(",", ":")) if args.json else describe(message), flush=True)

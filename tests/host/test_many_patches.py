@@ -4,7 +4,10 @@ patch or all, poll or tare a named one, and one patch's unplug leaves the others
 
 from __future__ import annotations
 
+import json
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -78,6 +81,10 @@ def test_one_daemon_serves_three_patches_each_with_its_own_model_and_keeps_the_r
             assert {s["model_id"] for s in seen if s["patch_id"] == "SLEEVE"} == {own}
             assert {s["model_id"] for s in seen if s["patch_id"] != "SLEEVE"} == {base}
             assert {s["patch_id"] for s in shapes(glove, 40)} == {"GLOVE"}
+            watch = [sys.executable, "-m", "shapesense", "watch", "--socket", str(cfg.socket_path), "--patch", "BACK"]
+            printed = subprocess.run([*watch, "--count", "5", "--json"], capture_output=True, text=True, timeout=30)
+            lines = [json.loads(line) for line in printed.stdout.splitlines()[1:]]
+            assert {m["patch_id"] for m in lines if m["class"] == "SHAPE"} == {"BACK"}, printed.stderr
 
             every.send({"class": "POLL", "patch": "BACK", "id": 1})
             assert every.until(lambda m: m.get("id") == 1)["shape"]["patch_id"] == "BACK"
