@@ -34,6 +34,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     dev.add_argument("--saturate-channel", type=int, help="this channel reads full scale")
     dev.add_argument("--rest-s", type=float, default=0.0, help="held flat this long first (a rehearsal's rest)")
     dev.add_argument(
+        "--patches",
+        type=int,
+        default=1,
+        metavar="N",
+        help="N virtual patches at once (a garment): links LINK-1 … LINK-N, ids PATCH_ID-1 … (default P1 … PN),"
+        " seeds SEED … SEED+N-1; serve them all with `shapesense run --port LINK-1 … --port LINK-N`",
+    )
+    dev.add_argument(
         "--replay",
         type=Path,
         metavar="FILE",
@@ -175,6 +183,11 @@ def _run_device(args: argparse.Namespace, params) -> int:
         jig = Jig.load()
         schedule = press_schedule(jig, jig.presses, np.random.default_rng(args.seed + 7))
         motion = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=args.rest_s)
+    if args.patches > 1:
+        if args.replay or args.jig_technician:
+            print("error: --patches plays random bending only (not --replay or --jig-technician)", file=sys.stderr)
+            return 2
+        return _run_devices(args, params, faults)
     source, rate, patch_id = None, args.rate, args.patch_id
     if args.replay:
         from shapesense.sim.devices.replay import Recording
@@ -211,6 +224,42 @@ def _run_device(args: argparse.Namespace, params) -> int:
                 f" first {args.rest_s:g} s",
                 flush=True,
             )
+        try:
+            while not stop:
+                time.sleep(0.1)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def _run_devices(args: argparse.Namespace, params, faults) -> int:
+    """Serves args.patches virtual patches (each its own link, id and seed) until SIGINT/SIGTERM."""
+    import contextlib
+    import signal
+
+    from shapesense.sim.devices.virtual_device import VirtualPatch
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    with contextlib.ExitStack() as stack:
+        links = []
+        for i in range(1, args.patches + 1):
+            link = args.link.with_name(f"{args.link.name}-{i}")
+            patch_id = f"{args.patch_id}-{i}" if args.patch_id else f"P{i}"
+            stack.enter_context(
+                VirtualPatch(
+                    link,
+                    array=params,
+                    rate_hz=args.rate,
+                    seed=args.seed + i - 1,
+                    patch_id=patch_id,
+                    faults=faults,
+                    rest_s=args.rest_s,
+                )  # fmt: skip
+            )
+            print(f"virtual patch {patch_id} (array {params.array_id}) on {link} -> {link.resolve()}", flush=True)
+            links.append(str(link))
+        print("serve them: shapesense run " + " ".join(f"--port {link}" for link in links), flush=True)
         try:
             while not stop:
                 time.sleep(0.1)

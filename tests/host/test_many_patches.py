@@ -115,3 +115,37 @@ def test_one_daemon_serves_three_patches_each_with_its_own_model_and_keeps_the_r
         for i, device in enumerate(devices):
             if i != 1:
                 device.__exit__(None, None, None)
+
+
+def test_the_twins_garment_and_the_daemon_from_the_command_line(tmp_path, models):
+    """`shapesense sim device --patches 2`, then `shapesense run` with the ports it prints: both patches' shapes."""
+    link, sock = tmp_path / "garment", tmp_path / "run" / "s.sock"
+    shapesense = [sys.executable, "-m", "shapesense"]
+    device = subprocess.Popen(
+        [*shapesense, "sim", "device", "--link", str(link), "--patches", "2", "--patch-id", "ARM"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    daemon = None
+    try:
+        lines = [device.stdout.readline() for _ in range(3)]
+        assert lines[2].startswith("serve them: shapesense run --port"), lines
+        ports = lines[2].split("shapesense run ", 1)[1].split()
+        daemon = subprocess.Popen(
+            [*shapesense, "run", *ports, "--socket", str(sock), "--base-model", str(models["base"])]
+            + ["--state-dir", str(tmp_path / "state")],
+            stderr=subprocess.DEVNULL,
+        )
+        watch = [*shapesense, "watch", "--socket", str(sock), "--count", "60", "--json"]
+        deadline = time.monotonic() + 20
+        while not sock.exists():
+            assert time.monotonic() < deadline and daemon.poll() is None, "the daemon did not open its socket"
+            time.sleep(0.1)
+        printed = subprocess.run(watch, capture_output=True, text=True, timeout=60)
+        seen = {json.loads(line).get("patch_id") for line in printed.stdout.splitlines()[1:]}
+        assert {"ARM-1", "ARM-2"} <= seen, printed.stdout[-500:]
+    finally:
+        for process in (daemon, device):
+            if process is not None:
+                process.terminate()
+                process.wait(timeout=10)
