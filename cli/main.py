@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "watch": ("shapesense.host.watch_cli", "print the shapes a running daemon serves"),
     "record": ("shapesense.host.record_cli", "record a session from a running daemon, for `sim device --replay`"),
     "patch-id": ("shapesense.host.patch_id_cli", "show the connected patch's id, or set it through the daemon"),
+    "port": ("shapesense.host.port_cli", "make the running daemon serve another patch's port, or stop serving one"),
     "view": ("shapesense.view.view_cli", "the live 3-D view of the patch in a browser (a client of the daemon)"),
     "calibrate": ("shapesense.calibration.calibrate_cli", "calibrate the stereo rig (commissioning)"),
     "commission": ("shapesense.calibration.commission_cli", "commission a patch: collect, adapt, verify, install"),

@@ -70,6 +70,7 @@ CAPABILITIES = (
     "poll-fresh",
     "fresh-shapes",
     "patches",
+    "ports",
 )
 
 
@@ -96,11 +97,10 @@ class Daemon:
             on_watch=lambda: [channel.device_state() for channel in self.channels],
         )
         self.exit_code = 0  # non-zero when the daemon stopped on an error (systemd's Restart=on-failure)
-        tares = TareStore(cfg.state_dir)
-        self.channels = [
-            PatchChannel(port, ModelRegistry(cfg.registry_dir, cfg.base_model), tares, self) for port in cfg.ports()
-        ]
+        self.tares = TareStore(cfg.state_dir)
+        self.channels = [self._new_channel(port) for port in cfg.ports()]
         self.channel = self.channels[0]  # the first patch (what a one-patch daemon serves)
+        self._workers: dict[PatchChannel, tuple[threading.Thread, threading.Event]] = {}
         self.stop_event = threading.Event()
         self.loop: asyncio.AbstractEventLoop | None = None
         self._stopped: asyncio.Event | None = None
@@ -128,16 +128,12 @@ class Daemon:
         self._stopped = asyncio.Event()
         if self.stop_event.is_set():
             self._stopped.set()
-        workers = [
-            threading.Thread(target=self._link_thread, args=(channel,), name=f"patch-link-{i}", daemon=True)
-            for i, channel in enumerate(self.channels)
-        ]
-        for worker in workers:
-            worker.start()
+        for channel in self.channels:
+            self._start(channel)
         reloads = asyncio.create_task(self._reload_models())
         await self._stopped.wait()
         reloads.cancel()
-        for worker in workers:
+        for worker, _ in list(self._workers.values()):
             await asyncio.get_running_loop().run_in_executor(None, worker.join, 3.0)
         await self.server.close()
         log.info("stopped")
@@ -148,10 +144,20 @@ class Daemon:
         if self.loop is not None and self._stopped is not None:
             self.loop.call_soon_threadsafe(self._stopped.set)
 
-    def _link_thread(self, channel: PatchChannel) -> None:
-        """A worker: one patch's channel, until the daemon stops."""
+    def _new_channel(self, port: str | None) -> PatchChannel:
+        return PatchChannel(port, ModelRegistry(self.cfg.registry_dir, self.cfg.base_model), self.tares, self)
+
+    def _start(self, channel: PatchChannel) -> None:
+        """Starts a channel's worker thread (it stops with the daemon, or alone when the port is removed)."""
+        removed = threading.Event()
+        worker = threading.Thread(target=self._link_thread, args=(channel, removed), name="patch-link", daemon=True)
+        self._workers[channel] = (worker, removed)
+        worker.start()
+
+    def _link_thread(self, channel: PatchChannel, removed: threading.Event) -> None:
+        """A worker: one patch's channel, until the daemon stops or its port is removed."""
         try:
-            channel.run(self.stop_event.is_set)
+            channel.run(lambda: self.stop_event.is_set() or removed.is_set())
         except Exception:
             log.exception("patch link failed; stopping with status 1 so that the service manager restarts it")
             self.exit_code = 1
@@ -162,7 +168,7 @@ class Daemon:
         streams, and never inside the serial loop (a load runs in a worker thread, not on the event loop)."""
         while True:
             await asyncio.sleep(MODEL_POLL_S)
-            for channel in self.channels:
+            for channel in list(self.channels):
                 await asyncio.get_running_loop().run_in_executor(None, channel.select_model, None)
 
     # ------------------------------------------------------------ the channel's outlet (any thread)
@@ -188,6 +194,8 @@ class Daemon:
             self.loop.call_soon_threadsafe(client.offer, line)
 
     def _publish_lines(self, lines: list[bytes], frame_times_us: list[int], source: object, patch_id: str) -> None:
+        if source not in self.channels:  # its port was removed while these were on their way
+            return
         for line, frame_time_us in zip(lines, frame_times_us, strict=True):
             self.server.publish_shape(line, frame_time_us, source, patch_id)
 
@@ -209,6 +217,8 @@ class Daemon:
             return {"class": "INFO", **self.channel.info(), "patches": patches}
         if kind == "STATS":
             return self._stats()
+        if kind == "PORT":
+            return self._port(client, request)
         if kind not in ("CLOCK", "TARE", "PATCH_ID"):
             return None
         channel = self._channel_named(request.get("patch"))
@@ -231,6 +241,41 @@ class Daemon:
             self.server.publish_event(reply)
             return reply
         return channel.start_tare(client, request.get("id"))
+
+    def _port(self, client: Client, request: dict) -> dict:
+        """A PORT request: serves one more patch's port (`add`), or stops serving one (`remove`), as udev's
+        hot-plug calls it (gpsd's gpsdctl); the first port stays."""
+        if not client.may_control:
+            return error("not_allowed", "PORT changes what the daemon serves: it needs the same rights as TARE")
+        add, remove = request.get("add"), request.get("remove")
+        if (add is None) == (remove is None) or not isinstance(add or remove, str) or not (add or remove):
+            return error("bad_arguments", 'PORT takes "add": a serial port to serve, or "remove": one served')
+        served = {c.link.port_arg: c for c in self.channels}
+        if add is not None:
+            if add in served:
+                return {"class": "PORT", "status": "served", "port": add, "ports": list(served)}
+            channel = self._new_channel(add)
+            channel.registry.poll(force=True)
+            self.channels.append(channel)
+            self._start(channel)
+            log.info("serving one more patch port %s", add)
+            return {"class": "PORT", "status": "added", "port": add, "ports": [c.link.port_arg for c in self.channels]}
+        channel = served.get(remove)
+        if channel is None:
+            return error("no_such_patch", f"no patch port {remove!r} is served here")
+        if channel is self.channel:
+            return error("bad_arguments", f"{remove} is the daemon's first port (--port): it stays")
+        self.channels.remove(channel)
+        self._workers.pop(channel)[1].set()  # its thread closes the port and ends
+        log.info("no longer serving patch port %s", remove)
+        reply = {
+            "class": "PORT",
+            "status": "removed",
+            "port": remove,
+            "ports": [c.link.port_arg for c in self.channels],
+        }
+        self.server.publish_event({"class": "DEVICE", "event": "removed", "port": remove})
+        return reply
 
     def _channel_named(self, patch: object) -> PatchChannel | dict:
         """The channel a request names by `patch` (a patch id, or a serial port), else the only patch plugged

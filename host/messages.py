@@ -91,6 +91,7 @@ REQUESTS: dict[str, dict[str, tuple[dict, bool]]] = {
     "PATCH_ID": {"set": (STRING, True), "patch": (STRING, False)},
     "STATS": {},
     "CLOCK": {"patch": (STRING, False)},
+    "PORT": {"add": (STRING, False), "remove": (STRING, False)},
 }
 
 SHAPE = {
@@ -121,7 +122,7 @@ SENT: dict[str, dict[str, tuple[dict, bool]]] = {
     },
     "SHAPE": SHAPE,
     "DEVICE": {
-        "event": ({"enum": ["state", "connected", "disconnected", "error", "health"]}, True),
+        "event": ({"enum": ["state", "connected", "disconnected", "error", "health", "removed"]}, True),
         "port": (nullable(STRING), False),
         "connected": (BOOL, False),
         "error": (nullable(STRING), False),
@@ -175,6 +176,11 @@ SENT: dict[str, dict[str, tuple[dict, bool]]] = {
         "registry": (nullable(STRING), False),
     },
     "POLL": {"shape": (nullable({"$ref": "#/$defs/poll_shape"}), True)},
+    "PORT": {
+        "status": ({"enum": ["added", "removed", "served"]}, True),
+        "port": (STRING, True),
+        "ports": (array(nullable(STRING)), True),
+    },
     "WATCH": {
         "enable": (BOOL, True),
         "rate": (nullable(NUMBER), True),

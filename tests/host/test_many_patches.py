@@ -99,7 +99,7 @@ def test_one_daemon_serves_three_patches_each_with_its_own_model_and_keeps_the_r
 
             devices[1].__exit__(None, None, None)  # BACK unplugged
             every.until(lambda m: m["class"] == "DEVICE" and m["event"] == "disconnected", timeout=10)
-            time.sleep(0.3)  # shapes of BACK already on their way
+            shapes(every, 10)  # a shape of BACK may still wait behind the event (a client's one pending per patch)
             after = shapes(every, 120)
             assert {s["patch_id"] for s in after} == {"SLEEVE", "GLOVE"}  # the others never stopped
             every.send({"class": "STATS", "id": 5})
@@ -149,3 +149,39 @@ def test_the_twins_garment_and_the_daemon_from_the_command_line(tmp_path, models
             if process is not None:
                 process.terminate()
                 process.wait(timeout=10)
+
+
+def test_a_patch_plugged_in_later_is_served_after_a_port_add_and_gone_after_a_remove(tmp_path, models):
+    cfg, _ = _served(tmp_path, models)
+    first, later = cfg.ports()[0], str(tmp_path / "later")
+    cfg.more_ports = ()
+    with VirtualPatch(Path(first), seed=0, patch_id="SLEEVE"), DaemonThread(cfg):
+        client = _client(tmp_path)
+        client.send({"class": "WATCH"})
+        assert {s["patch_id"] for s in shapes(client, 20)} == {"SLEEVE"}
+        with VirtualPatch(Path(later), seed=1, patch_id="GLOVE"):  # plugged in: udev runs `shapesense port add`
+            added = subprocess.run(
+                [sys.executable, "-m", "shapesense", "port", "add", later, "--socket", str(cfg.socket_path)],
+                capture_output=True,
+                text=True,
+                timeout=30,
+            )
+            assert added.returncode == 0 and added.stdout.startswith(f"added {later}"), added.stdout + added.stderr
+            deadline = time.monotonic() + 10
+            while "GLOVE" not in {s["patch_id"] for s in shapes(client, 20)}:
+                assert time.monotonic() < deadline, "the added patch's shapes never came"
+            client.send({"class": "PORT", "add": later, "id": 1})
+            assert client.until(lambda m: m.get("id") == 1)["status"] == "served"  # already: nothing changes
+            client.send({"class": "PORT", "remove": later, "id": 2})
+            heard = []  # the watchers' DEVICE `removed` event, and the reply
+            while not any(m.get("id") == 2 for m in heard):
+                heard.append(client.until(lambda m: m.get("id") == 2 or m.get("event") == "removed"))
+            assert heard[-1]["status"] == "removed" and heard[-1]["ports"] == [first]
+            assert {"class": "DEVICE", "event": "removed", "port": later} in heard
+        shapes(client, 80)  # what was on its way to this client before the removal (socket buffers, one pending)
+        assert {s["patch_id"] for s in shapes(client, 40)} == {"SLEEVE"}
+        client.send({"class": "PORT", "remove": first, "id": 3})
+        assert client.until(lambda m: m.get("id") == 3)["code"] == "bad_arguments"  # the first port stays
+        client.send({"class": "INFO", "id": 4})
+        assert [p["port"] for p in client.until(lambda m: m.get("id") == 4)["patches"]] == [first]
+        client.close()
