@@ -24,10 +24,10 @@ def run(args: argparse.Namespace) -> int:
         with ShapeClient(target, reconnect=False, timeout=5.0) as client:
             reply = client.request({"class": "PORT", args.action: args.port})
     except OSError as exc:
-        print(f"error: cannot reach the daemon at {target}: {exc}", file=sys.stderr)
-        return 1
+        print(f"error: cannot reach the daemon at {target}: {exc} (is `shapesense run` running?)", file=sys.stderr)
+        return 2
     if reply.get("class") == "ERROR":
         print(f"error: {reply['message']}", file=sys.stderr)
-        return 1
+        return 2
     print(f"{reply['status']} {reply['port']}; serving {' '.join(str(p) for p in reply['ports'])}")
     return 0

@@ -224,12 +224,17 @@ def _run_device(args: argparse.Namespace, params) -> int:
                 f" first {args.rest_s:g} s",
                 flush=True,
             )
-        try:
-            while not stop:
-                time.sleep(0.1)
-        except KeyboardInterrupt:
-            pass
+        _until_stopped(stop)
     return 0
+
+
+def _until_stopped(stop: list) -> None:
+    """Returns on Ctrl-C or once SIGTERM's handler put something in `stop`."""
+    try:
+        while not stop:
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
 
 
 def _run_devices(args: argparse.Namespace, params, faults) -> int:
@@ -260,11 +265,7 @@ def _run_devices(args: argparse.Namespace, params, faults) -> int:
             print(f"virtual patch {patch_id} (array {params.array_id}) on {link} -> {link.resolve()}", flush=True)
             links.append(str(link))
         print("serve them: shapesense run " + " ".join(f"--port {link}" for link in links), flush=True)
-        try:
-            while not stop:
-                time.sleep(0.1)
-        except KeyboardInterrupt:
-            pass
+        _until_stopped(stop)
     return 0
 
 
