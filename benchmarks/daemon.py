@@ -35,9 +35,9 @@ CLIENTS = (1, 50)  # the cases (1 and 5 in a quick run)
 class DeviceProcess:
     """The virtual patch in a child process (shapesense.sim.devices.bench_device), asked over a pipe."""
 
-    def __init__(self, link: Path, rate: float, history: int, faulty: bool = False):
+    def __init__(self, link: Path, rate: float, history: int, faulty: bool = False, patch_id: str = ""):
         args = [sys.executable, "-m", "shapesense.sim.devices.bench_device", str(link), str(rate), str(history)]
-        args += ["faulty"] if faulty else []
+        args += (["faulty"] if faulty else []) + ([f"id={patch_id}"] if patch_id else [])
         self.process = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         if self.process.stdout.readline().strip() != "ready":
             self.process.kill()

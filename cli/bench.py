@@ -16,6 +16,7 @@ BENCHMARKS = {
     "twin": "shapesense.benchmarks.twin",
     "daemon": "shapesense.benchmarks.daemon",
     "daemon_soak": "shapesense.benchmarks.daemon_soak",
+    "many_patches": "shapesense.benchmarks.many_patches",
     "freshness": "shapesense.benchmarks.freshness",
     "model_runtime": "shapesense.benchmarks.model_runtime",
     "paper_table": "shapesense.benchmarks.paper_table",
