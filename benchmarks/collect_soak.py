@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+SAMPLES = 2000  # distinct samples the soak's collection takes (150 in a quick run)
+
 CACHE = Path("bench/cache/soak")
 SEED = 11  # the virtual patch's seed; it moves along DeformationSequence(SEED + 2), the video's motion seed
 REST_S = 1.5  # flat first: the rest capture
@@ -78,7 +80,7 @@ def run_benchmark(quick: bool = False) -> dict:
     from shapesense.sim.devices.virtual_device import VirtualPatch
     from shapesense.sim.physics.sensor_array import builtin_array
 
-    target = 150 if quick else 2000
+    target = 150 if quick else SAMPLES
     interruptions = 2 if quick else 6
     frames = int(REST_S * FPS) + (600 if quick else 3200)
     truth_path = soak_video(frames)
