@@ -30,6 +30,7 @@ RATE_HZ = 80
 RUN_S = 10.0  # each run (3 s in a quick one)
 RUNS = 3  # per case, the median reported (one in a quick run)
 CLIENTS = (1, 50)  # the cases (1 and 5 in a quick run)
+SWEEP_HZ = (200, 400, 600, 800, 1000, 1500)  # the rate sweep's frame rates (400 and 800 in a quick run)
 
 
 class DeviceProcess:
@@ -220,7 +221,7 @@ def run_benchmark(quick: bool = False) -> dict:
             "at_80hz_50_clients": _median_run([_session(tmp_path, RATE_HZ, many, seconds) for _ in range(runs)]),
         }
         sweep = {}
-        for rate in (400, 800) if quick else (200, 400, 600, 800, 1000, 1500):
+        for rate in (400, 800) if quick else SWEEP_HZ:
             run = _session(tmp_path, rate, 1, 2.0 if quick else 5.0)
             sweep[str(rate)] = run
         result["rate_sweep"] = sweep

@@ -29,6 +29,7 @@ RECORDING = 10
 RATE_HZ = 80.0
 REPLUG_EVERY_S = 60.0
 FLOOD_EVERY_S = 30.0
+FLOOD_REQUESTS = 20000  # what the flooding client sends at once, never reading a reply
 SOAK_S = 600.0  # the run (70 s in a quick one)
 SHAPE_PREFIX = b'{"class":"SHAPE","seq":'
 
@@ -77,7 +78,7 @@ def _flood(path: Path) -> socket.socket:
     s.connect(str(path))
     s.setblocking(False)
     try:
-        s.send(b'{"class":"STATS"}\n' * 20000)
+        s.send(b'{"class":"STATS"}\n' * FLOOD_REQUESTS)
     except BlockingIOError:
         pass
     return s

@@ -23,6 +23,7 @@ from shapesense.host.registry import SHIPPED_BASE_MODEL
 
 WINDOW_S = 10.0
 TARGET_UPDATES_PER_S = 60  # shapes the page applies a second
+RATE_HZ = 80.0  # the virtual patch's frame rate
 TARGET_VIEW_CPU_PERCENT = 5.0  # the view server's CPU with a page open, % of a core
 
 
@@ -53,7 +54,7 @@ def run_benchmark(quick: bool = False) -> dict:
     seconds = 4.0 if quick else WINDOW_S
     with tempfile.TemporaryDirectory(prefix="shapesense-view-bench-") as tmp:
         tmp = Path(tmp)
-        patch = VirtualPatch(tmp / "tty", seed=3, patch_id="BENCH").start()
+        patch = VirtualPatch(tmp / "tty", rate_hz=RATE_HZ, seed=3, patch_id="BENCH").start()
         daemon = spawn_daemon(tmp / "tty", tmp / "s.sock", SHIPPED_BASE_MODEL, tmp, log=tmp / "daemon.log")
         port = _free_port()
         view = subprocess.Popen(
@@ -97,7 +98,7 @@ def run_benchmark(quick: bool = False) -> dict:
     per_s = {k: round((counts1[k] - counts0[k]) / elapsed, 1) for k in counts0}
     lat = np.array([v for v in latencies if v is not None])
     return {
-        "rate_hz": 80.0,
+        "rate_hz": RATE_HZ,
         "window_s": seconds,
         "page": {
             "shapes_received_per_s": per_s["received"],

@@ -31,6 +31,7 @@ from shapesense.host.socket_session import REQUEST_RATE, Client, compact_shape, 
 log = logging.getLogger("shapesense.socket")
 API_VERSION = "1.9"
 MAX_LINE = 64 * 1024
+SOCKET_MODE = 0o660  # the Unix socket: the daemon's user and group (SOCKET_API.md, "Who may do what")
 MAX_CLIENTS = 256
 IDLE_TIMEOUT_S = 300.0  # a client that neither watches nor asks is closed after this long
 MAX_ID_CHARS = 64
@@ -358,7 +359,7 @@ def _listening_unix_socket(path: Path) -> socket.socket:
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
         sock.bind(str(staging))
-        os.chmod(staging, 0o660)
+        os.chmod(staging, SOCKET_MODE)
         sock.listen(MAX_CLIENTS)
         os.replace(staging, path)
     except BaseException:

@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import inspect
 import json
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
-from doc_claim import ROOT, module
+from doc_claim import ROOT, js_constant, module
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,7 @@ class Definition:
 
 
 COUNTED = ["host/APP_GUIDE.md", "DEVELOPERS.md", "models/DATASET.md", "benchmarks/README.md", "README.md"]
+COUNTED += ["view/README.md", "host/README.md"]
 
 
 def _default(function, name: str):
@@ -149,7 +151,52 @@ def counts() -> list[Count]:
             lambda: (len(jig["formers"]) * jig["presses"] * (jig["hold_s"] + jig["move_s"]) / 60,),
             "calibration/jig/jig.json: formers × presses × (hold + move)",
         ),
+    ] + _apps_counts()
+
+
+def _apps_counts() -> list[Count]:
+    """The counts of view/README.md and host/README.md."""
+    grid, view_bench, view_server = module("host.point_grid"), module("benchmarks.view"), module("view.server")
+    daemon, soak, fresh = module("benchmarks.daemon"), module("benchmarks.daemon_soak"), module("benchmarks.freshness")
+    server, health = module("host.socket_server"), module("host.gauge_health")
+    zoom = [float(v) for v in re.findall(r'<option value="(\d+)">', (ROOT / "view/static/index.html").read_text())]
+    label_hz = 1000 / js_constant("LABEL_PERIOD_MS")
+    return [
+        Count(
+            "view/README.md", "z can be drawn ×3 or ×10), the 20 points", lambda: (*zoom[1:], grid.POINTS), "index.html"
+        ),
+        Count("view/README.md", "points relative to point 11, z up", lambda: (grid.ORIGIN + 1,), "host/point_grid.py"),
+        Count("view/README.md", "(64 queued at most)", lambda: (view_server.PAGE_QUEUE,), "view/server.py PAGE_QUEUE"),
+        Count("view/README.md", "virtual patch at 80 frames/s", lambda: (view_bench.RATE_HZ,), "benchmarks/view.py"),
+        Count(
+            "view/README.md", "at least 60 a second", lambda: (view_bench.TARGET_UPDATES_PER_S,), "benchmarks/view.py"
+        ),
+        Count("view/README.md", "moved at most 15 times a second", lambda: (label_hz,), "view.js LABEL_PERIOD_MS"),
+        Count(
+            "host/README.md", "into onnxruntime (1 thread, no spinning)", lambda: (_ort_threads(),), "host/inference.py"
+        ),
+        Count("host/README.md", "Unix socket 0660", lambda: (int(oct(server.SOCKET_MODE)[2:]),), "SOCKET_MODE"),
+        Count("host/README.md", "(SOCKET_API.md, 1.9)", lambda: (float(server.API_VERSION),), "API_VERSION"),
+        Count("host/README.md", "(1 and 50 clients at 80 Hz)", lambda: daemon.CLIENTS, "benchmarks/daemon.py CLIENTS"),
+        Count(
+            "host/README.md", "asks for up to 1500 frames/s", lambda: (max(daemon.SWEEP_HZ),), "benchmarks/daemon.py"
+        ),
+        Count("host/README.md", "line carries 781)", lambda: (daemon.SERIAL_LIMIT_FPS,), "benchmarks/daemon.py"),
+        Count("host/README.md", ", 100 watching clients, line", lambda: (soak.CLIENTS,), "benchmarks/daemon_soak.py"),
+        Count("host/README.md", "a client flooding 20 000 requests", lambda: (soak.FLOOD_REQUESTS,), "daemon_soak.py"),
+        Count(
+            "host/README.md",
+            "32 plain clients at once reading at 25 or 12 reads a second",
+            lambda: (2 * 2 * len(fresh.READ_RATES) * len(fresh.KINDS), *fresh.READ_RATES),
+            "benchmarks/freshness.py: two transports, full and compact, READ_RATES, KINDS",
+        ),
+        Count("host/README.md", "a gauge that moved 200 σ", lambda: (health.MOVED_SIGMAS,), "host/gauge_health.py"),
     ]
+
+
+def _ort_threads() -> int:
+    text = (ROOT / "host" / "inference.py").read_text()
+    return int(text.split("options.intra_op_num_threads = ", 1)[1].split()[0])
 
 
 DEFINITIONS = [
