@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
-from doc_claim import ROOT, js_constant, module
+from doc_claim import ROOT, adc_clock_hz, js_constant, module
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,7 @@ class Definition:
 
 
 COUNTED = ["host/APP_GUIDE.md", "DEVELOPERS.md", "models/DATASET.md", "benchmarks/README.md", "README.md"]
-COUNTED += ["view/README.md", "host/README.md"]
+COUNTED += ["view/README.md", "host/README.md", "firmware/README.md"]
 
 
 def _default(function, name: str):
@@ -58,100 +58,109 @@ def counts() -> list[Count]:
     )
     view_port = int(_default_http().rsplit(":", 1)[1])
     jig = _jig()
-    return [
-        Count(
-            "host/APP_GUIDE.md",
-            "The patch streams 80 shapes a second",
-            lambda: (_default(device.VirtualPatch, "rate_hz"),),
-            "the HX711s' 80/s (the twin's VirtualPatch rate)",
-        ),
-        Count("DEVELOPERS.md", "3.11 or later", lambda: (_python_floor(),), "pyproject.toml requires-python"),
-        Count(
-            "DEVELOPERS.md",
-            "pytest's exit status 5 (no tests collected)",
-            lambda: (int(pytest.ExitCode.NO_TESTS_COLLECTED),),
-            "pytest.ExitCode",
-        ),
-        Count(
-            "DEVELOPERS.md",
-            "The 10-minute soak is in `make bench`",
-            lambda: (firmware.SOAK_S / 60,),
-            "benchmarks/firmware.py SOAK_S",
-        ),
-        Count(
-            "models/DATASET.md",
-            "# ShapeSense dataset format, version 1",
-            lambda: (dataset.VERSION,),
-            "models/dataset.py VERSION",
-        ),
-        Count("models/DATASET.md", "| `strain_counts` | (N, 6) int32", lambda: (pc.CHANNELS,), "CHANNELS"),
-        Count(
-            "models/DATASET.md",
-            "| `points_mm` | (N, 20, 3) float32",
-            lambda: (grid.POINTS, 3),
-            "host/point_grid.py POINTS; x, y, z",
-        ),
-        Count("models/DATASET.md", "(column by column, 4 per column)", lambda: (grid.ROWS,), "host/point_grid.py ROWS"),
-        Count(
-            "models/DATASET.md",
-            "relative to point 11 (so row 10 is all zero)",
-            lambda: (grid.ORIGIN + 1, grid.ORIGIN),
-            "host/point_grid.py ORIGIN",
-        ),
-        Count(
-            "benchmarks/README.md",
-            "the 10-minute soak with HX711",
-            lambda: (firmware.SOAK_S / 60,),
-            "benchmarks/firmware.py SOAK_S",
-        ),
-        Count(
-            "benchmarks/README.md",
-            "with 100 watching clients",
-            lambda: (soak.CLIENTS,),
-            "benchmarks/daemon_soak.py CLIENTS",
-        ),
-        Count(
-            "benchmarks/README.md",
-            "false flags in a 10-minute healthy run",
-            lambda: (health.FAULT_FREE_S / 60,),
-            "benchmarks/gauge_health.py FAULT_FREE_S",
-        ),
-        Count(
-            "benchmarks/README.md",
-            "b, c, d and 20 random patches, 50/170/510 samples",
-            lambda: (adaptation.RANDOM_ARRAYS, *adaptation.SAMPLES),
-            "benchmarks/adaptation.py",
-        ),
-        Count(
-            "benchmarks/README.md",
-            "the adaptation time targets on 510 samples",
-            lambda: (adaptation.SAMPLES[-1],),
-            "benchmarks/adaptation.py SAMPLES",
-        ),
-        Count(
-            "benchmarks/README.md",
-            "a 2000-sample collection",
-            lambda: (collect.SAMPLES,),
-            "benchmarks/collect_soak.py SAMPLES",
-        ),
-        Count(
-            "README.md", "relative to point 11, with no camera", lambda: (grid.ORIGIN + 1,), "host/point_grid.py ORIGIN"
-        ),
-        Count(
-            "README.md",
-            "the camera commissioning collects 1500 distinct ones by default, the printed jig 36 presses",
-            lambda: (_commission_samples(), len(jig["formers"]) * jig["presses"]),
-            "commission --samples; calibration/jig/jig.json",
-        ),
-        Count("README.md", "(http://127.0.0.1:8765/;", lambda: (view_port,), "shapesense view --http's default"),
-        Count("README.md", "its 20 points numbered", lambda: (grid.POINTS,), "host/point_grid.py POINTS"),
-        Count(
-            "README.md",
-            "three times each, about 4 minutes",
-            lambda: (len(jig["formers"]) * jig["presses"] * (jig["hold_s"] + jig["move_s"]) / 60,),
-            "calibration/jig/jig.json: formers × presses × (hold + move)",
-        ),
-    ] + _apps_counts()
+    return (
+        [
+            Count(
+                "host/APP_GUIDE.md",
+                "The patch streams 80 shapes a second",
+                lambda: (_default(device.VirtualPatch, "rate_hz"),),
+                "the HX711s' 80/s (the twin's VirtualPatch rate)",
+            ),
+            Count("DEVELOPERS.md", "3.11 or later", lambda: (_python_floor(),), "pyproject.toml requires-python"),
+            Count(
+                "DEVELOPERS.md",
+                "pytest's exit status 5 (no tests collected)",
+                lambda: (int(pytest.ExitCode.NO_TESTS_COLLECTED),),
+                "pytest.ExitCode",
+            ),
+            Count(
+                "DEVELOPERS.md",
+                "The 10-minute soak is in `make bench`",
+                lambda: (firmware.SOAK_S / 60,),
+                "benchmarks/firmware.py SOAK_S",
+            ),
+            Count(
+                "models/DATASET.md",
+                "# ShapeSense dataset format, version 1",
+                lambda: (dataset.VERSION,),
+                "models/dataset.py VERSION",
+            ),
+            Count("models/DATASET.md", "| `strain_counts` | (N, 6) int32", lambda: (pc.CHANNELS,), "CHANNELS"),
+            Count(
+                "models/DATASET.md",
+                "| `points_mm` | (N, 20, 3) float32",
+                lambda: (grid.POINTS, 3),
+                "host/point_grid.py POINTS; x, y, z",
+            ),
+            Count(
+                "models/DATASET.md", "(column by column, 4 per column)", lambda: (grid.ROWS,), "host/point_grid.py ROWS"
+            ),
+            Count(
+                "models/DATASET.md",
+                "relative to point 11 (so row 10 is all zero)",
+                lambda: (grid.ORIGIN + 1, grid.ORIGIN),
+                "host/point_grid.py ORIGIN",
+            ),
+            Count(
+                "benchmarks/README.md",
+                "the 10-minute soak with HX711",
+                lambda: (firmware.SOAK_S / 60,),
+                "benchmarks/firmware.py SOAK_S",
+            ),
+            Count(
+                "benchmarks/README.md",
+                "with 100 watching clients",
+                lambda: (soak.CLIENTS,),
+                "benchmarks/daemon_soak.py CLIENTS",
+            ),
+            Count(
+                "benchmarks/README.md",
+                "false flags in a 10-minute healthy run",
+                lambda: (health.FAULT_FREE_S / 60,),
+                "benchmarks/gauge_health.py FAULT_FREE_S",
+            ),
+            Count(
+                "benchmarks/README.md",
+                "b, c, d and 20 random patches, 50/170/510 samples",
+                lambda: (adaptation.RANDOM_ARRAYS, *adaptation.SAMPLES),
+                "benchmarks/adaptation.py",
+            ),
+            Count(
+                "benchmarks/README.md",
+                "the adaptation time targets on 510 samples",
+                lambda: (adaptation.SAMPLES[-1],),
+                "benchmarks/adaptation.py SAMPLES",
+            ),
+            Count(
+                "benchmarks/README.md",
+                "a 2000-sample collection",
+                lambda: (collect.SAMPLES,),
+                "benchmarks/collect_soak.py SAMPLES",
+            ),
+            Count(
+                "README.md",
+                "relative to point 11, with no camera",
+                lambda: (grid.ORIGIN + 1,),
+                "host/point_grid.py ORIGIN",
+            ),
+            Count(
+                "README.md",
+                "the camera commissioning collects 1500 distinct ones by default, the printed jig 36 presses",
+                lambda: (_commission_samples(), len(jig["formers"]) * jig["presses"]),
+                "commission --samples; calibration/jig/jig.json",
+            ),
+            Count("README.md", "(http://127.0.0.1:8765/;", lambda: (view_port,), "shapesense view --http's default"),
+            Count("README.md", "its 20 points numbered", lambda: (grid.POINTS,), "host/point_grid.py POINTS"),
+            Count(
+                "README.md",
+                "three times each, about 4 minutes",
+                lambda: (len(jig["formers"]) * jig["presses"] * (jig["hold_s"] + jig["move_s"]) / 60,),
+                "calibration/jig/jig.json: formers × presses × (hold + move)",
+            ),
+        ]
+        + _apps_counts()
+        + _firmware_counts()
+    )
 
 
 def _apps_counts() -> list[Count]:
@@ -194,12 +203,63 @@ def _apps_counts() -> list[Count]:
     ]
 
 
+def _firmware_counts() -> list[Count]:
+    """The counts of firmware/README.md."""
+    pc, bench = module("host.protocol_constants"), module("benchmarks.firmware")
+    hx711 = (ROOT / "firmware/src/hx711_bank.cpp").read_text()
+    data_bits = int(hx711.split("uint8_t bits[", 1)[1].split("]", 1)[0])  # then one more pulse selects A, 128
+
+    return [
+        Count("firmware/README.md", "the 25-pulse protocol", lambda: (data_bits + 1,), "hx711_bank.cpp: 24 bits + 1"),
+        Count(
+            "firmware/README.md", "each of them then gets exactly 25 pulses", lambda: (data_bits + 1,), "hx711_bank.cpp"
+        ),
+        Count("firmware/README.md", "`CHANNEL_TIMEOUT_PERIODS` (2)", lambda: (pc.CHANNEL_TIMEOUT_PERIODS,), "protocol"),
+        Count("firmware/README.md", "3205 conversions per channel", lambda: (adc_clock_hz() / 13 / 6,), "ADC clock"),
+        Count(
+            "firmware/README.md",
+            "Rate 1–1000 frames/s",
+            lambda: (pc.ANALOG_RATE_MIN_HZ, pc.ANALOG_RATE_MAX_HZ),
+            "protocol",
+        ),
+        Count("firmware/README.md", "(Optiboot) 115200, `nano-old`", lambda: (_make_var("uno"),), "firmware/Makefile"),
+        Count(
+            "firmware/README.md", "(a Nano with the old ATmegaBOOT) 57600", lambda: (_make_var("nano-old"),), "Makefile"
+        ),
+        Count(
+            "firmware/README.md",
+            "runs the 10-simulated-minute soak",
+            lambda: (bench.SOAK_S / 60,),
+            "benchmarks/firmware.py",
+        ),
+    ]
+
+
+def _make_var(board: str) -> float:
+    """The flash baud firmware/Makefile gives a board."""
+    text = (ROOT / "firmware" / "Makefile").read_text()
+    return float(re.search(rf"^FLASH_BAUD_{re.escape(board)}\s*:=\s*(\d+)", text, re.MULTILINE).group(1))
+
+
 def _ort_threads() -> int:
     text = (ROOT / "host" / "inference.py").read_text()
     return int(text.split("options.intra_op_num_threads = ", 1)[1].split()[0])
 
 
 DEFINITIONS = [
+    Definition(
+        "firmware/README.md", "Six HX711 boards (channel A, gain 128)", "the HX711's datasheet: channel A's gains"
+    ),
+    Definition("firmware/README.md", "GND = 10 samples/s, VCC = 80 samples/s (default)", "the HX711's RATE pin"),
+    Definition("firmware/README.md", "mid-scale at AVcc/2 | | HX711 VCC / GND | 5 V / GND", "the board's supply"),
+    Definition("firmware/README.md", "25 pulses (channel A, gain 128)", "the HX711's datasheet"),
+    Definition("firmware/README.md", "(`skipped`: must be 0)", "a requirement: none"),
+    Definition("firmware/README.md", "The rate (10 or 80/s, set by", "the HX711's RATE pin"),
+    Definition("firmware/README.md", "MCUSR reads 0 (Optiboot clears it): Optiboot 4.6", "Optiboot's behaviour"),
+    Definition("firmware/README.md", "the Uno's Optiboot 4.4", "Debian's Optiboot version"),
+    Definition("firmware/README.md", "reset pin behind Optiboot 4.4", "Debian's Optiboot version"),
+    Definition("firmware/README.md", "(opening the port, DTR) Optiboot 4.4", "Debian's Optiboot version"),
+    Definition("firmware/README.md", "(the core's default is 64;", "the Arduino core's buffer"),
     Definition("models/DATASET.md", "bending level 1..5, 0 flat, -1 unknown", "the format's level codes"),
     Definition("README.md", "about 500 stereo-camera-labelled ones in the paper", "the paper's figure"),
 ]
