@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 from shapesense.benchmarks.commissioning import REFERENCE_SAMPLES, TEST_SAMPLES, jig_levels
 
+CAMERA_GUIDANCE_LIMIT_S = 600.0  # a camera session's guided bending, at most (issue 33's target)
+JIG_LIMIT_S = 300.0  # a jig session's whole command, at most
+
 
 def result_of(rows: list[dict], quick: bool, patches: int, version: str | None) -> dict:
     """The benchmark's result from the rows finished so far (of `patches`)."""
@@ -127,8 +130,8 @@ def summarise(rows: list[dict]) -> dict:
         "jig_reported_within_0.75_1.33_on_its_range": _within(honest_jig_range, 0.75, 1.33),
         "camera_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["camera"], 0.75, 1.33),
         "jig_reported_within_0.75_1.33_of_its_error_in_range": _within(honest_in_range["jig"], 0.75, 1.33),
-        "camera_guidance_under_10_min": bool(guidance_s) and max(guidance_s) <= 600,
-        "jig_under_5_min": bool(jig_s) and max(jig_s) <= 300,
+        "camera_guidance_under_10_min": bool(guidance_s) and max(guidance_s) <= CAMERA_GUIDANCE_LIMIT_S,
+        "jig_under_5_min": bool(jig_s) and max(jig_s) <= JIG_LIMIT_S,
     }
     return summary
 

@@ -18,13 +18,17 @@ import numpy as np
 
 PRESSES = (1, 2, 5)
 TOLERANCES = ((0.5, 1.0), (1.0, 2.0), (2.0, 5.0))
+QUICK_RANDOM = 3  # random arrays in a quick run (beside b, c, d)
+MEDIAN_RATIO_MAX = 1.2  # the target: the jig model / the camera-commissioned one, median over patches
+REFERENCE_SAMPLES = (510, 170)  # the camera flow's `auto` and the paper's method are fitted on these
+HELD_OUT = 1000  # twin samples of every family every model is judged on
 MAIN = "jig_3x_tol_1mm_2deg"  # the targets' setting: 3 presses per former at the jig's 1 mm / 2°
 
 
 def _patches(quick: bool) -> list:
     from shapesense.sim.physics.sensor_array import builtin_array, random_array
 
-    count = 3 if quick else 12
+    count = QUICK_RANDOM if quick else 12
     severities = np.linspace(0.6, 2.0, count)
     return [builtin_array(k) for k in "bcd"] + [random_array(900 + i, float(s)) for i, s in enumerate(severities)]
 
@@ -55,7 +59,9 @@ def _camera_errors(base, data, held) -> dict:
     x_all = base.norm.inputs(tared(data.strain_counts, base.norm, rest))
     xt, yt = x_all[held], data.points_mm[held]
     out = {}
-    for name, n, method in (("camera_auto_510", 510, "auto"), ("camera_paper_170", 170, "paper")):
+    for (name, method), n in zip(
+        (("camera_auto_510", "auto"), ("camera_paper_170", "paper")), REFERENCE_SAMPLES, strict=True
+    ):
         form, _ = fit(base, x_all[:n], data.points_mm[:n], AdaptConfig(method=method))
         pred = form.predict(xt)
         out[name] = float(np.linalg.norm(pred - yt, axis=-1).mean())
@@ -73,8 +79,8 @@ def run_benchmark(quick: bool = False) -> dict:
     rows = []
     t0 = time.perf_counter()
     for i, array in enumerate(_patches(quick)):
-        data = cached_dataset(array, 510 + 1000, 501)
-        held = np.arange(510, 1510)
+        data = cached_dataset(array, REFERENCE_SAMPLES[0] + HELD_OUT, 501)
+        held = np.arange(REFERENCE_SAMPLES[0], REFERENCE_SAMPLES[0] + HELD_OUT)
         row = {"array": array.array_id, **_camera_errors(base, data, held)}
         x_counts, y = data.strain_counts[held], data.points_mm[held]
         for presses in PRESSES:
@@ -100,8 +106,11 @@ def run_benchmark(quick: bool = False) -> dict:
         "rows": rows,
         "median_mm": medians,
         "jig_to_camera_auto": {"median": round(statistics.median(ratio), 3), "worst": round(max(ratio), 3)},
-        "targets": {"median_ratio_max": 1.2, "below_paper_170_on_every_array": True},
-        "met": {"median_ratio": statistics.median(ratio) <= 1.2, "below_paper_170_on_every_array": below_paper},
+        "targets": {"median_ratio_max": MEDIAN_RATIO_MAX, "below_paper_170_on_every_array": True},
+        "met": {
+            "median_ratio": statistics.median(ratio) <= MEDIAN_RATIO_MAX,
+            "below_paper_170_on_every_array": below_paper,
+        },
         "session_s": jig.session_s(),
         "formers": len(jig.formers),
         "wall_s": round(time.perf_counter() - t0, 1),

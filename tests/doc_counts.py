@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import pytest
-from doc_claim import ROOT, adc_clock_hz, js_constant, module
+from doc_claim import ROOT, adc_clock_hz, asserted_constant, js_constant, module
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,7 @@ class Definition:
 
 
 COUNTED = ["host/APP_GUIDE.md", "DEVELOPERS.md", "models/DATASET.md", "benchmarks/README.md", "README.md"]
-COUNTED += ["view/README.md", "host/README.md", "firmware/README.md"]
+COUNTED += ["view/README.md", "host/README.md", "firmware/README.md", "calibration/JIG.md"]
 
 
 def _default(function, name: str):
@@ -160,6 +160,7 @@ def counts() -> list[Count]:
         ]
         + _apps_counts()
         + _firmware_counts()
+        + _jig_counts()
     )
 
 
@@ -232,6 +233,56 @@ def _firmware_counts() -> list[Count]:
             lambda: (bench.SOAK_S / 60,),
             "benchmarks/firmware.py",
         ),
+    ]
+
+
+def _jig_counts() -> list[Count]:
+    """The counts of calibration/JIG.md: the jig from its file, the checks and the benchmark from their code."""
+    jig, session, bench = _jig(), module("calibration.jig.session"), module("benchmarks.jig_commissioning")
+    pc, report = module("host.protocol_constants"), module("benchmarks.commissioning_report")
+    test = "tests/calibration/test_jig_commissioning.py"
+    ids = {f["name"]: f["id"] for f in jig["formers"]}
+    formers, presses, turn = len(jig["formers"]), jig["presses"], jig["tolerance"]["rotation_deg"]
+    turns = tuple(rotation for _, rotation in bench.TOLERANCES)
+    j = "calibration/JIG.md"
+    return [
+        Count(j, "a 6 × 6 + offset map", lambda: (pc.CHANNELS,), "CHANNELS"),
+        Count(j, "| 1 | flat (the tare) |", lambda: (ids["flat"],), "jig.json"),
+        Count(j, "| 2, 3 | long trough / ridge", lambda: (ids["long trough R80"], ids["long ridge R80"]), "jig.json"),
+        Count(
+            j, "| 4, 5 | short trough / ridge", lambda: (ids["short trough R80"], ids["short ridge R80"]), "jig.json"
+        ),
+        Count(
+            j, "| 6, 7 | diagonal trough", lambda: (ids["diagonal trough R90"], ids["diagonal ridge R90"]), "jig.json"
+        ),
+        Count(j, "| 8–11 | edge formers", lambda: (ids["edge +long R80"], ids["edge -short R80"]), "jig.json"),
+        Count(j, "| 12 | long ridge, R 140 mm |", lambda: (ids["long ridge R140"],), "jig.json"),
+        Count(j, "placement within 1 mm and about 2°", lambda: (turn,), "jig.json tolerance"),
+        Count(j, "the HX711's ±8.4 M range", lambda: (2**23 / 1e6,), "24-bit two's complement"),
+        Count(j, "array a, 3 presses per former", lambda: (presses,), "jig.json presses"),
+        Count(j, "3 rounds (`--presses`)", lambda: (presses,), "jig.json presses"),
+        Count(j, "place the patch on former 3 (long ridge R80)", lambda: (ids["long ridge R80"],), "jig.json"),
+        Count(j, "below 0.75: **wrong former**", lambda: (session.PATTERN_COSINE,), "jig/session.py PATTERN_COSINE"),
+        Count(j, "with 6 bent formers accepted", lambda: (session.MAP_CHECK_FORMERS,), "jig/session.py"),
+        Count(j, "A full session: 12 formers × 3 presses", lambda: (formers, presses), "jig.json"),
+        Count(j, "(rotation uniform in ±2°", lambda: (turn,), "jig.json tolerance"),
+        Count(j, "b, c, d and 3 random arrays", lambda: (bench.QUICK_RANDOM,), "benchmarks/jig_commissioning.py"),
+        Count(j, "at 1, 2 and 5 presses per former", lambda: bench.PRESSES, "benchmarks/jig_commissioning.py"),
+        Count(j, "0.5 mm / 1°, 1 mm / 2° and 2 mm / 5° placement", lambda: turns, "benchmarks/jig_commissioning.py"),
+        Count(
+            j,
+            "(510 labelled samples) and the paper's method (170), on 1000 held-out",
+            lambda: (*bench.REFERENCE_SAMPLES, bench.HELD_OUT),
+            "benchmarks/jig_commissioning.py",
+        ),
+        Count(j, "Targets: with 12 formers × 3 presses at 1 mm / 2°", lambda: (formers, presses, turn), "jig.json"),
+        Count(j, "camera-commissioned model ≤ 1.2", lambda: (bench.MEDIAN_RATIO_MAX,), "jig_commissioning.py"),
+        Count(j, "with 170 camera-labelled samples", lambda: (bench.REFERENCE_SAMPLES[1],), "jig_commissioning.py"),
+        Count(j, "of guidance) under 5 minutes", lambda: (report.JIG_LIMIT_S / 60,), "commissioning_report.py"),
+        Count(j, "within 2 mm / 5° costs little (the 1×/2×/5×", lambda: (turns[-1], *bench.PRESSES[1:]), "bench"),
+        Count(j, "against the formers' 12 shapes", lambda: (formers,), "jig.json"),
+        Count(j, "a random patch of severity 1.2", lambda: asserted_constant(test, "SEVERITY"), test),
+        Count(j, "on 600 twin samples of every family", lambda: asserted_constant(test, "TRUTH_SAMPLES"), test),
     ]
 
 

@@ -18,6 +18,8 @@ from shapesense.sim.physics.sensor_array import random_array
 
 INSTALLED_MM = 0.35  # the installed model's error on the twin's truth, at most (calibration/JIG.md)
 INSTALLED_OVER_TARED = 0.85  # ... and against the base tared with the session's flat press
+SEVERITY = 1.2  # the never-seen random patch's
+TRUTH_SAMPLES = 600  # twin samples of every family it is judged on
 
 
 @pytest.mark.slow
@@ -33,7 +35,7 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     schedule.insert(1, (jig.former(2), Placement.draw(rng, jig.tolerance, upside_down=True)))  # then the right way
     schedule.insert(5, (jig.former(5), Placement(conformity=0.3)))  # laid on, not pressed; then pressed
     technician = JigTechnician(schedule, jig.hold_s, jig.move_s, start_s=1.5)
-    array = random_array(7, 1.2)  # a patch the project never tuned to
+    array = random_array(7, SEVERITY)  # a patch the project never tuned to
     base, sock, registry = shipped_base_copy(tmp_path / "base"), tmp_path / "s.sock", tmp_path / "registry"
     with (
         VirtualPatch(tmp_path / "tty", array=array, seed=4, patch_id="JIG7", motion=technician),
@@ -61,7 +63,7 @@ def test_jig_commissioning_through_the_daemon_rejects_mistakes_and_installs_an_a
     assert f"{kinds['bends']:.2f} mm on bends of R 80–140 mm" in " ".join(out.split())  # the verdict line
     assert f"{kinds['bends']:.3f} mm on bends of R 80–140 mm" in page
     installed = OnnxModel(registry / "JIG7")  # what the daemon now runs, with the session's flat press as tare
-    data = dataset_gen.generate(array, 600, seed=77)  # every family, with the twin's truth
+    data = dataset_gen.generate(array, TRUTH_SAMPLES, seed=77)  # every family, with the twin's truth
     after = np.linalg.norm(installed.predict(data.strain_counts) - data.points_mm, axis=-1).mean()
     tared = OnnxModel(base).predict(data.strain_counts, installed.model.card_tare)
     before = np.linalg.norm(tared - data.points_mm, axis=-1).mean()
