@@ -34,6 +34,7 @@ from shapesense.host.tare_store import TareStore
 
 log = logging.getLogger("shapesense.daemon")
 TARE_FRAMES = 40
+LATENCY_WINDOW = 2000  # batches whose inference time STATS `inference_ms` summarises
 
 
 class Outlet(Protocol):
@@ -61,7 +62,7 @@ class PatchChannel:
         self.outlet = outlet
         self.link = PatchLink(port, self._on_samples, self._on_link_event, on_reply=self._on_reply)
         self.pinger = Pinger(self.link.send, window=300)  # the device→host clock mapping (CLOCK), last minute
-        self.latencies_ms: collections.deque[float] = collections.deque(maxlen=2000)
+        self.latencies_ms: collections.deque[float] = collections.deque(maxlen=LATENCY_WINDOW)
         self.shapes_published = 0
         self.tare: np.ndarray | None = None
         self.frozen = FrozenChannels()

@@ -29,6 +29,7 @@ QUEUE_EVENTS = 64  # replies and events waiting before a client's requests stop 
 MAX_BROADCAST_BACKLOG = 4 * QUEUE_EVENTS  # events to a watcher that does not read: the oldest go
 MAX_WATCH_RATE = 1000.0  # shapes per second a WATCH may ask for
 REQUEST_RATE = 2000.0  # requests per second per client, on average; bursts of REQUEST_RATE / 10
+RATE_BURST = 2.0  # WATCH `rate`'s token bucket: shapes saved up at most
 
 
 class RequestBudget:
@@ -139,7 +140,7 @@ class Client:
         if self.rate:  # one token per shape, rate tokens a second: exact on average, at most 2 in a burst
             if slot.last_frame_us is not None:
                 step_us = (frame_time_us - slot.last_frame_us + 2**31) % 2**32 - 2**31  # the 32-bit clock wraps
-                slot.tokens = min(2.0, slot.tokens + max(step_us, 0) * 1e-6 * self.rate)  # < 0: the patch restarted
+                slot.tokens = min(RATE_BURST, slot.tokens + max(step_us, 0) * 1e-6 * self.rate)  # < 0: restarted
             slot.last_frame_us = frame_time_us
             if slot.tokens < 1.0:
                 return

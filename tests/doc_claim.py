@@ -49,6 +49,25 @@ class Claim:
     source: str
 
 
+@dataclass(frozen=True)
+class Count:
+    """A phrase's numbers without a unit, in order, from the code (tests/doc_counts.py)."""
+
+    doc: str
+    phrase: str
+    values: Callable[[], tuple[float, ...]]
+    source: str
+
+
+@dataclass(frozen=True)
+class Definition:
+    """A phrase whose numbers the doc itself defines (a format's conventions, another work's figure)."""
+
+    doc: str
+    phrase: str
+    why: str
+
+
 def module(name: str):
     """shapesense.<name>, imported."""
     return importlib.import_module(f"shapesense.{name}")

@@ -12,30 +12,13 @@ from __future__ import annotations
 import inspect
 import json
 import re
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import pytest
-from doc_claim import ROOT, adc_clock_hz, asserted_constant, js_constant, module
-
-
-@dataclass(frozen=True)
-class Count:
-    doc: str
-    phrase: str
-    values: Callable[[], tuple[float, ...]]
-    source: str
-
-
-@dataclass(frozen=True)
-class Definition:
-    doc: str
-    phrase: str
-    why: str
-
+from doc_claim import ROOT, Count, Definition, adc_clock_hz, asserted_constant, module
+from doc_counts_apps import apps_counts, socket_api_counts
 
 COUNTED = ["host/APP_GUIDE.md", "DEVELOPERS.md", "models/DATASET.md", "benchmarks/README.md", "README.md"]
-COUNTED += ["view/README.md", "host/README.md", "firmware/README.md", "calibration/JIG.md"]
+COUNTED += ["view/README.md", "host/README.md", "firmware/README.md", "calibration/JIG.md", "host/SOCKET_API.md"]
 
 
 def _default(function, name: str):
@@ -158,50 +141,11 @@ def counts() -> list[Count]:
                 "calibration/jig/jig.json: formers × presses × (hold + move)",
             ),
         ]
-        + _apps_counts()
+        + apps_counts()
         + _firmware_counts()
         + _jig_counts()
+        + socket_api_counts()
     )
-
-
-def _apps_counts() -> list[Count]:
-    """The counts of view/README.md and host/README.md."""
-    grid, view_bench, view_server = module("host.point_grid"), module("benchmarks.view"), module("view.server")
-    daemon, soak, fresh = module("benchmarks.daemon"), module("benchmarks.daemon_soak"), module("benchmarks.freshness")
-    server, health = module("host.socket_server"), module("host.gauge_health")
-    zoom = [float(v) for v in re.findall(r'<option value="(\d+)">', (ROOT / "view/static/index.html").read_text())]
-    label_hz = 1000 / js_constant("LABEL_PERIOD_MS")
-    return [
-        Count(
-            "view/README.md", "z can be drawn ×3 or ×10), the 20 points", lambda: (*zoom[1:], grid.POINTS), "index.html"
-        ),
-        Count("view/README.md", "points relative to point 11, z up", lambda: (grid.ORIGIN + 1,), "host/point_grid.py"),
-        Count("view/README.md", "(64 queued at most)", lambda: (view_server.PAGE_QUEUE,), "view/server.py PAGE_QUEUE"),
-        Count("view/README.md", "virtual patch at 80 frames/s", lambda: (view_bench.RATE_HZ,), "benchmarks/view.py"),
-        Count(
-            "view/README.md", "at least 60 a second", lambda: (view_bench.TARGET_UPDATES_PER_S,), "benchmarks/view.py"
-        ),
-        Count("view/README.md", "moved at most 15 times a second", lambda: (label_hz,), "view.js LABEL_PERIOD_MS"),
-        Count(
-            "host/README.md", "into onnxruntime (1 thread, no spinning)", lambda: (_ort_threads(),), "host/inference.py"
-        ),
-        Count("host/README.md", "Unix socket 0660", lambda: (int(oct(server.SOCKET_MODE)[2:]),), "SOCKET_MODE"),
-        Count("host/README.md", "(SOCKET_API.md, 1.9)", lambda: (float(server.API_VERSION),), "API_VERSION"),
-        Count("host/README.md", "(1 and 50 clients at 80 Hz)", lambda: daemon.CLIENTS, "benchmarks/daemon.py CLIENTS"),
-        Count(
-            "host/README.md", "asks for up to 1500 frames/s", lambda: (max(daemon.SWEEP_HZ),), "benchmarks/daemon.py"
-        ),
-        Count("host/README.md", "line carries 781)", lambda: (daemon.SERIAL_LIMIT_FPS,), "benchmarks/daemon.py"),
-        Count("host/README.md", ", 100 watching clients, line", lambda: (soak.CLIENTS,), "benchmarks/daemon_soak.py"),
-        Count("host/README.md", "a client flooding 20 000 requests", lambda: (soak.FLOOD_REQUESTS,), "daemon_soak.py"),
-        Count(
-            "host/README.md",
-            "32 plain clients at once reading at 25 or 12 reads a second",
-            lambda: (2 * 2 * len(fresh.READ_RATES) * len(fresh.KINDS), *fresh.READ_RATES),
-            "benchmarks/freshness.py: two transports, full and compact, READ_RATES, KINDS",
-        ),
-        Count("host/README.md", "a gauge that moved 200 σ", lambda: (health.MOVED_SIGMAS,), "host/gauge_health.py"),
-    ]
 
 
 def _firmware_counts() -> list[Count]:
@@ -292,12 +236,36 @@ def _make_var(board: str) -> float:
     return float(re.search(rf"^FLASH_BAUD_{re.escape(board)}\s*:=\s*(\d+)", text, re.MULTILINE).group(1))
 
 
-def _ort_threads() -> int:
-    text = (ROOT / "host" / "inference.py").read_text()
-    return int(text.split("options.intra_op_num_threads = ", 1)[1].split()[0])
-
-
 DEFINITIONS = [
+    Definition("host/SOCKET_API.md", "(JSON Schema 2020-12, for apps", "the standard's name"),
+    Definition("host/SOCKET_API.md", "reads near [0, 0, 0]", "the origin"),
+    Definition("host/SOCKET_API.md", "Flat, every z is 0", "the frame's definition"),
+    Definition("host/SOCKET_API.md", "(HX711: signed 24-bit)", "the HX711's output"),
+    Definition("host/SOCKET_API.md", "most apps draw at 10–60 frames a second", "what apps do"),
+    Definition("host/SOCKET_API.md", "so at 80 frames/s a rate of 60 gets 3 of every 4 frames", "a worked example"),
+    Definition("host/SOCKET_API.md", "beyond API 1.0: `id`", "the version history"),
+    Definition("host/SOCKET_API.md", "1.1 added request ids", "the version history"),
+    Definition("host/SOCKET_API.md", "; 1.2 added the per-client", "the version history"),
+    Definition("host/SOCKET_API.md", "; 1.3 added gauge health", "the version history"),
+    Definition("host/SOCKET_API.md", "; 1.4 added degraded inference", "the version history"),
+    Definition("host/SOCKET_API.md", "; 1.5 added PATCH_ID", "the version history"),
+    Definition("host/SOCKET_API.md", "; 1.6 added SHAPE", "the version history"),
+    Definition(
+        "host/SOCKET_API.md",
+        "; 1.7 added POLL (`poll`), fresh shapes for slow readers instead of a 16-shape",
+        "history",
+    ),
+    Definition("host/SOCKET_API.md", "; 1.8 added a fresh POLL", "the version history"),
+    Definition("host/SOCKET_API.md", "; 1.9 added several patches", "the version history"),
+    Definition("host/SOCKET_API.md", "the frame's 16-bit sequence number", "the wire format (PROTOCOL.md)"),
+    Definition("host/SOCKET_API.md", "it starts again from 0", "the firmware's sequence"),
+    Definition("host/SOCKET_API.md", "µs (32-bit, wraps)", "the wire format (PROTOCOL.md)"),
+    Definition(
+        "host/SOCKET_API.md", "unwrapping the 32-bit counter; b is within a fraction of a percent of 1", "the clock fit"
+    ),
+    Definition("host/SOCKET_API.md", "on `connected`: 1 for the first connection", "the counter's start"),
+    Definition("host/SOCKET_API.md", "under its name of API 1.6 and before", "the version history"),
+    Definition("host/SOCKET_API.md", "as a signed 32-bit difference", "the wire format (PROTOCOL.md)"),
     Definition(
         "firmware/README.md", "Six HX711 boards (channel A, gain 128)", "the HX711's datasheet: channel A's gains"
     ),
