@@ -19,6 +19,7 @@ from doc_counts_apps import apps_counts, socket_api_counts
 
 COUNTED = ["host/APP_GUIDE.md", "DEVELOPERS.md", "models/DATASET.md", "benchmarks/README.md", "README.md"]
 COUNTED += ["view/README.md", "host/README.md", "firmware/README.md", "calibration/JIG.md", "host/SOCKET_API.md"]
+COUNTED += ["firmware/PROTOCOL.md"]
 
 
 def _default(function, name: str):
@@ -145,6 +146,7 @@ def counts() -> list[Count]:
         + _firmware_counts()
         + _jig_counts()
         + socket_api_counts()
+        + _protocol_counts()
     )
 
 
@@ -230,6 +232,36 @@ def _jig_counts() -> list[Count]:
     ]
 
 
+def _protocol_counts() -> list[Count]:
+    """PROTOCOL.md's derived figures (its tables are definitions the generator reads: test_doc_counts.py)."""
+    pc, w = module("host.protocol_constants"), "firmware/PROTOCOL.md"
+    crc, cobs = 2, 1  # CRC-16 bytes; COBS overhead per frame of up to 254 bytes
+    framed = [
+        1 + getattr(pc, f"MSG_{m}_PAYLOAD_BYTES") + crc + cobs for m in ("HELLO", "SAMPLE", "PONG", "ERROR", "ACK")
+    ]
+    test = "tests/firmware/test_firmware_in_the_loop.py"
+    return [
+        Count(w, "250000 bits/s is not one of", lambda: (pc.BAUD_RATE,), "BAUD_RATE"),
+        Count(w, "(type + payload + CRC + 1 COBS byte: 34 for MSG_HELLO, 31", lambda: (cobs, *framed[:2]), "lengths"),
+        Count(w, "16 for MSG_PONG, 6 for MSG_ERROR, 5 for MSG_ACK)", lambda: tuple(framed[2:]), "the payload lengths"),
+        Count(w, "(1 in 65536 per try)", lambda: (1, 2 ** (8 * crc)), "CRC-16"),
+        Count(w, "(stuck high: 2 periods", lambda: (pc.CHANNEL_TIMEOUT_PERIODS,), "CHANNEL_TIMEOUT_PERIODS"),
+        Count(
+            w,
+            "1 type + 27 payload + 2 CRC = 30, + 1 COBS overhead + 1 delimiter",
+            lambda: (1, pc.MSG_SAMPLE_PAYLOAD_BYTES, crc, 1 + pc.MSG_SAMPLE_PAYLOAD_BYTES + crc, cobs, 1),
+            "MSG_SAMPLE",
+        ),
+        Count(
+            w,
+            "1 to 16-byte payload 1 to 16 characters",
+            lambda: (1, 1, pc.PATCH_ID_BYTES),
+            "PATCH_ID_BYTES",
+        ),
+        Count(w, "40 PINGs back to back", lambda: asserted_constant(test, "BACK_TO_BACK_PINGS"), test),
+    ]
+
+
 def _make_var(board: str) -> float:
     """The flash baud firmware/Makefile gives a board."""
     text = (ROOT / "firmware" / "Makefile").read_text()
@@ -237,6 +269,29 @@ def _make_var(board: str) -> float:
 
 
 DEFINITIONS = [
+    Definition("firmware/PROTOCOL.md", "UART, 8 data bits, no parity, 1 stop bit (8N1)", "the serial format"),
+    Definition("firmware/PROTOCOL.md", "`payload`: 0 to `MAX_PAYLOAD_BYTES` bytes", "the payload's range"),
+    Definition("firmware/PROTOCOL.md", 'Check value: CRC("123456789") = 0x29B1', "CRC-16/CCITT-FALSE's check value"),
+    Definition("firmware/PROTOCOL.md", "Networking 7(2), 1999)", "the citation"),
+    Definition(
+        "firmware/PROTOCOL.md", "each block is a code byte c (1–255) and c − 1 data bytes; a block with c < 255", "COBS"
+    ),
+    Definition("firmware/PROTOCOL.md", "c = 255 stands for 254 data bytes and no zero. A code byte of 0", "COBS"),
+    Definition("firmware/PROTOCOL.md", "a COBS error, or 1–2 decoded bytes", "the decoder's rules"),
+    Definition("firmware/PROTOCOL.md", "(bits 6 and 7 are 0)", "the masks' unused bits"),
+    Definition("firmware/PROTOCOL.md", "(0 before the first)", "the firmware's start value"),
+    Definition("firmware/PROTOCOL.md", "the chip's 24-bit two's-complement output (channel A, gain 128)", "the HX711"),
+    Definition(
+        "firmware/PROTOCOL.md",
+        "of the 10-bit ADC, minus mid-scale 512, in units of 1/64 LSB (so ±32768)",
+        "the ATmega's ADC",
+    ),
+    Definition("firmware/PROTOCOL.md", "a raw conversion of 0 or 1023", "the ATmega's ADC"),
+    Definition("firmware/PROTOCOL.md", "follows steps 1, 2 and 5", "the checklist's numbering"),
+    Definition("firmware/PROTOCOL.md", "and steps 1 to 4 on a copy", "the checklist's numbering"),
+    Definition(
+        "firmware/PROTOCOL.md", "refused as unknown after step 2, answered after step 4", "the checklist's numbering"
+    ),
     Definition("host/SOCKET_API.md", "(JSON Schema 2020-12, for apps", "the standard's name"),
     Definition("host/SOCKET_API.md", "reads near [0, 0, 0]", "the origin"),
     Definition("host/SOCKET_API.md", "Flat, every z is 0", "the frame's definition"),

@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 
 import pytest
+from doc_claim import ROOT
 from doc_counts import COUNTED, DEFINITIONS, counts
 from test_doc_numbers import CODE_SPAN, agrees, numbers_in, text_of
 
@@ -27,6 +28,30 @@ def counts_in(text: str) -> list[tuple[int, float, int]]:
     return found
 
 
+SPEC_TABLES = {  # docs whose tables with these headers define what the code is generated from
+    "firmware/PROTOCOL.md": (
+        "| name | value | meaning |",
+        "| offset | field | type | meaning |",
+        "| fresh | timeout |",
+    ),
+}
+
+
+def spec_tables(doc: str, text: str) -> list[tuple[int, int]]:
+    """Spans (in the whitespace-collapsed `text`) of the doc's spec tables: tools/gen_protocol.py reads the
+    constants and the layouts from them (and checks them), so their numbers are definitions."""
+    raw = (ROOT / doc).read_text(encoding="utf-8")
+    spans = []
+    for header in SPEC_TABLES.get(doc, ()):
+        for start in (m.start() for m in re.finditer(re.escape(header), raw)):
+            end = raw.find("\n\n", start)
+            table = " ".join(raw[start : end if end > 0 else len(raw)].split())
+            at = text.find(table)
+            assert at >= 0, f"{doc}: a table under {header!r} is not where it was"
+            spans.append((at, at + len(table)))
+    return spans
+
+
 @pytest.mark.parametrize("doc", COUNTED)
 def test_every_count_in_the_doc_is_the_codes_or_a_definition(doc):
     text = text_of(doc)
@@ -43,6 +68,7 @@ def test_every_count_in_the_doc_is_the_codes_or_a_definition(doc):
             for (_, s, d), v in zip(stated, values, strict=True)
             if not agrees(s, d, v)
         ]
+    spans += spec_tables(doc, text)
     for definition in (d for d in DEFINITIONS if d.doc == doc):
         at = text.find(definition.phrase)
         assert at >= 0, f"{doc}: the definition's phrase is gone: {definition.phrase!r}"

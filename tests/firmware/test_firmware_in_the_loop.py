@@ -19,6 +19,7 @@ from shapesense.sim.firmware.board import (
 )
 
 pytestmark = pytest.mark.firmware
+BACK_TO_BACK_PINGS = 40  # PINGs sent at line rate in one write (firmware/PROTOCOL.md)
 START = Injection.command(0.2, p.start_command())
 
 
@@ -163,10 +164,10 @@ def test_pings_back_to_back_at_line_rate_are_all_answered_in_order():
     # 40 PINGs (520 bytes) at line rate: the harness feeds one byte per simavr character time (11 bits, 44 us);
     # the replies (17 bytes each) outrun the input, so the reply queue and the 256-byte receive buffer never
     # overflow, and the USART's two-character buffer never loses a byte
-    pings = [Injection.command(1.0, p.ping_command(1000 + i)).data for i in range(40)]
+    pings = [Injection.command(1.0, p.ping_command(1000 + i)).data for i in range(BACK_TO_BACK_PINGS)]
     run = run_for(1.4, injections=[START, Injection(1.0, b"".join(pings))])
     pongs = run.of_type(p.Pong)
-    assert [pong.host_time for pong in pongs] == [1000 + i for i in range(40)]
+    assert [pong.host_time for pong in pongs] == [1000 + i for i in range(BACK_TO_BACK_PINGS)]
     assert not run.of_type(p.ErrorReply)
     assert run.decoder.stats.bad_frames == 0
     # each answer is computed within REPLY_WITHIN_US (simulated) of its PING's last byte arriving
