@@ -50,13 +50,8 @@ class Claim:
 
 
 @dataclass(frozen=True)
-class Count:
-    """A phrase's numbers without a unit, in order, from the code (tests/doc_counts.py)."""
-
-    doc: str
-    phrase: str
-    values: Callable[[], tuple[float, ...]]
-    source: str
+class Count(Claim):
+    """A claim on a phrase's numbers without a unit, in order, from the code (tests/doc_counts.py)."""
 
 
 @dataclass(frozen=True)

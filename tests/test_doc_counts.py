@@ -8,7 +8,7 @@ import re
 import pytest
 from doc_claim import ROOT
 from doc_counts import COUNTED, DEFINITIONS, counts
-from test_doc_numbers import CODE_SPAN, agrees, numbers_in, text_of
+from test_doc_numbers import CODE_SPAN, checked_spans, numbers_in, text_of
 
 COUNTS = counts()
 # a number of its own: not part of a name (r901, L5, 0x47, v1.4), a path, a range's dots (1..20), 3-D
@@ -55,19 +55,7 @@ def spec_tables(doc: str, text: str) -> list[tuple[int, int]]:
 @pytest.mark.parametrize("doc", COUNTED)
 def test_every_count_in_the_doc_is_the_codes_or_a_definition(doc):
     text = text_of(doc)
-    spans, wrong = [], []
-    for count in (c for c in COUNTS if c.doc == doc):
-        at = text.find(count.phrase)
-        assert at >= 0, f"{doc}: the count's phrase is gone (reworded?): {count.phrase!r}"
-        assert text.find(count.phrase, at + 1) < 0, f"{doc}: the phrase is not unique: {count.phrase!r}"
-        spans.append((at, at + len(count.phrase)))
-        stated, values = counts_in(count.phrase), count.values()
-        assert len(stated) == len(values), f"{doc}: {count.phrase!r} states {len(stated)} counts, the code {values}"
-        wrong += [
-            f"{count.phrase!r}: {s:g} stated, the code says {v:g} ({count.source})"
-            for (_, s, d), v in zip(stated, values, strict=True)
-            if not agrees(s, d, v)
-        ]
+    spans, wrong = checked_spans(doc, text, [c for c in COUNTS if c.doc == doc], counts_in)
     spans += spec_tables(doc, text)
     for definition in (d for d in DEFINITIONS if d.doc == doc):
         at = text.find(definition.phrase)

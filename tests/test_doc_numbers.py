@@ -49,23 +49,30 @@ def agrees(stated: float, decimals: int, value: float) -> bool:
     return abs(stated - value) <= 0.5 * 10.0**-decimals + 1e-9
 
 
-@pytest.mark.parametrize("doc", COVERED)
-def test_every_number_in_the_doc_is_a_claim_that_holds(doc):
-    text = text_of(doc)
+def checked_spans(doc: str, text: str, bound: list, numbers) -> tuple[list[tuple[int, int]], list[str]]:
+    """Where each claim or count of `bound` (phrase, values(), source) stands in the doc's text, and the numbers
+    (as `numbers` finds them in its phrase) that are not the code's; fails when a phrase is gone or not unique,
+    or states another count of numbers than its values."""
     spans, wrong = [], []
-    for claim in (c for c in CLAIMS if c.doc == doc):
-        at = text.find(claim.phrase)
-        assert at >= 0, f"{doc}: the claim's phrase is gone (reworded?): {claim.phrase!r}"
-        assert text.find(claim.phrase, at + 1) < 0, f"{doc}: the phrase is not unique: {claim.phrase!r}"
-        spans.append((at, at + len(claim.phrase)))
-        stated = numbers_in(claim.phrase)
-        values = claim.values()
-        assert len(stated) == len(values), f"{doc}: {claim.phrase!r} states {len(stated)} numbers, the claim {values}"
+    for item in bound:
+        at = text.find(item.phrase)
+        assert at >= 0, f"{doc}: the phrase is gone (reworded?): {item.phrase!r}"
+        assert text.find(item.phrase, at + 1) < 0, f"{doc}: the phrase is not unique: {item.phrase!r}"
+        spans.append((at, at + len(item.phrase)))
+        stated, values = numbers(item.phrase), item.values()
+        assert len(stated) == len(values), f"{doc}: {item.phrase!r} states {len(stated)} numbers, the code {values}"
         wrong += [
-            f"{claim.phrase!r}: {s:g} stated, the code says {v:g} ({claim.source})"
+            f"{item.phrase!r}: {s:g} stated, the code says {v:g} ({item.source})"
             for (_, s, d), v in zip(stated, values, strict=True)
             if not agrees(s, d, v)
         ]
+    return spans, wrong
+
+
+@pytest.mark.parametrize("doc", COVERED)
+def test_every_number_in_the_doc_is_a_claim_that_holds(doc):
+    text = text_of(doc)
+    spans, wrong = checked_spans(doc, text, [c for c in CLAIMS if c.doc == doc], numbers_in)
     assert not wrong, f"{doc}: numbers that are not the code's: {wrong}"
     unclaimed = [
         text[max(0, pos - 40) : pos + 20] for pos, _, _ in numbers_in(text) if not any(a <= pos < b for a, b in spans)
