@@ -254,8 +254,7 @@ class Daemon:
         if add is not None:
             if add in served:
                 return {"class": "PORT", "status": "served", "port": add, "ports": list(served)}
-            channel = self._new_channel(add)
-            channel.registry.poll(force=True)
+            channel = self._new_channel(add)  # its model loads in its own thread when the patch says HELLO
             self.channels.append(channel)
             self._start(channel)
             log.info("serving one more patch port %s", add)
