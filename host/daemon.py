@@ -266,6 +266,7 @@ class Daemon:
             return error("bad_arguments", f"{remove} is the daemon's first port (--port): it stays")
         self.channels.remove(channel)
         self._workers.pop(channel)[1].set()  # its thread closes the port and ends
+        self.server.forget(channel)
         log.info("no longer serving patch port %s", remove)
         reply = {
             "class": "PORT",

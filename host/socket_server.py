@@ -143,6 +143,14 @@ class ShapeServer:
             if client.watching and client not in skip:
                 client.offer_event(line)
 
+    def forget(self, source: object) -> None:
+        """Drops a patch that is no longer served: its newest shape for POLL and every client's pending one."""
+        stream = self.streams.pop(source, None)
+        if stream is not None and stream is self._newest:
+            self._newest = max(self.streams.values(), key=lambda st: st.published_at, default=None)
+        for client in self.clients:
+            client.slots.pop(source, None)
+
     def _polled(self, patch: object) -> ShapeStream | None:
         """The stream a POLL asks for: the named patch's, else the one that published last."""
         if not isinstance(patch, str):

@@ -180,6 +180,10 @@ def test_a_patch_plugged_in_later_is_served_after_a_port_add_and_gone_after_a_re
             assert {"class": "DEVICE", "event": "removed", "port": later} in heard
         shapes(client, 80)  # what was on its way to this client before the removal (socket buffers, one pending)
         assert {s["patch_id"] for s in shapes(client, 40)} == {"SLEEVE"}
+        client.send({"class": "POLL", "id": 5})  # the newest of any patch: never the removed one's last
+        assert client.until(lambda m: m.get("id") == 5)["shape"]["patch_id"] == "SLEEVE"
+        client.send({"class": "POLL", "patch": "GLOVE", "id": 6})
+        assert client.until(lambda m: m.get("id") == 6)["shape"] is None
         client.send({"class": "PORT", "remove": first, "id": 3})
         assert client.until(lambda m: m.get("id") == 3)["code"] == "bad_arguments"  # the first port stays
         client.send({"class": "INFO", "id": 4})
